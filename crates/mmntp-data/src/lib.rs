@@ -1,0 +1,9 @@
+//! Highway recordings and the samples the MMnTP model is trained on.
+//!
+//! Every reader produces a [`Recording`] in the highD model; the sample pipeline turns
+//! recordings into windows of the 18 input features, targets and manoeuvre vectors
+//! (SPEC section 1). Nothing here depends on the tensor core.
+
+pub mod recording;
+
+pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};

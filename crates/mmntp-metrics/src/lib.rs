@@ -1,0 +1,1 @@
+//! mmntp-metrics

@@ -1,0 +1,1 @@
+//! Integration tests of the mmntp workspace live in `tests/tests/`.
