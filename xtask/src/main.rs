@@ -2,18 +2,23 @@
 //!
 //! std only; cargo is invoked through `$CARGO` so the same toolchain is used throughout.
 
+mod bench;
+mod flat_json;
+
 use std::env;
+use std::path::PathBuf;
 use std::process::{Command, ExitCode};
 
 fn main() -> ExitCode {
     let args: Vec<String> = env::args().skip(1).collect();
-    let Some(task) = args.first() else {
+    let Some((task, rest)) = args.split_first() else {
         eprintln!("{HELP}");
         return ExitCode::FAILURE;
     };
     let result = match task.as_str() {
         "ci" => ci(),
         "test" => test(),
+        "bench" => bench::run(rest),
         "-h" | "--help" | "help" => {
             println!("{HELP}");
             Ok(())
@@ -30,19 +35,38 @@ fn main() -> ExitCode {
 }
 
 const HELP: &str = "\
-usage: cargo xtask <task>
+usage: cargo xtask <task> [args]
 
 tasks:
-  ci      rustfmt check, clippy with -D warnings, then the whole test suite
-  test    the whole test suite only (what `ci` runs last)";
+  ci                      rustfmt check, clippy with -D warnings, then the whole test suite
+  test                    the whole test suite only (what `ci` runs last)
+  bench [WHAT] [ARGS]     benchmarks, JSON on stdout; WHAT is one of
+                            tensor          matmul GFLOP/s against direct faer, per-op overhead
+                            data            simulation, reading and preparation throughput
+                            model [--preset paper|small] [--json]
+                                            training and inference speed, side by side with
+                                            the PyTorch peer (../shared/bench/torch_mmntp.py)
+                                            when python3 with torch is available
+                          with no WHAT, all of them";
 
-fn cargo() -> Command {
+pub(crate) fn cargo() -> Command {
     Command::new(env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
 }
 
-fn run(mut cmd: Command) -> Result<(), String> {
+/// The workspace root (xtask lives one level below it).
+pub(crate) fn project_root() -> PathBuf {
+    let manifest = env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| "xtask".into());
+    PathBuf::from(manifest)
+        .parent()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+pub(crate) fn run(mut cmd: Command) -> Result<(), String> {
     eprintln!("xtask: running {cmd:?}");
-    let status = cmd.status().map_err(|e| format!("cannot start {cmd:?}: {e}"))?;
+    let status = cmd
+        .status()
+        .map_err(|e| format!("cannot start {cmd:?}: {e}"))?;
     if status.success() {
         Ok(())
     } else {
@@ -55,7 +79,14 @@ fn ci() -> Result<(), String> {
     fmt.args(["fmt", "--all", "--", "--check"]);
     run(fmt)?;
     let mut clippy = cargo();
-    clippy.args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]);
+    clippy.args([
+        "clippy",
+        "--workspace",
+        "--all-targets",
+        "--",
+        "-D",
+        "warnings",
+    ]);
     run(clippy)?;
     test()
 }
