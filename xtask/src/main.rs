@@ -3,6 +3,7 @@
 //! std only; cargo is invoked through `$CARGO` so the same toolchain is used throughout.
 
 mod bench;
+mod experiment;
 mod flat_json;
 
 use std::env;
@@ -19,6 +20,7 @@ fn main() -> ExitCode {
         "ci" => ci(),
         "test" => test(),
         "bench" => bench::run(rest),
+        "train-and-evaluate" => experiment::run_experiment(rest),
         "-h" | "--help" | "help" => {
             println!("{HELP}");
             Ok(())
@@ -40,6 +42,7 @@ usage: cargo xtask <task> [args]
 tasks:
   ci                      rustfmt check, clippy with -D warnings, then the whole test suite
   test                    the whole test suite only (what `ci` runs last)
+  train-and-evaluate      the paper's experiment on the synthetic highway (see --help)
   bench [WHAT] [ARGS]     benchmarks, JSON on stdout; WHAT is one of
                             tensor          matmul GFLOP/s against direct faer, per-op overhead
                             data            simulation, reading and preparation throughput

@@ -1,0 +1,166 @@
+//! `cargo xtask train-and-evaluate`: the paper's experiment end to end through the `mmntp` CLI.
+//!
+//! simulate (or read real data) -> prepare -> train N = 1, 3, 6 and the MTP variant ->
+//! evaluate all with the constant-velocity baseline -> tables, curves and scene plots in one
+//! folder. Each step is a plain `mmntp` command, printed before it runs, so a user can repeat
+//! any of them by hand.
+
+use crate::{cargo, project_root, run};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+struct Options {
+    out: PathBuf,
+    data: Option<(String, String)>,
+    preset: String,
+    epochs: Option<String>,
+    seed: String,
+}
+
+fn parse(args: &[String]) -> Result<Options, String> {
+    let mut o = Options {
+        out: project_root().join("out").join("train-and-evaluate"),
+        data: None,
+        preset: "small".into(),
+        epochs: None,
+        seed: "1".into(),
+    };
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        let mut value = || {
+            it.next()
+                .cloned()
+                .ok_or_else(|| format!("`{a}` needs a value"))
+        };
+        match a.as_str() {
+            "--out" => o.out = PathBuf::from(value()?),
+            "--data" => {
+                let v = value()?;
+                let (format, path) = v
+                    .split_once(':')
+                    .ok_or_else(|| format!("--data takes FORMAT:PATH, got `{v}`"))?;
+                o.data = Some((format.to_string(), path.to_string()));
+            }
+            "--preset" => o.preset = value()?,
+            "--epochs" => o.epochs = Some(value()?),
+            "--seed" => o.seed = value()?,
+            "-h" | "--help" => {
+                println!("{HELP}");
+                std::process::exit(0);
+            }
+            other => return Err(format!("unknown option `{other}`\n\n{HELP}")),
+        }
+    }
+    Ok(o)
+}
+
+const HELP: &str = "\
+usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH] [--preset small|paper]
+                                      [--epochs E] [--seed S]
+
+With no argument: simulate the embedded synthetic highway, prepare it, train the `small`
+preset with N = 1, 3, 6 and the MTP variant, evaluate them beside the constant-velocity
+baseline and write tables, curves and scene plots to out/train-and-evaluate/.
+--data highd:DIR (or ngsim:, commonroad:, exid:) runs the same protocol on real recordings.";
+
+/// The models of the experiment: (run name, extra `mmntp train` arguments).
+const MODELS: [(&str, &[&str]); 4] = [
+    ("MMnTP-N1", &["--modes", "1"]),
+    ("MMnTP-N3", &["--modes", "3"]),
+    ("MMnTP-N6", &["--modes", "6"]),
+    ("MMnTP-MTP-N3", &["--modes", "3", "--loss", "mtp"]),
+];
+
+pub fn run_experiment(args: &[String]) -> Result<(), String> {
+    let o = parse(args)?;
+    let started = Instant::now();
+    let mut build = cargo();
+    build.args(["build", "--release", "--quiet", "-p", "mmntp-cli"]);
+    run(build)?;
+    let exe = project_root().join("target").join("release").join("mmntp");
+    std::fs::create_dir_all(&o.out)
+        .map_err(|e| format!("cannot create {}: {e}", o.out.display()))?;
+    let mmntp = |args: &[&str]| {
+        let mut cmd = Command::new(&exe);
+        cmd.args(args);
+        run(cmd)
+    };
+    let out = |p: &str| o.out.join(p).display().to_string();
+
+    let (format, input) = match &o.data {
+        Some((format, path)) => (format.clone(), path.clone()),
+        None => {
+            mmntp(&["simulate", "--out", &out("recordings"), "--seed", &o.seed])?;
+            ("highd".to_string(), out("recordings"))
+        }
+    };
+    let dataset = out("dataset");
+    mmntp(&[
+        "prepare", "--format", &format, &input, "--out", &dataset, "--seed", &o.seed,
+    ])?;
+
+    let mut checkpoints = Vec::new();
+    for (name, extra) in MODELS {
+        let run_dir = out(&format!("runs/{name}"));
+        let mut args = vec![
+            "train", "--data", &dataset, "--out", &run_dir, "--preset", &o.preset, "--seed",
+            &o.seed, "--name", name,
+        ];
+        args.extend_from_slice(extra);
+        if let Some(e) = &o.epochs {
+            args.extend_from_slice(&["--epochs", e]);
+        }
+        mmntp(&args)?;
+        mmntp(&[
+            "plot",
+            "training",
+            &run_dir,
+            "--out",
+            &format!("{run_dir}/training.svg"),
+        ])?;
+        checkpoints.push(format!("{run_dir}/best.safetensors"));
+    }
+
+    let mut eval = vec![
+        "evaluate",
+        "--data",
+        &dataset,
+        "--out",
+        &o.out.to_str().unwrap_or("."),
+    ];
+    eval.push("--checkpoint");
+    eval.extend(checkpoints.iter().map(String::as_str));
+    mmntp(&eval)?;
+    mmntp(&[
+        "plot",
+        "scenes",
+        "--data",
+        &dataset,
+        "--checkpoint",
+        &checkpoints[2],
+        "--count",
+        "4",
+        "--out",
+        &out("scenes"),
+    ])?;
+    report(&o.out, started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn report(out: &Path, seconds: f64) {
+    println!(
+        "\ntrain-and-evaluate finished in {:.1} min. Results in {}:",
+        seconds / 60.0,
+        out.display()
+    );
+    for f in [
+        "tables.txt",
+        "tables.md",
+        "results.json",
+        "scenes/",
+        "runs/",
+    ] {
+        println!("  {}", out.join(f).display());
+    }
+}
