@@ -1,0 +1,133 @@
+//! A whole report: every table for a set of models, as text, Markdown and the
+//! `results.json` long form, with the same numbers in all three. Files are written
+//! atomically (a temporary file in the target directory, then a rename).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MetricsError, Result};
+use crate::evaluation::{Convention, Evaluation};
+use crate::results::Results;
+use crate::tables::{
+    ablation_table, displacement_table, max_acc_table, min_rmse_table, mode_comparison_table,
+    per_manoeuvre_table, Table,
+};
+
+/// The evaluations to report, in row order (put CV first to match the paper's Table I).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Report {
+    pub evaluations: Vec<Evaluation>,
+    /// The same models on a manoeuvre-balanced test set (see
+    /// [`balance_by_manoeuvre`](crate::balance_by_manoeuvre)); when given, Table II uses them.
+    pub balanced: Vec<Evaluation>,
+}
+
+/// The files [`Report::write_to_dir`] writes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WrittenFiles {
+    pub text: PathBuf,
+    pub markdown: PathBuf,
+    pub json: PathBuf,
+}
+
+impl Report {
+    pub fn new(evaluations: Vec<Evaluation>) -> Self {
+        Self {
+            evaluations,
+            balanced: Vec::new(),
+        }
+    }
+
+    pub fn with_balanced(mut self, balanced: Vec<Evaluation>) -> Self {
+        self.balanced = balanced;
+        self
+    }
+
+    /// Table I in both conventions, Table II, Table III, Table IV, the per-manoeuvre
+    /// breakdown (K = 1 and K = the largest N, both conventions) and the displacement table.
+    pub fn tables(&self) -> Vec<Table> {
+        let e = &self.evaluations;
+        let mut tables = vec![
+            min_rmse_table(e, Convention::Cumulative),
+            min_rmse_table(e, Convention::AtHorizon),
+        ];
+        tables.push(if self.balanced.is_empty() {
+            max_acc_table(e, false)
+        } else {
+            max_acc_table(&self.balanced, true)
+        });
+        tables.push(ablation_table(e, Convention::Cumulative));
+        tables.push(mode_comparison_table(e, Convention::Cumulative));
+        if e.iter().any(|e| e.per_manoeuvre.is_some()) {
+            let max_n = e.iter().map(|e| e.n_modes).max().unwrap_or(1);
+            let mut ks = vec![1, max_n];
+            ks.dedup();
+            for convention in Convention::ALL {
+                for &k in &ks {
+                    tables.push(per_manoeuvre_table(e, convention, k));
+                }
+            }
+        }
+        tables.push(displacement_table(e));
+        tables
+    }
+
+    pub fn render_text(&self) -> String {
+        let tables: Vec<String> = self.tables().iter().map(Table::render_text).collect();
+        tables.join("\n")
+    }
+
+    pub fn render_markdown(&self) -> String {
+        let mut out = String::from("# Evaluation report\n\n");
+        for e in &self.evaluations {
+            out.push_str(&format!(
+                "- {}: N = {}, {} samples, mode choice {:?}\n",
+                e.model, e.n_modes, e.n_samples, e.config.mode_choice
+            ));
+        }
+        for table in self.tables() {
+            out.push('\n');
+            out.push_str(&table.render_markdown());
+        }
+        out
+    }
+
+    pub fn results(&self) -> Results {
+        let mut results = Results::from_evaluations(&self.evaluations);
+        results.add_balanced(&self.balanced);
+        results
+    }
+
+    /// Writes `report.txt`, `report.md` and `results.json` into `dir` (which must exist).
+    pub fn write_to_dir(&self, dir: &Path) -> Result<WrittenFiles> {
+        let files = WrittenFiles {
+            text: dir.join("report.txt"),
+            markdown: dir.join("report.md"),
+            json: dir.join("results.json"),
+        };
+        write_atomic(&files.text, self.render_text().as_bytes())?;
+        write_atomic(&files.markdown, self.render_markdown().as_bytes())?;
+        write_atomic(&files.json, self.results().to_json()?.as_bytes())?;
+        Ok(files)
+    }
+}
+
+/// Writes `contents` to `path` so that readers see the old file or the whole new one, never a
+/// truncated one: a temporary file in the same directory, flushed, then renamed over `path`.
+pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
+    let io = |source| MetricsError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
+    tmp.write_all(contents).map_err(io)?;
+    tmp.as_file().sync_all().map_err(io)?;
+    tmp.persist(path).map_err(|e| io(e.error))?;
+    Ok(())
+}

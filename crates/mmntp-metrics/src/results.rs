@@ -1,0 +1,212 @@
+//! The long-table form of every number: one [`ResultRow`] per metric, model, K, convention
+//! and manoeuvre class, serialised as `{"rows": [...]}` (the CLI's `results.json`).
+//!
+//! ```json
+//! {"rows": [{"table": "minRMSE", "convention": "cumulative", "model": "MMnTP-N6", "K": 1,
+//!            "N": 6, "horizon_s": [1, 2, 3, 4, 5], "value": [0.19, 0.38, 0.62, 0.95, 1.39],
+//!            "unit": "m", "n_samples": 1000}]}
+//! ```
+//!
+//! `table` names the metric (`minRMSE`, `minADE`, `minFDE`, `MissRate`, `meanNLL`, `maxACC`,
+//! `div`, `CollisionRate`, `OffroadRate`). Rates and accuracies are in percent, as in the
+//! tables. Absent keys: `convention` (metrics with one convention), `K` (metrics over all N
+//! modes: meanNLL, CollisionRate, OffroadRate), `manoeuvre` (rows over all samples),
+//! `test_set` (rows on the test set as given; `"balanced"` marks maxACC on the
+//! manoeuvre-balanced set). A non-finite value is written as `null` and read back as NaN.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
+use crate::evaluation::{Convention, DisplacementMetrics, Evaluation};
+use crate::types::Manoeuvre;
+
+pub const MIN_RMSE: &str = "minRMSE";
+pub const MIN_ADE: &str = "minADE";
+pub const MIN_FDE: &str = "minFDE";
+pub const MISS_RATE: &str = "MissRate";
+pub const MEAN_NLL: &str = "meanNLL";
+pub const MAX_ACC: &str = "maxACC";
+pub const DIV: &str = "div";
+pub const COLLISION_RATE: &str = "CollisionRate";
+pub const OFFROAD_RATE: &str = "OffroadRate";
+
+/// The test-set tag of rows computed on a manoeuvre-balanced set.
+pub const BALANCED: &str = "balanced";
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ResultRow {
+    /// The metric's name (kept under the key `table` for the `results.json` schema).
+    pub table: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convention: Option<Convention>,
+    pub model: String,
+    #[serde(rename = "K", default, skip_serializing_if = "Option::is_none")]
+    pub k: Option<usize>,
+    /// The model's number of modes.
+    #[serde(rename = "N")]
+    pub n_modes: usize,
+    pub horizon_s: Vec<f64>,
+    #[serde(with = "nullable_f64s")]
+    pub value: Vec<f64>,
+    pub unit: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manoeuvre: Option<Manoeuvre>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub test_set: Option<String>,
+    pub n_samples: usize,
+}
+
+mod nullable_f64s {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(values: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(values.iter().map(|v| v.is_finite().then_some(*v)))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let values: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(values.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Results {
+    pub rows: Vec<ResultRow>,
+}
+
+fn percent(values: &[f64]) -> Vec<f64> {
+    values.iter().map(|v| 100.0 * v).collect()
+}
+
+impl Results {
+    /// Every number of every evaluation (all on the test set as given).
+    pub fn from_evaluations(evaluations: &[Evaluation]) -> Self {
+        Self {
+            rows: evaluations.iter().flat_map(rows_of).collect(),
+        }
+    }
+
+    /// Adds the maxACC rows of evaluations on a manoeuvre-balanced set, tagged `balanced`.
+    pub fn add_balanced(&mut self, balanced: &[Evaluation]) {
+        for e in balanced {
+            self.rows.extend(
+                rows_of(e)
+                    .into_iter()
+                    .filter(|r| r.table == MAX_ACC)
+                    .map(|r| ResultRow {
+                        test_set: Some(BALANCED.into()),
+                        ..r
+                    }),
+            );
+        }
+    }
+
+    pub fn to_json(&self) -> Result<String> {
+        Ok(serde_json::to_string_pretty(self)?)
+    }
+
+    pub fn from_json(json: &str) -> Result<Self> {
+        Ok(serde_json::from_str(json)?)
+    }
+
+    /// The row of `table` (metric) for `model` and `k` over all samples of the given test
+    /// set, and `convention` where the metric has one.
+    pub fn find(
+        &self,
+        table: &str,
+        model: &str,
+        k: Option<usize>,
+        convention: Option<Convention>,
+    ) -> Option<&ResultRow> {
+        self.rows.iter().find(|r| {
+            r.table == table
+                && r.model == model
+                && r.k == k
+                && r.convention == convention
+                && r.manoeuvre.is_none()
+                && r.test_set.is_none()
+        })
+    }
+}
+
+struct RowMaker<'a> {
+    e: &'a Evaluation,
+}
+
+impl RowMaker<'_> {
+    fn row(
+        &self,
+        table: &str,
+        convention: Option<Convention>,
+        k: Option<usize>,
+        value: Vec<f64>,
+        unit: &str,
+    ) -> ResultRow {
+        ResultRow {
+            table: table.into(),
+            convention,
+            model: self.e.model.clone(),
+            k,
+            n_modes: self.e.n_modes,
+            horizon_s: self.e.horizons_s().to_vec(),
+            value,
+            unit: unit.into(),
+            manoeuvre: None,
+            test_set: None,
+            n_samples: self.e.n_samples,
+        }
+    }
+
+    fn displacement(&self, d: &DisplacementMetrics, out: &mut Vec<ResultRow>) {
+        for convention in Convention::ALL {
+            for k in 1..=self.e.n_modes {
+                let v = d.min_rmse(convention, k).unwrap_or_default().to_vec();
+                out.push(self.row(MIN_RMSE, Some(convention), Some(k), v, "m"));
+            }
+        }
+    }
+}
+
+fn rows_of(e: &Evaluation) -> Vec<ResultRow> {
+    let maker = RowMaker { e };
+    let mut rows = Vec::new();
+    let d = &e.displacement;
+    maker.displacement(d, &mut rows);
+    for k in 1..=e.n_modes {
+        rows.push(maker.row(MIN_ADE, None, Some(k), d.min_ade[k - 1].clone(), "m"));
+        rows.push(maker.row(MIN_FDE, None, Some(k), d.min_fde[k - 1].clone(), "m"));
+        rows.push(maker.row(MISS_RATE, None, Some(k), percent(&d.miss_rate[k - 1]), "%"));
+    }
+    if let Some(nll) = &e.mean_nll {
+        rows.push(maker.row(MEAN_NLL, None, None, nll.clone(), "nats"));
+    }
+    if let Some(acc) = &e.max_acc {
+        for (i, a) in acc.iter().enumerate() {
+            let mut row = maker.row(MAX_ACC, None, Some(i + 1), vec![100.0 * a], "%");
+            // maxACC scores the whole predicted manoeuvre vector, not a horizon.
+            row.horizon_s = vec![e.config.time.duration_s()];
+            rows.push(row);
+        }
+    }
+    for (i, div) in e.div.iter().enumerate() {
+        rows.push(maker.row(DIV, None, Some(i + 2), div.clone(), "ratio"));
+    }
+    if let Some(cr) = &e.collision_rate {
+        rows.push(maker.row(COLLISION_RATE, None, None, percent(cr), "%"));
+    }
+    if let Some(or) = &e.offroad_rate {
+        rows.push(maker.row(OFFROAD_RATE, None, None, percent(or), "%"));
+    }
+    for class in e.per_manoeuvre.iter().flatten() {
+        if let Some(cd) = &class.displacement {
+            let mut class_rows = Vec::new();
+            maker.displacement(cd, &mut class_rows);
+            rows.extend(class_rows.into_iter().map(|r| ResultRow {
+                manoeuvre: Some(class.class),
+                n_samples: class.n_samples,
+                ..r
+            }));
+        }
+    }
+    rows
+}

@@ -1,0 +1,130 @@
+//! Per-sample building blocks: each function scores one prediction against one ground truth.
+//!
+//! [`evaluate`](crate::evaluate) pools these over a test set; they are public so a user can
+//! inspect a single sample (e.g. to plot why a mode collides). They assume input that passed
+//! validation (same step counts, finite values).
+
+use serde::{Deserialize, Serialize};
+
+use crate::types::{GroundTruth, Mode, Position, Prediction, RoadBounds, VehicleBox};
+
+/// Two modes' positions "overlap" for div_K when they are closer than both thresholds
+/// (strictly): `|d_lat| < lat_m` and `|d_long| < long_m`. Paper: 2 m and 5 m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OverlapThresholds {
+    pub lat_m: f64,
+    pub long_m: f64,
+}
+
+impl Default for OverlapThresholds {
+    fn default() -> Self {
+        Self {
+            lat_m: 2.0,
+            long_m: 5.0,
+        }
+    }
+}
+
+impl OverlapThresholds {
+    pub fn overlap(&self, a: Position, b: Position) -> bool {
+        (a.lat - b.lat).abs() < self.lat_m && (a.long - b.long).abs() < self.long_m
+    }
+}
+
+/// `div` among the `k` most probable modes at step `step` (0-based):
+/// `1 - (number of ordered pairs i != j that overlap) / (k (k - 1))`. `None` for `k < 2`
+/// (a single mode has no pairs) or `k` above the number of modes.
+pub fn diversity(
+    prediction: &Prediction,
+    k: usize,
+    step: usize,
+    thresholds: &OverlapThresholds,
+) -> Option<f64> {
+    if k < 2 || k > prediction.modes.len() {
+        return None;
+    }
+    let order = prediction.modes_by_probability();
+    let ends: Vec<Position> = order[..k]
+        .iter()
+        .map(|&m| prediction.modes[m].positions[step])
+        .collect();
+    let mut unordered = 0usize;
+    for i in 0..k {
+        for j in i + 1..k {
+            unordered += thresholds.overlap(ends[i], ends[j]) as usize;
+        }
+    }
+    // overlap is symmetric: each unordered pair counts as two ordered pairs.
+    Some(1.0 - (2 * unordered) as f64 / (k * (k - 1)) as f64)
+}
+
+/// Fraction of the steps at which the mode's predicted manoeuvre equals the true one; `None`
+/// when either side has no labels.
+pub fn manoeuvre_accuracy(mode: &Mode, truth: &GroundTruth) -> Option<f64> {
+    let predicted = mode.manoeuvres.as_ref()?;
+    let actual = truth.manoeuvres.as_ref()?;
+    let hits = predicted.iter().zip(actual).filter(|(p, a)| p == a).count();
+    Some(hits as f64 / actual.len() as f64)
+}
+
+/// The first step at which the TV, with its true size centred at the mode's predicted
+/// position, overlaps (shares interior area with, see [`VehicleBox::overlaps`]) the true box
+/// of any surrounding vehicle present at that step. `None` if it never does or the ground
+/// truth has no scene.
+pub fn first_collision_step(mode: &Mode, truth: &GroundTruth) -> Option<usize> {
+    let size = truth.target_size?;
+    let per_step = truth.surrounding.as_ref()?;
+    mode.positions
+        .iter()
+        .zip(per_step)
+        .position(|(&centre, boxes)| {
+            let tv = VehicleBox::new(centre, size);
+            boxes.iter().any(|sv| tv.overlaps(sv))
+        })
+}
+
+/// The first step at which the mode's predicted centre is strictly outside the road's
+/// outermost lane markings (on a marking is on the road).
+pub fn first_offroad_step(mode: &Mode, road: &RoadBounds) -> Option<usize> {
+    mode.positions
+        .iter()
+        .enumerate()
+        .position(|(t, p)| !road.at(t).contains(p.lat))
+}
+
+/// `log(sum exp(x))` without overflow or underflow: factor out the largest term.
+pub(crate) fn log_sum_exp(terms: impl Iterator<Item = f64> + Clone) -> f64 {
+    let max = terms.clone().fold(f64::NEG_INFINITY, f64::max);
+    if max == f64::NEG_INFINITY {
+        return f64::NEG_INFINITY;
+    }
+    max + terms.map(|x| (x - max).exp()).sum::<f64>().ln()
+}
+
+/// The negative log-likelihood of the true position at every step under the mixture of all
+/// modes' **position** Gaussians weighted by their probabilities:
+/// `nll_t = -log sum_m p_m N(y_t; mu_m,t, Sigma_m,t)`, computed by log-sum-exp so a mode far
+/// from the truth (density underflowing to 0 in f64) does not turn it into `inf`.
+/// Probabilities are renormalised to sum to exactly 1. `None` if a mode lacks covariances.
+pub fn mixture_nll_per_step(prediction: &Prediction, truth: &GroundTruth) -> Option<Vec<f64>> {
+    let total: f64 = prediction.modes.iter().map(|m| m.probability).sum();
+    let log_total = total.ln();
+    let covs: Option<Vec<_>> = prediction
+        .modes
+        .iter()
+        .map(|m| m.position_covariances.as_ref())
+        .collect();
+    let covs = covs?;
+    let nll = truth
+        .positions
+        .iter()
+        .enumerate()
+        .map(|(t, &y)| {
+            let terms = prediction.modes.iter().zip(&covs).map(move |(mode, cov)| {
+                mode.probability.ln() - log_total + cov[t].log_density(mode.positions[t], y)
+            });
+            -log_sum_exp(terms)
+        })
+        .collect();
+    Some(nll)
+}
