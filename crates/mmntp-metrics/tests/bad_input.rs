@@ -236,7 +236,7 @@ fn horizons_must_be_whole_steps_within_the_prediction() {
             horizons_s: horizons,
             ..cfg()
         };
-        let err = evaluate("m", &[p.clone()], &[truth()], &config).unwrap_err();
+        let err = evaluate("m", std::slice::from_ref(&p), &[truth()], &config).unwrap_err();
         assert!(matches!(err, MetricsError::InvalidHorizon { .. }), "{err}");
     }
     let config = EvalConfig {
