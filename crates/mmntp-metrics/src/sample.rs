@@ -128,3 +128,17 @@ pub fn mixture_nll_per_step(prediction: &Prediction, truth: &GroundTruth) -> Opt
         .collect();
     Some(nll)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_sum_exp_survives_terms_that_underflow() {
+        // ln(e^-1000 + e^-1000) = -1000 + ln 2; the naive sum of exps is 0 -> -inf.
+        let v = log_sum_exp([-1000.0, -1000.0].into_iter());
+        assert!((v - (-1000.0 + 2f64.ln())).abs() < 1e-12);
+        assert_eq!(log_sum_exp([f64::NEG_INFINITY, 0.0].into_iter()), 0.0);
+        assert_eq!(log_sum_exp(std::iter::empty()), f64::NEG_INFINITY);
+    }
+}

@@ -30,6 +30,15 @@ pub struct Table {
 
 const MISSING: &str = "-";
 
+/// Fixed decimals, without the "-0.00" a tiny negative value would otherwise print.
+fn format_fixed(v: f64, decimals: usize) -> String {
+    let s = format!("{v:.decimals$}");
+    match s.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => s,
+    }
+}
+
 impl Table {
     fn cells(&self) -> (Vec<String>, Vec<Vec<String>>) {
         let header = self
@@ -44,7 +53,7 @@ impl Table {
             .map(|r| {
                 let mut cells = r.labels.clone();
                 cells.extend(r.values.iter().map(|v| match v {
-                    Some(v) if v.is_finite() => format!("{:.*}", self.decimals, v),
+                    Some(v) if v.is_finite() => format_fixed(*v, self.decimals),
                     Some(v) => v.to_string(),
                     None => MISSING.to_string(),
                 }));
@@ -355,5 +364,51 @@ pub fn displacement_table(evaluations: &[Evaluation]) -> Table {
         rows,
         decimals: 2,
         notes: thresholds,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_formatting_drops_the_sign_of_a_rounded_zero() {
+        assert_eq!(format_fixed(-0.001, 2), "0.00");
+        assert_eq!(format_fixed(-0.006, 2), "-0.01");
+        assert_eq!(format_fixed(1.005, 1), "1.0");
+    }
+
+    #[test]
+    fn text_columns_are_aligned() {
+        let t = Table {
+            id: "t".into(),
+            title: "T".into(),
+            label_columns: vec!["Model".into()],
+            value_columns: vec!["x".into(), "long heading".into()],
+            rows: vec![
+                TableRow {
+                    labels: vec!["a".into()],
+                    values: vec![Some(1.0), None],
+                },
+                TableRow {
+                    labels: vec!["longer-name".into()],
+                    values: vec![Some(-12.345), Some(0.5)],
+                },
+            ],
+            decimals: 2,
+            notes: vec!["n".into()],
+        };
+        let text = t.render_text();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "T");
+        // Column widths: labels 11 ("longer-name"), x 6 ("-12.35"), long heading 12.
+        let sp = |n| " ".repeat(n);
+        assert_eq!(lines[1], format!("Model{}x  long heading", sp(6 + 2 + 5)));
+        assert_eq!(lines[2], "-".repeat(11 + 2 + 6 + 2 + 12));
+        assert_eq!(lines[3], format!("a{}1.00{}-", sp(10 + 2 + 2), sp(2 + 11)));
+        assert_eq!(lines[4], format!("longer-name  -12.35{}0.50", sp(2 + 8)));
+        assert_eq!(lines[5], "Note: n");
+        let md = t.render_markdown();
+        assert!(md.contains("| Model | x | long heading |\n|---|---:|---:|\n| a | 1.00 | - |\n"));
     }
 }

@@ -438,3 +438,44 @@ impl TimeGrid {
         Ok(n)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn horizons_map_to_step_counts() {
+        let grid = TimeGrid::default();
+        // 0.2 s steps: 1 s = 5 steps (last index 4), 5 s = 25 steps; 0.2 * 5 is not exactly
+        // 1.0 in f64, hence the tolerance.
+        let steps: Vec<_> = [1.0, 2.0, 3.0, 4.0, 5.0]
+            .iter()
+            .map(|&h| grid.horizon_steps(h).unwrap())
+            .collect();
+        assert_eq!(steps, vec![5, 10, 15, 20, 25]);
+        assert_eq!(grid.horizon_steps(0.2).unwrap(), 1);
+        assert!(grid.horizon_steps(0.3).is_err());
+        assert!(grid.horizon_steps(5.2).is_err());
+        assert!(TimeGrid {
+            step_s: 0.0,
+            steps: 25
+        }
+        .horizon_steps(1.0)
+        .is_err());
+    }
+
+    #[test]
+    fn sample_class_is_the_first_lane_change() {
+        use Manoeuvre::*;
+        assert_eq!(Manoeuvre::class_of(&[LaneKeep, LaneKeep]), LaneKeep);
+        assert_eq!(
+            Manoeuvre::class_of(&[LaneKeep, RightLaneChange, LeftLaneChange]),
+            RightLaneChange
+        );
+        assert_eq!(
+            Manoeuvre::class_of(&[LeftLaneChange, LaneKeep]),
+            LeftLaneChange
+        );
+        assert_eq!(Manoeuvre::class_of(&[]), LaneKeep);
+    }
+}
