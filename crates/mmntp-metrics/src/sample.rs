@@ -93,12 +93,12 @@ pub fn first_offroad_step(mode: &Mode, road: &RoadBounds) -> Option<usize> {
 }
 
 /// `log(sum exp(x))` without overflow or underflow: factor out the largest term.
-pub(crate) fn log_sum_exp(terms: impl Iterator<Item = f64> + Clone) -> f64 {
-    let max = terms.clone().fold(f64::NEG_INFINITY, f64::max);
+pub(crate) fn log_sum_exp(terms: &[f64]) -> f64 {
+    let max = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if max == f64::NEG_INFINITY {
         return f64::NEG_INFINITY;
     }
-    max + terms.map(|x| (x - max).exp()).sum::<f64>().ln()
+    max + terms.iter().map(|x| (x - max).exp()).sum::<f64>().ln()
 }
 
 /// The negative log-likelihood of the true position at every step under the mixture of all
@@ -107,23 +107,32 @@ pub(crate) fn log_sum_exp(terms: impl Iterator<Item = f64> + Clone) -> f64 {
 /// from the truth (density underflowing to 0 in f64) does not turn it into `inf`.
 /// Probabilities are renormalised to sum to exactly 1. `None` if a mode lacks covariances.
 pub fn mixture_nll_per_step(prediction: &Prediction, truth: &GroundTruth) -> Option<Vec<f64>> {
-    let total: f64 = prediction.modes.iter().map(|m| m.probability).sum();
-    let log_total = total.ln();
-    let covs: Option<Vec<_>> = prediction
+    let covs: Vec<_> = prediction
         .modes
         .iter()
         .map(|m| m.position_covariances.as_ref())
+        .collect::<Option<_>>()?;
+    let total: f64 = prediction.modes.iter().map(|m| m.probability).sum();
+    let log_weights: Vec<f64> = prediction
+        .modes
+        .iter()
+        .map(|m| (m.probability / total).ln())
         .collect();
-    let covs = covs?;
+    let mut terms = vec![0.0; prediction.modes.len()];
     let nll = truth
         .positions
         .iter()
         .enumerate()
         .map(|(t, &y)| {
-            let terms = prediction.modes.iter().zip(&covs).map(move |(mode, cov)| {
-                mode.probability.ln() - log_total + cov[t].log_density(mode.positions[t], y)
-            });
-            -log_sum_exp(terms)
+            for (((term, mode), cov), log_w) in terms
+                .iter_mut()
+                .zip(&prediction.modes)
+                .zip(&covs)
+                .zip(&log_weights)
+            {
+                *term = log_w + cov[t].log_density(mode.positions[t], y);
+            }
+            -log_sum_exp(&terms)
         })
         .collect();
     Some(nll)
@@ -136,9 +145,9 @@ mod tests {
     #[test]
     fn log_sum_exp_survives_terms_that_underflow() {
         // ln(e^-1000 + e^-1000) = -1000 + ln 2; the naive sum of exps is 0 -> -inf.
-        let v = log_sum_exp([-1000.0, -1000.0].into_iter());
+        let v = log_sum_exp(&[-1000.0, -1000.0]);
         assert!((v - (-1000.0 + 2f64.ln())).abs() < 1e-12);
-        assert_eq!(log_sum_exp([f64::NEG_INFINITY, 0.0].into_iter()), 0.0);
-        assert_eq!(log_sum_exp(std::iter::empty()), f64::NEG_INFINITY);
+        assert_eq!(log_sum_exp(&[f64::NEG_INFINITY, 0.0]), 0.0);
+        assert_eq!(log_sum_exp(&[]), f64::NEG_INFINITY);
     }
 }
