@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{MetricsError, Result};
 use crate::sample::{
-    first_collision_step, first_offroad_step, manoeuvre_accuracy, mixture_nll_per_step,
-    OverlapThresholds,
+    diversity_of, first_collision_step, first_offroad_step, manoeuvre_accuracy,
+    mixture_nll_per_step, OverlapThresholds,
 };
 use crate::types::{GroundTruth, Manoeuvre, Prediction, TimeGrid};
 use crate::validate::{validate, Available};
@@ -349,6 +349,7 @@ fn score_sample(
     one.n = 1;
     for (j, &h) in ctx.horizon_steps.iter().enumerate() {
         let last = h - 1;
+        let ends: Vec<_> = ranked.iter().map(|m| m.positions[last]).collect();
         let (mut cum, mut at, mut ade, mut fde) =
             (f64::INFINITY, f64::INFINITY, f64::INFINITY, f64::INFINITY);
         for (k, &whole) in whole_best.iter().enumerate() {
@@ -376,19 +377,7 @@ fn score_sample(
             one.missed[i] = (fde > ctx.config.miss_threshold_m) as u8 as f64;
 
             if k >= 1 {
-                // div over the k + 1 most probable modes at the horizon step.
-                let mut unordered = 0usize;
-                for a in 0..=k {
-                    for b in a + 1..=k {
-                        unordered += ctx
-                            .config
-                            .overlap
-                            .overlap(ranked[a].positions[last], ranked[b].positions[last])
-                            as usize;
-                    }
-                }
-                let kk = k + 1;
-                sums.div[i] += 1.0 - (2 * unordered) as f64 / (kk * (kk - 1)) as f64;
+                sums.div[i] += diversity_of(&ends[..=k], &ctx.config.overlap);
             }
         }
     }

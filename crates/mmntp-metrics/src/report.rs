@@ -87,6 +87,12 @@ impl Report {
                 e.model, e.n_modes, e.n_samples, e.config.mode_choice
             ));
         }
+        for e in &self.balanced {
+            out.push_str(&format!(
+                "- {} on the manoeuvre-balanced test set (Table II): {} samples\n",
+                e.model, e.n_samples
+            ));
+        }
         for table in self.tables() {
             out.push('\n');
             out.push_str(&table.render_markdown());

@@ -31,8 +31,21 @@ impl OverlapThresholds {
     }
 }
 
-/// `div` among the `k` most probable modes at step `step` (0-based):
-/// `1 - (number of ordered pairs i != j that overlap) / (k (k - 1))`. `None` for `k < 2`
+/// `div` of a set of at least two positions (one per mode):
+/// `1 - (number of ordered pairs i != j that overlap) / (k (k - 1))`.
+pub fn diversity_of(positions: &[Position], thresholds: &OverlapThresholds) -> f64 {
+    let k = positions.len();
+    let mut unordered = 0usize;
+    for i in 0..k {
+        for j in i + 1..k {
+            unordered += thresholds.overlap(positions[i], positions[j]) as usize;
+        }
+    }
+    // overlap is symmetric: each unordered pair counts as two ordered pairs.
+    1.0 - (2 * unordered) as f64 / (k * (k - 1)) as f64
+}
+
+/// `div` among the `k` most probable modes at step `step` (0-based); `None` for `k < 2`
 /// (a single mode has no pairs) or `k` above the number of modes.
 pub fn diversity(
     prediction: &Prediction,
@@ -43,19 +56,11 @@ pub fn diversity(
     if k < 2 || k > prediction.modes.len() {
         return None;
     }
-    let order = prediction.modes_by_probability();
-    let ends: Vec<Position> = order[..k]
+    let ends: Vec<Position> = prediction.modes_by_probability()[..k]
         .iter()
         .map(|&m| prediction.modes[m].positions[step])
         .collect();
-    let mut unordered = 0usize;
-    for i in 0..k {
-        for j in i + 1..k {
-            unordered += thresholds.overlap(ends[i], ends[j]) as usize;
-        }
-    }
-    // overlap is symmetric: each unordered pair counts as two ordered pairs.
-    Some(1.0 - (2 * unordered) as f64 / (k * (k - 1)) as f64)
+    Some(diversity_of(&ends, thresholds))
 }
 
 /// Fraction of the steps at which the mode's predicted manoeuvre equals the true one; `None`
