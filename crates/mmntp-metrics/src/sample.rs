@@ -1,8 +1,9 @@
 //! Per-sample building blocks: each function scores one prediction against one ground truth.
 //!
 //! [`evaluate`](crate::evaluate) pools these over a test set; they are public so a user can
-//! inspect a single sample (e.g. to plot why a mode collides). They assume input that passed
-//! validation (same step counts, finite values).
+//! inspect a single sample (e.g. to plot why a mode collides). They do not validate: on
+//! unvalidated input (mismatched step counts, NaN) they return `None` or a meaningless number
+//! rather than panic; [`evaluate`](crate::evaluate) validates first.
 
 use serde::{Deserialize, Serialize};
 
@@ -56,11 +57,11 @@ pub fn diversity(
     if k < 2 || k > prediction.modes.len() {
         return None;
     }
-    let ends: Vec<Position> = prediction.modes_by_probability()[..k]
+    let ends: Option<Vec<Position>> = prediction.modes_by_probability()[..k]
         .iter()
-        .map(|&m| prediction.modes[m].positions[step])
+        .map(|&m| prediction.modes[m].positions.get(step).copied())
         .collect();
-    Some(diversity_of(&ends, thresholds))
+    Some(diversity_of(&ends?, thresholds))
 }
 
 /// Fraction of the steps at which the mode's predicted manoeuvre equals the true one; `None`
@@ -94,7 +95,7 @@ pub fn first_offroad_step(mode: &Mode, road: &RoadBounds) -> Option<usize> {
     mode.positions
         .iter()
         .enumerate()
-        .position(|(t, p)| !road.at(t).contains(p.lat))
+        .position(|(t, p)| road.at(t).is_some_and(|b| !b.contains(p.lat)))
 }
 
 /// `log(sum exp(x))` without overflow or underflow: factor out the largest term.
@@ -117,6 +118,15 @@ pub fn mixture_nll_per_step(prediction: &Prediction, truth: &GroundTruth) -> Opt
         .iter()
         .map(|m| m.position_covariances.as_ref())
         .collect::<Option<_>>()?;
+    let steps = truth.positions.len();
+    let consistent = prediction
+        .modes
+        .iter()
+        .zip(&covs)
+        .all(|(m, c)| m.positions.len() == steps && c.len() == steps);
+    if !consistent {
+        return None;
+    }
     let total: f64 = prediction.modes.iter().map(|m| m.probability).sum();
     let log_weights: Vec<f64> = prediction
         .modes

@@ -313,10 +313,11 @@ pub enum RoadBounds {
 }
 
 impl RoadBounds {
-    pub fn at(&self, step: usize) -> LateralBounds {
+    /// The bounds at `step`; `None` past the end of per-step bounds.
+    pub fn at(&self, step: usize) -> Option<LateralBounds> {
         match self {
-            RoadBounds::Constant(b) => *b,
-            RoadBounds::PerStep(v) => v[step],
+            RoadBounds::Constant(b) => Some(*b),
+            RoadBounds::PerStep(v) => v.get(step).copied(),
         }
     }
 }

@@ -280,6 +280,64 @@ fn mean_nll_mixes_all_modes_by_probability() {
 }
 
 #[test]
+fn a_mode_of_probability_zero_does_not_change_mean_nll() {
+    // p = (1, 0): the mixture is the first Gaussian alone; ln 0 = -inf must not poison the
+    // log-sum-exp. Unit Gaussian at the truth: nll = ln(2 pi).
+    let c = Covariance::new(1.0, 1.0, 0.0);
+    let pred = Prediction::new(vec![
+        Mode::from_position_gaussians(
+            1.0,
+            &[StepGaussian {
+                mean: p(0.0, 0.0),
+                covariance: c,
+            }],
+        ),
+        Mode::from_position_gaussians(
+            0.0,
+            &[StepGaussian {
+                mean: p(0.0, 1.0),
+                covariance: c,
+            }],
+        ),
+    ]);
+    let e = evaluate(
+        "m",
+        &[pred],
+        &[GroundTruth::new(vec![p(0.0, 0.0)])],
+        &config(1),
+    )
+    .unwrap();
+    assert_abs_diff_eq!(
+        e.mean_nll.unwrap()[0],
+        (2.0 * std::f64::consts::PI).ln(),
+        epsilon = 1e-12
+    );
+}
+
+#[test]
+fn per_sample_helpers_do_not_panic_on_unvalidated_input() {
+    let short = mode(1.0, &[(0.0, 0.0)]);
+    let truth = GroundTruth::new(vec![p(0.0, 0.0), p(0.0, 1.0)]);
+    let road = RoadBounds::PerStep(vec![LateralBounds::new(-1.0, 1.0)]);
+    let far = mode(1.0, &[(0.0, 0.0), (5.0, 0.0)]);
+    // Step 1 has no bounds: it cannot be judged, so it is not off-road.
+    assert_eq!(sample::first_offroad_step(&far, &road), None);
+    let two = Prediction::new(vec![short.clone(), mode(0.0, &[(0.0, 0.0)])]);
+    assert_eq!(
+        sample::diversity(&two, 2, 5, &OverlapThresholds::default()),
+        None
+    );
+    let cov = Mode {
+        position_covariances: Some(vec![Covariance::new(1.0, 1.0, 0.0)]),
+        ..short
+    };
+    assert_eq!(
+        sample::mixture_nll_per_step(&Prediction::new(vec![cov]), &truth),
+        None
+    );
+}
+
+#[test]
 fn mean_nll_is_stable_when_a_mode_is_astronomically_unlikely() {
     // Mode 0: sigma 1 mm, 100 m away: log density ~ -5e9, exp underflows to 0 in f64.
     // Mode 1: unit Gaussian at the truth, p 0.5: nll = -ln(0.5 / (2 pi)) = ln(4 pi).
