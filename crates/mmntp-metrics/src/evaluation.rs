@@ -81,8 +81,10 @@ pub enum ModeChoice {
     WholeTrajectory,
 }
 
-/// What to compute: the time grid, the horizons and the thresholds.
+/// What to compute: the time grid, the horizons and the thresholds. Deserialising fills
+/// absent fields from [`Default`], so a config file need only name what it changes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct EvalConfig {
     pub time: TimeGrid,
     /// Horizons in seconds, each a whole number of steps of `time` (default 1..5 s).
@@ -446,6 +448,14 @@ pub fn evaluate(
         return Err(MetricsError::InvalidConfig(format!(
             "miss_threshold_m must be a finite number >= 0, got {}",
             config.miss_threshold_m
+        )));
+    }
+    let overlap = config.overlap;
+    let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+    if !(non_negative(overlap.lat_m) && non_negative(overlap.long_m)) {
+        return Err(MetricsError::InvalidConfig(format!(
+            "div overlap thresholds must be finite numbers >= 0, got {} m lateral, {} m longitudinal",
+            overlap.lat_m, overlap.long_m
         )));
     }
     let horizon_steps = config

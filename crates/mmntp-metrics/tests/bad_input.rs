@@ -290,3 +290,31 @@ fn malformed_results_json_is_an_error() {
     ));
     assert!(Results::from_json("{\"rows\": [").is_err());
 }
+
+#[test]
+fn bad_thresholds_in_the_config() {
+    let p = Prediction::new(vec![good_mode(1.0)]);
+    let mut config = cfg();
+    config.overlap.lat_m = f64::NAN;
+    assert!(matches!(
+        evaluate("m", std::slice::from_ref(&p), &[truth()], &config).unwrap_err(),
+        MetricsError::InvalidConfig(_)
+    ));
+    let config = EvalConfig {
+        miss_threshold_m: -1.0,
+        ..cfg()
+    };
+    assert!(matches!(
+        evaluate("m", &[p], &[truth()], &config).unwrap_err(),
+        MetricsError::InvalidConfig(_)
+    ));
+}
+
+#[test]
+fn a_partial_config_file_takes_defaults_for_the_rest() {
+    let config: EvalConfig = serde_json::from_str(r#"{"horizons_s": [1.0, 3.0]}"#).unwrap();
+    assert_eq!(config.horizons_s, vec![1.0, 3.0]);
+    assert_eq!(config.time, TimeGrid::default());
+    assert_eq!(config.miss_threshold_m, 2.0);
+    assert_eq!(config.mode_choice, ModeChoice::PerHorizon);
+}
