@@ -81,6 +81,16 @@ pub enum ModeChoice {
     WholeTrajectory,
 }
 
+impl ModeChoice {
+    /// The name used in reports (the same as in serialised configs).
+    pub fn name(self) -> &'static str {
+        match self {
+            ModeChoice::PerHorizon => "per_horizon",
+            ModeChoice::WholeTrajectory => "whole_trajectory",
+        }
+    }
+}
+
 /// What to compute: the time grid, the horizons and the thresholds. Deserialising fills
 /// absent fields from [`Default`], so a config file need only name what it changes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -74,24 +74,46 @@ impl Report {
         tables
     }
 
+    /// One line per evaluation: model, N, sample count, mode choice, test set.
+    fn summary_lines(&self) -> Vec<String> {
+        let mut lines: Vec<String> = self
+            .evaluations
+            .iter()
+            .map(|e| {
+                format!(
+                    "{}: N = {}, {} samples, best mode chosen {}",
+                    e.model,
+                    e.n_modes,
+                    e.n_samples,
+                    e.config.mode_choice.name()
+                )
+            })
+            .collect();
+        lines.extend(self.balanced.iter().map(|e| {
+            format!(
+                "{}: {} samples of the manoeuvre-balanced test set (Table II)",
+                e.model, e.n_samples
+            )
+        }));
+        lines
+    }
+
     pub fn render_text(&self) -> String {
-        let tables: Vec<String> = self.tables().iter().map(Table::render_text).collect();
-        tables.join("\n")
+        let mut out = String::from("Evaluation report\n");
+        for line in self.summary_lines() {
+            out.push_str(&format!("  {line}\n"));
+        }
+        for table in self.tables() {
+            out.push('\n');
+            out.push_str(&table.render_text());
+        }
+        out
     }
 
     pub fn render_markdown(&self) -> String {
         let mut out = String::from("# Evaluation report\n\n");
-        for e in &self.evaluations {
-            out.push_str(&format!(
-                "- {}: N = {}, {} samples, mode choice {:?}\n",
-                e.model, e.n_modes, e.n_samples, e.config.mode_choice
-            ));
-        }
-        for e in &self.balanced {
-            out.push_str(&format!(
-                "- {} on the manoeuvre-balanced test set (Table II): {} samples\n",
-                e.model, e.n_samples
-            ));
+        for line in self.summary_lines() {
+            out.push_str(&format!("- {line}\n"));
         }
         for table in self.tables() {
             out.push('\n');
