@@ -4,6 +4,10 @@
 //! recordings into windows of the 18 input features, targets and manoeuvre vectors
 //! (SPEC section 1). Nothing here depends on the tensor core.
 
+pub mod error;
+pub mod highd;
 pub mod recording;
 
+pub use error::DataError;
+pub use highd::{find_highd_recordings, read_highd, write_highd};
 pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};

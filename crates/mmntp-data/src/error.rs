@@ -1,0 +1,125 @@
+//! The crate's one error type: every variant names the file, and the row (1-based line in
+//! the file) and column wherever the input has them, so a user can open the file and look.
+
+use std::path::PathBuf;
+
+/// Anything that can go wrong while reading, writing or generating a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// A CSV-level failure (bad quoting, invalid UTF-8 in a header...).
+    #[error("{}, row {row}: {message}", path.display())]
+    Csv {
+        path: PathBuf,
+        row: usize,
+        message: String,
+    },
+
+    /// The file has no data rows (empty, or a header only).
+    #[error("{}: no data rows (empty file or header only)", path.display())]
+    Empty { path: PathBuf },
+
+    #[error("{}: missing column `{column}`", path.display())]
+    MissingColumn { path: PathBuf, column: String },
+
+    /// A row with fewer (or, for positional formats, more) cells than the layout needs.
+    #[error("{}, row {row}: expected {expected} columns, found {found}{}", path.display(),
+        if *.positional { " (the headerless NGSIM text layout is positional: Vehicle_ID, Frame_ID, ..., Time_Headway)" } else { "" })]
+    TruncatedRow {
+        path: PathBuf,
+        row: usize,
+        expected: usize,
+        found: usize,
+        positional: bool,
+    },
+
+    /// A cell that is not a number of the expected kind (integer or real).
+    #[error("{}, row {row}, column `{column}`: `{value}` is not a valid {expected}", path.display())]
+    InvalidNumber {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        value: String,
+        expected: &'static str,
+    },
+
+    /// A cell that parses as a number but is NaN or infinite.
+    #[error("{}, row {row}, column `{column}`: `{value}` is not finite", path.display())]
+    NonFinite {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        value: String,
+    },
+
+    /// A cell whose value is well-formed but not allowed (a negative length, an unknown
+    /// driving direction...).
+    #[error("{}, row {row}, column `{column}`: {message}", path.display())]
+    InvalidValue {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        message: String,
+    },
+
+    /// A trajectory row whose vehicle id has no metadata row.
+    #[error("{}, row {row}, column `{column}`: track {id} is not in {}", path.display(), meta.display())]
+    UnknownTrack {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        id: u32,
+        meta: PathBuf,
+    },
+
+    /// A track's frames go backwards or repeat (rows must be in frame order within a track).
+    #[error("{}, row {row}, column `{column}`: track {id} has frame {frame} after frame {previous} (set the reader's frame repair to sort)", path.display())]
+    FrameOrder {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        id: u32,
+        frame: i64,
+        previous: i64,
+    },
+
+    /// A track skips frames.
+    #[error("{}, row {row}, column `{column}`: track {id} jumps from frame {previous} to {frame} (set the reader's frame repair to interpolate)", path.display())]
+    FrameGap {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        id: u32,
+        frame: i64,
+        previous: i64,
+    },
+
+    /// The files are individually valid but do not fit together (a track with no metadata,
+    /// metadata that disagrees with the rows...).
+    #[error("{}: {message}", path.display())]
+    Inconsistent { path: PathBuf, message: String },
+
+    /// A recording that cannot be written as asked (ragged columns, non-finite values...).
+    #[error("{}: cannot write track {track}, column `{column}`: {message}", path.display())]
+    Unwritable {
+        path: PathBuf,
+        track: u32,
+        column: String,
+        message: String,
+    },
+
+    /// A generator configuration that makes no sense.
+    #[error("invalid simulation config `{field}`: {message}")]
+    Config {
+        field: &'static str,
+        message: String,
+    },
+}
+
+pub type Result<T, E = DataError> = std::result::Result<T, E>;
