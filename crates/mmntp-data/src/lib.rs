@@ -7,7 +7,9 @@
 pub mod error;
 pub mod highd;
 pub mod recording;
+pub mod synthetic;
 
 pub use error::DataError;
 pub use highd::{find_highd_recordings, read_highd, write_highd};
 pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
+pub use synthetic::{simulate, write_synthetic, SimulationConfig};

@@ -5,6 +5,7 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use csv::{ByteRecord, ReaderBuilder};
+use rayon::prelude::*;
 
 use super::number::{parse_f64, parse_i64};
 use super::{
@@ -71,11 +72,29 @@ pub fn find_highd_recordings(dir: impl AsRef<Path>) -> Result<Vec<String>> {
     Ok(ids)
 }
 
+/// A file's header and the cell parsers that name the file, line and column on failure.
+struct Columns {
+    path: PathBuf,
+    headers: ByteRecord,
+}
+
 /// A CSV file with a header, read record by record without per-cell allocation.
 struct Table {
-    path: PathBuf,
+    columns: Columns,
     reader: csv::Reader<File>,
-    headers: ByteRecord,
+}
+
+impl std::ops::Deref for Table {
+    type Target = Columns;
+    fn deref(&self) -> &Columns {
+        &self.columns
+    }
+}
+
+fn empty_header(headers: &ByteRecord) -> bool {
+    headers
+        .iter()
+        .all(|h| h.iter().all(u8::is_ascii_whitespace))
 }
 
 impl Table {
@@ -88,27 +107,65 @@ impl Table {
             .has_headers(true)
             // Field counts are checked here so the error can name the row and both counts.
             .flexible(true)
-            .buffer_capacity(1 << 17)
             .from_reader(file);
         let headers = reader
             .byte_headers()
             .map_err(|e| csv_error(path, e))?
             .clone();
-        if headers
-            .iter()
-            .all(|h| h.iter().all(u8::is_ascii_whitespace))
-        {
+        if empty_header(&headers) {
             return Err(DataError::Empty {
                 path: path.to_path_buf(),
             });
         }
         Ok(Table {
-            path: path.to_path_buf(),
+            columns: Columns {
+                path: path.to_path_buf(),
+                headers,
+            },
             reader,
-            headers,
         })
     }
 
+    /// Reads the next record; returns its 1-based line number, `None` at the end.
+    fn next(&mut self, record: &mut ByteRecord) -> Result<Option<usize>> {
+        next_record(&mut self.reader, &self.columns, 0, record)
+    }
+}
+
+/// Reads the next record of `reader` (whose first line is line `line_offset + 1` of the
+/// file) and checks its field count.
+fn next_record<R: std::io::Read>(
+    reader: &mut csv::Reader<R>,
+    columns: &Columns,
+    line_offset: usize,
+    record: &mut ByteRecord,
+) -> Result<Option<usize>> {
+    match reader.read_byte_record(record) {
+        Ok(false) => Ok(None),
+        Ok(true) => {
+            let row = line_offset + record.position().map_or(0, |p| p.line() as usize);
+            if record.len() != columns.headers.len() {
+                return Err(DataError::TruncatedRow {
+                    path: columns.path.clone(),
+                    row,
+                    expected: columns.headers.len(),
+                    found: record.len(),
+                    positional: false,
+                });
+            }
+            Ok(Some(row))
+        }
+        Err(e) => {
+            let mut error = csv_error(&columns.path, e);
+            if let DataError::Csv { row, .. } = &mut error {
+                *row += line_offset;
+            }
+            Err(error)
+        }
+    }
+}
+
+impl Columns {
     fn optional_column(&self, name: &str) -> Option<usize> {
         self.headers.iter().position(|h| {
             let h = std::str::from_utf8(h).unwrap_or("");
@@ -122,27 +179,6 @@ impl Table {
                 path: self.path.clone(),
                 column: name.to_string(),
             })
-    }
-
-    /// Reads the next record; returns its 1-based line number, `None` at the end.
-    fn next(&mut self, record: &mut ByteRecord) -> Result<Option<usize>> {
-        match self.reader.read_byte_record(record) {
-            Ok(false) => Ok(None),
-            Ok(true) => {
-                let row = record.position().map_or(0, |p| p.line() as usize);
-                if record.len() != self.headers.len() {
-                    return Err(DataError::TruncatedRow {
-                        path: self.path.clone(),
-                        row,
-                        expected: self.headers.len(),
-                        found: record.len(),
-                        positional: false,
-                    });
-                }
-                Ok(Some(row))
-            }
-            Err(e) => Err(csv_error(&self.path, e)),
-        }
     }
 
     fn column_name(&self, column: usize) -> String {
@@ -444,7 +480,7 @@ struct TrackColumns {
 }
 
 impl TrackColumns {
-    fn find(table: &Table) -> Result<Self> {
+    fn find(table: &Columns) -> Result<Self> {
         let mut neighbours = [0; 8];
         for (slot, n) in neighbours.iter_mut().zip(Neighbour::ALL) {
             *slot = table.column(n.highd_column())?;
@@ -464,15 +500,198 @@ impl TrackColumns {
     }
 }
 
+/// Trajectory rows parsed from one chunk of `XX_tracks.csv`, in file order.
+#[derive(Default)]
+struct ParsedRows {
+    line: Vec<usize>,
+    id: Vec<u32>,
+    frame: Vec<i64>,
+    /// x, y, xVelocity, yVelocity, xAcceleration, yAcceleration.
+    motion: Vec<[f64; 6]>,
+    lane_id: Vec<i32>,
+    neighbours: Vec<[u32; 8]>,
+}
+
+/// A chunk's rows up to its first bad cell, and that error.
+type ChunkRows = (ParsedRows, Option<DataError>);
+
+/// Below this size a file is parsed on one thread; above, in one chunk per thread.
+const PARALLEL_MIN_BYTES: usize = 1 << 20;
+
+/// Parses records until the end or the first bad cell. The rows before the error are kept
+/// so that the caller can report an earlier consistency error first, exactly as a
+/// sequential reader would.
+fn parse_rows<R: std::io::Read>(
+    mut reader: csv::Reader<R>,
+    columns: &Columns,
+    cols: &TrackColumns,
+    line_offset: usize,
+    capacity: usize,
+) -> (ParsedRows, Option<DataError>) {
+    let mut rows = ParsedRows::default();
+    rows.line.reserve(capacity);
+    rows.id.reserve(capacity);
+    rows.frame.reserve(capacity);
+    rows.motion.reserve(capacity);
+    rows.lane_id.reserve(capacity);
+    rows.neighbours.reserve(capacity);
+    let mut record = ByteRecord::new();
+    let motion_cols = [
+        cols.x,
+        cols.y,
+        cols.x_velocity,
+        cols.y_velocity,
+        cols.x_acceleration,
+        cols.y_acceleration,
+    ];
+    let parse_one = |record: &ByteRecord, row: usize, rows: &mut ParsedRows| -> Result<()> {
+        let id: u32 = columns.int_as(record, cols.id, row, "track id")?;
+        let frame = columns.int(record, cols.frame, row)?;
+        let mut motion = [0.0; 6];
+        for (slot, &col) in motion.iter_mut().zip(&motion_cols) {
+            *slot = columns.real(record, col, row)?;
+        }
+        let lane_id = columns.int_as(record, cols.lane_id, row, "lane id")?;
+        let mut neighbours = [0u32; 8];
+        for (slot, &col) in neighbours.iter_mut().zip(&cols.neighbours) {
+            *slot = columns.int_as(record, col, row, "track id (0 = none)")?;
+        }
+        rows.line.push(row);
+        rows.id.push(id);
+        rows.frame.push(frame);
+        rows.motion.push(motion);
+        rows.lane_id.push(lane_id);
+        rows.neighbours.push(neighbours);
+        Ok(())
+    };
+    loop {
+        let row = match next_record(&mut reader, columns, line_offset, &mut record) {
+            Ok(Some(row)) => row,
+            Ok(None) => return (rows, None),
+            Err(e) => return (rows, Some(e)),
+        };
+        if let Err(e) = parse_one(&record, row, &mut rows) {
+            return (rows, Some(e));
+        }
+    }
+}
+
+/// Parses the whole of `XX_tracks.csv`: the header first, then the data rows, split at
+/// line ends into one chunk per thread when the file is large and has no quoted fields
+/// (a quoted field may hold a line break, so such a file is parsed in one piece).
+fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRows>)> {
+    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let builder = || {
+        let mut b = ReaderBuilder::new();
+        b.flexible(true);
+        b
+    };
+    let quoted = bytes.contains(&b'"');
+    let header_end = bytes
+        .iter()
+        .position(|&b| b == b'\n')
+        .map_or(bytes.len(), |i| i + 1);
+    let mut header_reader = builder().has_headers(true).from_reader(if quoted {
+        &bytes[..]
+    } else {
+        &bytes[..header_end]
+    });
+    let headers = header_reader
+        .byte_headers()
+        .map_err(|e| csv_error(path, e))?
+        .clone();
+    if empty_header(&headers) {
+        return Err(DataError::Empty {
+            path: path.to_path_buf(),
+        });
+    }
+    let columns = Columns {
+        path: path.to_path_buf(),
+        headers,
+    };
+    let cols = TrackColumns::find(&columns)?;
+    // A highD row is about 110 bytes; reserving from that avoids most regrowth.
+    let estimate = |n: usize| n / 96 + 16;
+    if quoted || bytes.len() < PARALLEL_MIN_BYTES {
+        let parsed = if quoted {
+            parse_rows(header_reader, &columns, &cols, 0, estimate(bytes.len()))
+        } else {
+            let data = &bytes[header_end..];
+            parse_rows(
+                builder().has_headers(false).from_reader(data),
+                &columns,
+                &cols,
+                1,
+                estimate(data.len()),
+            )
+        };
+        return Ok((columns, cols, vec![parsed]));
+    }
+    let data = &bytes[header_end..];
+    let n_chunks = rayon::current_num_threads().clamp(1, 64);
+    let mut bounds = vec![0usize];
+    for k in 1..n_chunks {
+        let target = (data.len() * k / n_chunks).max(*bounds.last().unwrap_or(&0));
+        let cut = data[target..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(data.len(), |i| target + i + 1);
+        bounds.push(cut);
+    }
+    bounds.push(data.len());
+    bounds.dedup();
+    // Line of each chunk's first byte: the header is line 1.
+    let mut first_lines = vec![2usize];
+    for w in bounds.windows(2).take(bounds.len().saturating_sub(2)) {
+        let newlines = data[w[0]..w[1]].iter().filter(|&&b| b == b'\n').count();
+        first_lines.push(first_lines.last().unwrap_or(&2) + newlines);
+    }
+    let chunks: Vec<(&[u8], usize)> = bounds
+        .windows(2)
+        .map(|w| &data[w[0]..w[1]])
+        .zip(first_lines)
+        .collect();
+    let parsed = chunks
+        .par_iter()
+        .map(|&(chunk, first_line)| {
+            parse_rows(
+                builder().has_headers(false).from_reader(chunk),
+                &columns,
+                &cols,
+                first_line - 1,
+                estimate(chunk.len()),
+            )
+        })
+        .collect();
+    Ok((columns, cols, parsed))
+}
+
 fn read_tracks(
     paths: &HighdPaths,
     metas: Vec<(Track, TrackMeta)>,
     repair: FrameRepair,
 ) -> Result<(Vec<Track>, FrameRepairs)> {
     let path = &paths.tracks;
-    let mut table = Table::open(path)?;
-    let cols = TrackColumns::find(&table)?;
+    let (columns, cols, chunks) = parse_tracks_file(path)?;
     let (mut tracks, metas): (Vec<Track>, Vec<TrackMeta>) = metas.into_iter().unzip();
+    for (track, meta) in tracks.iter_mut().zip(&metas) {
+        // The metadata says how long each track is; trust it only as far as is sane.
+        let n = usize::try_from(meta.final_frame - meta.initial_frame + 1)
+            .unwrap_or(0)
+            .min(1 << 20);
+        track.frame.reserve_exact(n);
+        track.x.reserve_exact(n);
+        track.y.reserve_exact(n);
+        track.x_velocity.reserve_exact(n);
+        track.y_velocity.reserve_exact(n);
+        track.x_acceleration.reserve_exact(n);
+        track.y_acceleration.reserve_exact(n);
+        track.lane_id.reserve_exact(n);
+        track.neighbours.reserve_exact(n);
+    }
     let index: HashMap<u32, usize> = tracks.iter().enumerate().map(|(i, t)| (t.id, i)).collect();
     let mut previous_frame: Vec<Option<i64>> = vec![None; tracks.len()];
     let mut needs_repair = vec![false; tracks.len()];
@@ -482,87 +701,77 @@ fn read_tracks(
         FrameRepair::SortAndFill => vec![Vec::new(); tracks.len()],
     };
     let mut repairs = FrameRepairs::default();
-    let mut record = ByteRecord::new();
     // highD files group rows by track, so the id of the previous row is almost always it.
     let mut last: Option<(u32, usize)> = None;
     let mut n_rows = 0usize;
 
-    while let Some(row) = table.next(&mut record)? {
-        n_rows += 1;
-        let id: u32 = table.int_as(&record, cols.id, row, "track id")?;
-        let t = match last {
-            Some((last_id, t)) if last_id == id => t,
-            _ => {
-                let t = *index.get(&id).ok_or_else(|| DataError::UnknownTrack {
-                    path: path.clone(),
-                    row,
-                    column: table.column_name(cols.id),
-                    id,
-                    meta: paths.tracks_meta.clone(),
-                })?;
-                last = Some((id, t));
-                t
-            }
-        };
-        let frame = table.int(&record, cols.frame, row)?;
-        if let Some(previous) = previous_frame[t] {
-            if frame <= previous || frame > previous + 1 {
-                if repair == FrameRepair::Reject {
-                    let column = table.column_name(cols.frame);
-                    return Err(if frame <= previous {
-                        DataError::FrameOrder {
-                            path: path.clone(),
-                            row,
-                            column,
-                            id,
-                            frame,
-                            previous,
-                        }
-                    } else {
-                        DataError::FrameGap {
-                            path: path.clone(),
-                            row,
-                            column,
-                            id,
-                            frame,
-                            previous,
-                        }
-                    });
+    for (rows, error) in chunks {
+        for k in 0..rows.id.len() {
+            let (row, id, frame) = (rows.line[k], rows.id[k], rows.frame[k]);
+            n_rows += 1;
+            let t = match last {
+                Some((last_id, t)) if last_id == id => t,
+                _ => {
+                    let t = *index.get(&id).ok_or_else(|| DataError::UnknownTrack {
+                        path: path.clone(),
+                        row,
+                        column: columns.column_name(cols.id),
+                        id,
+                        meta: paths.tracks_meta.clone(),
+                    })?;
+                    last = Some((id, t));
+                    t
                 }
-                if frame <= previous {
-                    repairs.rows_out_of_order += 1;
+            };
+            if let Some(previous) = previous_frame[t] {
+                if frame <= previous || frame > previous + 1 {
+                    if repair == FrameRepair::Reject {
+                        let column = columns.column_name(cols.frame);
+                        return Err(if frame <= previous {
+                            DataError::FrameOrder {
+                                path: path.clone(),
+                                row,
+                                column,
+                                id,
+                                frame,
+                                previous,
+                            }
+                        } else {
+                            DataError::FrameGap {
+                                path: path.clone(),
+                                row,
+                                column,
+                                id,
+                                frame,
+                                previous,
+                            }
+                        });
+                    }
+                    if frame <= previous {
+                        repairs.rows_out_of_order += 1;
+                    }
+                    needs_repair[t] = true;
                 }
-                needs_repair[t] = true;
             }
-        }
-        previous_frame[t] = Some(frame);
+            previous_frame[t] = Some(frame);
 
-        let track = &mut tracks[t];
-        track.frame.push(frame);
-        track.x.push(table.real(&record, cols.x, row)?);
-        track.y.push(table.real(&record, cols.y, row)?);
-        track
-            .x_velocity
-            .push(table.real(&record, cols.x_velocity, row)?);
-        track
-            .y_velocity
-            .push(table.real(&record, cols.y_velocity, row)?);
-        track
-            .x_acceleration
-            .push(table.real(&record, cols.x_acceleration, row)?);
-        track
-            .y_acceleration
-            .push(table.real(&record, cols.y_acceleration, row)?);
-        track
-            .lane_id
-            .push(table.int_as(&record, cols.lane_id, row, "lane id")?);
-        let mut neighbours = [0u32; 8];
-        for (slot, &col) in neighbours.iter_mut().zip(&cols.neighbours) {
-            *slot = table.int_as(&record, col, row, "track id (0 = none)")?;
+            let track = &mut tracks[t];
+            let [x, y, vx, vy, ax, ay] = rows.motion[k];
+            track.frame.push(frame);
+            track.x.push(x);
+            track.y.push(y);
+            track.x_velocity.push(vx);
+            track.y_velocity.push(vy);
+            track.x_acceleration.push(ax);
+            track.y_acceleration.push(ay);
+            track.lane_id.push(rows.lane_id[k]);
+            track.neighbours.push(rows.neighbours[k]);
+            if let Some(lines) = lines.get_mut(t) {
+                lines.push(row);
+            }
         }
-        track.neighbours.push(neighbours);
-        if let Some(lines) = lines.get_mut(t) {
-            lines.push(row);
+        if let Some(error) = error {
+            return Err(error);
         }
     }
     if n_rows == 0 {

@@ -1,0 +1,619 @@
+//! The simulation loop: arrivals, IDM, MOBIL, lateral motion, recording.
+//!
+//! Longitudinal positions are `s`, the front bumper along the direction of travel, with the
+//! recorded section at `0..section_length`; lanes are counted from the right (`0` = the
+//! rightmost, slow lane) because MOBIL's keep-right rule is stated that way. Both are mapped
+//! to image coordinates only when a frame is recorded.
+
+use std::collections::VecDeque;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Exp1, StandardNormal};
+
+use super::labels::{label_frame, lane_id, Occupant};
+use super::{DriverPopulation, SimulationConfig, SimulationStats};
+use crate::recording::{DrivingDirection, Recording, SourceFormat, Track, VehicleClass};
+
+/// Largest lateral offset of a driver's line from the lane centre, m.
+pub(super) const MAX_LANE_OFFSET: f64 = 0.2;
+const FRAME_RATE: f64 = 25.0;
+const DT: f64 = 1.0 / FRAME_RATE;
+/// Drivers reconsider their lane this often, s (with a random phase per driver).
+const DECISION_INTERVAL: f64 = 1.0;
+/// After a lane change a driver waits this long (uniform range, s) before the next one,
+/// which keeps MOBIL from flickering between two lanes.
+const LANE_CHANGE_COOLDOWN: (f64, f64) = (3.0, 6.0);
+/// Arrivals queued at a blocked entry beyond this many are dropped (and counted).
+const MAX_PENDING_ARRIVALS: usize = 30;
+/// An inserted vehicle may need at most this much braking, m/s².
+const INSERTION_DECELERATION: f64 = 0.5;
+/// Smallest bumper gap the integrator tolerates before it intervenes, m.
+const MIN_GAP: f64 = 0.05;
+
+const DIRECTIONS: [DrivingDirection; 2] = [DrivingDirection::Upper, DrivingDirection::Lower];
+
+/// One driver-vehicle unit's fixed parameters.
+#[derive(Debug, Clone)]
+struct Driver {
+    desired_speed: f64,
+    time_gap: f64,
+    max_acceleration: f64,
+    comfortable_deceleration: f64,
+    jam_distance: f64,
+    politeness: f64,
+    keep_right_bias: f64,
+    lane_change_threshold: f64,
+    lane_change_duration: f64,
+    /// Leftwards offset of the driver's line from the lane centre, m.
+    lane_offset: f64,
+}
+
+impl Driver {
+    /// IDM acceleration at speed `v` behind `leader = (bumper gap, leader speed)`.
+    fn idm(&self, v: f64, leader: Option<(f64, f64)>) -> f64 {
+        let free = 1.0 - (v / self.desired_speed).powi(4);
+        let interaction = leader.map_or(0.0, |(gap, leader_speed)| {
+            let dynamic = v * self.time_gap
+                + v * (v - leader_speed)
+                    / (2.0 * (self.max_acceleration * self.comfortable_deceleration).sqrt());
+            let desired_gap = self.jam_distance + dynamic.max(0.0);
+            (desired_gap / gap.max(0.01)).powi(2)
+        });
+        self.max_acceleration * (free - interaction)
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct LaneChange {
+    from: usize,
+    to: usize,
+    start: f64,
+    duration: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Vehicle {
+    direction: usize,
+    class: VehicleClass,
+    length: f64,
+    width: f64,
+    driver: Driver,
+    /// Front bumper along the direction of travel, m.
+    s: f64,
+    v: f64,
+    a: f64,
+    /// Lane from the right; during a change, the lane being left.
+    lane: usize,
+    change: Option<LaneChange>,
+    next_decision: f64,
+    /// Index of the vehicle's output track once it has entered the recorded section.
+    track: Option<usize>,
+}
+
+impl Vehicle {
+    fn occupies(&self, lane: usize) -> bool {
+        match self.change {
+            Some(c) => c.from == lane || c.to == lane,
+            None => self.lane == lane,
+        }
+    }
+}
+
+/// A vehicle waiting at the entry for a safe gap.
+#[derive(Debug, Clone)]
+struct Arrival {
+    class: VehicleClass,
+    length: f64,
+    width: f64,
+    driver: Driver,
+    /// Lanes to try, most preferred first.
+    lanes: Vec<usize>,
+}
+
+struct Simulation<'c> {
+    config: &'c SimulationConfig,
+    rng: ChaCha8Rng,
+    vehicles: Vec<Vehicle>,
+    /// `occupancy[direction][lane]`: vehicles occupying the lane, by increasing `s`.
+    occupancy: [Vec<Vec<usize>>; 2],
+    pending: [VecDeque<Arrival>; 2],
+    next_arrival: [f64; 2],
+    stats: SimulationStats,
+    all_markings: Vec<f64>,
+    upper_markings: Vec<f64>,
+    lower_markings: Vec<f64>,
+    tracks: Vec<Track>,
+}
+
+fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
+    if hi > lo {
+        rng.gen_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
+pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, SimulationStats) {
+    let (upper, lower) = config.lane_markings();
+    let mut sim = Simulation {
+        config,
+        rng: ChaCha8Rng::seed_from_u64(config.seed),
+        vehicles: Vec::new(),
+        occupancy: [
+            vec![Vec::new(); config.lanes_per_direction],
+            vec![Vec::new(); config.lanes_per_direction],
+        ],
+        pending: [VecDeque::new(), VecDeque::new()],
+        next_arrival: [0.0; 2],
+        stats: SimulationStats::default(),
+        all_markings: upper.iter().chain(&lower).copied().collect(),
+        upper_markings: upper,
+        lower_markings: lower,
+        tracks: Vec::new(),
+    };
+    for d in 0..2 {
+        sim.next_arrival[d] = sim.arrival_interval();
+    }
+    let warm_up_steps = (config.warm_up_seconds / DT).round() as i64;
+    let recorded_steps = (config.minutes * 60.0 / DT).round() as i64;
+    for step in 0..warm_up_steps + recorded_steps {
+        let t = step as f64 * DT;
+        sim.step(t);
+        let frame = step + 1 - warm_up_steps;
+        if frame >= 1 {
+            sim.record(frame, t + DT);
+        }
+    }
+    if config.noise_std > 0.0 {
+        // A separate stream, so the traffic is the same with and without noise.
+        let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
+        noise.set_stream(1);
+        for track in &mut sim.tracks {
+            for i in 0..track.len() {
+                track.x[i] += config.noise_std * noise.sample::<f64, _>(StandardNormal);
+                track.y[i] += config.noise_std * noise.sample::<f64, _>(StandardNormal);
+            }
+        }
+    }
+    let recording = Recording {
+        name: name.to_string(),
+        source: SourceFormat::Synthetic,
+        frame_rate: FRAME_RATE,
+        upper_lane_markings: sim.upper_markings,
+        lower_lane_markings: sim.lower_markings,
+        tracks: sim.tracks,
+    };
+    (recording, sim.stats)
+}
+
+impl Simulation<'_> {
+    fn lanes(&self) -> usize {
+        self.config.lanes_per_direction
+    }
+
+    /// Trucks may not use the leftmost lane of a road with three or more lanes.
+    fn highest_lane(&self, class: VehicleClass) -> usize {
+        let n = self.lanes();
+        if class == VehicleClass::Truck && n >= 3 {
+            n - 2
+        } else {
+            n - 1
+        }
+    }
+
+    fn arrival_interval(&mut self) -> f64 {
+        let rate = self.config.flow_per_direction / 3600.0;
+        self.rng.sample::<f64, _>(Exp1) / rate
+    }
+
+    fn sample_arrival(&mut self) -> Arrival {
+        let is_truck = self.rng.gen_bool(self.config.truck_share);
+        let (class, population): (VehicleClass, &DriverPopulation) = if is_truck {
+            (VehicleClass::Truck, &self.config.trucks)
+        } else {
+            (VehicleClass::Car, &self.config.cars)
+        };
+        let rng = &mut self.rng;
+        let z: f64 = rng.sample(StandardNormal);
+        let (vlo, vhi) = population.desired_speed_range;
+        let mut desired_speed =
+            (population.desired_speed_mean + population.desired_speed_std * z).clamp(vlo, vhi);
+        if let Some(limit) = self.config.speed_limit {
+            // Drivers respect a limit loosely: up to 10 % above it.
+            desired_speed = desired_speed.min(limit * uniform(rng, (0.95, 1.1)));
+        }
+        let driver = Driver {
+            desired_speed,
+            time_gap: uniform(rng, population.time_gap),
+            max_acceleration: uniform(rng, population.max_acceleration),
+            comfortable_deceleration: uniform(rng, population.comfortable_deceleration),
+            jam_distance: uniform(rng, population.jam_distance),
+            politeness: uniform(rng, population.politeness),
+            keep_right_bias: population.keep_right_bias,
+            lane_change_threshold: population.lane_change_threshold,
+            lane_change_duration: uniform(rng, self.config.lane_change_duration),
+            lane_offset: uniform(rng, (-MAX_LANE_OFFSET, MAX_LANE_OFFSET)),
+        };
+        let length = uniform(rng, population.length);
+        let width = uniform(rng, population.width);
+        let highest = self.highest_lane(class);
+        // Trucks arrive in the right lane; cars in any lane, and then sort themselves out by
+        // MOBIL (which is where many of the recorded lane changes come from).
+        let preferred = if class == VehicleClass::Truck {
+            usize::from(highest > 0 && self.rng.gen_bool(0.15))
+        } else {
+            self.rng.gen_range(0..=highest)
+        };
+        let mut lanes: Vec<usize> = (0..=highest).collect();
+        lanes.sort_by_key(|&l| (l.abs_diff(preferred), l));
+        Arrival {
+            class,
+            length,
+            width,
+            driver,
+            lanes,
+        }
+    }
+
+    fn step(&mut self, t: f64) {
+        self.rebuild_occupancy();
+        for d in 0..2 {
+            while self.next_arrival[d] <= t {
+                let arrival = self.sample_arrival();
+                self.pending[d].push_back(arrival);
+                if self.pending[d].len() > MAX_PENDING_ARRIVALS {
+                    self.pending[d].pop_front();
+                    self.stats.arrivals_dropped[d] += 1;
+                }
+                self.next_arrival[d] += self.arrival_interval();
+            }
+            while let Some(arrival) = self.pending[d].front().cloned() {
+                if !self.insert(d, arrival, t) {
+                    break;
+                }
+                self.pending[d].pop_front();
+            }
+        }
+        self.decide_lane_changes(t);
+        self.accelerate();
+        self.integrate(t);
+    }
+
+    fn rebuild_occupancy(&mut self) {
+        for lanes in &mut self.occupancy {
+            for lane in lanes.iter_mut() {
+                lane.clear();
+            }
+        }
+        for (i, v) in self.vehicles.iter().enumerate() {
+            for lane in 0..self.config.lanes_per_direction {
+                if v.occupies(lane) {
+                    self.occupancy[v.direction][lane].push(i);
+                }
+            }
+        }
+        let vehicles = &self.vehicles;
+        for lanes in &mut self.occupancy {
+            for lane in lanes.iter_mut() {
+                lane.sort_by(|&a, &b| vehicles[a].s.total_cmp(&vehicles[b].s).then(a.cmp(&b)));
+            }
+        }
+    }
+
+    fn add_to_lane(&mut self, d: usize, lane: usize, i: usize) {
+        let s = self.vehicles[i].s;
+        let list = &self.occupancy[d][lane];
+        let at = list.partition_point(|&j| self.vehicles[j].s <= s);
+        self.occupancy[d][lane].insert(at, i);
+    }
+
+    /// The nearest vehicle strictly ahead of front position `s` in the lane.
+    fn leader(&self, d: usize, lane: usize, s: f64, me: usize) -> Option<usize> {
+        let list = &self.occupancy[d][lane];
+        let at = list.partition_point(|&j| self.vehicles[j].s <= s);
+        list[at..].iter().copied().find(|&j| j != me)
+    }
+
+    /// The nearest vehicle at or behind front position `s` in the lane, other than `me`.
+    fn follower(&self, d: usize, lane: usize, s: f64, me: usize) -> Option<usize> {
+        let list = &self.occupancy[d][lane];
+        let at = list.partition_point(|&j| self.vehicles[j].s <= s);
+        list[..at].iter().rev().copied().find(|&j| j != me)
+    }
+
+    /// Bumper gap from `follower`'s front to `leader`'s rear.
+    fn gap(&self, follower: usize, leader: usize) -> f64 {
+        let l = &self.vehicles[leader];
+        l.s - l.length - self.vehicles[follower].s
+    }
+
+    /// `follower`'s IDM acceleration behind `leader` (free road if `None`).
+    fn idm_behind(&self, follower: usize, leader: Option<usize>) -> f64 {
+        let f = &self.vehicles[follower];
+        f.driver.idm(
+            f.v,
+            leader.map(|l| (self.gap(follower, l), self.vehicles[l].v)),
+        )
+    }
+
+    /// Puts an arrival at the entry of the first lane that has room, at the highest speed
+    /// (up to its desired speed) that needs at most mild braking behind the lane's last
+    /// vehicle. Returns whether a lane had room.
+    fn insert(&mut self, d: usize, arrival: Arrival, t: f64) -> bool {
+        let s_entry = -self.config.entry_length;
+        let wanted_speed = arrival.driver.desired_speed * uniform(&mut self.rng, (0.9, 1.0));
+        for &lane in &arrival.lanes {
+            let list = &self.occupancy[d][lane];
+            let at = list.partition_point(|&j| self.vehicles[j].s < s_entry);
+            let leader = list.get(at).copied();
+            let speed = match leader {
+                None => Some(wanted_speed),
+                Some(l) => {
+                    let lv = &self.vehicles[l];
+                    let gap = lv.s - lv.length - s_entry;
+                    // Largest speed on a 0.25 m/s grid that the driver's IDM accepts.
+                    let mut v = wanted_speed;
+                    loop {
+                        let ok = gap
+                            > arrival.driver.jam_distance + 0.5 * v * arrival.driver.time_gap
+                            && arrival.driver.idm(v, Some((gap, lv.v))) >= -INSERTION_DECELERATION;
+                        if ok {
+                            break Some(v);
+                        }
+                        v -= 0.25;
+                        if v < 0.5 * wanted_speed.min(lv.v.max(1.0)) {
+                            break None;
+                        }
+                    }
+                }
+            };
+            let Some(speed) = speed else { continue };
+            let decision_delay = uniform(&mut self.rng, (0.3, DECISION_INTERVAL + 1.5));
+            self.vehicles.push(Vehicle {
+                direction: d,
+                class: arrival.class,
+                length: arrival.length,
+                width: arrival.width,
+                driver: arrival.driver,
+                s: s_entry,
+                v: speed,
+                a: 0.0,
+                lane,
+                change: None,
+                next_decision: t + decision_delay,
+                track: None,
+            });
+            let i = self.vehicles.len() - 1;
+            self.add_to_lane(d, lane, i);
+            self.stats.vehicles_inserted[d] += 1;
+            return true;
+        }
+        false
+    }
+
+    /// MOBIL incentive (minus the threshold) for vehicle `c` to move to `target`, or `None`
+    /// when the change is unsafe: a gap shorter than the jam distance on either side, or
+    /// the changer or its new follower braking harder than the safe deceleration.
+    fn lane_change_incentive(&self, c: usize, target: usize) -> Option<f64> {
+        let me = &self.vehicles[c];
+        let d = me.direction;
+        let b_safe = self.config.safe_deceleration;
+        let new_leader = self.leader(d, target, me.s, c);
+        let new_follower = self.follower(d, target, me.s, c);
+        if let Some(l) = new_leader {
+            if self.gap(c, l) < me.driver.jam_distance {
+                return None;
+            }
+        }
+        let mut others_gain = 0.0;
+        if let Some(f) = new_follower {
+            if self.gap(f, c) < self.vehicles[f].driver.jam_distance {
+                return None;
+            }
+            let braking = self.idm_behind(f, Some(c));
+            if braking < -b_safe {
+                return None;
+            }
+            others_gain += braking - self.idm_behind(f, new_leader);
+        }
+        let after = self.idm_behind(c, new_leader);
+        if after < -b_safe {
+            return None;
+        }
+        let old_leader = self.leader(d, me.lane, me.s, c);
+        let before = self.idm_behind(c, old_leader);
+        if let Some(f) = self.follower(d, me.lane, me.s, c) {
+            others_gain += self.idm_behind(f, old_leader) - self.idm_behind(f, Some(c));
+        }
+        let bias = if target < me.lane {
+            me.driver.keep_right_bias
+        } else {
+            -me.driver.keep_right_bias
+        };
+        Some(
+            after - before + me.driver.politeness * others_gain + bias
+                - me.driver.lane_change_threshold,
+        )
+    }
+
+    fn decide_lane_changes(&mut self, t: f64) {
+        for c in 0..self.vehicles.len() {
+            let me = &self.vehicles[c];
+            if me.change.is_some() || me.next_decision > t {
+                continue;
+            }
+            let lane = me.lane;
+            let highest = self.highest_lane(me.class);
+            let mut best: Option<(f64, usize)> = None;
+            let candidates = [lane.checked_sub(1), (lane < highest).then_some(lane + 1)];
+            for target in candidates.into_iter().flatten() {
+                if let Some(incentive) = self.lane_change_incentive(c, target) {
+                    if incentive > 0.0 && best.is_none_or(|(b, _)| incentive > b) {
+                        best = Some((incentive, target));
+                    }
+                }
+            }
+            let me = &mut self.vehicles[c];
+            me.next_decision = t + DECISION_INTERVAL;
+            if let Some((_, target)) = best {
+                // A little variation between one driver's manoeuvres, kept inside the range.
+                let (lo, hi) = self.config.lane_change_duration;
+                let duration =
+                    (me.driver.lane_change_duration * self.rng.gen_range(0.9..1.1)).clamp(lo, hi);
+                me.change = Some(LaneChange {
+                    from: lane,
+                    to: target,
+                    start: t,
+                    duration,
+                });
+                let d = me.direction;
+                self.stats.lane_changes_started[d] += 1;
+                // From now on followers in the target lane see it as their leader.
+                self.add_to_lane(d, target, c);
+            }
+        }
+    }
+
+    /// IDM in every lane a vehicle occupies; a changing vehicle respects both leaders.
+    fn accelerate(&mut self) {
+        for c in 0..self.vehicles.len() {
+            let me = &self.vehicles[c];
+            let lanes = match me.change {
+                Some(change) => [change.from, change.to],
+                None => [me.lane, me.lane],
+            };
+            let a = lanes
+                .iter()
+                .map(|&lane| self.idm_behind(c, self.leader(me.direction, lane, me.s, c)))
+                .fold(f64::INFINITY, f64::min);
+            self.vehicles[c].a = a;
+        }
+    }
+
+    fn integrate(&mut self, t: f64) {
+        for v in &mut self.vehicles {
+            let speed = v.v + v.a * DT;
+            if speed < 0.0 {
+                // Stop within the step instead of rolling backwards.
+                v.s += v.v * v.v / (2.0 * -v.a);
+                v.v = 0.0;
+            } else {
+                v.s += v.v * DT + 0.5 * v.a * DT * DT;
+                v.v = speed;
+            }
+        }
+        // The safety net: with IDM and MOBIL's safety criterion it should never act.
+        for d in 0..2 {
+            for lane in 0..self.lanes() {
+                let list = &self.occupancy[d][lane];
+                for k in 1..list.len() {
+                    let (f, l) = (list[k - 1], list[k]);
+                    let limit = self.vehicles[l].s - self.vehicles[l].length - MIN_GAP;
+                    if self.vehicles[f].s > limit {
+                        let leader_speed = self.vehicles[l].v;
+                        let follower = &mut self.vehicles[f];
+                        follower.s = limit;
+                        follower.v = follower.v.min(leader_speed);
+                        self.stats.emergency_stops += 1;
+                    }
+                }
+            }
+        }
+        let next = t + DT;
+        for v in &mut self.vehicles {
+            if let Some(change) = v.change {
+                if next >= change.start + change.duration {
+                    v.lane = change.to;
+                    v.change = None;
+                    v.next_decision = next + uniform(&mut self.rng, LANE_CHANGE_COOLDOWN);
+                }
+            }
+        }
+        let end = self.config.section_length + self.config.exit_length;
+        self.vehicles.retain(|v| v.s - v.length <= end);
+    }
+
+    /// Image y of the centre of lane `lane` (counted from the right) of direction `d`.
+    fn lane_centre_y(&self, d: usize, lane: usize) -> f64 {
+        let n = self.lanes();
+        let (markings, from_top) = match DIRECTIONS[d] {
+            // Moving -x, the driver's right is the top of the image.
+            DrivingDirection::Upper => (&self.upper_markings, lane),
+            DrivingDirection::Lower => (&self.lower_markings, n - 1 - lane),
+        };
+        0.5 * (markings[from_top] + markings[from_top + 1])
+    }
+
+    /// Box centre y, y velocity and y acceleration (image axes) at time `t`.
+    fn lateral(&self, v: &Vehicle, t: f64) -> (f64, f64, f64) {
+        // Leftwards is -y on the lower carriageway (moving +x), +y on the upper.
+        let left = match DIRECTIONS[v.direction] {
+            DrivingDirection::Upper => 1.0,
+            DrivingDirection::Lower => -1.0,
+        };
+        let offset = left * v.driver.lane_offset;
+        match v.change {
+            None => (self.lane_centre_y(v.direction, v.lane) + offset, 0.0, 0.0),
+            Some(c) => {
+                let from = self.lane_centre_y(v.direction, c.from);
+                let delta = self.lane_centre_y(v.direction, c.to) - from;
+                let tau = ((t - c.start) / c.duration).clamp(0.0, 1.0);
+                // Minimum-jerk profile: zero lateral speed and acceleration at both ends.
+                let q = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+                let dq = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / c.duration;
+                let ddq = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (c.duration * c.duration);
+                (from + delta * q + offset, delta * dq, delta * ddq)
+            }
+        }
+    }
+
+    fn record(&mut self, frame: i64, t: f64) {
+        let length = self.config.section_length;
+        let mut occupants = Vec::new();
+        for i in 0..self.vehicles.len() {
+            let v = &self.vehicles[i];
+            let centre = v.s - v.length / 2.0;
+            if !(0.0..=length).contains(&centre) {
+                continue;
+            }
+            let (centre_y, y_velocity, y_acceleration) = self.lateral(v, t);
+            let direction = DIRECTIONS[v.direction];
+            let (x, sign) = match direction {
+                DrivingDirection::Upper => (length - v.s, -1.0),
+                DrivingDirection::Lower => (v.s - v.length, 1.0),
+            };
+            let t_index = match v.track {
+                Some(t) => t,
+                None => {
+                    let id = self.tracks.len() as u32 + 1;
+                    self.tracks
+                        .push(Track::new(id, v.length, v.width, v.class, direction));
+                    self.vehicles[i].track = Some(self.tracks.len() - 1);
+                    self.tracks.len() - 1
+                }
+            };
+            let v = &self.vehicles[i];
+            let track = &mut self.tracks[t_index];
+            track.frame.push(frame);
+            track.x.push(x);
+            track.y.push(centre_y - v.width / 2.0);
+            track.x_velocity.push(sign * v.v);
+            track.y_velocity.push(y_velocity);
+            track.x_acceleration.push(sign * v.a);
+            track.y_acceleration.push(y_acceleration);
+            let lane = lane_id(&self.all_markings, centre_y);
+            track.lane_id.push(lane);
+            track.neighbours.push([0; 8]);
+            occupants.push(Occupant {
+                track: t_index,
+                row: track.len() - 1,
+                direction,
+                lane,
+                along: centre,
+                half_length: v.length / 2.0,
+            });
+        }
+        label_frame(&mut occupants, &mut self.tracks);
+    }
+}
