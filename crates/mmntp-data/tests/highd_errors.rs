@@ -432,3 +432,70 @@ fn random_corruption_never_panics() {
         "only {failures} of 300 corrupted files were rejected"
     );
 }
+
+/// A synthetic recording large enough (several MB) for the reader to parse in parallel
+/// chunks; the same file with a quoted header name is parsed in one piece by the csv crate.
+fn large_recording() -> (TempDir, usize) {
+    let dir = tempfile::tempdir().unwrap();
+    let config = mmntp_data::SimulationConfig {
+        minutes: 2.0,
+        ..Default::default()
+    };
+    let (synthetic, paths) = mmntp_data::write_synthetic(dir.path(), "01", &config).unwrap();
+    assert!(
+        fs::metadata(&paths.tracks).unwrap().len() > 2 << 20,
+        "large enough to be chunked"
+    );
+    (dir, synthetic.recording.rows())
+}
+
+fn quote_header(dir: &TempDir) {
+    edit(dir, "tracks", |lines| {
+        lines[0] = lines[0].replacen("frame", "\"frame\"", 1)
+    });
+}
+
+#[test]
+fn chunked_and_single_piece_parsing_agree() {
+    let (dir, rows) = large_recording();
+    let chunked = read_highd(dir.path(), "01").unwrap();
+    assert_eq!(chunked.rows(), rows);
+    quote_header(&dir);
+    let single = read_highd(dir.path(), "01").unwrap();
+    assert_eq!(chunked, single);
+}
+
+#[test]
+fn errors_deep_in_a_large_file_name_the_right_line_in_both_parsers() {
+    for quoted in [false, true] {
+        let (dir, rows) = large_recording();
+        let last_line = rows + 1;
+        set_cell(&dir, "tracks", last_line - 3, "yVelocity", "fast");
+        if quoted {
+            quote_header(&dir);
+        }
+        match read_err(&dir) {
+            DataError::InvalidNumber { row, column, .. } => {
+                assert_eq!(
+                    (row, column.as_str()),
+                    (last_line - 3, "yVelocity"),
+                    "quoted={quoted}"
+                );
+            }
+            other => panic!("quoted={quoted}: {other:?}"),
+        }
+        // An earlier error of another kind wins, as it would reading line by line.
+        set_cell(&dir, "tracks", 10, "id", "999999");
+        assert!(
+            matches!(
+                read_err(&dir),
+                DataError::UnknownTrack {
+                    row: 10,
+                    id: 999999,
+                    ..
+                }
+            ),
+            "quoted={quoted}"
+        );
+    }
+}
