@@ -499,3 +499,32 @@ fn errors_deep_in_a_large_file_name_the_right_line_in_both_parsers() {
         );
     }
 }
+
+#[test]
+fn line_numbers_stay_true_with_crlf_and_blank_lines() {
+    // Line 4 of tracks.csv is track 2's frame 1; line 4 of tracksMeta is track 4.
+    for (name, column) in [("tracks", "x"), ("tracksMeta", "width")] {
+        for quoted in [false, true] {
+            let dir = fixture_copy();
+            set_cell(&dir, name, 4, column, "?");
+            if quoted {
+                edit(&dir, name, |lines| {
+                    let (first, rest) = lines[0].split_once(',').unwrap();
+                    lines[0] = format!("\"{first}\",{rest}");
+                });
+            }
+            // A blank line after line 2 pushes the broken line to 5; CRLF everywhere.
+            let path = file(&dir, name);
+            let text = fs::read_to_string(&path).unwrap();
+            let mut lines: Vec<&str> = text.lines().collect();
+            lines.insert(2, "");
+            fs::write(&path, lines.join("\r\n") + "\r\n").unwrap();
+            match read_err(&dir) {
+                DataError::InvalidNumber { row, column: c, .. } => {
+                    assert_eq!((row, c.as_str()), (5, column), "{name} quoted={quoted}");
+                }
+                other => panic!("{name} quoted={quoted}: {other:?}"),
+            }
+        }
+    }
+}

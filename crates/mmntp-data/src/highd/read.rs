@@ -1,7 +1,6 @@
 //! The highD reader.
 
 use std::collections::HashMap;
-use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use csv::{ByteRecord, ReaderBuilder};
@@ -81,7 +80,8 @@ struct Columns {
 /// A CSV file with a header, read record by record without per-cell allocation.
 struct Table {
     columns: Columns,
-    reader: csv::Reader<File>,
+    reader: csv::Reader<std::io::Cursor<Vec<u8>>>,
+    lines: LineCounter,
 }
 
 impl std::ops::Deref for Table {
@@ -97,20 +97,24 @@ fn empty_header(headers: &ByteRecord) -> bool {
         .all(|h| h.iter().all(u8::is_ascii_whitespace))
 }
 
+fn read_file(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 impl Table {
     fn open(path: &Path) -> Result<Self> {
-        let file = File::open(path).map_err(|source| DataError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = read_file(path)?;
         let mut reader = ReaderBuilder::new()
             .has_headers(true)
             // Field counts are checked here so the error can name the row and both counts.
             .flexible(true)
-            .from_reader(file);
+            .from_reader(std::io::Cursor::new(bytes));
         let headers = reader
             .byte_headers()
-            .map_err(|e| csv_error(path, e))?
+            .map_err(|e| csv_error(path, e, 0))?
             .clone();
         if empty_header(&headers) {
             return Err(DataError::Empty {
@@ -123,27 +127,70 @@ impl Table {
                 headers,
             },
             reader,
+            lines: LineCounter::new(1),
         })
     }
 
     /// Reads the next record; returns its 1-based line number, `None` at the end.
     fn next(&mut self, record: &mut ByteRecord) -> Result<Option<usize>> {
-        next_record(&mut self.reader, &self.columns, 0, record)
+        let found = self.reader.read_byte_record(record);
+        let bytes = self.reader.get_ref().get_ref();
+        checked_record(found, bytes, &mut self.lines, &self.columns, record)
     }
 }
 
-/// Reads the next record of `reader` (whose first line is line `line_offset + 1` of the
-/// file) and checks its field count.
-fn next_record<R: std::io::Read>(
-    reader: &mut csv::Reader<R>,
+/// Turns byte offsets into 1-based line numbers, moving forward only.
+///
+/// The csv crate's own `Position::line` counts lines as it consumes terminators, so after a
+/// blank line or a `\r\n` it names an earlier line than the record's; counting here from the
+/// record's first byte gives the line a user sees in an editor.
+#[derive(Debug)]
+struct LineCounter {
+    byte: usize,
+    line: usize,
+}
+
+impl LineCounter {
+    /// A counter for a slice whose first byte is on line `first_line`.
+    fn new(first_line: usize) -> Self {
+        LineCounter {
+            byte: 0,
+            line: first_line,
+        }
+    }
+
+    /// Line of the first byte at or after `offset` that is not a line terminator (the
+    /// start of the record the csv reader says begins at `offset`).
+    fn line_of_record(&mut self, bytes: &[u8], offset: usize) -> usize {
+        let start = bytes[offset.min(bytes.len())..]
+            .iter()
+            .position(|&b| b != b'\n' && b != b'\r')
+            .map_or(bytes.len(), |i| offset + i);
+        let start = start.max(self.byte);
+        for i in self.byte..start {
+            // `\n`, `\r\n` and a lone `\r` each end one line.
+            let ends_line =
+                bytes[i] == b'\n' || (bytes[i] == b'\r' && bytes.get(i + 1) != Some(&b'\n'));
+            self.line += usize::from(ends_line);
+        }
+        self.byte = start;
+        self.line
+    }
+}
+
+/// Checks a record just read from `bytes` (field count, line number).
+fn checked_record(
+    found: csv::Result<bool>,
+    bytes: &[u8],
+    lines: &mut LineCounter,
     columns: &Columns,
-    line_offset: usize,
-    record: &mut ByteRecord,
+    record: &ByteRecord,
 ) -> Result<Option<usize>> {
-    match reader.read_byte_record(record) {
+    match found {
         Ok(false) => Ok(None),
         Ok(true) => {
-            let row = line_offset + record.position().map_or(0, |p| p.line() as usize);
+            let offset = record.position().map_or(0, |p| p.byte() as usize);
+            let row = lines.line_of_record(bytes, offset);
             if record.len() != columns.headers.len() {
                 return Err(DataError::TruncatedRow {
                     path: columns.path.clone(),
@@ -156,11 +203,9 @@ fn next_record<R: std::io::Read>(
             Ok(Some(row))
         }
         Err(e) => {
-            let mut error = csv_error(&columns.path, e);
-            if let DataError::Csv { row, .. } = &mut error {
-                *row += line_offset;
-            }
-            Err(error)
+            let offset = e.position().map_or(0, |p| p.byte() as usize);
+            let row = lines.line_of_record(bytes, offset);
+            Err(csv_error(&columns.path, e, row))
         }
     }
 }
@@ -188,7 +233,10 @@ impl Columns {
     }
 
     fn real(&self, record: &ByteRecord, column: usize, row: usize) -> Result<f64> {
-        let cell = &record[column];
+        self.real_cell(&record[column], column, row)
+    }
+
+    fn real_cell(&self, cell: &[u8], column: usize, row: usize) -> Result<f64> {
         match parse_f64(cell) {
             Some(v) if v.is_finite() => Ok(v),
             Some(_) => Err(self.non_finite(cell, column, row)),
@@ -197,7 +245,10 @@ impl Columns {
     }
 
     fn int(&self, record: &ByteRecord, column: usize, row: usize) -> Result<i64> {
-        let cell = &record[column];
+        self.int_cell(&record[column], column, row)
+    }
+
+    fn int_cell(&self, cell: &[u8], column: usize, row: usize) -> Result<i64> {
         match parse_i64(cell) {
             Some(v) => Ok(v),
             None => match parse_f64(cell) {
@@ -215,7 +266,17 @@ impl Columns {
         row: usize,
         what: &str,
     ) -> Result<T> {
-        let v = self.int(record, column, row)?;
+        self.int_cell_as(&record[column], column, row, what)
+    }
+
+    fn int_cell_as<T: TryFrom<i64>>(
+        &self,
+        cell: &[u8],
+        column: usize,
+        row: usize,
+        what: &str,
+    ) -> Result<T> {
+        let v = self.int_cell(cell, column, row)?;
         T::try_from(v)
             .map_err(|_| self.invalid_value(column, row, format!("{v} is not a valid {what}")))
     }
@@ -264,8 +325,7 @@ impl Columns {
     }
 }
 
-fn csv_error(path: &Path, error: csv::Error) -> DataError {
-    let row = error.position().map_or(0, |p| p.line() as usize);
+fn csv_error(path: &Path, error: csv::Error, row: usize) -> DataError {
     let message = error.to_string();
     match error.into_kind() {
         csv::ErrorKind::Io(source) => DataError::Io {
@@ -518,24 +578,27 @@ type ChunkRows = (ParsedRows, Option<DataError>);
 /// Below this size a file is parsed on one thread; above, in one chunk per thread.
 const PARALLEL_MIN_BYTES: usize = 1 << 20;
 
-/// Parses records until the end or the first bad cell. The rows before the error are kept
-/// so that the caller can report an earlier consistency error first, exactly as a
-/// sequential reader would.
-fn parse_rows<R: std::io::Read>(
-    mut reader: csv::Reader<R>,
+fn with_capacity(capacity: usize) -> ParsedRows {
+    ParsedRows {
+        line: Vec::with_capacity(capacity),
+        id: Vec::with_capacity(capacity),
+        frame: Vec::with_capacity(capacity),
+        motion: Vec::with_capacity(capacity),
+        lane_id: Vec::with_capacity(capacity),
+        neighbours: Vec::with_capacity(capacity),
+    }
+}
+
+/// Parses one data row whose cells `cell(column)` returns.
+fn parse_row<'a>(
     columns: &Columns,
     cols: &TrackColumns,
-    line_offset: usize,
-    capacity: usize,
-) -> (ParsedRows, Option<DataError>) {
-    let mut rows = ParsedRows::default();
-    rows.line.reserve(capacity);
-    rows.id.reserve(capacity);
-    rows.frame.reserve(capacity);
-    rows.motion.reserve(capacity);
-    rows.lane_id.reserve(capacity);
-    rows.neighbours.reserve(capacity);
-    let mut record = ByteRecord::new();
+    row: usize,
+    cell: impl Fn(usize) -> &'a [u8],
+    rows: &mut ParsedRows,
+) -> Result<()> {
+    let id: u32 = columns.int_cell_as(cell(cols.id), cols.id, row, "track id")?;
+    let frame = columns.int_cell(cell(cols.frame), cols.frame, row)?;
     let motion_cols = [
         cols.x,
         cols.y,
@@ -544,46 +607,117 @@ fn parse_rows<R: std::io::Read>(
         cols.x_acceleration,
         cols.y_acceleration,
     ];
-    let parse_one = |record: &ByteRecord, row: usize, rows: &mut ParsedRows| -> Result<()> {
-        let id: u32 = columns.int_as(record, cols.id, row, "track id")?;
-        let frame = columns.int(record, cols.frame, row)?;
-        let mut motion = [0.0; 6];
-        for (slot, &col) in motion.iter_mut().zip(&motion_cols) {
-            *slot = columns.real(record, col, row)?;
-        }
-        let lane_id = columns.int_as(record, cols.lane_id, row, "lane id")?;
-        let mut neighbours = [0u32; 8];
-        for (slot, &col) in neighbours.iter_mut().zip(&cols.neighbours) {
-            *slot = columns.int_as(record, col, row, "track id (0 = none)")?;
-        }
-        rows.line.push(row);
-        rows.id.push(id);
-        rows.frame.push(frame);
-        rows.motion.push(motion);
-        rows.lane_id.push(lane_id);
-        rows.neighbours.push(neighbours);
-        Ok(())
-    };
+    let mut motion = [0.0; 6];
+    for (slot, &col) in motion.iter_mut().zip(&motion_cols) {
+        *slot = columns.real_cell(cell(col), col, row)?;
+    }
+    let lane_id = columns.int_cell_as(cell(cols.lane_id), cols.lane_id, row, "lane id")?;
+    let mut neighbours = [0u32; 8];
+    for (slot, &col) in neighbours.iter_mut().zip(&cols.neighbours) {
+        *slot = columns.int_cell_as(cell(col), col, row, "track id (0 = none)")?;
+    }
+    rows.line.push(row);
+    rows.id.push(id);
+    rows.frame.push(frame);
+    rows.motion.push(motion);
+    rows.lane_id.push(lane_id);
+    rows.neighbours.push(neighbours);
+    Ok(())
+}
+
+/// Parses records with the csv crate until the end or the first bad cell. The rows before
+/// the error are kept so that the caller can report an earlier consistency error first,
+/// exactly as a line-by-line reader would.
+fn parse_rows(
+    mut reader: csv::Reader<&[u8]>,
+    bytes: &[u8],
+    mut lines: LineCounter,
+    columns: &Columns,
+    cols: &TrackColumns,
+    capacity: usize,
+) -> ChunkRows {
+    let mut rows = with_capacity(capacity);
+    let mut record = ByteRecord::new();
     loop {
-        let row = match next_record(&mut reader, columns, line_offset, &mut record) {
+        let found = reader.read_byte_record(&mut record);
+        let row = match checked_record(found, bytes, &mut lines, columns, &record) {
             Ok(Some(row)) => row,
             Ok(None) => return (rows, None),
             Err(e) => return (rows, Some(e)),
         };
-        if let Err(e) = parse_one(&record, row, &mut rows) {
+        if let Err(e) = parse_row(columns, cols, row, |c| &record[c], &mut rows) {
             return (rows, Some(e));
         }
     }
+}
+
+/// The same as [`parse_rows`] for data with no quote and no lone carriage return, where a
+/// record is a line and a field is what lies between commas. Splitting by hand is several
+/// times faster than the general CSV state machine. `first_line` is the line number of
+/// `data`'s first byte.
+fn parse_plain_rows(
+    data: &[u8],
+    columns: &Columns,
+    cols: &TrackColumns,
+    first_line: usize,
+    capacity: usize,
+) -> ChunkRows {
+    let mut rows = with_capacity(capacity);
+    let n_fields = columns.headers.len();
+    let mut bounds: Vec<(usize, usize)> = Vec::with_capacity(n_fields + 1);
+    let mut row = first_line;
+    let mut start = 0;
+    while start < data.len() {
+        let end = data[start..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(data.len(), |i| start + i);
+        let mut line = &data[start..end];
+        start = end + 1;
+        let this_row = row;
+        row += 1;
+        if let [rest @ .., b'\r'] = line {
+            line = rest;
+        }
+        // The csv crate skips empty lines too.
+        if line.is_empty() {
+            continue;
+        }
+        bounds.clear();
+        let mut field_start = 0;
+        for (i, &b) in line.iter().enumerate() {
+            if b == b',' {
+                bounds.push((field_start, i));
+                field_start = i + 1;
+            }
+        }
+        bounds.push((field_start, line.len()));
+        if bounds.len() != n_fields {
+            let error = DataError::TruncatedRow {
+                path: columns.path.clone(),
+                row: this_row,
+                expected: n_fields,
+                found: bounds.len(),
+                positional: false,
+            };
+            return (rows, Some(error));
+        }
+        let cell = |c: usize| {
+            let (a, b) = bounds[c];
+            &line[a..b]
+        };
+        if let Err(e) = parse_row(columns, cols, this_row, cell, &mut rows) {
+            return (rows, Some(e));
+        }
+    }
+    (rows, None)
 }
 
 /// Parses the whole of `XX_tracks.csv`: the header first, then the data rows, split at
 /// line ends into one chunk per thread when the file is large and has no quoted fields
 /// (a quoted field may hold a line break, so such a file is parsed in one piece).
 fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRows>)> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = read_file(path)?;
     let builder = || {
         let mut b = ReaderBuilder::new();
         b.flexible(true);
@@ -601,7 +735,7 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     });
     let headers = header_reader
         .byte_headers()
-        .map_err(|e| csv_error(path, e))?
+        .map_err(|e| csv_error(path, e, 1))?
         .clone();
     if empty_header(&headers) {
         return Err(DataError::Empty {
@@ -615,23 +749,34 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     let cols = TrackColumns::find(&columns)?;
     // A highD row is about 110 bytes; reserving from that avoids most regrowth.
     let estimate = |n: usize| n / 96 + 16;
-    if quoted || bytes.len() < PARALLEL_MIN_BYTES {
+    let lone_carriage_return = bytes
+        .iter()
+        .enumerate()
+        .any(|(i, &b)| b == b'\r' && bytes.get(i + 1) != Some(&b'\n'));
+    if quoted || lone_carriage_return {
+        let capacity = estimate(bytes.len());
         let parsed = if quoted {
-            parse_rows(header_reader, &columns, &cols, 0, estimate(bytes.len()))
-        } else {
-            let data = &bytes[header_end..];
             parse_rows(
-                builder().has_headers(false).from_reader(data),
+                header_reader,
+                &bytes,
+                LineCounter::new(1),
                 &columns,
                 &cols,
-                1,
-                estimate(data.len()),
+                capacity,
             )
+        } else {
+            let data = &bytes[header_end..];
+            let reader = builder().has_headers(false).from_reader(data);
+            parse_rows(reader, data, LineCounter::new(2), &columns, &cols, capacity)
         };
         return Ok((columns, cols, vec![parsed]));
     }
     let data = &bytes[header_end..];
-    let n_chunks = rayon::current_num_threads().clamp(1, 64);
+    let n_chunks = if data.len() < PARALLEL_MIN_BYTES {
+        1
+    } else {
+        rayon::current_num_threads().clamp(1, 64)
+    };
     let mut bounds = vec![0usize];
     for k in 1..n_chunks {
         let target = (data.len() * k / n_chunks).max(*bounds.last().unwrap_or(&0));
@@ -657,13 +802,7 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     let parsed = chunks
         .par_iter()
         .map(|&(chunk, first_line)| {
-            parse_rows(
-                builder().has_headers(false).from_reader(chunk),
-                &columns,
-                &cols,
-                first_line - 1,
-                estimate(chunk.len()),
-            )
+            parse_plain_rows(chunk, &columns, &cols, first_line, estimate(chunk.len()))
         })
         .collect();
     Ok((columns, cols, parsed))
@@ -882,4 +1021,66 @@ fn repair_track(
         track.neighbours.push(old.neighbours[i]);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HEADER: &str = "frame,id,x,y,xVelocity,yVelocity,xAcceleration,yAcceleration,precedingId,followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,rightPrecedingId,rightAlongsideId,rightFollowingId,laneId";
+
+    /// Both data-row parsers on the same bytes (everything after the header line).
+    fn both(data: &str) -> [(Vec<usize>, Vec<i64>, Vec<[f64; 6]>, Option<String>); 2] {
+        let columns = Columns {
+            path: PathBuf::from("t.csv"),
+            headers: ByteRecord::from(HEADER.split(',').collect::<Vec<_>>()),
+        };
+        let cols = TrackColumns::find(&columns).unwrap();
+        let reader = ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .from_reader(data.as_bytes());
+        let general = parse_rows(
+            reader,
+            data.as_bytes(),
+            LineCounter::new(2),
+            &columns,
+            &cols,
+            4,
+        );
+        let plain = parse_plain_rows(data.as_bytes(), &columns, &cols, 2, 4);
+        [general, plain].map(|(rows, error)| {
+            (
+                rows.line,
+                rows.frame,
+                rows.motion,
+                error.map(|e| e.to_string()),
+            )
+        })
+    }
+
+    #[test]
+    fn hand_split_rows_match_the_csv_crate() {
+        let row = |frame: i64| format!("{frame}, 3,1.5,2.5 ,30,0,0.1,0,0,0,0,0,0,0,0,0,2");
+        let cases = [
+            format!("{}\n{}\n", row(1), row(2)),
+            format!("{}\r\n{}\r\n\r\n1,2\r\n", row(1), row(2)),
+            format!("{}\n\n{}", row(1), row(2)),
+            format!("\n{}\n\r\n{}\n\n", row(1), row(2)),
+            format!("{}\n{}\n1,2,3\n{}\n", row(1), row(2), row(3)),
+            format!("{}\n{}\n", row(1), row(2).replace("2.5 ", "x")),
+            format!("{}\n{}\n", row(1), row(2).replace("30", "NaN")),
+            String::new(),
+        ];
+        for data in cases {
+            let [general, plain] = both(&data);
+            assert_eq!(general, plain, "{data:?}");
+        }
+        // Data starts on line 2: a blank line 3 puts the second row on line 4.
+        let [general, _] = both(&format!("{}\n\n{}\n", row(1), row(2)));
+        assert_eq!(general.0, vec![2, 4]);
+        let [general, plain] = both(&format!("{}\r\n{}\r\n", row(1), row(2)));
+        assert_eq!(general, plain);
+        assert_eq!(plain.0, vec![2, 3]);
+    }
 }
