@@ -249,6 +249,10 @@ impl Columns {
     }
 
     fn int_cell(&self, cell: &[u8], column: usize, row: usize) -> Result<i64> {
+        // Most neighbour cells are a lone `0`.
+        if let [digit @ b'0'..=b'9'] = cell {
+            return Ok(i64::from(digit - b'0'));
+        }
         match parse_i64(cell) {
             Some(v) => Ok(v),
             None => match parse_f64(cell) {
@@ -668,30 +672,33 @@ fn parse_plain_rows(
     let mut row = first_line;
     let mut start = 0;
     while start < data.len() {
-        let end = data[start..]
-            .iter()
-            .position(|&b| b == b'\n')
-            .map_or(data.len(), |i| start + i);
-        let mut line = &data[start..end];
-        start = end + 1;
-        let this_row = row;
-        row += 1;
-        if let [rest @ .., b'\r'] = line {
-            line = rest;
-        }
-        // The csv crate skips empty lines too.
-        if line.is_empty() {
-            continue;
-        }
+        // One pass finds the commas and the end of the line.
         bounds.clear();
-        let mut field_start = 0;
-        for (i, &b) in line.iter().enumerate() {
+        let mut field_start = start;
+        let mut end = data.len();
+        for (i, &b) in data[start..].iter().enumerate() {
             if b == b',' {
-                bounds.push((field_start, i));
-                field_start = i + 1;
+                bounds.push((field_start, start + i));
+                field_start = start + i + 1;
+            } else if b == b'\n' {
+                end = start + i;
+                break;
             }
         }
-        bounds.push((field_start, line.len()));
+        let line_end = if end > field_start && data[end - 1] == b'\r' {
+            end - 1
+        } else {
+            end
+        };
+        bounds.push((field_start, line_end));
+        let this_row = row;
+        row += 1;
+        let is_empty = line_end == start;
+        start = end + 1;
+        // The csv crate skips empty lines too.
+        if is_empty {
+            continue;
+        }
         if bounds.len() != n_fields {
             let error = DataError::TruncatedRow {
                 path: columns.path.clone(),
@@ -704,7 +711,7 @@ fn parse_plain_rows(
         }
         let cell = |c: usize| {
             let (a, b) = bounds[c];
-            &line[a..b]
+            &data[a..b]
         };
         if let Err(e) = parse_row(columns, cols, this_row, cell, &mut rows) {
             return (rows, Some(e));
@@ -749,10 +756,12 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     let cols = TrackColumns::find(&columns)?;
     // A highD row is about 110 bytes; reserving from that avoids most regrowth.
     let estimate = |n: usize| n / 96 + 16;
-    let lone_carriage_return = bytes
-        .iter()
-        .enumerate()
-        .any(|(i, &b)| b == b'\r' && bytes.get(i + 1) != Some(&b'\n'));
+    // `contains` on bytes is a memchr; the pairwise scan only runs for CR files.
+    let lone_carriage_return = bytes.contains(&b'\r')
+        && bytes
+            .iter()
+            .enumerate()
+            .any(|(i, &b)| b == b'\r' && bytes.get(i + 1) != Some(&b'\n'));
     if quoted || lone_carriage_return {
         let capacity = estimate(bytes.len());
         let parsed = if quoted {
@@ -1029,8 +1038,11 @@ mod tests {
 
     const HEADER: &str = "frame,id,x,y,xVelocity,yVelocity,xAcceleration,yAcceleration,precedingId,followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,rightPrecedingId,rightAlongsideId,rightFollowingId,laneId";
 
+    /// Lines, frames, motion columns and the error message of one parse.
+    type Parsed = (Vec<usize>, Vec<i64>, Vec<[f64; 6]>, Option<String>);
+
     /// Both data-row parsers on the same bytes (everything after the header line).
-    fn both(data: &str) -> [(Vec<usize>, Vec<i64>, Vec<[f64; 6]>, Option<String>); 2] {
+    fn both(data: &str) -> [Parsed; 2] {
         let columns = Columns {
             path: PathBuf::from("t.csv"),
             headers: ByteRecord::from(HEADER.split(',').collect::<Vec<_>>()),
