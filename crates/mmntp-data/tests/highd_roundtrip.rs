@@ -328,3 +328,104 @@ fn unwritable_recordings_are_refused_before_any_file_is_written() {
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0);
     }
 }
+
+mod property {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// One track: static attributes and per-frame (x, y, vx, vy, ax, ay, lane, neighbours).
+    type TrackSpec = (
+        u32,
+        f64,
+        f64,
+        bool,
+        bool,
+        i64,
+        Vec<([f64; 6], i32, [u32; 8])>,
+    );
+
+    fn track_spec() -> impl Strategy<Value = TrackSpec> {
+        let row = (
+            prop::array::uniform6(-2000.0f64..2000.0),
+            1i32..12,
+            prop::array::uniform8(0u32..50),
+        );
+        (
+            1u32..10_000,
+            0.5f64..25.0,
+            0.5f64..3.0,
+            any::<bool>(),
+            any::<bool>(),
+            -5i64..100_000,
+            prop::collection::vec(row, 1..40),
+        )
+    }
+
+    fn build(specs: Vec<TrackSpec>) -> Recording {
+        let mut seen = std::collections::BTreeSet::new();
+        let tracks = specs
+            .into_iter()
+            .filter(|s| seen.insert(s.0))
+            .map(|(id, length, width, truck, upper, first, rows)| {
+                let class = if truck {
+                    VehicleClass::Truck
+                } else {
+                    VehicleClass::Car
+                };
+                let direction = if upper {
+                    DrivingDirection::Upper
+                } else {
+                    DrivingDirection::Lower
+                };
+                let mut t = Track::new(id, length, width, class, direction);
+                for (k, (m, lane, n)) in rows.into_iter().enumerate() {
+                    t.frame.push(first + k as i64);
+                    t.x.push(m[0]);
+                    t.y.push(m[1]);
+                    t.x_velocity.push(m[2]);
+                    t.y_velocity.push(m[3]);
+                    t.x_acceleration.push(m[4]);
+                    t.y_acceleration.push(m[5]);
+                    t.lane_id.push(lane);
+                    t.neighbours.push(n);
+                }
+                t
+            })
+            .collect();
+        Recording {
+            name: "07".into(),
+            source: SourceFormat::Synthetic,
+            frame_rate: 25.0,
+            upper_lane_markings: vec![8.5, 12.5, 16.5],
+            lower_lane_markings: vec![21.0, 25.0],
+            tracks,
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn any_recording_round_trips_to_print_precision(specs in prop::collection::vec(track_spec(), 1..6), decimals in 1u32..5) {
+            let original = build(specs);
+            let dir = tempfile::tempdir().unwrap();
+            write_highd_with(dir.path(), &original, &HighdRecordingMeta::default(), HighdWriteOptions { decimals }).unwrap();
+            let read = read_highd(dir.path(), "07").unwrap();
+            let tolerance = 0.5 * 10f64.powi(-(decimals as i32)) + 1e-9;
+            prop_assert_eq!(read.tracks.len(), original.tracks.len());
+            prop_assert_eq!(&read.upper_lane_markings, &original.upper_lane_markings);
+            for (a, b) in original.tracks.iter().zip(&read.tracks) {
+                prop_assert_eq!((a.id, a.class, a.direction), (b.id, b.class, b.direction));
+                prop_assert_eq!(&a.frame, &b.frame);
+                prop_assert_eq!(&a.lane_id, &b.lane_id);
+                prop_assert_eq!(&a.neighbours, &b.neighbours);
+                prop_assert_eq!(a.neighbours.len(), a.len());
+                prop_assert!((a.length - b.length).abs() <= tolerance && (a.width - b.width).abs() <= tolerance);
+                for (u, v) in [(&a.x, &b.x), (&a.y, &b.y), (&a.x_velocity, &b.x_velocity), (&a.y_velocity, &b.y_velocity), (&a.x_acceleration, &b.x_acceleration), (&a.y_acceleration, &b.y_acceleration)] {
+                    for (p, q) in u.iter().zip(v) {
+                        prop_assert!((p - q).abs() <= tolerance, "{} vs {} at {} decimals", p, q, decimals);
+                    }
+                }
+            }
+        }
+    }
+}

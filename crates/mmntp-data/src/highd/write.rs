@@ -11,6 +11,8 @@ use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
 
+use rayon::prelude::*;
+
 use super::number::{push_fixed, push_i64, push_u64};
 use super::{HighdPaths, HighdRecordingMeta, HighdWriteOptions};
 use crate::error::{DataError, Result};
@@ -237,78 +239,93 @@ fn write_tracks(
             section_end = section_end.max(x + t.length);
         }
     }
-    let mut line = Vec::with_capacity(256);
-    for t in &recording.tracks {
-        let mut summary = TrackSummary {
-            min_dhw: None,
-            min_thw: None,
-            min_ttc: None,
-        };
-        for i in 0..t.len() {
-            let centre = t.x[i] + t.length / 2.0;
-            let (front_sight, back_sight) = match t.direction {
-                DrivingDirection::Lower => (section_end - centre, centre - section_start),
-                DrivingDirection::Upper => (centre - section_start, section_end - centre),
-            };
-            let (mut dhw, mut thw, mut ttc, mut preceding_velocity) = (0.0, 0.0, 0.0, 0.0);
-            let preceding = t.neighbours[i][0];
-            if let Some((p, r)) = index
-                .get(&preceding)
-                .and_then(|p| p.row_of(t.frame[i]).map(|r| (p, r)))
-            {
-                dhw = match t.direction {
-                    DrivingDirection::Lower => p.x[r] - (t.x[i] + t.length),
-                    DrivingDirection::Upper => t.x[i] - (p.x[r] + p.length),
-                };
-                let speed = t.x_velocity[i].abs();
-                let closing = speed - p.x_velocity[r].abs();
-                if dhw > 0.0 && speed > 0.0 {
-                    thw = dhw / speed;
-                }
-                if dhw > 0.0 && closing > 0.0 {
-                    ttc = dhw / closing;
-                }
-                preceding_velocity = p.x_velocity[r];
-                keep_min(&mut summary.min_dhw, dhw);
-                keep_min(&mut summary.min_thw, thw);
-                keep_min(&mut summary.min_ttc, ttc);
-            }
-
-            line.clear();
-            push_i64(&mut line, t.frame[i]);
-            line.push(b',');
-            push_u64(&mut line, u64::from(t.id));
-            for v in [
-                t.x[i],
-                t.y[i],
-                t.length,
-                t.width,
-                t.x_velocity[i],
-                t.y_velocity[i],
-                t.x_acceleration[i],
-                t.y_acceleration[i],
-                front_sight,
-                back_sight,
-                dhw,
-                thw,
-                ttc,
-                preceding_velocity,
-            ] {
-                line.push(b',');
-                push_fixed(&mut line, v, decimals);
-            }
-            for &n in &t.neighbours[i] {
-                line.push(b',');
-                push_u64(&mut line, u64::from(n));
-            }
-            line.push(b',');
-            push_i64(&mut line, i64::from(t.lane_id[i]));
-            line.push(b'\n');
-            out.write_all(&line)?;
-        }
+    // Formatting dominates the CPU time, and tracks format independently.
+    let formatted: Vec<(Vec<u8>, TrackSummary)> = recording
+        .tracks
+        .par_iter()
+        .map(|t| format_track(t, &index, (section_start, section_end), decimals))
+        .collect();
+    for (rows, summary) in formatted {
+        out.write_all(&rows)?;
         summaries.push(summary);
     }
     Ok(())
+}
+
+/// One track's `tracks.csv` rows, and what `tracksMeta` needs from them.
+fn format_track(
+    t: &Track,
+    index: &HashMap<u32, &Track>,
+    (section_start, section_end): (f64, f64),
+    decimals: u32,
+) -> (Vec<u8>, TrackSummary) {
+    let mut rows = Vec::with_capacity(t.len() * 128);
+    let mut summary = TrackSummary {
+        min_dhw: None,
+        min_thw: None,
+        min_ttc: None,
+    };
+    for i in 0..t.len() {
+        let centre = t.x[i] + t.length / 2.0;
+        let (front_sight, back_sight) = match t.direction {
+            DrivingDirection::Lower => (section_end - centre, centre - section_start),
+            DrivingDirection::Upper => (centre - section_start, section_end - centre),
+        };
+        let (mut dhw, mut thw, mut ttc, mut preceding_velocity) = (0.0, 0.0, 0.0, 0.0);
+        let preceding = t.neighbours[i][0];
+        if let Some((p, r)) = index
+            .get(&preceding)
+            .and_then(|p| p.row_of(t.frame[i]).map(|r| (p, r)))
+        {
+            dhw = match t.direction {
+                DrivingDirection::Lower => p.x[r] - (t.x[i] + t.length),
+                DrivingDirection::Upper => t.x[i] - (p.x[r] + p.length),
+            };
+            let speed = t.x_velocity[i].abs();
+            let closing = speed - p.x_velocity[r].abs();
+            if dhw > 0.0 && speed > 0.0 {
+                thw = dhw / speed;
+            }
+            if dhw > 0.0 && closing > 0.0 {
+                ttc = dhw / closing;
+            }
+            preceding_velocity = p.x_velocity[r];
+            keep_min(&mut summary.min_dhw, dhw);
+            keep_min(&mut summary.min_thw, thw);
+            keep_min(&mut summary.min_ttc, ttc);
+        }
+
+        push_i64(&mut rows, t.frame[i]);
+        rows.push(b',');
+        push_u64(&mut rows, u64::from(t.id));
+        for v in [
+            t.x[i],
+            t.y[i],
+            t.length,
+            t.width,
+            t.x_velocity[i],
+            t.y_velocity[i],
+            t.x_acceleration[i],
+            t.y_acceleration[i],
+            front_sight,
+            back_sight,
+            dhw,
+            thw,
+            ttc,
+            preceding_velocity,
+        ] {
+            rows.push(b',');
+            push_fixed(&mut rows, v, decimals);
+        }
+        for &n in &t.neighbours[i] {
+            rows.push(b',');
+            push_u64(&mut rows, u64::from(n));
+        }
+        rows.push(b',');
+        push_i64(&mut rows, i64::from(t.lane_id[i]));
+        rows.push(b'\n');
+    }
+    (rows, summary)
 }
 
 fn fixed(value: f64, decimals: u32) -> Vec<u8> {
