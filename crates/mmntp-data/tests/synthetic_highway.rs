@@ -529,3 +529,72 @@ fn twenty_minutes_three_lanes_has_hundreds_of_lane_changes_and_no_collisions() {
     assert!(overlapping_boxes(rec).is_empty());
     assert_eq!(synthetic.stats.emergency_stops, 0);
 }
+
+#[test]
+fn one_to_five_lanes_are_all_collision_free_with_highd_lane_ids() {
+    for lanes in 1..=5usize {
+        let cfg = SimulationConfig {
+            lanes_per_direction: lanes,
+            flow_per_direction: 700.0 * lanes as f64,
+            ..config(1.0, 20 + lanes as u64)
+        };
+        let rec = run(&cfg);
+        assert!(overlapping_boxes(&rec).is_empty(), "{lanes} lanes");
+        // Upper lanes 2..=lanes+1, lower lanes (lanes+1 markings above them) + 2 onwards.
+        let n_upper = lanes as i32 + 1;
+        for t in &rec.tracks {
+            let ids = match t.direction {
+                DrivingDirection::Upper => 2..=n_upper,
+                DrivingDirection::Lower => n_upper + 2..=n_upper + 1 + lanes as i32,
+            };
+            assert!(
+                t.lane_id.iter().all(|l| ids.contains(l)),
+                "{lanes} lanes, track {}",
+                t.id
+            );
+            assert!(t
+                .lane_id
+                .iter()
+                .all(|&l| rec.lane_index(t.direction, l).is_some()));
+        }
+        if lanes == 1 {
+            assert_eq!(lane_changes_per_direction(&rec), [0, 0]);
+        }
+    }
+}
+
+#[test]
+fn written_recording_is_found_and_its_meta_matches() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SimulationConfig {
+        speed_limit: Some(33.3),
+        ..config(0.5, 30)
+    };
+    write_synthetic(dir.path(), "05", &cfg).unwrap();
+    assert_eq!(
+        mmntp_data::find_highd_recordings(dir.path()).unwrap(),
+        vec!["05".to_string()]
+    );
+    let read = mmntp_data::highd::read_highd_with(dir.path(), "05", Default::default()).unwrap();
+    assert_eq!(read.meta.speed_limit, Some(33.3));
+    let text = std::fs::read_to_string(dir.path().join("05_recordingMeta.csv")).unwrap();
+    let values: Vec<&str> = text.lines().nth(1).unwrap().split(',').collect();
+    // id 5, 25 Hz, location 0, the limit, ..., duration = 0.5 min = 30.00 s.
+    assert_eq!(&values[..4], &["5", "25", "0", "33.30"]);
+    assert_eq!(values[7], "30.00");
+    let first = read
+        .recording
+        .tracks
+        .iter()
+        .map(|t| t.frame[0])
+        .min()
+        .unwrap();
+    let last = read
+        .recording
+        .tracks
+        .iter()
+        .map(|t| *t.frame.last().unwrap())
+        .max()
+        .unwrap();
+    assert_eq!((first, last), (1, 750));
+}
