@@ -528,3 +528,25 @@ fn line_numbers_stay_true_with_crlf_and_blank_lines() {
         }
     }
 }
+
+#[test]
+fn extreme_frame_numbers_are_errors_not_overflows() {
+    let huge = "999999999999999999";
+    let dir = fixture_copy();
+    // tracksMeta line 2 is track 3; tracks line 3 is track 3's frame 1.
+    set_cell(&dir, "tracksMeta", 2, "initialFrame", &format!("-{huge}"));
+    set_cell(&dir, "tracksMeta", 2, "finalFrame", huge);
+    set_cell(&dir, "tracks", 3, "frame", &format!("-{huge}"));
+    assert!(matches!(
+        read_err(&dir),
+        DataError::FrameGap { row: 7, id: 3, .. }
+    ));
+    let options = HighdReadOptions {
+        frame_repair: FrameRepair::SortAndFill,
+    };
+    let err = read_highd_with(dir.path(), "01", options).unwrap_err();
+    assert!(
+        matches!(err, DataError::FrameGap { row: 7, id: 3, .. }),
+        "too long to fill: {err:?}"
+    );
+}

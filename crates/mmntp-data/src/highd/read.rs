@@ -827,9 +827,13 @@ fn read_tracks(
     let (mut tracks, metas): (Vec<Track>, Vec<TrackMeta>) = metas.into_iter().unzip();
     for (track, meta) in tracks.iter_mut().zip(&metas) {
         // The metadata says how long each track is; trust it only as far as is sane.
-        let n = usize::try_from(meta.final_frame - meta.initial_frame + 1)
-            .unwrap_or(0)
-            .min(1 << 20);
+        let n = usize::try_from(
+            meta.final_frame
+                .saturating_sub(meta.initial_frame)
+                .saturating_add(1),
+        )
+        .unwrap_or(0)
+        .min(1 << 20);
         track.frame.reserve_exact(n);
         track.x.reserve_exact(n);
         track.y.reserve_exact(n);
@@ -872,7 +876,7 @@ fn read_tracks(
                 }
             };
             if let Some(previous) = previous_frame[t] {
-                if frame <= previous || frame > previous + 1 {
+                if frame <= previous || frame > previous.saturating_add(1) {
                     if repair == FrameRepair::Reject {
                         let column = columns.column_name(cols.frame);
                         return Err(if frame <= previous {
@@ -993,7 +997,7 @@ fn repair_track(
     for (k, &i) in order.iter().enumerate() {
         if k > 0 {
             let j = order[k - 1];
-            let gap = old.frame[i] - old.frame[j];
+            let gap = old.frame[i].saturating_sub(old.frame[j]);
             if gap > MAX_FILLED_GAP {
                 return Err(DataError::FrameGap {
                     path: path.to_path_buf(),

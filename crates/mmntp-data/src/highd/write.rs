@@ -166,7 +166,11 @@ fn validate(recording: &Recording, path: &Path) -> Result<()> {
                 format!("{} values for {n} frames", t.neighbours.len()),
             ));
         }
-        if let Some(w) = t.frame.windows(2).find(|w| w[1] != w[0] + 1) {
+        if let Some(w) = t
+            .frame
+            .windows(2)
+            .find(|w| w[0].checked_add(1) != Some(w[1]))
+        {
             return Err(unwritable(
                 t.id,
                 "frame",
@@ -410,7 +414,8 @@ fn write_recording_meta(
         .map(|t| t.frame[t.len() - 1])
         .max()
         .unwrap_or(-1);
-    let duration = (last - first + 1).max(0) as f64 / recording.frame_rate;
+    let duration =
+        last.saturating_sub(first).saturating_add(1).max(0) as f64 / recording.frame_rate;
     let driven_distance: f64 = recording.tracks.iter().map(traveled_distance).sum();
     let driven_time = recording.rows() as f64 / recording.frame_rate;
     let count = |class| recording.tracks.iter().filter(|t| t.class == class).count();
