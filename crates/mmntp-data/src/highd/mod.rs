@@ -8,6 +8,22 @@
 //! datasets can be read by any highD tool.
 //!
 //! Formats: `shared/docs/DATA-FORMATS.md` section 2.
+//!
+//! ```
+//! # fn main() -> Result<(), mmntp_data::DataError> {
+//! let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/highd");
+//! assert_eq!(mmntp_data::find_highd_recordings(dir)?, ["01"]);
+//! let recording = mmntp_data::read_highd(dir, "01")?;
+//! assert_eq!(recording.tracks.len(), 4);
+//! let out = tempfile::tempdir().unwrap();
+//! mmntp_data::write_highd(out.path(), &recording, &Default::default())?;
+//! assert_eq!(mmntp_data::read_highd(out.path(), "01")?, recording);
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! [`Recording`]: crate::Recording
+//! [`DataError`]: crate::DataError
 
 mod number;
 mod read;

@@ -13,6 +13,18 @@
 //! motorway. Lane ids and the eight neighbour ids are computed per frame from the boxes
 //! with highD's definitions. The model and its parameters are described in the crate
 //! README.
+//!
+//! ```
+//! use mmntp_data::synthetic::{lane_changes_per_direction, overlapping_boxes};
+//! use mmntp_data::{simulate, SimulationConfig};
+//!
+//! let config = SimulationConfig { minutes: 0.5, seed: 3, ..SimulationConfig::default() };
+//! let synthetic = simulate(&config, "01").unwrap();
+//! assert_eq!(synthetic.recording.frame_rate, 25.0);
+//! assert!(overlapping_boxes(&synthetic.recording).is_empty());
+//! let [upper, lower] = lane_changes_per_direction(&synthetic.recording);
+//! assert!(upper + lower > 0);
+//! ```
 
 mod labels;
 mod traffic;
