@@ -7,3 +7,19 @@
 pub mod recording;
 
 pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
+
+pub mod dataset;
+pub mod error;
+pub mod features;
+pub mod labels;
+pub mod npz;
+pub mod split;
+pub mod windows;
+
+pub use dataset::{prepare, Dataset, DatasetMeta, PrepareConfig, SplitCounts, FORMAT_VERSION};
+pub use error::DataError;
+pub use features::{Carriageway, RecordingIndex, SvSlot, TrackSteps, FEATURES, FEATURE_NAMES};
+pub use labels::{ManoeuvreVector, LK, LLC, RLC};
+pub use npz::export_npz;
+pub use split::{Split, SplitConfig, Statistics};
+pub use windows::{WindowConfig, WindowSet};

@@ -1,0 +1,393 @@
+//! From recordings to a prepared dataset, and the dataset directory on disk.
+//!
+//! The directory holds `train.bin`, `val.bin`, `test.bin` (one [`WindowSet`] each: 8 magic
+//! bytes `MMNTPDS\0`, the format version as a little-endian `u32`, then the set in bincode 2's
+//! standard configuration through serde) and `meta.json` (format version, configuration,
+//! recording names, statistics, counts). Every file is written atomically.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::DataError;
+use crate::features::{RecordingIndex, FEATURE_NAMES};
+use crate::labels::{LK, MANOEUVRES};
+use crate::recording::Recording;
+use crate::split::{balance, split_tracks, Split, SplitConfig, Statistics};
+use crate::windows::{track_windows, WindowConfig, WindowSet};
+
+/// Version of the dataset directory's files; bump on any change of their content.
+pub const FORMAT_VERSION: u32 = 1;
+const MAGIC: [u8; 8] = *b"MMNTPDS\0";
+pub const META_FILE: &str = "meta.json";
+
+/// Everything that decides a prepared dataset.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PrepareConfig {
+    pub windows: WindowConfig,
+    pub split: SplitConfig,
+}
+
+impl PrepareConfig {
+    pub fn validate(&self) -> Result<(), DataError> {
+        self.windows.validate()?;
+        self.split.validate()
+    }
+}
+
+/// Window and step counts of one split.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SplitCounts {
+    pub split: Split,
+    pub windows: usize,
+    pub tracks: usize,
+    /// Predicted steps per label (LK, RLC, LLC).
+    pub future_steps: [usize; MANOEUVRES],
+    /// Windows by their first predicted lane change (LK = none).
+    pub windows_by_manoeuvre: [usize; MANOEUVRES],
+}
+
+impl SplitCounts {
+    pub fn of(split: Split, windows: &WindowSet) -> Self {
+        let mut future_steps = [0; MANOEUVRES];
+        let mut windows_by_manoeuvre = [0; MANOEUVRES];
+        for w in 0..windows.len() {
+            let future = windows.future_labels(w);
+            for &m in future {
+                future_steps[usize::from(m)] += 1;
+            }
+            let first_change = future.iter().copied().find(|&m| m != LK).unwrap_or(LK);
+            windows_by_manoeuvre[usize::from(first_change)] += 1;
+        }
+        let mut tracks: Vec<(u32, u32)> = windows
+            .recording
+            .iter()
+            .copied()
+            .zip(windows.track_id.iter().copied())
+            .collect();
+        tracks.sort_unstable();
+        tracks.dedup();
+        SplitCounts {
+            split,
+            windows: windows.len(),
+            tracks: tracks.len(),
+            future_steps,
+            windows_by_manoeuvre,
+        }
+    }
+}
+
+/// What `meta.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    pub format_version: u32,
+    pub config: PrepareConfig,
+    pub recordings: Vec<String>,
+    pub feature_names: Vec<String>,
+    pub statistics: Statistics,
+    pub counts: Vec<SplitCounts>,
+}
+
+/// A prepared dataset: three splits of windows with normalised inputs and the training
+/// split's statistics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    pub config: PrepareConfig,
+    /// Recording names; [`WindowSet::recording`] indexes this list.
+    pub recordings: Vec<String>,
+    pub statistics: Statistics,
+    pub train: WindowSet,
+    pub val: WindowSet,
+    pub test: WindowSet,
+}
+
+/// Seeds the balancing of one split from the dataset seed, so that train and val draw
+/// different lane-keep windows.
+fn balance_seed(seed: u64, split: Split) -> u64 {
+    let salt = match split {
+        Split::Train => 0x7472_6169_6e00_0000,
+        Split::Val => 0x7661_6c00_0000_0000,
+        Split::Test => 0x7465_7374_0000_0000,
+    };
+    seed ^ salt
+}
+
+/// All windows of all recordings, in recording order then track order; `recording` indexes
+/// `recordings`. Runs in parallel over recordings and tracks; the result does not depend on
+/// the thread count because every collect keeps input order.
+pub fn windows_of(recordings: &[Recording], config: &WindowConfig) -> Result<WindowSet, DataError> {
+    config.validate()?;
+    let per_recording = recordings
+        .par_iter()
+        .enumerate()
+        .map(|(r, recording)| {
+            let index = RecordingIndex::new(recording, config.step_rate)?;
+            let per_track: Vec<WindowSet> = recording
+                .tracks
+                .par_iter()
+                .map(|track| {
+                    let mut set = WindowSet::new(config);
+                    track_windows(&index, r as u32, track, config, &mut set);
+                    set
+                })
+                .collect();
+            let mut set = WindowSet::new(config);
+            for part in per_track {
+                set.append(part);
+            }
+            Ok(set)
+        })
+        .collect::<Result<Vec<_>, DataError>>()?;
+    let mut all = WindowSet::new(config);
+    for part in per_recording {
+        all.append(part);
+    }
+    Ok(all)
+}
+
+/// Prepares a dataset (SPEC section 1.2): windows of every track, split by track, train and
+/// val balanced, statistics over the whole (balanced) training split, inputs normalised.
+pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Dataset, DataError> {
+    config.validate()?;
+    let mut names: Vec<&str> = recordings.iter().map(|r| r.name.as_str()).collect();
+    names.sort_unstable();
+    if let Some(pair) = names.windows(2).find(|p| p[0] == p[1]) {
+        return Err(DataError::Config {
+            reason: format!("two recordings are named {:?}", pair[0]),
+        });
+    }
+    let all = windows_of(recordings, &config.windows)?;
+    let keys: Vec<(u32, u32)> = all
+        .recording
+        .iter()
+        .copied()
+        .zip(all.track_id.iter().copied())
+        .collect();
+    let mut unique = keys.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    let assignment = split_tracks(&unique, &config.split);
+    let mut members: [Vec<usize>; 3] = Default::default();
+    for (w, key) in keys.iter().enumerate() {
+        let i = unique
+            .binary_search(key)
+            .expect("key taken from the windows");
+        members[assignment[i] as usize].push(w);
+    }
+    let mut sets = Split::ALL.map(|split| {
+        let chosen = all.select(&members[split as usize]);
+        if config.split.balance && split != Split::Test {
+            let kept = balance(&chosen, balance_seed(config.split.seed, split));
+            chosen.select(&kept)
+        } else {
+            chosen
+        }
+    });
+    drop(all);
+    let statistics = Statistics::from_windows(&sets[0]).ok_or_else(|| DataError::Config {
+        reason: "the training split has no windows (too few or too short tracks, or no lane \
+                 changes to balance with)"
+            .to_owned(),
+    })?;
+    for set in &mut sets {
+        statistics.normalise_inputs(set);
+    }
+    let [train, val, test] = sets;
+    Ok(Dataset {
+        config: config.clone(),
+        recordings: recordings.iter().map(|r| r.name.clone()).collect(),
+        statistics,
+        train,
+        val,
+        test,
+    })
+}
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
+    move |source| DataError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut file = tempfile::NamedTempFile::new_in(dir).map_err(io_error(path))?;
+    file.write_all(bytes).map_err(io_error(path))?;
+    file.as_file().sync_all().map_err(io_error(path))?;
+    file.persist(path).map_err(|e| DataError::Io {
+        path: path.to_owned(),
+        source: e.error,
+    })?;
+    Ok(())
+}
+
+fn bincode_config() -> bincode::config::Configuration {
+    bincode::config::standard()
+}
+
+/// Encodes one split file's bytes.
+pub fn encode_split(windows: &WindowSet) -> Result<Vec<u8>, String> {
+    let mut bytes = Vec::with_capacity(12 + windows.inputs.len() * 8);
+    bytes.extend_from_slice(&MAGIC);
+    bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    bincode::serde::encode_into_std_write(windows, &mut bytes, bincode_config())
+        .map_err(|e| e.to_string())?;
+    Ok(bytes)
+}
+
+/// Decodes one split file's bytes; `path` only names the file in errors.
+pub fn decode_split(path: &Path, bytes: &[u8]) -> Result<WindowSet, DataError> {
+    if bytes.len() < MAGIC.len() + 4 || bytes[..MAGIC.len()] != MAGIC {
+        return Err(DataError::NotADataset {
+            path: path.to_owned(),
+        });
+    }
+    let mut version = [0u8; 4];
+    version.copy_from_slice(&bytes[MAGIC.len()..MAGIC.len() + 4]);
+    let found = u32::from_le_bytes(version);
+    if found != FORMAT_VERSION {
+        return Err(DataError::FormatVersion {
+            path: path.to_owned(),
+            found,
+            expected: FORMAT_VERSION,
+        });
+    }
+    let corrupt = |reason: String| DataError::CorruptDataset {
+        path: path.to_owned(),
+        reason,
+    };
+    let payload = &bytes[MAGIC.len() + 4..];
+    let (windows, used): (WindowSet, usize) =
+        bincode::serde::decode_from_slice(payload, bincode_config())
+            .map_err(|e| corrupt(e.to_string()))?;
+    if used != payload.len() {
+        return Err(corrupt(format!(
+            "{} bytes after the end of the data",
+            payload.len() - used
+        )));
+    }
+    windows.check_layout().map_err(corrupt)?;
+    Ok(windows)
+}
+
+impl Dataset {
+    pub fn split(&self, split: Split) -> &WindowSet {
+        match split {
+            Split::Train => &self.train,
+            Split::Val => &self.val,
+            Split::Test => &self.test,
+        }
+    }
+
+    pub fn meta(&self) -> DatasetMeta {
+        DatasetMeta {
+            format_version: FORMAT_VERSION,
+            config: self.config.clone(),
+            recordings: self.recordings.clone(),
+            feature_names: FEATURE_NAMES.iter().map(|s| (*s).to_owned()).collect(),
+            statistics: self.statistics.clone(),
+            counts: Split::ALL
+                .iter()
+                .map(|&s| SplitCounts::of(s, self.split(s)))
+                .collect(),
+        }
+    }
+
+    /// The path of a split's file in a dataset directory.
+    pub fn split_path(dir: &Path, split: Split) -> PathBuf {
+        dir.join(format!("{}.bin", split.name()))
+    }
+
+    /// Writes the dataset directory (created if needed); `meta.json` last, so a directory
+    /// with a `meta.json` is complete.
+    pub fn save(&self, dir: &Path) -> Result<(), DataError> {
+        fs::create_dir_all(dir).map_err(io_error(dir))?;
+        for split in Split::ALL {
+            let path = Self::split_path(dir, split);
+            let bytes =
+                encode_split(self.split(split)).map_err(|reason| DataError::CorruptDataset {
+                    path: path.clone(),
+                    reason,
+                })?;
+            write_atomic(&path, &bytes)?;
+        }
+        let path = dir.join(META_FILE);
+        let json = serde_json::to_vec_pretty(&self.meta()).map_err(|source| DataError::Json {
+            path: path.clone(),
+            source,
+        })?;
+        write_atomic(&path, &json)
+    }
+
+    /// Reads `meta.json` of a dataset directory, checking its format version first.
+    pub fn load_meta(dir: &Path) -> Result<DatasetMeta, DataError> {
+        let path = dir.join(META_FILE);
+        let bytes = fs::read(&path).map_err(io_error(&path))?;
+        let json_error = |source| DataError::Json {
+            path: path.clone(),
+            source,
+        };
+        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(json_error)?;
+        let found = value
+            .get("format_version")
+            .and_then(serde_json::Value::as_u64);
+        match found {
+            Some(v) if v == u64::from(FORMAT_VERSION) => {}
+            Some(v) => {
+                return Err(DataError::FormatVersion {
+                    path,
+                    found: u32::try_from(v).unwrap_or(u32::MAX),
+                    expected: FORMAT_VERSION,
+                })
+            }
+            None => {
+                return Err(DataError::CorruptDataset {
+                    path,
+                    reason: "no format_version".to_owned(),
+                })
+            }
+        }
+        serde_json::from_value(value).map_err(json_error)
+    }
+
+    /// Reads a dataset directory written by [`Dataset::save`], bit-exactly.
+    pub fn load(dir: &Path) -> Result<Dataset, DataError> {
+        let meta = Self::load_meta(dir)?;
+        let read = |split: Split| -> Result<WindowSet, DataError> {
+            let path = Self::split_path(dir, split);
+            let bytes = fs::read(&path).map_err(io_error(&path))?;
+            let set = decode_split(&path, &bytes)?;
+            let w = &meta.config.windows;
+            let layout_matches = set.observed == w.observed
+                && set.predicted == w.predicted
+                && set.change_periods == w.change_periods;
+            let names_valid = set
+                .recording
+                .iter()
+                .all(|&r| (r as usize) < meta.recordings.len());
+            if !layout_matches || !names_valid {
+                return Err(DataError::CorruptDataset {
+                    path,
+                    reason: "does not match meta.json (window layout or recording list)".to_owned(),
+                });
+            }
+            Ok(set)
+        };
+        Ok(Dataset {
+            train: read(Split::Train)?,
+            val: read(Split::Val)?,
+            test: read(Split::Test)?,
+            config: meta.config,
+            recordings: meta.recordings,
+            statistics: meta.statistics,
+        })
+    }
+}

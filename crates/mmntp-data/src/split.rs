@@ -1,0 +1,219 @@
+//! Splitting by track, balancing and min-max statistics (SPEC section 1.2, items 9-11).
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::DataError;
+use crate::features::FEATURES;
+use crate::labels::LK;
+use crate::windows::WindowSet;
+
+/// Which split a track's windows go to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Split {
+    Train,
+    Val,
+    Test,
+}
+
+impl Split {
+    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
+    /// The file stem and NPZ prefix (`train`, `val`, `test`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// How tracks are split and windows balanced. `Default` is the SPEC's 70/10/20 with
+/// balancing of train and val.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SplitConfig {
+    pub train: f64,
+    pub val: f64,
+    pub test: f64,
+    /// Seeds the track shuffle and the choice of lane-keep windows.
+    pub seed: u64,
+    /// Balance train and val (SPEC item 10); the test split is never balanced.
+    pub balance: bool,
+}
+
+impl Default for SplitConfig {
+    fn default() -> Self {
+        SplitConfig {
+            train: 0.7,
+            val: 0.1,
+            test: 0.2,
+            seed: 0,
+            balance: true,
+        }
+    }
+}
+
+impl SplitConfig {
+    pub fn validate(&self) -> Result<(), DataError> {
+        let parts = [self.train, self.val, self.test];
+        if parts.iter().any(|f| !(f.is_finite() && *f >= 0.0)) || parts.iter().sum::<f64>() <= 0.0 {
+            return Err(DataError::Config {
+                reason: format!(
+                    "split fractions must be non-negative with a positive sum, got {}/{}/{}",
+                    self.train, self.val, self.test
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Assigns each of `tracks` (the `(recording, track id)` keys, in any order) to a split:
+/// the keys are sorted, shuffled with `seed`, and cut at the (normalised) fractions, the
+/// train and val counts rounded to the nearest track and test taking the rest. Returns one
+/// split per key, in the order given.
+pub fn split_tracks(tracks: &[(u32, u32)], config: &SplitConfig) -> Vec<Split> {
+    let mut order: Vec<usize> = (0..tracks.len()).collect();
+    order.sort_by_key(|&i| tracks[i]);
+    order.dedup_by_key(|i| tracks[*i]);
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    order.shuffle(&mut rng);
+    let total = config.train + config.val + config.test;
+    let n = order.len() as f64;
+    let n_train = ((config.train / total) * n).round() as usize;
+    let n_val = (((config.val / total) * n).round() as usize).min(order.len() - n_train);
+    let mut by_key = std::collections::HashMap::with_capacity(order.len());
+    for (rank, &i) in order.iter().enumerate() {
+        let split = if rank < n_train {
+            Split::Train
+        } else if rank < n_train + n_val {
+            Split::Val
+        } else {
+            Split::Test
+        };
+        by_key.insert(tracks[i], split);
+    }
+    tracks.iter().map(|key| by_key[key]).collect()
+}
+
+/// Indices of the windows that balancing keeps, ascending: every window with a lane-change
+/// step among its predicted steps, then randomly chosen (with `seed`) pure lane-keep windows
+/// until the kept windows' LK future steps reach their LC future steps. Since a lane-keep
+/// window adds `T_pred` LK steps at once, LK ends at most `T_pred - 1` steps above LC.
+pub fn balance(windows: &WindowSet, seed: u64) -> Vec<usize> {
+    let mut kept = Vec::new();
+    let mut lane_keep = Vec::new();
+    let (mut lk_steps, mut lc_steps) = (0usize, 0usize);
+    for w in 0..windows.len() {
+        if windows.has_lane_change(w) {
+            kept.push(w);
+            let future = windows.future_labels(w);
+            let lk = future.iter().filter(|&&m| m == LK).count();
+            lk_steps += lk;
+            lc_steps += future.len() - lk;
+        } else {
+            lane_keep.push(w);
+        }
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    lane_keep.shuffle(&mut rng);
+    for w in lane_keep {
+        if lk_steps >= lc_steps {
+            break;
+        }
+        kept.push(w);
+        lk_steps += windows.predicted;
+    }
+    kept.sort_unstable();
+    kept
+}
+
+/// Min-max statistics of the 18 input features and the 2 target channels (`[lat, long]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Statistics {
+    pub input_min: [f32; FEATURES],
+    pub input_max: [f32; FEATURES],
+    pub target_min: [f32; 2],
+    pub target_max: [f32; 2],
+}
+
+/// `(x - min) / (max - min)`, or `0` for a constant channel (`max == min`): dividing by 1
+/// instead of 0 keeps the value finite and the channel carries no information anyway.
+fn scale(x: f32, min: f32, max: f32) -> f32 {
+    let range = max - min;
+    if range > 0.0 {
+        (x - min) / range
+    } else {
+        x - min
+    }
+}
+
+fn unscale(x: f32, min: f32, max: f32) -> f32 {
+    let range = max - min;
+    if range > 0.0 {
+        x * range + min
+    } else {
+        x + min
+    }
+}
+
+impl Statistics {
+    /// Over every observed step and every predicted step of `windows` (the whole training
+    /// split; SPEC Deviation: the reference used only its last file). `None` when empty.
+    pub fn from_windows(windows: &WindowSet) -> Option<Statistics> {
+        if windows.is_empty() {
+            return None;
+        }
+        let mut stats = Statistics {
+            input_min: [f32::INFINITY; FEATURES],
+            input_max: [f32::NEG_INFINITY; FEATURES],
+            target_min: [f32::INFINITY; 2],
+            target_max: [f32::NEG_INFINITY; 2],
+        };
+        for row in windows.inputs.chunks_exact(FEATURES) {
+            for (f, &v) in row.iter().enumerate() {
+                stats.input_min[f] = stats.input_min[f].min(v);
+                stats.input_max[f] = stats.input_max[f].max(v);
+            }
+        }
+        for row in windows.targets.chunks_exact(2) {
+            for (c, &v) in row.iter().enumerate() {
+                stats.target_min[c] = stats.target_min[c].min(v);
+                stats.target_max[c] = stats.target_max[c].max(v);
+            }
+        }
+        Some(stats)
+    }
+
+    /// Fills `inputs_normalised` from `inputs`.
+    pub fn normalise_inputs(&self, windows: &mut WindowSet) {
+        windows.inputs_normalised = windows
+            .inputs
+            .chunks_exact(FEATURES)
+            .flat_map(|row| {
+                (0..FEATURES).map(move |f| scale(row[f], self.input_min[f], self.input_max[f]))
+            })
+            .collect();
+    }
+
+    /// Normalised `[d_lat, d_long]` pairs, for training on targets in normalised units.
+    pub fn normalise_targets(&self, displacements: &[f32]) -> Vec<f32> {
+        displacements
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| scale(v, self.target_min[i % 2], self.target_max[i % 2]))
+            .collect()
+    }
+
+    /// Back to metres: the inverse of [`Statistics::normalise_targets`].
+    pub fn denormalise_targets(&self, normalised: &[f32]) -> Vec<f32> {
+        normalised
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| unscale(v, self.target_min[i % 2], self.target_max[i % 2]))
+            .collect()
+    }
+}
