@@ -1,9 +1,11 @@
 //! From recordings to a prepared dataset, and the dataset directory on disk.
 //!
-//! The directory holds `train.bin`, `val.bin`, `test.bin` (one [`WindowSet`] each: 8 magic
-//! bytes `MMNTPDS\0`, the format version as a little-endian `u32`, then the set in bincode 2's
-//! standard configuration through serde) and `meta.json` (format version, configuration,
-//! recording names, statistics, counts). Every file is written atomically.
+//! The directory holds `train.bin`, `val.bin`, `test.bin` and `meta.json`. A split file is
+//! one [`WindowSet`]: 8 magic bytes `MMNTPDS\0`, the format version (`u32`), the payload's
+//! length (`u64`) and checksum (`u64`, see [`checksum`]), all little-endian, then the payload:
+//! the set in bincode 2's standard configuration through serde. The checksum catches flipped
+//! bytes that would still decode. `meta.json` holds the format version, the configuration,
+//! the recording names, the statistics and the counts. Every file is written atomically.
 
 use std::fs;
 use std::io::Write;
@@ -22,6 +24,7 @@ use crate::windows::{track_windows, WindowConfig, WindowSet};
 /// Version of the dataset directory's files; bump on any change of their content.
 pub const FORMAT_VERSION: u32 = 1;
 const MAGIC: [u8; 8] = *b"MMNTPDS\0";
+const HEADER: usize = 8 + 4 + 8 + 8;
 pub const META_FILE: &str = "meta.json";
 
 /// Everything that decides a prepared dataset.
@@ -233,26 +236,61 @@ fn bincode_config() -> bincode::config::Configuration {
     bincode::config::standard()
 }
 
+/// A 64-bit FNV-1a-style hash over little-endian 8-byte words (the tail zero-padded): fast
+/// enough for gigabytes and enough to detect accidental corruption (not tampering).
+pub fn checksum(bytes: &[u8]) -> u64 {
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325 ^ bytes.len() as u64;
+    let mut words = bytes.chunks_exact(8);
+    for word in &mut words {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(word);
+        hash = (hash ^ u64::from_le_bytes(w)).wrapping_mul(PRIME);
+        hash ^= hash >> 29;
+    }
+    let mut tail = [0u8; 8];
+    tail[..words.remainder().len()].copy_from_slice(words.remainder());
+    hash = (hash ^ u64::from_le_bytes(tail)).wrapping_mul(PRIME);
+    hash ^ (hash >> 32)
+}
+
 /// Encodes one split file's bytes.
 pub fn encode_split(windows: &WindowSet) -> Result<Vec<u8>, String> {
-    let mut bytes = Vec::with_capacity(12 + windows.inputs.len() * 8);
-    bytes.extend_from_slice(&MAGIC);
-    bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    let mut bytes = vec![0u8; HEADER];
+    bytes.reserve(windows.inputs.len() * 8 + windows.sv_boxes.len() * 4);
     bincode::serde::encode_into_std_write(windows, &mut bytes, bincode_config())
         .map_err(|e| e.to_string())?;
+    let (header, payload) = bytes.split_at_mut(HEADER);
+    header[..8].copy_from_slice(&MAGIC);
+    header[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    header[12..20].copy_from_slice(&(payload.len() as u64).to_le_bytes());
+    header[20..28].copy_from_slice(&checksum(payload).to_le_bytes());
     Ok(bytes)
 }
 
 /// Decodes one split file's bytes; `path` only names the file in errors.
 pub fn decode_split(path: &Path, bytes: &[u8]) -> Result<WindowSet, DataError> {
-    if bytes.len() < MAGIC.len() + 4 || bytes[..MAGIC.len()] != MAGIC {
+    if bytes.len() < MAGIC.len() || bytes[..MAGIC.len()] != MAGIC {
         return Err(DataError::NotADataset {
             path: path.to_owned(),
         });
     }
-    let mut version = [0u8; 4];
-    version.copy_from_slice(&bytes[MAGIC.len()..MAGIC.len() + 4]);
-    let found = u32::from_le_bytes(version);
+    let corrupt = |reason: String| DataError::CorruptDataset {
+        path: path.to_owned(),
+        reason,
+    };
+    if bytes.len() < HEADER {
+        return Err(corrupt(format!(
+            "{} bytes, shorter than the {HEADER}-byte header",
+            bytes.len()
+        )));
+    }
+    let word = |at: usize| {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(&bytes[at..at + 8]);
+        u64::from_le_bytes(w)
+    };
+    let found = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
     if found != FORMAT_VERSION {
         return Err(DataError::FormatVersion {
             path: path.to_owned(),
@@ -260,11 +298,17 @@ pub fn decode_split(path: &Path, bytes: &[u8]) -> Result<WindowSet, DataError> {
             expected: FORMAT_VERSION,
         });
     }
-    let corrupt = |reason: String| DataError::CorruptDataset {
-        path: path.to_owned(),
-        reason,
-    };
-    let payload = &bytes[MAGIC.len() + 4..];
+    let payload = &bytes[HEADER..];
+    let length = word(12);
+    if length != payload.len() as u64 {
+        return Err(corrupt(format!(
+            "the header announces {length} bytes of data, the file has {} (truncated?)",
+            payload.len()
+        )));
+    }
+    if word(20) != checksum(payload) {
+        return Err(corrupt("checksum mismatch".to_owned()));
+    }
     let (windows, used): (WindowSet, usize) =
         bincode::serde::decode_from_slice(payload, bincode_config())
             .map_err(|e| corrupt(e.to_string()))?;
