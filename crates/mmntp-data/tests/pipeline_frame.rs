@@ -195,6 +195,7 @@ fn svs_of(vehicles: Vec<Vehicle>) -> [u32; 8] {
 
 /// Neighbour ids in highD column order: preceding, following, leftPreceding, leftAlongside,
 /// leftFollowing, rightPreceding, rightAlongside, rightFollowing.
+#[allow(clippy::too_many_arguments)] // one argument per highD neighbour column
 fn ids(p: u32, f: u32, lp: u32, la: u32, lf: u32, rp: u32, ra: u32, rf: u32) -> [u32; 8] {
     let mut n = [0; 8];
     n[Neighbour::Preceding as usize] = p;

@@ -1,0 +1,245 @@
+//! The dataset directory (round trip, version and corruption errors) and the NPZ export.
+
+mod pipeline_fixture;
+
+use std::fs;
+use std::path::Path;
+use std::process::Command;
+
+use mmntp_data::dataset::{encode_split, META_FILE};
+use mmntp_data::{export_npz, prepare, DataError, Dataset, PrepareConfig, Split, FORMAT_VERSION};
+use pipeline_fixture::highway;
+
+fn dataset() -> Dataset {
+    let recs = vec![
+        highway("01", 11, 90, 150.0, 25.0),
+        highway("02", 12, 60, 120.0, 25.0),
+    ];
+    prepare(&recs, &PrepareConfig::default()).unwrap()
+}
+
+fn split_bytes(data: &Dataset) -> Vec<Vec<u8>> {
+    Split::ALL
+        .iter()
+        .map(|&s| encode_split(data.split(s)).unwrap())
+        .collect()
+}
+
+#[test]
+fn dataset_directory_round_trips_bit_exactly() {
+    let data = dataset();
+    assert!(!data.train.is_empty() && !data.test.is_empty());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("prepared");
+    data.save(&path).unwrap();
+    let mut names: Vec<String> = fs::read_dir(&path)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    // Nothing but the four files: the temporary files were renamed into place.
+    assert_eq!(names, ["meta.json", "test.bin", "train.bin", "val.bin"]);
+    let back = Dataset::load(&path).unwrap();
+    assert!(
+        split_bytes(&back) == split_bytes(&data),
+        "split bytes differ"
+    );
+    // NaN boxes make `==` on the sets useless; compare bit patterns of the floats.
+    for split in Split::ALL {
+        let (a, b) = (data.split(split), back.split(split));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.sv_boxes), bits(&b.sv_boxes));
+        assert_eq!(bits(&a.inputs_normalised), bits(&b.inputs_normalised));
+        assert_eq!(a.origin_x, b.origin_x);
+        assert_eq!(a.labels, b.labels);
+    }
+    assert_eq!(back.statistics, data.statistics);
+    assert_eq!(back.config, data.config);
+    assert_eq!(back.recordings, data.recordings);
+    let meta = Dataset::load_meta(&path).unwrap();
+    assert_eq!(meta.format_version, FORMAT_VERSION);
+    assert_eq!(meta.counts[0].windows, data.train.len());
+    let steps: usize = meta.counts[0].future_steps.iter().sum();
+    assert_eq!(steps, data.train.len() * 25);
+}
+
+fn saved() -> (tempfile::TempDir, Dataset) {
+    let data = dataset();
+    let dir = tempfile::tempdir().unwrap();
+    data.save(dir.path()).unwrap();
+    (dir, data)
+}
+
+#[test]
+fn another_format_version_is_a_clear_error_naming_the_file() {
+    let (dir, _) = saved();
+    let train = dir.path().join("train.bin");
+    let mut bytes = fs::read(&train).unwrap();
+    bytes[8..12].copy_from_slice(&99u32.to_le_bytes());
+    fs::write(&train, &bytes).unwrap();
+    let err = Dataset::load(dir.path()).unwrap_err();
+    match &err {
+        DataError::FormatVersion {
+            path,
+            found,
+            expected,
+        } => {
+            assert_eq!(path, &train);
+            assert_eq!((*found, *expected), (99, FORMAT_VERSION));
+        }
+        other => panic!("wrong error {other}"),
+    }
+    let text = err.to_string();
+    assert!(
+        text.contains("train.bin")
+            && text.contains("99")
+            && text.contains(&FORMAT_VERSION.to_string()),
+        "{text}"
+    );
+
+    let meta = dir.path().join(META_FILE);
+    let json = fs::read_to_string(&meta).unwrap();
+    let json = json.replacen(
+        &format!("\"format_version\": {FORMAT_VERSION}"),
+        "\"format_version\": 7",
+        1,
+    );
+    fs::write(&meta, json).unwrap();
+    let err = Dataset::load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DataError::FormatVersion { path, found: 7, .. } if path == &meta),
+        "{err}"
+    );
+}
+
+fn load_error(dir: &Path) -> String {
+    let err = Dataset::load(dir).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            DataError::CorruptDataset { .. } | DataError::NotADataset { .. }
+        ),
+        "{err}"
+    );
+    err.to_string()
+}
+
+#[test]
+fn truncated_or_corrupt_files_are_errors_not_panics() {
+    let (dir, _) = saved();
+    let val = dir.path().join("val.bin");
+    let original = fs::read(&val).unwrap();
+    // Every truncation length in the header, and a few in the payload.
+    let mut cuts: Vec<usize> = (0..40).collect();
+    cuts.extend([original.len() / 2, original.len() - 1]);
+    for cut in cuts {
+        fs::write(&val, &original[..cut]).unwrap();
+        let text = load_error(dir.path());
+        assert!(text.contains("val.bin"), "{text}");
+    }
+    // A flipped byte in the payload decodes to different numbers: the checksum catches it.
+    let mut flipped = original.clone();
+    let at = flipped.len() - 100;
+    flipped[at] ^= 0x40;
+    fs::write(&val, &flipped).unwrap();
+    assert!(load_error(dir.path()).contains("checksum"));
+    // Trailing garbage.
+    let mut longer = original.clone();
+    longer.extend([1, 2, 3]);
+    fs::write(&val, &longer).unwrap();
+    load_error(dir.path());
+    // Not a dataset file at all.
+    fs::write(&val, b"hello, world, this is not a dataset").unwrap();
+    assert!(load_error(dir.path()).contains("not an mmntp dataset"));
+    // A missing file names the file.
+    fs::remove_file(&val).unwrap();
+    let err = Dataset::load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DataError::Io { path, .. } if path == &val),
+        "{err}"
+    );
+    // Broken JSON.
+    fs::write(&val, &original).unwrap();
+    fs::write(dir.path().join(META_FILE), "{\"format_version\": 1, ").unwrap();
+    let err = Dataset::load(dir.path()).unwrap_err();
+    assert!(matches!(err, DataError::Json { .. }), "{err}");
+}
+
+#[test]
+fn npz_export_loads_in_numpy() {
+    let data = dataset();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("prepared.npz");
+    export_npz(&data, &path).unwrap();
+    let names: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
+    assert_eq!(names.len(), 1, "no temporary file left behind");
+
+    if Command::new("python3")
+        .args(["-c", "import numpy"])
+        .output()
+        .map(|o| !o.status.success())
+        .unwrap_or(true)
+    {
+        println!("note: numpy is not installed; skipping the numpy load check");
+        return;
+    }
+    let (train, test) = (&data.train, &data.test);
+    let w = train.len() / 2;
+    // Values the script must find, printed with Rust's shortest round-trip formatting.
+    let script = format!(
+        r#"
+import numpy as np, sys
+d = np.load(sys.argv[1])
+n, m = {n}, {m}
+assert d["train/inputs"].shape == (n, 15, 18) and d["train/inputs"].dtype == np.float32
+assert d["train/inputs_normalised"].shape == (n, 15, 18)
+assert d["train/history"].shape == (n, 15, 2)
+assert d["train/targets"].shape == (n, 25, 2)
+assert d["train/labels"].shape == (n, 40) and d["train/labels"].dtype == np.uint8
+assert d["train/man_types"].shape == (n, 3)
+assert d["train/man_times"].shape == (n, 2)
+assert d["train/track_id"].shape == (n,) and d["train/frame"].dtype == np.int64
+assert d["test/inputs"].shape == (m, 15, 18)
+assert list(d["recording_names"]) == ["01", "02"], d["recording_names"]
+assert d["feature_names"][0] == "left_lane_exists"
+assert d["stats/input_min"].shape == (18,) and d["stats/target_max"].shape == (2,)
+w = {w}
+assert d["train/inputs"][w, 14, 3] == np.float32({input_w_14_3:?}), d["train/inputs"][w, 14, 3]
+assert d["train/targets"][w, 24, 1] == np.float32({target_w_24_1:?})
+assert d["train/history"][w, 0, 0] == np.float32({history_w_0_0:?})
+assert d["train/track_id"][w] == {track}
+assert d["train/frame"][w] == {frame}
+assert d["train/recording"][w] == {recording}
+assert list(d["train/labels"][w]) == {labels:?}
+assert list(d["train/man_times"][w]) == [np.float32(x) for x in {times:?}]
+norm = d["train/inputs_normalised"]
+assert norm.min() >= 0.0 and norm.max() <= 1.0
+assert d["stats/input_max"][3] == np.float32({max3:?})
+print("ok")
+"#,
+        n = train.len(),
+        m = test.len(),
+        input_w_14_3 = train.input(w)[14 * 18 + 3],
+        target_w_24_1 = train.target(w)[24 * 2 + 1],
+        history_w_0_0 = train.history(w)[0],
+        track = train.track_id[w],
+        frame = train.last_observed_frame[w],
+        recording = train.recording[w],
+        labels = train.labels(w),
+        times = train.manoeuvre(w).times,
+        max3 = data.statistics.input_max[3],
+    );
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(&script)
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "numpy check failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "ok");
+}
