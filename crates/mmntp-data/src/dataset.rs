@@ -18,7 +18,7 @@ use crate::error::DataError;
 use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::{LK, MANOEUVRES};
 use crate::recording::Recording;
-use crate::split::{balance, split_tracks, Split, SplitConfig, Statistics};
+use crate::split::{balance_by, split_tracks, Split, SplitConfig, Statistics};
 use crate::windows::{track_windows, WindowConfig, WindowSet};
 
 /// Version of the dataset directory's files; bump on any change of their content.
@@ -118,10 +118,13 @@ fn balance_seed(seed: u64, split: Split) -> u64 {
     seed ^ salt
 }
 
-/// All windows of all recordings, in recording order then track order; `recording` indexes
-/// `recordings`. Runs in parallel over recordings and tracks; the result does not depend on
-/// the thread count because every collect keeps input order.
-pub fn windows_of(recordings: &[Recording], config: &WindowConfig) -> Result<WindowSet, DataError> {
+/// The windows of every track, one set per track that has windows, in recording order then
+/// track order. Runs in parallel over recordings and tracks; the result does not depend on the
+/// thread count because every collect keeps input order.
+fn windows_per_track(
+    recordings: &[Recording],
+    config: &WindowConfig,
+) -> Result<Vec<WindowSet>, DataError> {
     config.validate()?;
     let per_recording = recordings
         .par_iter()
@@ -136,16 +139,19 @@ pub fn windows_of(recordings: &[Recording], config: &WindowConfig) -> Result<Win
                     track_windows(&index, r as u32, track, config, &mut set);
                     set
                 })
+                .filter(|set| !set.is_empty())
                 .collect();
-            let mut set = WindowSet::new(config);
-            for part in per_track {
-                set.append(part);
-            }
-            Ok(set)
+            Ok(per_track)
         })
         .collect::<Result<Vec<_>, DataError>>()?;
+    Ok(per_recording.into_iter().flatten().collect())
+}
+
+/// All windows of all recordings, in recording order then track order; `recording` indexes
+/// `recordings`. Parallel and deterministic like [`prepare`].
+pub fn windows_of(recordings: &[Recording], config: &WindowConfig) -> Result<WindowSet, DataError> {
     let mut all = WindowSet::new(config);
-    for part in per_recording {
+    for part in windows_per_track(recordings, config)? {
         all.append(part);
     }
     Ok(all)
@@ -162,34 +168,45 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
             reason: format!("two recordings are named {:?}", pair[0]),
         });
     }
-    let all = windows_of(recordings, &config.windows)?;
-    let keys: Vec<(u32, u32)> = all
-        .recording
+    // One part per track; windows are addressed as (part, window in part) so that each
+    // window is copied once, into its split.
+    let parts = windows_per_track(recordings, &config.windows)?;
+    let keys: Vec<(u32, u32)> = parts
         .iter()
-        .copied()
-        .zip(all.track_id.iter().copied())
+        .map(|p| (p.recording[0], p.track_id[0]))
         .collect();
-    let mut unique = keys.clone();
-    unique.sort_unstable();
-    unique.dedup();
-    let assignment = split_tracks(&unique, &config.split);
-    let mut members: [Vec<usize>; 3] = Default::default();
-    for (w, key) in keys.iter().enumerate() {
-        let i = unique
-            .binary_search(key)
-            .expect("key taken from the windows");
-        members[assignment[i] as usize].push(w);
-    }
-    let mut sets = Split::ALL.map(|split| {
-        let chosen = all.select(&members[split as usize]);
-        if config.split.balance && split != Split::Test {
-            let kept = balance(&chosen, balance_seed(config.split.seed, split));
-            chosen.select(&kept)
+    let assignment = split_tracks(&keys, &config.split);
+    let build = |split: Split| -> WindowSet {
+        let members: Vec<(usize, usize)> = parts
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| assignment[i] == split)
+            .flat_map(|(i, part)| (0..part.len()).map(move |w| (i, w)))
+            .collect();
+        let chosen: Vec<(usize, usize)> = if config.split.balance && split != Split::Test {
+            let future = |k: usize| {
+                let (i, w) = members[k];
+                parts[i].future_labels(w)
+            };
+            balance_by(
+                members.len(),
+                future,
+                balance_seed(config.split.seed, split),
+            )
+            .into_iter()
+            .map(|k| members[k])
+            .collect()
         } else {
-            chosen
+            members
+        };
+        let mut set = WindowSet::new(&config.windows);
+        for (i, w) in chosen {
+            set.push_from(&parts[i], w);
         }
-    });
-    drop(all);
+        set
+    };
+    let mut sets = Split::ALL.map(build);
+    drop(parts);
     let statistics = Statistics::from_windows(&sets[0]).ok_or_else(|| DataError::Config {
         reason: "the training split has no windows (too few or too short tracks, or no lane \
                  changes to balance with)"

@@ -30,6 +30,50 @@
 
 use std::collections::HashMap;
 
+/// Track index by id: a dense table when ids are small (highD, the simulator: 1..=n), a hash
+/// map otherwise (NGSIM-style sparse ids). The pipeline looks ids up millions of times.
+#[derive(Debug)]
+enum TrackIds {
+    Dense(Vec<u32>),
+    Sparse(HashMap<u32, usize>),
+}
+
+impl TrackIds {
+    const NONE: u32 = u32::MAX;
+
+    fn for_tracks(tracks: &[Track]) -> Self {
+        let max = tracks.iter().map(|t| t.id as usize).max().unwrap_or(0);
+        if max <= 8 * tracks.len() + 4096 {
+            TrackIds::Dense(vec![Self::NONE; max + 1])
+        } else {
+            TrackIds::Sparse(HashMap::with_capacity(tracks.len()))
+        }
+    }
+
+    /// False when `id` was already there.
+    fn insert(&mut self, id: u32, index: usize) -> bool {
+        match self {
+            TrackIds::Dense(table) => {
+                let slot = &mut table[id as usize];
+                let fresh = *slot == Self::NONE;
+                *slot = index as u32;
+                fresh
+            }
+            TrackIds::Sparse(map) => map.insert(id, index).is_none(),
+        }
+    }
+
+    fn get(&self, id: u32) -> Option<usize> {
+        match self {
+            TrackIds::Dense(table) => match table.get(id as usize) {
+                Some(&i) if i != Self::NONE => Some(i as usize),
+                _ => None,
+            },
+            TrackIds::Sparse(map) => map.get(&id).copied(),
+        }
+    }
+}
+
 use crate::error::DataError;
 use crate::recording::{DrivingDirection, Neighbour, Recording, Track};
 
@@ -230,7 +274,7 @@ impl TrackSteps {
 #[derive(Debug)]
 pub struct RecordingIndex<'a> {
     pub recording: &'a Recording,
-    by_id: HashMap<u32, usize>,
+    by_id: TrackIds,
     upper: Option<Carriageway>,
     lower: Option<Carriageway>,
     pub decimation: i64,
@@ -241,11 +285,11 @@ impl<'a> RecordingIndex<'a> {
     /// consecutive frames, finite values, and lane markings for every direction in use.
     pub fn new(recording: &'a Recording, step_rate: f64) -> Result<Self, DataError> {
         let decimation = decimation_factor(recording, step_rate)?;
-        let mut by_id = HashMap::with_capacity(recording.tracks.len());
+        let mut by_id = TrackIds::for_tracks(&recording.tracks);
         let mut needs = [false, false];
         for (i, track) in recording.tracks.iter().enumerate() {
             validate_track(recording, track)?;
-            if track.id == 0 || by_id.insert(track.id, i).is_some() {
+            if track.id == 0 || !by_id.insert(track.id, i) {
                 return Err(invalid(recording, track, "track id is 0 or not unique"));
             }
             needs[usize::from(track.direction == DrivingDirection::Lower)] = true;
@@ -273,12 +317,17 @@ impl<'a> RecordingIndex<'a> {
         found.expect("carriageway of a direction in use")
     }
 
-    /// The track with `id` and its row at `frame`, when it covers that frame.
-    pub fn locate(&self, id: u32, frame: i64) -> Option<(&'a Track, usize)> {
+    /// The track with `id` (`None` for 0 and unknown ids).
+    pub fn track(&self, id: u32) -> Option<&'a Track> {
         if id == 0 {
             return None;
         }
-        let track = &self.recording.tracks[*self.by_id.get(&id)?];
+        Some(&self.recording.tracks[self.by_id.get(id)?])
+    }
+
+    /// The track with `id` and its row at `frame`, when it covers that frame.
+    pub fn locate(&self, id: u32, frame: i64) -> Option<(&'a Track, usize)> {
+        let track = self.track(id)?;
         Some((track, track.row_of(frame)?))
     }
 
@@ -408,7 +457,8 @@ impl<'a> RecordingIndex<'a> {
         let lane = steps.lane[step];
         let lane_width = carriageway.lane_width(lane);
         let (tv_lat, tv_long) = (steps.lat[step], steps.long[step]);
-        let sv = |slot: SvSlot| self.locate(svs[slot as usize], frame);
+        let located = svs.map(|id| self.locate(id, frame));
+        let sv = |slot: SvSlot| located[slot as usize];
         let long_distance = |slot: SvSlot| {
             sv(slot).map_or(ABSENT_LONG_DISTANCE, |(t, r)| {
                 (Self::centre(t, r, direction).1 - tv_long).abs()

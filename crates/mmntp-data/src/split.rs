@@ -104,16 +104,21 @@ pub fn split_tracks(tracks: &[(u32, u32)], config: &SplitConfig) -> Vec<Split> {
 /// until the kept windows' LK future steps reach their LC future steps. Since a lane-keep
 /// window adds `T_pred` LK steps at once, LK ends at most `T_pred - 1` steps above LC.
 pub fn balance(windows: &WindowSet, seed: u64) -> Vec<usize> {
+    balance_by(windows.len(), |w| windows.future_labels(w), seed)
+}
+
+/// [`balance`] over `count` windows whose future labels `future(i)` gives.
+pub fn balance_by<'a>(count: usize, future: impl Fn(usize) -> &'a [u8], seed: u64) -> Vec<usize> {
     let mut kept = Vec::new();
     let mut lane_keep = Vec::new();
     let (mut lk_steps, mut lc_steps) = (0usize, 0usize);
-    for w in 0..windows.len() {
-        if windows.has_lane_change(w) {
+    for w in 0..count {
+        let labels = future(w);
+        let lk = labels.iter().filter(|&&m| m == LK).count();
+        if lk < labels.len() {
             kept.push(w);
-            let future = windows.future_labels(w);
-            let lk = future.iter().filter(|&&m| m == LK).count();
             lk_steps += lk;
-            lc_steps += future.len() - lk;
+            lc_steps += labels.len() - lk;
         } else {
             lane_keep.push(w);
         }
@@ -124,8 +129,8 @@ pub fn balance(windows: &WindowSet, seed: u64) -> Vec<usize> {
         if lk_steps >= lc_steps {
             break;
         }
+        lk_steps += future(w).len();
         kept.push(w);
-        lk_steps += windows.predicted;
     }
     kept.sort_unstable();
     kept
@@ -190,13 +195,22 @@ impl Statistics {
 
     /// Fills `inputs_normalised` from `inputs`.
     pub fn normalise_inputs(&self, windows: &mut WindowSet) {
-        windows.inputs_normalised = windows
-            .inputs
-            .chunks_exact(FEATURES)
-            .flat_map(|row| {
-                (0..FEATURES).map(move |f| scale(row[f], self.input_min[f], self.input_max[f]))
-            })
-            .collect();
+        use rayon::prelude::*;
+        let mut normalised = vec![0.0f32; windows.inputs.len()];
+        normalised
+            .par_chunks_mut(FEATURES * 1024)
+            .zip(windows.inputs.par_chunks(FEATURES * 1024))
+            .for_each(|(dst, src)| {
+                for (d, s) in dst
+                    .chunks_exact_mut(FEATURES)
+                    .zip(src.chunks_exact(FEATURES))
+                {
+                    for f in 0..FEATURES {
+                        d[f] = scale(s[f], self.input_min[f], self.input_max[f]);
+                    }
+                }
+            });
+        windows.inputs_normalised = normalised;
     }
 
     /// Normalised `[d_lat, d_long]` pairs, for training on targets in normalised units.

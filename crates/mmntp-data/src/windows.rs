@@ -471,10 +471,11 @@ pub fn track_windows(
         out.man_times.extend_from_slice(&manoeuvre.times);
         let svs = samples.svs[last];
         out.sv_ids.extend_from_slice(&svs);
+        let sv_tracks = svs.map(|id| index.track(id));
         for s in a + o..a + o + p {
             let frame = steps.frame[s];
-            for &id in &svs {
-                match index.locate(id, frame) {
+            for sv in sv_tracks {
+                match sv.and_then(|sv| Some((sv, sv.row_of(frame)?))) {
                     Some((sv, row)) => {
                         let (x, y) = sv.centre(row);
                         let (lat, long) = crate::features::to_common(direction, x, y);
