@@ -2,7 +2,11 @@
 use clap::Parser;
 
 #[derive(Parser, Debug)]
-#[command(name = "mmntp", version, about = "Multimodal manoeuvre and trajectory prediction for highways")]
+#[command(
+    name = "mmntp",
+    version,
+    about = "Multimodal manoeuvre and trajectory prediction for highways"
+)]
 struct Cli {}
 
 fn main() {

@@ -19,7 +19,9 @@ use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::{LK, MANOEUVRES};
 use crate::recording::Recording;
 use crate::split::{balance_by, split_tracks, Split, SplitConfig, Statistics};
-use crate::windows::{track_windows, WindowConfig, WindowSet};
+use crate::windows::{
+    track_labels, track_samples, track_windows, windows_from_samples, WindowConfig, WindowSet,
+};
 
 /// Version of the dataset directory's files; bump on any change of their content.
 pub const FORMAT_VERSION: u32 = 1;
@@ -118,47 +120,56 @@ fn balance_seed(seed: u64, split: Split) -> u64 {
     seed ^ salt
 }
 
-/// The windows of every track, one set per track that has windows, in recording order then
-/// track order. Runs in parallel over recordings and tracks; the result does not depend on the
-/// thread count because every collect keeps input order.
-fn windows_per_track(
-    recordings: &[Recording],
+/// The indexes of all recordings, checked, in parallel.
+fn indexes<'a>(
+    recordings: &'a [Recording],
     config: &WindowConfig,
-) -> Result<Vec<WindowSet>, DataError> {
+) -> Result<Vec<RecordingIndex<'a>>, DataError> {
     config.validate()?;
-    let per_recording = recordings
+    recordings
         .par_iter()
-        .enumerate()
-        .map(|(r, recording)| {
-            let index = RecordingIndex::new(recording, config.step_rate)?;
-            let per_track: Vec<WindowSet> = recording
-                .tracks
-                .par_iter()
-                .map(|track| {
-                    let mut set = WindowSet::new(config);
-                    track_windows(&index, r as u32, track, config, &mut set);
-                    set
-                })
-                .filter(|set| !set.is_empty())
-                .collect();
-            Ok(per_track)
-        })
-        .collect::<Result<Vec<_>, DataError>>()?;
-    Ok(per_recording.into_iter().flatten().collect())
+        .map(|recording| RecordingIndex::new(recording, config.step_rate))
+        .collect()
 }
 
 /// All windows of all recordings, in recording order then track order; `recording` indexes
-/// `recordings`. Parallel and deterministic like [`prepare`].
+/// `recordings`. Parallel over recordings and tracks, and deterministic: every collect keeps
+/// input order.
 pub fn windows_of(recordings: &[Recording], config: &WindowConfig) -> Result<WindowSet, DataError> {
-    let mut all = WindowSet::new(config);
-    for part in windows_per_track(recordings, config)? {
-        all.append(part);
-    }
-    Ok(all)
+    let indexes = indexes(recordings, config)?;
+    let parts: Vec<WindowSet> = indexes
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(r, index)| {
+            index
+                .recording
+                .tracks
+                .iter()
+                .map(move |track| (r, index, track))
+        })
+        .map(|(r, index, track)| {
+            let mut set = WindowSet::new(config);
+            track_windows(index, r as u32, track, config, &mut set);
+            set
+        })
+        .collect();
+    Ok(WindowSet::concat(config, parts))
+}
+
+/// One target vehicle: where its track is and its per-step labels.
+struct TargetVehicle {
+    recording: usize,
+    track: usize,
+    windows: usize,
+    labels: Vec<u8>,
 }
 
 /// Prepares a dataset (SPEC section 1.2): windows of every track, split by track, train and
 /// val balanced, statistics over the whole (balanced) training split, inputs normalised.
+///
+/// Two passes, both parallel over tracks: the first computes only the per-step labels (all
+/// that splitting and balancing look at), the second builds the features and arrays of the
+/// windows that are kept, so dropped lane-keep windows cost almost nothing.
 pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Dataset, DataError> {
     config.validate()?;
     let mut names: Vec<&str> = recordings.iter().map(|r| r.name.as_str()).collect();
@@ -168,45 +179,79 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
             reason: format!("two recordings are named {:?}", pair[0]),
         });
     }
-    // One part per track; windows are addressed as (part, window in part) so that each
-    // window is copied once, into its split.
-    let parts = windows_per_track(recordings, &config.windows)?;
-    let keys: Vec<(u32, u32)> = parts
+    let wc = &config.windows;
+    let indexes = indexes(recordings, wc)?;
+    let vehicles: Vec<TargetVehicle> = indexes
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(r, index)| (0..index.recording.tracks.len()).map(move |t| (r, index, t)))
+        .filter_map(|(r, index, t)| {
+            let labels = track_labels(index, &index.recording.tracks[t], wc);
+            let windows = wc.windows_in(labels.len());
+            (windows > 0).then_some(TargetVehicle {
+                recording: r,
+                track: t,
+                windows,
+                labels,
+            })
+        })
+        .collect();
+    let keys: Vec<(u32, u32)> = vehicles
         .iter()
-        .map(|p| (p.recording[0], p.track_id[0]))
+        .map(|v| {
+            (
+                v.recording as u32,
+                recordings[v.recording].tracks[v.track].id,
+            )
+        })
         .collect();
     let assignment = split_tracks(&keys, &config.split);
-    let build = |split: Split| -> WindowSet {
-        let members: Vec<(usize, usize)> = parts
-            .iter()
-            .enumerate()
-            .filter(|&(i, _)| assignment[i] == split)
-            .flat_map(|(i, part)| (0..part.len()).map(move |w| (i, w)))
+    // Per vehicle, the window numbers kept (ascending).
+    let mut kept: Vec<Vec<usize>> = vec![Vec::new(); vehicles.len()];
+    for split in Split::ALL {
+        let members: Vec<(usize, usize)> = (0..vehicles.len())
+            .filter(|&v| assignment[v] == split)
+            .flat_map(|v| (0..vehicles[v].windows).map(move |k| (v, k)))
             .collect();
-        let chosen: Vec<(usize, usize)> = if config.split.balance && split != Split::Test {
-            let future = |k: usize| {
-                let (i, w) = members[k];
-                parts[i].future_labels(w)
-            };
+        let future = |m: usize| {
+            let (v, k) = members[m];
+            let start = k * wc.stride + wc.observed;
+            &vehicles[v].labels[start..start + wc.predicted]
+        };
+        let chosen: Vec<usize> = if config.split.balance && split != Split::Test {
             balance_by(
                 members.len(),
                 future,
                 balance_seed(config.split.seed, split),
             )
-            .into_iter()
-            .map(|k| members[k])
-            .collect()
         } else {
-            members
+            (0..members.len()).collect()
         };
-        let mut set = WindowSet::new(&config.windows);
-        for (i, w) in chosen {
-            set.push_from(&parts[i], w);
+        for m in chosen {
+            let (v, k) = members[m];
+            kept[v].push(k);
         }
-        set
-    };
-    let mut sets = Split::ALL.map(build);
-    drop(parts);
+    }
+    let parts: Vec<(Split, WindowSet)> = vehicles
+        .par_iter()
+        .zip(kept.par_iter())
+        .enumerate()
+        .filter(|(_, (_, windows))| !windows.is_empty())
+        .map(|(v, (vehicle, windows))| {
+            let index = &indexes[vehicle.recording];
+            let track = &index.recording.tracks[vehicle.track];
+            let samples = track_samples(index, track, wc);
+            let mut set = WindowSet::with_capacity(wc, windows.len());
+            let r = vehicle.recording as u32;
+            windows_from_samples(index, r, track, wc, &samples, windows, &mut set);
+            (assignment[v], set)
+        })
+        .collect();
+    let mut by_split: [Vec<WindowSet>; 3] = Default::default();
+    for (split, set) in parts {
+        by_split[split as usize].push(set);
+    }
+    let mut sets = by_split.map(|parts| WindowSet::concat(wc, parts));
     let statistics = Statistics::from_windows(&sets[0]).ok_or_else(|| DataError::Config {
         reason: "the training split has no windows (too few or too short tracks, or no lane \
                  changes to balance with)"

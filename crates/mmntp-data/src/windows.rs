@@ -154,6 +154,45 @@ impl WindowSet {
         }
     }
 
+    /// An empty set with room for `n` windows (growing the big arrays window by window would
+    /// copy them over and over).
+    pub fn with_capacity(config: &WindowConfig, n: usize) -> Self {
+        let (o, p, c) = (config.observed, config.predicted, config.change_periods);
+        WindowSet {
+            observed: o,
+            predicted: p,
+            change_periods: c,
+            recording: Vec::with_capacity(n),
+            track_id: Vec::with_capacity(n),
+            direction: Vec::with_capacity(n),
+            last_observed_frame: Vec::with_capacity(n),
+            origin_x: Vec::with_capacity(n),
+            origin_y: Vec::with_capacity(n),
+            tv_length: Vec::with_capacity(n),
+            tv_width: Vec::with_capacity(n),
+            inputs: Vec::with_capacity(n * o * FEATURES),
+            inputs_normalised: Vec::new(),
+            history: Vec::with_capacity(n * o * 2),
+            targets: Vec::with_capacity(n * p * 2),
+            labels: Vec::with_capacity(n * (o + p)),
+            man_types: Vec::with_capacity(n * (c + 1)),
+            man_times: Vec::with_capacity(n * c),
+            sv_ids: Vec::with_capacity(n * SV_SLOTS),
+            sv_boxes: Vec::with_capacity(n * p * SV_SLOTS * BOX_FIELDS),
+            road_bounds: Vec::with_capacity(n * 2),
+        }
+    }
+
+    /// All windows of `parts`, in order.
+    pub fn concat(config: &WindowConfig, parts: Vec<WindowSet>) -> WindowSet {
+        let n = parts.iter().map(WindowSet::len).sum();
+        let mut all = WindowSet::with_capacity(config, n);
+        for part in parts {
+            all.append(part);
+        }
+        all
+    }
+
     pub fn len(&self) -> usize {
         self.track_id.len()
     }
@@ -293,15 +332,6 @@ impl WindowSet {
 
     /// Appends all of `other`.
     pub fn append(&mut self, other: WindowSet) {
-        if self.is_empty() {
-            *self = WindowSet {
-                observed: self.observed,
-                predicted: self.predicted,
-                change_periods: self.change_periods,
-                ..other
-            };
-            return;
-        }
         self.recording.extend(other.recording);
         self.track_id.extend(other.track_id);
         self.direction.extend(other.direction);
@@ -410,7 +440,16 @@ pub fn track_samples(
     }
 }
 
-/// Appends the windows of one track to `out`.
+/// Per-step labels of a track, without features: what splitting and balancing need.
+pub fn track_labels(index: &RecordingIndex<'_>, track: &Track, config: &WindowConfig) -> Vec<u8> {
+    let steps = index.steps(track);
+    manoeuvre_labels(
+        &steps.lane,
+        &lateral_slopes(&steps.lat, config.slope_window),
+    )
+}
+
+/// Appends all windows of one track to `out`.
 pub fn track_windows(
     index: &RecordingIndex<'_>,
     recording: u32,
@@ -418,12 +457,25 @@ pub fn track_windows(
     config: &WindowConfig,
     out: &mut WindowSet,
 ) {
-    let count = config.windows_in(track.len().div_ceil(index.decimation as usize) + 1);
-    if count == 0 {
-        // Cheap early exit: even counting generously the track is too short.
+    // Even counting generously the track may be too short: skip the feature work.
+    if config.windows_in(track.len().div_ceil(index.decimation as usize) + 1) == 0 {
         return;
     }
     let samples = track_samples(index, track, config);
+    let windows: Vec<usize> = (0..config.windows_in(samples.steps.len())).collect();
+    windows_from_samples(index, recording, track, config, &samples, &windows, out);
+}
+
+/// Appends window number `k` (starting at step `k * stride`) for each `k` in `windows`.
+pub fn windows_from_samples(
+    index: &RecordingIndex<'_>,
+    recording: u32,
+    track: &Track,
+    config: &WindowConfig,
+    samples: &TrackSamples,
+    windows: &[usize],
+    out: &mut WindowSet,
+) {
     let steps = &samples.steps;
     let (o, p, c) = (config.observed, config.predicted, config.change_periods);
     let dt = config.step_seconds();
@@ -445,7 +497,7 @@ pub fn track_windows(
             ]
         }
     };
-    for k in 0..config.windows_in(steps.len()) {
+    for &k in windows {
         let a = k * config.stride;
         let last = a + o - 1;
         let (origin_lat, origin_long) = (steps.lat[last], steps.long[last]);
