@@ -35,6 +35,12 @@ fn main() {
         dataset = Some(d);
     }
     let dataset = dataset.expect("at least one run");
+    let t = Instant::now();
+    let encoded: usize = [&dataset.train, &dataset.val, &dataset.test]
+        .iter()
+        .map(|s| mmntp_data::dataset::encode_split(s).expect("encode").len())
+        .sum();
+    let encode = t.elapsed().as_secs_f64();
     let dir = tempfile::tempdir().expect("temp dir");
     let t = Instant::now();
     dataset.save(dir.path()).expect("save");
@@ -47,8 +53,8 @@ fn main() {
     let threads = rayon::current_num_threads();
     println!(
         "generated {rows} rows ({vehicles} vehicles) in {generated:.2} s; prepare best of \
-         {repeats}: {best:.3} s; save {save:.3} s ({:.1} MB); windows train/val/test = \
-         {}/{}/{}; threads {threads}",
+         {repeats}: {best:.3} s; save {save:.3} s ({:.1} MB; encoding {encoded} bytes alone \
+         {encode:.3} s); windows train/val/test = {}/{}/{}; threads {threads}",
         bytes as f64 / 1e6,
         dataset.train.len(),
         dataset.val.len(),

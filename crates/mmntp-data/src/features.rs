@@ -308,13 +308,20 @@ impl<'a> RecordingIndex<'a> {
         })
     }
 
-    pub fn carriageway(&self, direction: DrivingDirection) -> &Carriageway {
-        let found = match direction {
+    /// A direction's carriageway in the common frame; `None` when no track uses it (its
+    /// markings were not required then).
+    pub fn carriageway(&self, direction: DrivingDirection) -> Option<&Carriageway> {
+        match direction {
             DrivingDirection::Upper => self.upper.as_ref(),
             DrivingDirection::Lower => self.lower.as_ref(),
-        };
+        }
+    }
+
+    /// The carriageway of a direction some track of this recording uses.
+    pub(crate) fn carriageway_in_use(&self, direction: DrivingDirection) -> &Carriageway {
         // `new` builds the carriageway of every direction a track uses.
-        found.expect("carriageway of a direction in use")
+        self.carriageway(direction)
+            .expect("carriageway of a direction in use")
     }
 
     /// The track with `id` (`None` for 0 and unknown ids).
@@ -341,7 +348,7 @@ impl<'a> RecordingIndex<'a> {
     pub fn steps(&self, track: &Track) -> TrackSteps {
         let direction = track.direction;
         let s = direction_sign(direction);
-        let carriageway = self.carriageway(direction);
+        let carriageway = self.carriageway_in_use(direction);
         let mut steps = TrackSteps::default();
         for (row, &frame) in track.frame.iter().enumerate() {
             if frame.rem_euclid(self.decimation) != 0 {
@@ -453,7 +460,7 @@ impl<'a> RecordingIndex<'a> {
         let direction = track.direction;
         let s = direction_sign(direction);
         let frame = steps.frame[step];
-        let carriageway = self.carriageway(direction);
+        let carriageway = self.carriageway_in_use(direction);
         let lane = steps.lane[step];
         let lane_width = carriageway.lane_width(lane);
         let (tv_lat, tv_long) = (steps.lat[step], steps.long[step]);

@@ -110,6 +110,7 @@ pub struct WindowSet {
     pub recording: Vec<u32>,
     pub track_id: Vec<u32>,
     /// highD driving direction code (1 or 2).
+    #[serde(with = "bulk::u8s")]
     pub direction: Vec<u8>,
     /// The last observed step's frame, in the recording's own numbering.
     pub last_observed_frame: Vec<i64>,
@@ -117,30 +118,41 @@ pub struct WindowSet {
     /// what [`WindowSet::to_image`] needs to report predictions in recording coordinates.
     pub origin_x: Vec<f64>,
     pub origin_y: Vec<f64>,
+    #[serde(with = "bulk::f32s")]
     pub tv_length: Vec<f32>,
+    #[serde(with = "bulk::f32s")]
     pub tv_width: Vec<f32>,
     /// `observed * 18` raw features per window.
+    #[serde(with = "bulk::f32s")]
     pub inputs: Vec<f32>,
     /// `observed * 18` min-max normalised features (empty until statistics are applied).
+    #[serde(with = "bulk::f32s")]
     pub inputs_normalised: Vec<f32>,
     /// `observed * 2` per-step displacements `[d_lat, d_long]` of the observed steps (m).
+    #[serde(with = "bulk::f32s")]
     pub history: Vec<f32>,
     /// `predicted * 2` per-step displacements `[d_lat, d_long]` (m).
+    #[serde(with = "bulk::f32s")]
     pub targets: Vec<f32>,
     /// `observed + predicted` per-step labels (LK 0, RLC 1, LLC 2).
+    #[serde(with = "bulk::u8s")]
     pub labels: Vec<u8>,
     /// `change_periods + 1` manoeuvre types.
+    #[serde(with = "bulk::u8s")]
     pub man_types: Vec<u8>,
     /// `change_periods` normalised change times, `-1` = no change.
+    #[serde(with = "bulk::f32s")]
     pub man_times: Vec<f32>,
     /// `8` SV ids at the last observed step, [`crate::SvSlot`] order, `0` = none.
     pub sv_ids: Vec<u32>,
     /// `predicted * 8 * 4` ground-truth boxes of those SVs at each future step: centre lat,
     /// centre long (relative to the TV's last observed centre), length, width. All four
     /// are NaN when the slot is empty or the SV has left the recording.
+    #[serde(with = "bulk::f32s")]
     pub sv_boxes: Vec<f32>,
     /// `2` lateral positions of the TV carriageway's outermost markings, `[right, left]`,
     /// relative to the TV's last observed centre.
+    #[serde(with = "bulk::f32s")]
     pub road_bounds: Vec<f32>,
 }
 
@@ -480,7 +492,7 @@ pub fn windows_from_samples(
     let (o, p, c) = (config.observed, config.predicted, config.change_periods);
     let dt = config.step_seconds();
     let direction = track.direction;
-    let carriageway = index.carriageway(direction);
+    let carriageway = index.carriageway_in_use(direction);
     let (road_right, road_left) = carriageway.bounds();
     // Displacement into step `s` from step `s - 1`; the first step of a track has no
     // predecessor, so its displacement is the recorded velocity times one step.
@@ -544,5 +556,76 @@ pub fn windows_from_samples(
         }
         out.road_bounds.push((road_right - origin_lat) as f32);
         out.road_bounds.push((road_left - origin_lat) as f32);
+    }
+}
+
+/// Big arrays as one byte string each instead of element by element: bincode then copies them
+/// in one go (several times faster on a dataset of gigabytes). Floats are little-endian.
+mod bulk {
+    use serde::de::{Error, SeqAccess, Visitor};
+    use serde::{Deserializer, Serializer};
+
+    struct Bytes;
+
+    impl<'de> Visitor<'de> for Bytes {
+        type Value = Vec<u8>;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("a byte string")
+        }
+
+        fn visit_bytes<E: Error>(self, v: &[u8]) -> Result<Vec<u8>, E> {
+            Ok(v.to_vec())
+        }
+
+        fn visit_byte_buf<E: Error>(self, v: Vec<u8>) -> Result<Vec<u8>, E> {
+            Ok(v)
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<u8>, A::Error> {
+            let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 20));
+            while let Some(b) = seq.next_element::<u8>()? {
+                out.push(b);
+            }
+            Ok(out)
+        }
+    }
+
+    pub mod u8s {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
+            s.serialize_bytes(v)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+            d.deserialize_byte_buf(Bytes)
+        }
+    }
+
+    pub mod f32s {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &[f32], s: S) -> Result<S::Ok, S::Error> {
+            let mut bytes = Vec::with_capacity(v.len() * 4);
+            for x in v {
+                bytes.extend_from_slice(&x.to_le_bytes());
+            }
+            s.serialize_bytes(&bytes)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+            let bytes = d.deserialize_byte_buf(Bytes)?;
+            if bytes.len() % 4 != 0 {
+                return Err(D::Error::custom(format!(
+                    "{} bytes is not a whole number of f32 values",
+                    bytes.len()
+                )));
+            }
+            Ok(bytes
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect())
+        }
     }
 }
