@@ -419,3 +419,65 @@ fn bad_tracks_and_missing_markings_are_errors_naming_recording_and_track() {
     rec.tracks[0].frame[2] = 5;
     assert!(RecordingIndex::new(&rec, 5.0).is_err());
 }
+
+#[test]
+fn labelling_runs_on_steps_after_decimation() {
+    // The same lane change recorded at 25 Hz, each step's lateral position held for its 5
+    // frames (frames 0..100): the steps (frames 0, 5, ..) see exactly `LLC_Y`, so the labels
+    // per step are `LLC_LABELS` although the lane id changes at frame 45.
+    let ys: Vec<f64> = (0..100).map(|f| LLC_Y[f / 5]).collect();
+    let rec = recording(
+        "llc25",
+        25.0,
+        &UPPER_2,
+        &LOWER_2,
+        vec![lane_changer(1, Upper, &ys)],
+    );
+    assert_eq!(rec.tracks[0].lane_id[44], 2);
+    assert_eq!(rec.tracks[0].lane_id[45], 3);
+    let (labels, lat) = labels_of(&rec, 0);
+    assert_eq!(lat.len(), 20);
+    assert_eq!(labels, LLC_LABELS);
+}
+
+#[test]
+fn lateral_slopes_worked_by_hand() {
+    use mmntp_data::labels::lateral_slopes;
+    // Window 5 over lat 0, 1, 2, 3, 4, 4:
+    // s0: 0..4 -> 1. s1: 1, 2, 3, 4, 4 -> sum (t - 2)(y - 2.8) = 3.6 + 0.8 + 1.2 + 2.4 = 8,
+    // sum (t - 2)^2 = 10 -> 0.8. s2: 2, 3, 4, 4 -> t mean 1.5, y mean 3.25:
+    // (-1.5)(-1.25) + (-0.5)(-0.25) + (0.5)(0.75) + (1.5)(0.75) = 3.5, / 5 -> 0.7.
+    // s3: 3, 4, 4 -> (-1)(-2/3) + (1)(1/3) = 1, / 2 -> 0.5. s4: 4, 4 -> 0. s5: one point -> 0.
+    let slopes = lateral_slopes(&[0.0, 1.0, 2.0, 3.0, 4.0, 4.0], 5);
+    let expected = [1.0, 0.8, 0.7, 0.5, 0.0, 0.0];
+    for (s, e) in slopes.iter().zip(expected) {
+        assert!((s - e).abs() < 1e-12, "{slopes:?}");
+    }
+}
+
+#[test]
+fn label_ranges_at_track_ends_and_around_the_crossing() {
+    use mmntp_data::labels::manoeuvre_labels;
+    // Every slope points left: no non-pointing step before c = 2 (start 0) and none after
+    // (end = the track's end): the whole track is LLC.
+    assert_eq!(
+        manoeuvre_labels(&[0, 0, 1, 1], &[1.0, 1.0, 1.0, 1.0]),
+        [2, 2, 2, 2]
+    );
+    // Right change at c = 2; s0 (slope 0) is the last non-pointing step before it, so
+    // start = 0; s3 is the first non-pointing step at/after c, so end = 2: [0, 2). The
+    // crossing step itself ends up LK: the SPEC's "one step before" taken literally.
+    assert_eq!(
+        manoeuvre_labels(&[1, 1, 0, 0, 0], &[0.0, -1.0, -1.0, 0.0, 0.0]),
+        [1, 1, 0, 0, 0]
+    );
+    // A crossing whose own slope points away: e = c = 2, end = 1; no non-pointing step
+    // before c, start = 0: only step 0 is LLC.
+    assert_eq!(manoeuvre_labels(&[0, 0, 1], &[1.0, 1.0, -1.0]), [2, 0, 0]);
+    // Two left changes in a row (lanes 0 -> 1 -> 2) while moving left all along: both give
+    // [0, 4), the later overwriting the earlier with the same label.
+    assert_eq!(
+        manoeuvre_labels(&[0, 0, 1, 1, 2, 2, 2], &[0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0]),
+        [2, 2, 2, 2, 0, 0, 0]
+    );
+}
