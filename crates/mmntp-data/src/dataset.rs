@@ -298,36 +298,162 @@ fn bincode_config() -> bincode::config::Configuration {
     bincode::config::standard()
 }
 
-/// A 64-bit FNV-1a-style hash over little-endian 8-byte words (the tail zero-padded): fast
-/// enough for gigabytes and enough to detect accidental corruption (not tampering).
-pub fn checksum(bytes: &[u8]) -> u64 {
-    const PRIME: u64 = 0x0000_0100_0000_01b3;
-    let mut hash: u64 = 0xcbf2_9ce4_8422_2325 ^ bytes.len() as u64;
-    let mut words = bytes.chunks_exact(8);
-    for word in &mut words {
-        let mut w = [0u8; 8];
-        w.copy_from_slice(word);
-        hash = (hash ^ u64::from_le_bytes(w)).wrapping_mul(PRIME);
-        hash ^= hash >> 29;
-    }
-    let mut tail = [0u8; 8];
-    tail[..words.remainder().len()].copy_from_slice(words.remainder());
-    hash = (hash ^ u64::from_le_bytes(tail)).wrapping_mul(PRIME);
-    hash ^ (hash >> 32)
+/// A streaming 64-bit FNV-1a-style hash over little-endian 8-byte words (the tail
+/// zero-padded, the length mixed in last): fast enough for gigabytes and enough to detect
+/// accidental corruption (not tampering).
+#[derive(Debug, Clone)]
+pub struct Checksum {
+    hash: u64,
+    pending: [u8; 8],
+    filled: usize,
+    len: u64,
 }
 
-/// Encodes one split file's bytes.
-pub fn encode_split(windows: &WindowSet) -> Result<Vec<u8>, String> {
-    let mut bytes = vec![0u8; HEADER];
-    bytes.reserve(windows.inputs.len() * 8 + windows.sv_boxes.len() * 4);
-    bincode::serde::encode_into_std_write(windows, &mut bytes, bincode_config())
-        .map_err(|e| e.to_string())?;
-    let (header, payload) = bytes.split_at_mut(HEADER);
+impl Default for Checksum {
+    fn default() -> Self {
+        Checksum {
+            hash: 0xcbf2_9ce4_8422_2325,
+            pending: [0; 8],
+            filled: 0,
+            len: 0,
+        }
+    }
+}
+
+impl Checksum {
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+
+    fn word(&mut self, word: u64) {
+        self.hash = (self.hash ^ word).wrapping_mul(Self::PRIME);
+        self.hash ^= self.hash >> 29;
+    }
+
+    pub fn update(&mut self, mut bytes: &[u8]) {
+        self.len += bytes.len() as u64;
+        if self.filled > 0 {
+            let take = (8 - self.filled).min(bytes.len());
+            self.pending[self.filled..self.filled + take].copy_from_slice(&bytes[..take]);
+            self.filled += take;
+            bytes = &bytes[take..];
+            if self.filled < 8 {
+                return;
+            }
+            self.word(u64::from_le_bytes(self.pending));
+            self.filled = 0;
+        }
+        let mut words = bytes.chunks_exact(8);
+        for w in &mut words {
+            self.word(u64::from_le_bytes([
+                w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7],
+            ]));
+        }
+        let rest = words.remainder();
+        self.pending[..rest.len()].copy_from_slice(rest);
+        self.filled = rest.len();
+    }
+
+    /// Bytes seen so far.
+    pub fn len(&self) -> u64 {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn finish(&self) -> u64 {
+        let mut tail = [0u8; 8];
+        tail[..self.filled].copy_from_slice(&self.pending[..self.filled]);
+        let mut hash = (self.hash ^ u64::from_le_bytes(tail)).wrapping_mul(Self::PRIME);
+        hash = (hash ^ self.len).wrapping_mul(Self::PRIME);
+        hash ^ (hash >> 32)
+    }
+}
+
+/// [`Checksum`] of a whole byte string.
+pub fn checksum(bytes: &[u8]) -> u64 {
+    let mut sum = Checksum::default();
+    sum.update(bytes);
+    sum.finish()
+}
+
+/// Passes writes through and checksums them.
+struct Checksummed<W> {
+    inner: W,
+    sum: Checksum,
+}
+
+impl<W: Write> Write for Checksummed<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.sum.update(&buf[..n]);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+fn header(sum: &Checksum) -> [u8; HEADER] {
+    let mut header = [0u8; HEADER];
     header[..8].copy_from_slice(&MAGIC);
     header[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
-    header[12..20].copy_from_slice(&(payload.len() as u64).to_le_bytes());
-    header[20..28].copy_from_slice(&checksum(payload).to_le_bytes());
+    header[12..20].copy_from_slice(&sum.len().to_le_bytes());
+    header[20..28].copy_from_slice(&sum.finish().to_le_bytes());
+    header
+}
+
+/// Encodes the payload into `out`, returning its checksum state.
+fn encode_payload<W: Write>(windows: &WindowSet, out: W) -> Result<Checksum, std::io::Error> {
+    let mut writer = Checksummed {
+        inner: out,
+        sum: Checksum::default(),
+    };
+    bincode::serde::encode_into_std_write(windows, &mut writer, bincode_config()).map_err(|e| {
+        match e {
+            bincode::error::EncodeError::Io { inner, .. } => inner,
+            other => std::io::Error::other(other.to_string()),
+        }
+    })?;
+    Ok(writer.sum)
+}
+
+/// One split file's bytes, in memory (what [`Dataset::save`] streams to disk).
+pub fn encode_split(windows: &WindowSet) -> Result<Vec<u8>, String> {
+    let mut bytes = vec![0u8; HEADER];
+    let sum = encode_payload(windows, &mut bytes).map_err(|e| e.to_string())?;
+    bytes[..HEADER].copy_from_slice(&header(&sum));
     Ok(bytes)
+}
+
+/// Streams one split file to `path`: payload through a buffer into a temporary file in the
+/// same directory, header written last, then a rename (no second copy of the data in
+/// memory).
+fn write_split(path: &Path, windows: &WindowSet) -> Result<(), DataError> {
+    use std::io::{Seek, SeekFrom};
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let io = io_error(path);
+    let result = (|| -> std::io::Result<tempfile::NamedTempFile> {
+        let file = tempfile::NamedTempFile::new_in(dir)?;
+        let mut buffered = std::io::BufWriter::with_capacity(1 << 20, file);
+        buffered.write_all(&[0u8; HEADER])?;
+        let sum = encode_payload(windows, &mut buffered)?;
+        let mut file = buffered.into_inner().map_err(|e| e.into_error())?;
+        file.as_file_mut().seek(SeekFrom::Start(0))?;
+        file.as_file_mut().write_all(&header(&sum))?;
+        file.as_file().sync_all()?;
+        Ok(file)
+    })();
+    let file = result.map_err(io)?;
+    file.persist(path).map_err(|e| DataError::Io {
+        path: path.to_owned(),
+        source: e.error,
+    })?;
+    Ok(())
 }
 
 /// Decodes one split file's bytes; `path` only names the file in errors.
@@ -412,18 +538,12 @@ impl Dataset {
         dir.join(format!("{}.bin", split.name()))
     }
 
-    /// Writes the dataset directory (created if needed); `meta.json` last, so a directory
-    /// with a `meta.json` is complete.
+    /// Writes the dataset directory (created if needed), each file atomically and
+    /// `meta.json` last.
     pub fn save(&self, dir: &Path) -> Result<(), DataError> {
         fs::create_dir_all(dir).map_err(io_error(dir))?;
         for split in Split::ALL {
-            let path = Self::split_path(dir, split);
-            let bytes =
-                encode_split(self.split(split)).map_err(|reason| DataError::CorruptDataset {
-                    path: path.clone(),
-                    reason,
-                })?;
-            write_atomic(&path, &bytes)?;
+            write_split(&Self::split_path(dir, split), self.split(split))?;
         }
         let path = dir.join(META_FILE);
         let json = serde_json::to_vec_pretty(&self.meta()).map_err(|source| DataError::Json {

@@ -100,7 +100,8 @@ impl WindowConfig {
 /// Windows, struct-of-arrays: window `w`'s slice of a flat array is `w * stride .. (w + 1) *
 /// stride` with the stride given next to each field. Positions are in the common frame
 /// (metres; lateral positive to the left, longitudinal along travel) and, unless said
-/// otherwise, lateral first.
+/// otherwise, lateral first. `==` is false for sets with absent SV boxes (NaN); compare
+/// [`crate::dataset::encode_split`] bytes for bit-exactness.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct WindowSet {
     pub observed: usize,
@@ -410,6 +411,15 @@ impl WindowSet {
                     "array {name} has {found} values, {n} windows need {wanted}"
                 ));
             }
+        }
+        let classes = crate::labels::MANOEUVRES as u8;
+        if self
+            .labels
+            .iter()
+            .chain(&self.man_types)
+            .any(|&m| m >= classes)
+        {
+            return Err("a manoeuvre label is not 0, 1 or 2".to_owned());
         }
         Ok(())
     }

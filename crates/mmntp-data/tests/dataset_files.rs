@@ -39,6 +39,14 @@ fn dataset_directory_round_trips_bit_exactly() {
     names.sort();
     // Nothing but the four files: the temporary files were renamed into place.
     assert_eq!(names, ["meta.json", "test.bin", "train.bin", "val.bin"]);
+    // The streamed file is byte for byte the in-memory encoding.
+    for split in Split::ALL {
+        let file = fs::read(Dataset::split_path(&path, split)).unwrap();
+        assert!(
+            file == encode_split(data.split(split)).unwrap(),
+            "{split:?}"
+        );
+    }
     let back = Dataset::load(&path).unwrap();
     assert!(
         split_bytes(&back) == split_bytes(&data),
@@ -242,4 +250,20 @@ print("ok")
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "ok");
+}
+
+#[test]
+fn streaming_checksum_equals_the_one_shot_checksum() {
+    use mmntp_data::dataset::{checksum, Checksum};
+    let bytes: Vec<u8> = (0..1000u32).map(|i| (i * 7919 % 251) as u8).collect();
+    for pieces in [1usize, 3, 7, 8, 13, 64] {
+        let mut sum = Checksum::default();
+        for chunk in bytes.chunks(pieces) {
+            sum.update(chunk);
+        }
+        assert_eq!(sum.finish(), checksum(&bytes), "pieces of {pieces}");
+        assert_eq!(sum.len(), 1000);
+    }
+    // Length matters even when the extra bytes are zeros (the zero-padded tail).
+    assert_ne!(checksum(&[1, 2, 3]), checksum(&[1, 2, 3, 0]));
 }
