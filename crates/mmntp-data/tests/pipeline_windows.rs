@@ -212,3 +212,46 @@ proptest! {
         prop_assert_eq!(v.to_labels(25), m);
     }
 }
+
+#[test]
+fn a_non_default_window_config_is_followed_throughout() {
+    // 10 observed, 20 predicted, 2 more, 3 change periods, stride 4, on 60 steps:
+    // (60 - 32) / 4 + 1 = 8 windows.
+    let config = WindowConfig {
+        observed: 10,
+        predicted: 20,
+        lookahead: 2,
+        stride: 4,
+        change_periods: 3,
+        ..WindowConfig::default()
+    };
+    let set = windows_of(&[follow_scene()], &config).unwrap();
+    assert_eq!(set.len(), 8);
+    assert_eq!(set.inputs.len(), 8 * 10 * 18);
+    assert_eq!(set.history.len(), 8 * 10 * 2);
+    assert_eq!(set.targets.len(), 8 * 20 * 2);
+    assert_eq!(set.labels.len(), 8 * 30);
+    assert_eq!(set.man_types.len(), 8 * 4);
+    assert_eq!(set.man_times.len(), 8 * 3);
+    assert_eq!(set.sv_boxes.len(), 8 * 20 * 8 * 4);
+    // Window k's last observed step is 4k + 9.
+    assert_eq!(set.last_observed_frame, vec![9, 13, 17, 21, 25, 29, 33, 37]);
+    assert!(set.check_layout().is_ok());
+    let bad = WindowConfig {
+        change_periods: 0,
+        ..WindowConfig::default()
+    };
+    assert!(windows_of(&[follow_scene()], &bad).is_err());
+}
+
+#[test]
+fn prepare_reports_a_bad_frame_rate_naming_the_recording() {
+    let mut rec = follow_scene();
+    rec.frame_rate = 12.0;
+    let err = mmntp_data::prepare(&[rec], &mmntp_data::PrepareConfig::default()).unwrap_err();
+    assert!(
+        matches!(err, mmntp_data::DataError::FrameRate { .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("follow"));
+}
