@@ -252,11 +252,7 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
         by_split[split as usize].push(set);
     }
     let mut sets = by_split.map(|parts| WindowSet::concat(wc, parts));
-    let statistics = Statistics::from_windows(&sets[0]).ok_or_else(|| DataError::Config {
-        reason: "the training split has no windows (too few or too short tracks, or no lane \
-                 changes to balance with)"
-            .to_owned(),
-    })?;
+    let statistics = Statistics::from_windows(&sets[0]).ok_or(DataError::NoTrainingWindows)?;
     for set in &mut sets {
         statistics.normalise_inputs(set);
     }

@@ -51,6 +51,11 @@ pub enum DataError {
         track: u32,
         reason: String,
     },
+    #[error(
+        "the training split has no windows: too few or too short tracks, or (with balancing) \
+         no lane changes to balance with"
+    )]
+    NoTrainingWindows,
     #[error("invalid configuration: {reason}")]
     Config { reason: String },
 }

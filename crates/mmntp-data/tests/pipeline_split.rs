@@ -206,3 +206,44 @@ fn duplicate_recording_names_are_rejected() {
     let err = prepare(&recs, &PrepareConfig::default()).unwrap_err();
     assert!(err.to_string().contains("\"a\""), "{err}");
 }
+
+#[test]
+fn no_lane_changes_means_nothing_to_balance_with() {
+    // Straight driving only: balancing keeps no training window (SPEC item 10 taken
+    // literally), which is an error; without balancing the same recording prepares.
+    let mut vehicles = Vec::new();
+    for id in 1..=10u32 {
+        vehicles.push(pipeline_fixture::Vehicle::straight(
+            id,
+            mmntp_data::DrivingDirection::Lower,
+            0,
+            60,
+            5.0,
+            (10.0 + 20.0 * f64::from(id), 23.0),
+            (30.0, 0.0),
+        ));
+    }
+    let rec = pipeline_fixture::recording(
+        "straight",
+        5.0,
+        &pipeline_fixture::UPPER_2,
+        &pipeline_fixture::LOWER_2,
+        vehicles,
+    );
+    let err = prepare(std::slice::from_ref(&rec), &PrepareConfig::default()).unwrap_err();
+    assert!(
+        matches!(err, mmntp_data::DataError::NoTrainingWindows),
+        "{err}"
+    );
+    let unbalanced = PrepareConfig {
+        split: SplitConfig {
+            balance: false,
+            ..SplitConfig::default()
+        },
+        ..PrepareConfig::default()
+    };
+    let data = prepare(&[rec], &unbalanced).unwrap();
+    // 10 tracks of 60 steps, 16 windows each; 7 training tracks.
+    assert_eq!(data.train.len(), 7 * 16);
+    assert_eq!(data.train.len() + data.val.len() + data.test.len(), 160);
+}
