@@ -120,6 +120,53 @@ pub enum DataError {
         field: &'static str,
         message: String,
     },
+
+    // Prepared datasets and the sample pipeline.
+    #[error(
+        "{}: dataset format version {found}, this build reads version {expected}; \
+         prepare the dataset again",
+        path.display()
+    )]
+    FormatVersion {
+        path: PathBuf,
+        found: u32,
+        expected: u32,
+    },
+    #[error("{}: not an mmntp dataset file (wrong magic bytes)", path.display())]
+    NotADataset { path: PathBuf },
+    #[error("{}: corrupt or truncated dataset file: {reason}", path.display())]
+    CorruptDataset { path: PathBuf, reason: String },
+    #[error("{}: {source}", path.display())]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("recording {recording}: frame rate {frame_rate} Hz is not a whole multiple of the {step_rate} Hz step rate")]
+    FrameRate {
+        recording: String,
+        frame_rate: f64,
+        step_rate: f64,
+    },
+    #[error("recording {recording}: the {direction} carriageway has {markings} lane markings, at least 2 are needed")]
+    LaneMarkings {
+        recording: String,
+        direction: &'static str,
+        markings: usize,
+    },
+    #[error("recording {recording}, track {track}: {reason}")]
+    InvalidTrack {
+        recording: String,
+        track: u32,
+        reason: String,
+    },
+    #[error(
+        "the training split has no windows: too few or too short tracks, or (with balancing) \
+         no lane changes to balance with"
+    )]
+    NoTrainingWindows,
+    #[error("invalid configuration: {reason}")]
+    InvalidConfig { reason: String },
 }
 
 pub type Result<T, E = DataError> = std::result::Result<T, E>;

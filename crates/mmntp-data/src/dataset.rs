@@ -1,0 +1,615 @@
+//! From recordings to a prepared dataset, and the dataset directory on disk.
+//!
+//! The directory holds `train.bin`, `val.bin`, `test.bin` and `meta.json`. A split file is
+//! one [`WindowSet`]: 8 magic bytes `MMNTPDS\0`, the format version (`u32`), the payload's
+//! length (`u64`) and checksum (`u64`, see [`checksum`]), all little-endian, then the payload:
+//! the set in bincode 2's standard configuration through serde. The checksum catches flipped
+//! bytes that would still decode. `meta.json` holds the format version, the configuration,
+//! the recording names, the statistics and the counts. Every file is written atomically.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::DataError;
+use crate::features::{RecordingIndex, FEATURE_NAMES};
+use crate::labels::{LK, MANOEUVRES};
+use crate::recording::Recording;
+use crate::split::{balance_by, split_tracks, Split, SplitConfig, Statistics};
+use crate::windows::{
+    track_labels, track_samples, track_windows, windows_from_samples, WindowConfig, WindowSet,
+};
+
+/// Version of the dataset directory's files; bump on any change of their content.
+pub const FORMAT_VERSION: u32 = 1;
+const MAGIC: [u8; 8] = *b"MMNTPDS\0";
+const HEADER: usize = 8 + 4 + 8 + 8;
+pub const META_FILE: &str = "meta.json";
+
+/// Everything that decides a prepared dataset.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PrepareConfig {
+    pub windows: WindowConfig,
+    pub split: SplitConfig,
+}
+
+impl PrepareConfig {
+    pub fn validate(&self) -> Result<(), DataError> {
+        self.windows.validate()?;
+        self.split.validate()
+    }
+}
+
+/// Window and step counts of one split.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SplitCounts {
+    pub split: Split,
+    pub windows: usize,
+    pub tracks: usize,
+    /// Predicted steps per label (LK, RLC, LLC).
+    pub future_steps: [usize; MANOEUVRES],
+    /// Windows by their first predicted lane change (LK = none).
+    pub windows_by_manoeuvre: [usize; MANOEUVRES],
+}
+
+impl SplitCounts {
+    pub fn of(split: Split, windows: &WindowSet) -> Self {
+        let mut future_steps = [0; MANOEUVRES];
+        let mut windows_by_manoeuvre = [0; MANOEUVRES];
+        for w in 0..windows.len() {
+            let future = windows.future_labels(w);
+            for &m in future {
+                future_steps[usize::from(m)] += 1;
+            }
+            let first_change = future.iter().copied().find(|&m| m != LK).unwrap_or(LK);
+            windows_by_manoeuvre[usize::from(first_change)] += 1;
+        }
+        let mut tracks: Vec<(u32, u32)> = windows
+            .recording
+            .iter()
+            .copied()
+            .zip(windows.track_id.iter().copied())
+            .collect();
+        tracks.sort_unstable();
+        tracks.dedup();
+        SplitCounts {
+            split,
+            windows: windows.len(),
+            tracks: tracks.len(),
+            future_steps,
+            windows_by_manoeuvre,
+        }
+    }
+}
+
+/// What `meta.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    pub format_version: u32,
+    pub config: PrepareConfig,
+    pub recordings: Vec<String>,
+    pub feature_names: Vec<String>,
+    pub statistics: Statistics,
+    pub counts: Vec<SplitCounts>,
+}
+
+/// A prepared dataset: three splits of windows with normalised inputs and the training
+/// split's statistics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    pub config: PrepareConfig,
+    /// Recording names; [`WindowSet::recording`] indexes this list.
+    pub recordings: Vec<String>,
+    pub statistics: Statistics,
+    pub train: WindowSet,
+    pub val: WindowSet,
+    pub test: WindowSet,
+}
+
+/// Seeds the balancing of one split from the dataset seed, so that train and val draw
+/// different lane-keep windows.
+fn balance_seed(seed: u64, split: Split) -> u64 {
+    let salt = match split {
+        Split::Train => 0x7472_6169_6e00_0000,
+        Split::Val => 0x7661_6c00_0000_0000,
+        Split::Test => 0x7465_7374_0000_0000,
+    };
+    seed ^ salt
+}
+
+/// The indexes of all recordings, checked, in parallel.
+fn indexes<'a>(
+    recordings: &'a [Recording],
+    config: &WindowConfig,
+) -> Result<Vec<RecordingIndex<'a>>, DataError> {
+    config.validate()?;
+    recordings
+        .par_iter()
+        .map(|recording| RecordingIndex::new(recording, config.step_rate))
+        .collect()
+}
+
+/// All windows of all recordings, in recording order then track order; `recording` indexes
+/// `recordings`. Parallel over recordings and tracks, and deterministic: every collect keeps
+/// input order.
+pub fn windows_of(recordings: &[Recording], config: &WindowConfig) -> Result<WindowSet, DataError> {
+    let indexes = indexes(recordings, config)?;
+    let parts: Vec<WindowSet> = indexes
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(r, index)| {
+            index
+                .recording
+                .tracks
+                .iter()
+                .map(move |track| (r, index, track))
+        })
+        .map(|(r, index, track)| {
+            let mut set = WindowSet::new(config);
+            track_windows(index, r as u32, track, config, &mut set);
+            set
+        })
+        .collect();
+    Ok(WindowSet::concat(config, parts))
+}
+
+/// One target vehicle: where its track is and its per-step labels.
+struct TargetVehicle {
+    recording: usize,
+    track: usize,
+    windows: usize,
+    labels: Vec<u8>,
+}
+
+/// Prepares a dataset (SPEC section 1.2): windows of every track, split by track, train and
+/// val balanced, statistics over the whole (balanced) training split, inputs normalised.
+///
+/// Two passes, both parallel over tracks: the first computes only the per-step labels (all
+/// that splitting and balancing look at), the second builds the features and arrays of the
+/// windows that are kept, so dropped lane-keep windows cost almost nothing.
+pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Dataset, DataError> {
+    config.validate()?;
+    let mut names: Vec<&str> = recordings.iter().map(|r| r.name.as_str()).collect();
+    names.sort_unstable();
+    if let Some(pair) = names.windows(2).find(|p| p[0] == p[1]) {
+        return Err(DataError::InvalidConfig {
+            reason: format!("two recordings are named {:?}", pair[0]),
+        });
+    }
+    let wc = &config.windows;
+    let indexes = indexes(recordings, wc)?;
+    let vehicles: Vec<TargetVehicle> = indexes
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(r, index)| (0..index.recording.tracks.len()).map(move |t| (r, index, t)))
+        .filter_map(|(r, index, t)| {
+            let labels = track_labels(index, &index.recording.tracks[t], wc);
+            let windows = wc.windows_in(labels.len());
+            (windows > 0).then_some(TargetVehicle {
+                recording: r,
+                track: t,
+                windows,
+                labels,
+            })
+        })
+        .collect();
+    let keys: Vec<(u32, u32)> = vehicles
+        .iter()
+        .map(|v| {
+            (
+                v.recording as u32,
+                recordings[v.recording].tracks[v.track].id,
+            )
+        })
+        .collect();
+    let assignment = split_tracks(&keys, &config.split);
+    // Per vehicle, the window numbers kept (ascending).
+    let mut kept: Vec<Vec<usize>> = vec![Vec::new(); vehicles.len()];
+    for split in Split::ALL {
+        let members: Vec<(usize, usize)> = (0..vehicles.len())
+            .filter(|&v| assignment[v] == split)
+            .flat_map(|v| (0..vehicles[v].windows).map(move |k| (v, k)))
+            .collect();
+        let future = |m: usize| {
+            let (v, k) = members[m];
+            let start = k * wc.stride + wc.observed;
+            &vehicles[v].labels[start..start + wc.predicted]
+        };
+        let chosen: Vec<usize> = if config.split.balance && split != Split::Test {
+            balance_by(
+                members.len(),
+                future,
+                balance_seed(config.split.seed, split),
+            )
+        } else {
+            (0..members.len()).collect()
+        };
+        for m in chosen {
+            let (v, k) = members[m];
+            kept[v].push(k);
+        }
+    }
+    let parts: Vec<(Split, WindowSet)> = vehicles
+        .par_iter()
+        .zip(kept.par_iter())
+        .enumerate()
+        .filter(|(_, (_, windows))| !windows.is_empty())
+        .map(|(v, (vehicle, windows))| {
+            let index = &indexes[vehicle.recording];
+            let track = &index.recording.tracks[vehicle.track];
+            let samples = track_samples(index, track, wc);
+            let mut set = WindowSet::with_capacity(wc, windows.len());
+            let r = vehicle.recording as u32;
+            windows_from_samples(index, r, track, wc, &samples, windows, &mut set);
+            (assignment[v], set)
+        })
+        .collect();
+    let mut by_split: [Vec<WindowSet>; 3] = Default::default();
+    for (split, set) in parts {
+        by_split[split as usize].push(set);
+    }
+    let mut sets = by_split.map(|parts| WindowSet::concat(wc, parts));
+    let statistics = Statistics::from_windows(&sets[0]).ok_or(DataError::NoTrainingWindows)?;
+    for set in &mut sets {
+        statistics.normalise_inputs(set);
+    }
+    let [train, val, test] = sets;
+    Ok(Dataset {
+        config: config.clone(),
+        recordings: recordings.iter().map(|r| r.name.clone()).collect(),
+        statistics,
+        train,
+        val,
+        test,
+    })
+}
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
+    move |source| DataError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut file = tempfile::NamedTempFile::new_in(dir).map_err(io_error(path))?;
+    file.write_all(bytes).map_err(io_error(path))?;
+    file.as_file().sync_all().map_err(io_error(path))?;
+    file.persist(path).map_err(|e| DataError::Io {
+        path: path.to_owned(),
+        source: e.error,
+    })?;
+    Ok(())
+}
+
+fn bincode_config() -> bincode::config::Configuration {
+    bincode::config::standard()
+}
+
+/// A streaming 64-bit FNV-1a-style hash over little-endian 8-byte words (the tail
+/// zero-padded, the length mixed in last): fast enough for gigabytes and enough to detect
+/// accidental corruption (not tampering).
+#[derive(Debug, Clone)]
+pub struct Checksum {
+    hash: u64,
+    pending: [u8; 8],
+    filled: usize,
+    len: u64,
+}
+
+impl Default for Checksum {
+    fn default() -> Self {
+        Checksum {
+            hash: 0xcbf2_9ce4_8422_2325,
+            pending: [0; 8],
+            filled: 0,
+            len: 0,
+        }
+    }
+}
+
+impl Checksum {
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+
+    fn word(&mut self, word: u64) {
+        self.hash = (self.hash ^ word).wrapping_mul(Self::PRIME);
+        self.hash ^= self.hash >> 29;
+    }
+
+    pub fn update(&mut self, mut bytes: &[u8]) {
+        self.len += bytes.len() as u64;
+        if self.filled > 0 {
+            let take = (8 - self.filled).min(bytes.len());
+            self.pending[self.filled..self.filled + take].copy_from_slice(&bytes[..take]);
+            self.filled += take;
+            bytes = &bytes[take..];
+            if self.filled < 8 {
+                return;
+            }
+            self.word(u64::from_le_bytes(self.pending));
+            self.filled = 0;
+        }
+        let mut words = bytes.chunks_exact(8);
+        for w in &mut words {
+            self.word(u64::from_le_bytes([
+                w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7],
+            ]));
+        }
+        let rest = words.remainder();
+        self.pending[..rest.len()].copy_from_slice(rest);
+        self.filled = rest.len();
+    }
+
+    /// Bytes seen so far.
+    pub fn len(&self) -> u64 {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn finish(&self) -> u64 {
+        let mut tail = [0u8; 8];
+        tail[..self.filled].copy_from_slice(&self.pending[..self.filled]);
+        let mut hash = (self.hash ^ u64::from_le_bytes(tail)).wrapping_mul(Self::PRIME);
+        hash = (hash ^ self.len).wrapping_mul(Self::PRIME);
+        hash ^ (hash >> 32)
+    }
+}
+
+/// [`Checksum`] of a whole byte string.
+pub fn checksum(bytes: &[u8]) -> u64 {
+    let mut sum = Checksum::default();
+    sum.update(bytes);
+    sum.finish()
+}
+
+/// Passes writes through and checksums them.
+struct Checksummed<W> {
+    inner: W,
+    sum: Checksum,
+}
+
+impl<W: Write> Write for Checksummed<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.sum.update(&buf[..n]);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+fn header(sum: &Checksum) -> [u8; HEADER] {
+    let mut header = [0u8; HEADER];
+    header[..8].copy_from_slice(&MAGIC);
+    header[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    header[12..20].copy_from_slice(&sum.len().to_le_bytes());
+    header[20..28].copy_from_slice(&sum.finish().to_le_bytes());
+    header
+}
+
+/// Encodes the payload into `out`, returning its checksum state.
+fn encode_payload<W: Write>(windows: &WindowSet, out: W) -> Result<Checksum, std::io::Error> {
+    let mut writer = Checksummed {
+        inner: out,
+        sum: Checksum::default(),
+    };
+    bincode::serde::encode_into_std_write(windows, &mut writer, bincode_config()).map_err(|e| {
+        match e {
+            bincode::error::EncodeError::Io { inner, .. } => inner,
+            other => std::io::Error::other(other.to_string()),
+        }
+    })?;
+    Ok(writer.sum)
+}
+
+/// One split file's bytes, in memory (what [`Dataset::save`] streams to disk).
+pub fn encode_split(windows: &WindowSet) -> Result<Vec<u8>, String> {
+    let mut bytes = vec![0u8; HEADER];
+    let sum = encode_payload(windows, &mut bytes).map_err(|e| e.to_string())?;
+    bytes[..HEADER].copy_from_slice(&header(&sum));
+    Ok(bytes)
+}
+
+/// Streams one split file to `path`: payload through a buffer into a temporary file in the
+/// same directory, header written last, then a rename (no second copy of the data in
+/// memory).
+fn write_split(path: &Path, windows: &WindowSet) -> Result<(), DataError> {
+    use std::io::{Seek, SeekFrom};
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let io = io_error(path);
+    let result = (|| -> std::io::Result<tempfile::NamedTempFile> {
+        let file = tempfile::NamedTempFile::new_in(dir)?;
+        let mut buffered = std::io::BufWriter::with_capacity(1 << 20, file);
+        buffered.write_all(&[0u8; HEADER])?;
+        let sum = encode_payload(windows, &mut buffered)?;
+        let mut file = buffered.into_inner().map_err(|e| e.into_error())?;
+        file.as_file_mut().seek(SeekFrom::Start(0))?;
+        file.as_file_mut().write_all(&header(&sum))?;
+        file.as_file().sync_all()?;
+        Ok(file)
+    })();
+    let file = result.map_err(io)?;
+    file.persist(path).map_err(|e| DataError::Io {
+        path: path.to_owned(),
+        source: e.error,
+    })?;
+    Ok(())
+}
+
+/// Decodes one split file's bytes; `path` only names the file in errors.
+pub fn decode_split(path: &Path, bytes: &[u8]) -> Result<WindowSet, DataError> {
+    if bytes.len() < MAGIC.len() || bytes[..MAGIC.len()] != MAGIC {
+        return Err(DataError::NotADataset {
+            path: path.to_owned(),
+        });
+    }
+    let corrupt = |reason: String| DataError::CorruptDataset {
+        path: path.to_owned(),
+        reason,
+    };
+    if bytes.len() < HEADER {
+        return Err(corrupt(format!(
+            "{} bytes, shorter than the {HEADER}-byte header",
+            bytes.len()
+        )));
+    }
+    let word = |at: usize| {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(&bytes[at..at + 8]);
+        u64::from_le_bytes(w)
+    };
+    let found = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    if found != FORMAT_VERSION {
+        return Err(DataError::FormatVersion {
+            path: path.to_owned(),
+            found,
+            expected: FORMAT_VERSION,
+        });
+    }
+    let payload = &bytes[HEADER..];
+    let length = word(12);
+    if length != payload.len() as u64 {
+        return Err(corrupt(format!(
+            "the header announces {length} bytes of data, the file has {} (truncated?)",
+            payload.len()
+        )));
+    }
+    if word(20) != checksum(payload) {
+        return Err(corrupt("checksum mismatch".to_owned()));
+    }
+    let (windows, used): (WindowSet, usize) =
+        bincode::serde::decode_from_slice(payload, bincode_config())
+            .map_err(|e| corrupt(e.to_string()))?;
+    if used != payload.len() {
+        return Err(corrupt(format!(
+            "{} bytes after the end of the data",
+            payload.len() - used
+        )));
+    }
+    windows.check_layout().map_err(corrupt)?;
+    Ok(windows)
+}
+
+impl Dataset {
+    pub fn split(&self, split: Split) -> &WindowSet {
+        match split {
+            Split::Train => &self.train,
+            Split::Val => &self.val,
+            Split::Test => &self.test,
+        }
+    }
+
+    pub fn meta(&self) -> DatasetMeta {
+        DatasetMeta {
+            format_version: FORMAT_VERSION,
+            config: self.config.clone(),
+            recordings: self.recordings.clone(),
+            feature_names: FEATURE_NAMES.iter().map(|s| (*s).to_owned()).collect(),
+            statistics: self.statistics.clone(),
+            counts: Split::ALL
+                .iter()
+                .map(|&s| SplitCounts::of(s, self.split(s)))
+                .collect(),
+        }
+    }
+
+    /// The path of a split's file in a dataset directory.
+    pub fn split_path(dir: &Path, split: Split) -> PathBuf {
+        dir.join(format!("{}.bin", split.name()))
+    }
+
+    /// Writes the dataset directory (created if needed), each file atomically and
+    /// `meta.json` last.
+    pub fn save(&self, dir: &Path) -> Result<(), DataError> {
+        fs::create_dir_all(dir).map_err(io_error(dir))?;
+        for split in Split::ALL {
+            write_split(&Self::split_path(dir, split), self.split(split))?;
+        }
+        let path = dir.join(META_FILE);
+        let json = serde_json::to_vec_pretty(&self.meta()).map_err(|source| DataError::Json {
+            path: path.clone(),
+            source,
+        })?;
+        write_atomic(&path, &json)
+    }
+
+    /// Reads `meta.json` of a dataset directory, checking its format version first.
+    pub fn load_meta(dir: &Path) -> Result<DatasetMeta, DataError> {
+        let path = dir.join(META_FILE);
+        let bytes = fs::read(&path).map_err(io_error(&path))?;
+        let json_error = |source| DataError::Json {
+            path: path.clone(),
+            source,
+        };
+        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(json_error)?;
+        let found = value
+            .get("format_version")
+            .and_then(serde_json::Value::as_u64);
+        match found {
+            Some(v) if v == u64::from(FORMAT_VERSION) => {}
+            Some(v) => {
+                return Err(DataError::FormatVersion {
+                    path,
+                    found: u32::try_from(v).unwrap_or(u32::MAX),
+                    expected: FORMAT_VERSION,
+                })
+            }
+            None => {
+                return Err(DataError::CorruptDataset {
+                    path,
+                    reason: "no format_version".to_owned(),
+                })
+            }
+        }
+        serde_json::from_value(value).map_err(json_error)
+    }
+
+    /// Reads a dataset directory written by [`Dataset::save`], bit-exactly.
+    pub fn load(dir: &Path) -> Result<Dataset, DataError> {
+        let meta = Self::load_meta(dir)?;
+        let read = |split: Split| -> Result<WindowSet, DataError> {
+            let path = Self::split_path(dir, split);
+            let bytes = fs::read(&path).map_err(io_error(&path))?;
+            let set = decode_split(&path, &bytes)?;
+            let w = &meta.config.windows;
+            let layout_matches = set.observed == w.observed
+                && set.predicted == w.predicted
+                && set.change_periods == w.change_periods;
+            let names_valid = set
+                .recording
+                .iter()
+                .all(|&r| (r as usize) < meta.recordings.len());
+            if !layout_matches || !names_valid {
+                return Err(DataError::CorruptDataset {
+                    path,
+                    reason: "does not match meta.json (window layout or recording list)".to_owned(),
+                });
+            }
+            Ok(set)
+        };
+        Ok(Dataset {
+            train: read(Split::Train)?,
+            val: read(Split::Val)?,
+            test: read(Split::Test)?,
+            config: meta.config,
+            recordings: meta.recordings,
+            statistics: meta.statistics,
+        })
+    }
+}
