@@ -7,3 +7,14 @@
 pub mod recording;
 
 pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
+
+pub mod error;
+pub mod geometry;
+pub mod neighbours;
+pub mod ngsim;
+
+pub use error::DataError;
+pub use neighbours::fill_neighbours;
+pub use ngsim::{
+    read_ngsim, read_ngsim_portal_csv, read_ngsim_text, NgsimOptions, NgsimPeriod, NgsimReading,
+};

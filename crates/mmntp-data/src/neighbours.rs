@@ -1,0 +1,147 @@
+//! The eight highD neighbour ids, recomputed from positions and lanes.
+//!
+//! NGSIM has only same-lane leader/follower ids, CommonRoad and our exiD mapping have none
+//! that match the highD model, so the readers fill [`Track::neighbours`] here. Definitions
+//! follow highD's, "in the direction of travel":
+//! - `preceding` / `following`: the nearest vehicle ahead / behind in the same lane, by box
+//!   centre along the direction of travel;
+//! - on each adjacent lane, `alongside` is a vehicle whose box overlaps the target's box
+//!   longitudinally (the one with the nearest centre when there are several), `preceding`
+//!   the nearest one entirely ahead, `following` the nearest one entirely behind.
+//!
+//! Left and right are the driver's: on [`DrivingDirection::Lower`] (moving `+x`, image `y`
+//! down) the left lane has the lower lane id, on [`DrivingDirection::Upper`] the higher one.
+//! Only vehicles of the same driving direction are neighbours.
+
+use crate::recording::{DrivingDirection, Neighbour, Track};
+
+/// One vehicle in one frame, as the finder sees it.
+#[derive(Debug, Clone, Copy)]
+struct Occupant {
+    frame: i64,
+    direction: DrivingDirection,
+    lane: i32,
+    /// Box centre along the direction of travel (larger = further ahead).
+    along: f64,
+    half_length: f64,
+    track: u32,
+    row: u32,
+}
+
+/// Overwrites every `neighbours` entry of every track from the tracks' `x`, `length`,
+/// `lane_id`, `direction` and `frame` columns.
+pub fn fill_neighbours(tracks: &mut [Track]) {
+    let mut occupants: Vec<Occupant> = Vec::with_capacity(tracks.iter().map(Track::len).sum());
+    for (t, track) in tracks.iter().enumerate() {
+        let sign = match track.direction {
+            DrivingDirection::Lower => 1.0,
+            DrivingDirection::Upper => -1.0,
+        };
+        for row in 0..track.len() {
+            occupants.push(Occupant {
+                frame: track.frame[row],
+                direction: track.direction,
+                lane: track.lane_id[row],
+                along: sign * (track.x[row] + track.length / 2.0),
+                half_length: track.length / 2.0,
+                track: t as u32,
+                row: row as u32,
+            });
+        }
+    }
+    occupants.sort_unstable_by(|a, b| {
+        (a.frame, a.direction.code(), a.lane)
+            .cmp(&(b.frame, b.direction.code(), b.lane))
+            .then(a.along.total_cmp(&b.along))
+    });
+    let ids: Vec<u32> = tracks.iter().map(|t| t.id).collect();
+    for track in tracks.iter_mut() {
+        track.neighbours.clear();
+        track.neighbours.resize(track.len(), [0; 8]);
+    }
+
+    let mut group_start = 0;
+    while group_start < occupants.len() {
+        let head = occupants[group_start];
+        let group_end = group_start
+            + occupants[group_start..]
+                .iter()
+                .position(|o| o.frame != head.frame || o.direction != head.direction)
+                .unwrap_or(occupants.len() - group_start);
+        let group = &occupants[group_start..group_end];
+        fill_group(group, head.direction, &ids, tracks);
+        group_start = group_end;
+    }
+}
+
+/// One frame, one driving direction; `group` is sorted by lane, then `along`.
+fn fill_group(group: &[Occupant], direction: DrivingDirection, ids: &[u32], tracks: &mut [Track]) {
+    // Lane runs: (lane, start, end) into `group`.
+    let mut lanes: Vec<(i32, usize, usize)> = Vec::new();
+    for (i, o) in group.iter().enumerate() {
+        match lanes.last_mut() {
+            Some(last) if last.0 == o.lane => last.2 = i + 1,
+            _ => lanes.push((o.lane, i, i + 1)),
+        }
+    }
+    let run_of = |lane: i32| {
+        lanes
+            .binary_search_by_key(&lane, |r| r.0)
+            .ok()
+            .map(|k| &group[lanes[k].1..lanes[k].2])
+    };
+    let (left_step, right_step) = match direction {
+        DrivingDirection::Lower => (-1, 1),
+        DrivingDirection::Upper => (1, -1),
+    };
+    for &(lane, start, end) in &lanes {
+        let own = &group[start..end];
+        let left = run_of(lane + left_step);
+        let right = run_of(lane + right_step);
+        for (k, me) in own.iter().enumerate() {
+            let mut found = [0u32; 8];
+            if k + 1 < own.len() {
+                found[Neighbour::Preceding as usize] = ids[own[k + 1].track as usize];
+            }
+            if k > 0 {
+                found[Neighbour::Following as usize] = ids[own[k - 1].track as usize];
+            }
+            if let Some(side) = left {
+                let [p, a, f] = side_neighbours(me, side);
+                found[Neighbour::LeftPreceding as usize] = p.map_or(0, |t| ids[t]);
+                found[Neighbour::LeftAlongside as usize] = a.map_or(0, |t| ids[t]);
+                found[Neighbour::LeftFollowing as usize] = f.map_or(0, |t| ids[t]);
+            }
+            if let Some(side) = right {
+                let [p, a, f] = side_neighbours(me, side);
+                found[Neighbour::RightPreceding as usize] = p.map_or(0, |t| ids[t]);
+                found[Neighbour::RightAlongside as usize] = a.map_or(0, |t| ids[t]);
+                found[Neighbour::RightFollowing as usize] = f.map_or(0, |t| ids[t]);
+            }
+            tracks[me.track as usize].neighbours[me.row as usize] = found;
+        }
+    }
+}
+
+/// `[preceding, alongside, following]` track indices on one adjacent lane.
+fn side_neighbours(me: &Occupant, side: &[Occupant]) -> [Option<usize>; 3] {
+    let my_front = me.along + me.half_length;
+    let my_rear = me.along - me.half_length;
+    let mut preceding: Option<(f64, usize)> = None;
+    let mut alongside: Option<(f64, usize)> = None;
+    let mut following: Option<(f64, usize)> = None;
+    for other in side {
+        let gap = other.along - me.along;
+        let slot = if other.along - other.half_length > my_front {
+            &mut preceding
+        } else if other.along + other.half_length < my_rear {
+            &mut following
+        } else {
+            &mut alongside
+        };
+        if slot.is_none_or(|(best, _)| gap.abs() < best) {
+            *slot = Some((gap.abs(), other.track as usize));
+        }
+    }
+    [preceding, alongside, following].map(|s| s.map(|(_, t)| t))
+}

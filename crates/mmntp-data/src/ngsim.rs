@@ -1,0 +1,683 @@
+//! NGSIM vehicle trajectories (US-101, I-80; the arterials parse too) into the highD model.
+//!
+//! Two layouts (DATA-FORMATS section 1.1): the original 18-column whitespace text files with
+//! no header (positional by definition), and the 25-column US DOT portal CSV (header, rows in
+//! any order, several locations in one file).
+//!
+//! Conventions (also in the crate README):
+//! - Every vehicle is put on the [`DrivingDirection::Lower`] carriageway, which moves `+x`
+//!   with image `y` down. Then "right of travel" is `+y`, the side NGSIM's `Local_X` grows
+//!   towards, so `y = Local_X` needs no mirror and a move from NGSIM lane 2 to lane 3 is a
+//!   right lane change in the model too.
+//! - Feet to metres; the front-centre reference point becomes the upper-left box corner:
+//!   `x = Local_Y - length`, `y = Local_X - width / 2`.
+//! - Lane ids: NGSIM main lane `k` becomes highD lane id `k + 1` (the upper carriageway is
+//!   empty, so the first lower lane is 2). Lanes right of the main lanes (US-101 auxiliary 6,
+//!   ramps 7 and 8; I-80 on-ramp 7, shoulder 9) all become the single id just outside the
+//!   last marking, as highD's unusable edge lanes do; lanes left of lane 1 (none in the
+//!   data) become 1.
+//! - Lane markings are estimated: per main lane the median lateral centre of its rows, then
+//!   [`markings_from_centres`]; a main lane with no rows gets its centre from a
+//!   least-squares line through the others' (lanes are evenly spaced).
+//! - Velocities and accelerations are central differences of the positions (per second);
+//!   NGSIM's `v_Vel`/`v_Acc` are not used. Neighbours are recomputed geometrically.
+//! - A `Vehicle_ID` seen in two disjoint frame ranges of one file (ids are reused, and a
+//!   partial export can cut a track) becomes one track per contiguous range; the first
+//!   range keeps the NGSIM id, the others get fresh ids above the file's largest one.
+//!   [`NgsimPeriod::vehicle_ids`] maps every track back to its `Vehicle_ID`.
+//! - The portal export puts all recording periods of a location in one table, and
+//!   `Vehicle_ID`/`Frame_ID` restart in each. `Global_Time - 100 Frame_ID` is constant within
+//!   a period, so rows are grouped by it (origins more than 1000 apart = different periods)
+//!   and each period becomes its own [`Recording`]; the markings are shared.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use crate::error::{DataError, Result};
+use crate::geometry::{central_difference, markings_from_centres, median};
+use crate::neighbours::fill_neighbours;
+use crate::recording::{DrivingDirection, Recording, SourceFormat, Track, VehicleClass};
+
+/// NGSIM's sampling rate.
+pub const NGSIM_FRAME_RATE: f64 = 10.0;
+const FOOT: f64 = 0.3048;
+/// 12 ft, the US standard freeway lane, for a file with a single main lane.
+const DEFAULT_LANE_WIDTH: f64 = 12.0 * FOOT;
+
+/// Column names of the headerless text layout, in file order.
+pub const TEXT_COLUMNS: [&str; 18] = [
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "Preceding",
+    "Following",
+    "Space_Headway",
+    "Time_Headway",
+];
+
+#[derive(Debug, Clone, Default)]
+pub struct NgsimOptions {
+    /// Which location of a portal CSV to keep (`us-101`, `i-80`, `lankershim`,
+    /// `peachtree`; case-insensitive). Required when the file holds several. For the text
+    /// layout it only names the road (and so its main lanes); when absent the road is
+    /// recognised from `Global_X`.
+    pub location: Option<String>,
+    /// Inclusive range of NGSIM `Lane_ID`s that are main lanes. Default: 1-5 on US-101,
+    /// 1-6 on I-80, otherwise the ids present that run contiguously from 1.
+    pub main_lanes: Option<(i32, i32)>,
+}
+
+/// A converted NGSIM file: one recording per recording period found in it.
+#[derive(Debug, Clone)]
+pub struct NgsimReading {
+    /// The location kept (portal CSV) or recognised (text layout), lower case.
+    pub location: Option<String>,
+    /// The NGSIM lane range the markings were estimated for.
+    pub main_lanes: (i32, i32),
+    /// In order of time. A text file holds one period; the portal export holds every period
+    /// of a location in one table, with `Vehicle_ID` and `Frame_ID` restarting in each.
+    pub periods: Vec<NgsimPeriod>,
+}
+
+/// One recording period (US-101 and I-80 have three 15-minute periods each).
+#[derive(Debug, Clone)]
+pub struct NgsimPeriod {
+    pub recording: Recording,
+    /// NGSIM `Vehicle_ID` of each track, parallel to `recording.tracks`.
+    pub vehicle_ids: Vec<u32>,
+    /// The smallest `Global_Time` of the period, as written (ms epoch on the freeways).
+    pub start_time_ms: i64,
+}
+
+/// Reads either layout: a first line starting with `Vehicle_ID` means the portal CSV.
+pub fn read_ngsim(path: impl AsRef<Path>, options: &NgsimOptions) -> Result<NgsimReading> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|source| io_error(path, source))?;
+    let first = bytes.split(|&b| b == b'\n').next().unwrap_or(&[]);
+    let trimmed = first.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(first);
+    if trimmed.trim_ascii_start().starts_with(b"Vehicle_ID") {
+        portal_from_bytes(path, &bytes, options)
+    } else {
+        text_from_bytes(path, &bytes, options)
+    }
+}
+
+/// Reads an original 18-column whitespace-separated trajectory file.
+pub fn read_ngsim_text(path: impl AsRef<Path>, options: &NgsimOptions) -> Result<NgsimReading> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|source| io_error(path, source))?;
+    text_from_bytes(path, &bytes, options)
+}
+
+/// Reads a US DOT portal CSV (25 named columns, any row order).
+pub fn read_ngsim_portal_csv(
+    path: impl AsRef<Path>,
+    options: &NgsimOptions,
+) -> Result<NgsimReading> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|source| io_error(path, source))?;
+    portal_from_bytes(path, &bytes, options)
+}
+
+fn io_error(path: &Path, source: std::io::Error) -> DataError {
+    DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The columns a row contributes, still in NGSIM units (feet).
+#[derive(Debug, Clone, Copy)]
+struct RawRow {
+    vehicle: u32,
+    frame: i64,
+    local_x: f64,
+    local_y: f64,
+    length: f64,
+    width: f64,
+    class: i64,
+    lane: i32,
+    /// `Global_Time - 100 Frame_ID`: constant within one recording period.
+    origin: i64,
+    line: u32,
+}
+
+/// Where a cell came from, for error messages.
+struct Cell<'a> {
+    path: &'a Path,
+    row: usize,
+    column: &'a str,
+}
+
+impl Cell<'_> {
+    fn invalid(&self, value: &[u8], expected: &'static str) -> DataError {
+        DataError::InvalidNumber {
+            path: self.path.to_path_buf(),
+            row: self.row,
+            column: self.column.to_string(),
+            value: String::from_utf8_lossy(value).into_owned(),
+            expected,
+        }
+    }
+
+    fn real(&self, value: &[u8]) -> Result<f64> {
+        std::str::from_utf8(value)
+            .ok()
+            .and_then(|s| s.trim().parse::<f64>().ok())
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| self.invalid(value, "finite number"))
+    }
+
+    /// An integer, also accepted when written as an integral float (`121.0`).
+    fn integer(&self, value: &[u8]) -> Result<i64> {
+        let v = value.trim_ascii();
+        let digits = v.strip_prefix(b"-").unwrap_or(v);
+        if !digits.is_empty() && digits.len() < 18 && digits.iter().all(u8::is_ascii_digit) {
+            let magnitude = digits
+                .iter()
+                .fold(0i64, |acc, d| acc * 10 + i64::from(d - b'0'));
+            return Ok(if v[0] == b'-' { -magnitude } else { magnitude });
+        }
+        std::str::from_utf8(v)
+            .ok()
+            .and_then(|s| s.parse::<f64>().ok())
+            .filter(|f| f.is_finite() && f.fract() == 0.0 && f.abs() < 9.0e15)
+            .map(|f| f as i64)
+            .ok_or_else(|| self.invalid(value, "integer"))
+    }
+
+    fn positive(&self, value: &[u8]) -> Result<f64> {
+        let v = self.real(value)?;
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(DataError::InvalidValue {
+                path: self.path.to_path_buf(),
+                row: self.row,
+                column: self.column.to_string(),
+                message: format!("a vehicle dimension must be positive, got {v}"),
+            })
+        }
+    }
+
+    fn vehicle_id(&self, value: &[u8]) -> Result<u32> {
+        let id = self.integer(value)?;
+        u32::try_from(id).map_err(|_| DataError::InvalidValue {
+            path: self.path.to_path_buf(),
+            row: self.row,
+            column: self.column.to_string(),
+            message: format!("vehicle id {id} is not a non-negative 32-bit integer"),
+        })
+    }
+
+    fn lane(&self, value: &[u8]) -> Result<i32> {
+        let lane = self.integer(value)?;
+        i32::try_from(lane).map_err(|_| self.invalid(value, "lane id"))
+    }
+}
+
+/// Indices into [`TEXT_COLUMNS`] of what the reader uses.
+mod text_col {
+    pub const VEHICLE: usize = 0;
+    pub const FRAME: usize = 1;
+    pub const LOCAL_X: usize = 4;
+    pub const LOCAL_Y: usize = 5;
+    pub const GLOBAL_TIME: usize = 3;
+    pub const GLOBAL_X: usize = 6;
+    pub const LENGTH: usize = 8;
+    pub const WIDTH: usize = 9;
+    pub const CLASS: usize = 10;
+    pub const LANE: usize = 13;
+}
+
+fn text_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Result<NgsimReading> {
+    let mut rows = Vec::with_capacity(bytes.len() / 120);
+    let mut first_global_x = None;
+    let mut fields: [&[u8]; 18] = [&[]; 18];
+    for (index, line) in bytes.split(|&b| b == b'\n').enumerate() {
+        let row = index + 1;
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        if line.trim_ascii().is_empty() {
+            continue;
+        }
+        let mut found = 0;
+        for field in line
+            .split(|b| b.is_ascii_whitespace())
+            .filter(|f| !f.is_empty())
+        {
+            if found < 18 {
+                fields[found] = field;
+            }
+            found += 1;
+        }
+        if found != 18 {
+            return Err(DataError::TruncatedRow {
+                path: path.to_path_buf(),
+                row,
+                expected: 18,
+                found,
+                positional: true,
+            });
+        }
+        let cell = |column: usize| Cell {
+            path,
+            row,
+            column: TEXT_COLUMNS[column],
+        };
+        use text_col::*;
+        if first_global_x.is_none() {
+            first_global_x = Some(cell(GLOBAL_X).real(fields[GLOBAL_X])?);
+        }
+        let frame = cell(FRAME).integer(fields[FRAME])?;
+        rows.push(RawRow {
+            vehicle: cell(VEHICLE).vehicle_id(fields[VEHICLE])?,
+            frame,
+            origin: cell(GLOBAL_TIME).integer(fields[GLOBAL_TIME])? - 100 * frame,
+            local_x: cell(LOCAL_X).real(fields[LOCAL_X])?,
+            local_y: cell(LOCAL_Y).real(fields[LOCAL_Y])?,
+            length: cell(LENGTH).positive(fields[LENGTH])?,
+            width: cell(WIDTH).positive(fields[WIDTH])?,
+            class: cell(CLASS).integer(fields[CLASS])?,
+            lane: cell(LANE).lane(fields[LANE])?,
+            line: row as u32,
+        });
+    }
+    let Some(global_x) = first_global_x else {
+        return Err(DataError::Empty {
+            path: path.to_path_buf(),
+        });
+    };
+    let location = options
+        .location
+        .as_ref()
+        .map(|l| l.to_ascii_lowercase())
+        .or_else(|| road_from_global_x(global_x).map(str::to_string));
+    build(
+        path,
+        rows,
+        location,
+        options,
+        TEXT_COLUMNS[text_col::VEHICLE],
+    )
+}
+
+/// Recognises the freeway from the state-plane x of the front centre (feet), using the
+/// extents of the NGSIM.jl road geometry (DATA-FORMATS section 1.4) with a margin.
+fn road_from_global_x(global_x: f64) -> Option<&'static str> {
+    if (6_449_000.0..6_455_000.0).contains(&global_x) {
+        Some("us-101")
+    } else if (6_040_000.0..6_046_000.0).contains(&global_x) {
+        Some("i-80")
+    } else {
+        None
+    }
+}
+
+fn portal_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Result<NgsimReading> {
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .from_reader(bytes);
+    let csv_error = |e: csv::Error| DataError::Csv {
+        path: path.to_path_buf(),
+        row: e.position().map_or(0, |p| p.line() as usize),
+        message: e.to_string(),
+    };
+    let header = reader.byte_headers().map_err(csv_error)?.clone();
+    if header.is_empty() || (header.len() == 1 && header[0].is_empty()) {
+        return Err(DataError::Empty {
+            path: path.to_path_buf(),
+        });
+    }
+    let find = |name: &str| -> Result<usize> {
+        header
+            .iter()
+            .position(|h| {
+                let h = h.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(h);
+                h.trim_ascii().eq_ignore_ascii_case(name.as_bytes())
+            })
+            .ok_or_else(|| DataError::MissingColumn {
+                path: path.to_path_buf(),
+                column: name.to_string(),
+            })
+    };
+    // `v_length` is spelled with a lower-case l in the portal export; names match
+    // case-insensitively so both spellings work.
+    let names = [
+        "Vehicle_ID",
+        "Frame_ID",
+        "Local_X",
+        "Local_Y",
+        "v_length",
+        "v_Width",
+        "v_Class",
+        "Lane_ID",
+        "Global_Time",
+    ];
+    let mut columns = [0usize; 9];
+    for (slot, name) in columns.iter_mut().zip(names) {
+        *slot = find(name)?;
+    }
+    let location_column = find("Location").ok();
+    let needed = columns
+        .iter()
+        .chain(location_column.iter())
+        .max()
+        .map_or(0, |m| m + 1);
+    let wanted = options
+        .location
+        .as_ref()
+        .map(|l| l.trim().to_ascii_lowercase());
+
+    let mut present: Vec<String> = Vec::new();
+    let mut chosen: Option<String> = wanted.clone();
+    let mut several = false;
+    let mut rows = Vec::with_capacity(bytes.len() / 150);
+    let mut record = csv::ByteRecord::new();
+    loop {
+        match reader.read_byte_record(&mut record) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(e) => return Err(csv_error(e)),
+        }
+        let row = record.position().map_or(0, |p| p.line() as usize);
+        if record.len() == 1 && record[0].trim_ascii().is_empty() {
+            continue;
+        }
+        if record.len() < needed {
+            return Err(DataError::TruncatedRow {
+                path: path.to_path_buf(),
+                row,
+                expected: header.len(),
+                found: record.len(),
+                positional: false,
+            });
+        }
+        if let Some(lc) = location_column {
+            let here = record[lc].trim_ascii();
+            if !present
+                .iter()
+                .any(|p| p.as_bytes().eq_ignore_ascii_case(here))
+            {
+                present.push(String::from_utf8_lossy(here).to_ascii_lowercase());
+            }
+            match &chosen {
+                Some(c) if c.as_bytes().eq_ignore_ascii_case(here) => {}
+                Some(_) if wanted.is_some() => continue,
+                Some(_) => {
+                    // Keep scanning only to list every location in the error.
+                    several = true;
+                    continue;
+                }
+                None => chosen = Some(String::from_utf8_lossy(here).to_ascii_lowercase()),
+            }
+        }
+        let cell = |k: usize| Cell {
+            path,
+            row,
+            column: names[k],
+        };
+        let frame = cell(1).integer(&record[columns[1]])?;
+        rows.push(RawRow {
+            vehicle: cell(0).vehicle_id(&record[columns[0]])?,
+            frame,
+            origin: cell(8).integer(&record[columns[8]])? - 100 * frame,
+            local_x: cell(2).real(&record[columns[2]])?,
+            local_y: cell(3).real(&record[columns[3]])?,
+            length: cell(4).positive(&record[columns[4]])?,
+            width: cell(5).positive(&record[columns[5]])?,
+            class: cell(6).integer(&record[columns[6]])?,
+            lane: cell(7).lane(&record[columns[7]])?,
+            line: row as u32,
+        });
+    }
+    if present.is_empty() && rows.is_empty() {
+        return Err(DataError::Empty {
+            path: path.to_path_buf(),
+        });
+    }
+    if several || (wanted.is_some() && rows.is_empty()) {
+        present.sort();
+        return Err(DataError::Location {
+            path: path.to_path_buf(),
+            requested: wanted,
+            present,
+        });
+    }
+    build(path, rows, chosen, options, names[0])
+}
+
+fn default_main_lanes(location: Option<&str>, rows: &[RawRow]) -> (i32, i32) {
+    match location {
+        Some("us-101") => (1, 5),
+        Some("i-80") => (1, 6),
+        _ => {
+            let mut seen: Vec<i32> = rows.iter().map(|r| r.lane).collect();
+            seen.sort_unstable();
+            seen.dedup();
+            let mut last = 1;
+            while seen.binary_search(&(last + 1)).is_ok() {
+                last += 1;
+            }
+            (1, last)
+        }
+    }
+}
+
+fn build(
+    path: &Path,
+    mut rows: Vec<RawRow>,
+    location: Option<String>,
+    options: &NgsimOptions,
+    vehicle_column: &str,
+) -> Result<NgsimReading> {
+    if rows.is_empty() {
+        return Err(DataError::Empty {
+            path: path.to_path_buf(),
+        });
+    }
+    let main_lanes = options
+        .main_lanes
+        .unwrap_or_else(|| default_main_lanes(location.as_deref(), &rows));
+    if main_lanes.0 > main_lanes.1 {
+        return Err(DataError::Inconsistent {
+            path: path.to_path_buf(),
+            message: format!("empty main-lane range {main_lanes:?}"),
+        });
+    }
+    // One road, so one set of markings for all periods.
+    let lower_lane_markings = estimate_markings(&rows, main_lanes);
+
+    // Periods: `Global_Time - 100 Frame_ID` is the period's time origin; distinct origins
+    // more than a second apart are different periods.
+    rows.sort_unstable_by_key(|r| r.origin);
+    let mut period_bounds = vec![0];
+    for i in 1..rows.len() {
+        if rows[i].origin - rows[i - 1].origin > PERIOD_SEPARATION {
+            period_bounds.push(i);
+        }
+    }
+    period_bounds.push(rows.len());
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let several = period_bounds.len() > 2;
+    let mut periods = Vec::with_capacity(period_bounds.len() - 1);
+    for (k, bounds) in period_bounds.windows(2).enumerate() {
+        let name = if several {
+            format!("{stem}-{}", k + 1)
+        } else {
+            stem.clone()
+        };
+        periods.push(build_period(
+            path,
+            &mut rows[bounds[0]..bounds[1]],
+            name,
+            main_lanes,
+            &lower_lane_markings,
+            vehicle_column,
+        )?);
+    }
+    Ok(NgsimReading {
+        location,
+        main_lanes,
+        periods,
+    })
+}
+
+/// `Global_Time` units (ms) between period origins that make two periods; NGSIM's periods
+/// are minutes apart (Peachtree's corrupted 10-digit times: 11.7 s), frames are 100 apart.
+const PERIOD_SEPARATION: i64 = 1000;
+
+fn build_period(
+    path: &Path,
+    rows: &mut [RawRow],
+    name: String,
+    main_lanes: (i32, i32),
+    lower_lane_markings: &[f64],
+    vehicle_column: &str,
+) -> Result<NgsimPeriod> {
+    rows.sort_unstable_by_key(|r| (r.vehicle, r.frame, r.line));
+    if let Some(w) = rows
+        .windows(2)
+        .find(|w| w[0].vehicle == w[1].vehicle && w[0].frame == w[1].frame)
+    {
+        return Err(DataError::DuplicateFrame {
+            path: path.to_path_buf(),
+            row: w[1].line as usize,
+            column: vehicle_column.to_string(),
+            vehicle: i64::from(w[0].vehicle),
+            frame: w[0].frame,
+            first_row: w[0].line as usize,
+        });
+    }
+    let start_time_ms = rows
+        .iter()
+        .map(|r| r.origin + 100 * r.frame)
+        .min()
+        .unwrap_or(0);
+    let mut next_id = rows.iter().map(|r| r.vehicle).max().unwrap_or(0) + 1;
+    let mut tracks = Vec::new();
+    let mut vehicle_ids = Vec::new();
+    let mut start = 0;
+    while start < rows.len() {
+        let mut end = start + 1;
+        while end < rows.len()
+            && rows[end].vehicle == rows[start].vehicle
+            && rows[end].frame == rows[end - 1].frame + 1
+        {
+            end += 1;
+        }
+        let vehicle = rows[start].vehicle;
+        let first_segment = start == 0 || rows[start - 1].vehicle != vehicle;
+        let id = if first_segment && vehicle != 0 {
+            vehicle
+        } else {
+            next_id += 1;
+            next_id - 1
+        };
+        tracks.push(make_track(id, &rows[start..end], main_lanes));
+        vehicle_ids.push(vehicle);
+        start = end;
+    }
+    fill_neighbours(&mut tracks);
+    Ok(NgsimPeriod {
+        recording: Recording {
+            name,
+            source: SourceFormat::Ngsim,
+            frame_rate: NGSIM_FRAME_RATE,
+            upper_lane_markings: Vec::new(),
+            lower_lane_markings: lower_lane_markings.to_vec(),
+            tracks,
+        },
+        vehicle_ids,
+        start_time_ms,
+    })
+}
+
+/// Marking y values (metres, image axes) for the main lanes.
+fn estimate_markings(rows: &[RawRow], (first, last): (i32, i32)) -> Vec<f64> {
+    let mut per_lane: HashMap<i32, Vec<f64>> = HashMap::new();
+    for r in rows {
+        if (first..=last).contains(&r.lane) {
+            per_lane.entry(r.lane).or_default().push(r.local_x * FOOT);
+        }
+    }
+    let known: Vec<(f64, f64)> = per_lane
+        .iter_mut()
+        .map(|(&lane, xs)| (f64::from(lane), median(xs)))
+        .collect();
+    let centre_of = |lane: i32| -> f64 {
+        if let Some(&(_, c)) = known.iter().find(|(l, _)| *l == f64::from(lane)) {
+            return c;
+        }
+        // Least-squares line through the known centres; one known lane: standard spacing.
+        let n = known.len() as f64;
+        let (mean_l, mean_c) = known
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (l, c)| (a + l / n, b + c / n));
+        let var: f64 = known.iter().map(|(l, _)| (l - mean_l).powi(2)).sum();
+        let slope = if var > 0.0 {
+            known
+                .iter()
+                .map(|(l, c)| (l - mean_l) * (c - mean_c))
+                .sum::<f64>()
+                / var
+        } else {
+            DEFAULT_LANE_WIDTH
+        };
+        mean_c + slope * (f64::from(lane) - mean_l)
+    };
+    if known.is_empty() {
+        // No vehicle on any main lane: standard 12 ft lanes from the left edge.
+        return (0..=(last - first + 1))
+            .map(|k| f64::from(k) * DEFAULT_LANE_WIDTH)
+            .collect();
+    }
+    let centres: Vec<f64> = (first..=last).map(centre_of).collect();
+    markings_from_centres(&centres, DEFAULT_LANE_WIDTH)
+}
+
+fn make_track(id: u32, rows: &[RawRow], (first, last): (i32, i32)) -> Track {
+    let mut lengths: Vec<f64> = rows.iter().map(|r| r.length * FOOT).collect();
+    let mut widths: Vec<f64> = rows.iter().map(|r| r.width * FOOT).collect();
+    let length = median(&mut lengths);
+    let width = median(&mut widths);
+    let class = match rows[0].class {
+        1 => VehicleClass::Motorcycle,
+        2 => VehicleClass::Car,
+        3 => VehicleClass::Truck,
+        _ => VehicleClass::Other,
+    };
+    let mut track = Track::new(id, length, width, class, DrivingDirection::Lower);
+    track.frame = rows.iter().map(|r| r.frame).collect();
+    track.x = rows.iter().map(|r| r.local_y * FOOT - length).collect();
+    track.y = rows
+        .iter()
+        .map(|r| r.local_x * FOOT - width / 2.0)
+        .collect();
+    let dt = 1.0 / NGSIM_FRAME_RATE;
+    track.x_velocity = central_difference(&track.x, dt);
+    track.y_velocity = central_difference(&track.y, dt);
+    track.x_acceleration = central_difference(&track.x_velocity, dt);
+    track.y_acceleration = central_difference(&track.y_velocity, dt);
+    // Main lane k -> highD id k + 1 (first lower lane is 2 with no upper carriageway).
+    let offset = 2 - first;
+    track.lane_id = rows
+        .iter()
+        .map(|r| r.lane.clamp(first - 1, last + 1) + offset)
+        .collect();
+    track
+}
