@@ -18,3 +18,5 @@ pub use neighbours::fill_neighbours;
 pub use ngsim::{
     read_ngsim, read_ngsim_portal_csv, read_ngsim_text, NgsimOptions, NgsimPeriod, NgsimReading,
 };
+pub mod commonroad;
+pub use commonroad::{read_commonroad, CommonRoadReading, LaneletMove};

@@ -49,15 +49,39 @@ pub fn fill_neighbours(tracks: &mut [Track]) {
             });
         }
     }
-    occupants.sort_unstable_by(|a, b| {
-        (a.frame, a.direction.code(), a.lane)
-            .cmp(&(b.frame, b.direction.code(), b.lane))
-            .then(a.along.total_cmp(&b.along))
-    });
     let ids: Vec<u32> = tracks.iter().map(|t| t.id).collect();
     for track in tracks.iter_mut() {
         track.neighbours.clear();
         track.neighbours.resize(track.len(), [0; 8]);
+    }
+    if occupants.is_empty() {
+        return;
+    }
+    // Frames are dense integers: bucket by frame (linear), then sort each small frame.
+    let first = occupants.iter().map(|o| o.frame).min().unwrap_or(0);
+    let last = occupants.iter().map(|o| o.frame).max().unwrap_or(0);
+    let span = usize::try_from(last - first).unwrap_or(usize::MAX);
+    if span < occupants.len().saturating_mul(4).max(1 << 20) {
+        let mut starts = vec![0usize; span + 2];
+        for o in &occupants {
+            starts[(o.frame - first) as usize + 1] += 1;
+        }
+        for i in 1..starts.len() {
+            starts[i] += starts[i - 1];
+        }
+        let mut cursor = starts.clone();
+        let mut bucketed = occupants.clone();
+        for o in &occupants {
+            let slot = &mut cursor[(o.frame - first) as usize];
+            bucketed[*slot] = *o;
+            *slot += 1;
+        }
+        occupants = bucketed;
+        for w in starts.windows(2) {
+            occupants[w[0]..w[1]].sort_unstable_by(within_frame);
+        }
+    } else {
+        occupants.sort_unstable_by(|a, b| a.frame.cmp(&b.frame).then(within_frame(a, b)));
     }
 
     let mut group_start = 0;
@@ -72,6 +96,12 @@ pub fn fill_neighbours(tracks: &mut [Track]) {
         fill_group(group, head.direction, &ids, tracks);
         group_start = group_end;
     }
+}
+
+fn within_frame(a: &Occupant, b: &Occupant) -> std::cmp::Ordering {
+    (a.direction.code(), a.lane)
+        .cmp(&(b.direction.code(), b.lane))
+        .then(a.along.total_cmp(&b.along))
 }
 
 /// One frame, one driving direction; `group` is sorted by lane, then `along`.
@@ -123,25 +153,36 @@ fn fill_group(group: &[Occupant], direction: DrivingDirection, ids: &[u32], trac
     }
 }
 
-/// `[preceding, alongside, following]` track indices on one adjacent lane.
+/// `[preceding, alongside, following]` track indices on one adjacent lane (`side` sorted by
+/// `along`). Walks outwards from the target's position: the first box wholly ahead is the
+/// nearest preceding one and nothing beyond it can overlap the target (vehicles in one lane
+/// do not overlap each other); likewise behind.
 fn side_neighbours(me: &Occupant, side: &[Occupant]) -> [Option<usize>; 3] {
     let my_front = me.along + me.half_length;
     let my_rear = me.along - me.half_length;
-    let mut preceding: Option<(f64, usize)> = None;
+    let split = side.partition_point(|o| o.along < me.along);
+    let mut preceding = None;
     let mut alongside: Option<(f64, usize)> = None;
-    let mut following: Option<(f64, usize)> = None;
-    for other in side {
+    for other in &side[split..] {
+        if other.along - other.half_length > my_front {
+            preceding = Some(other.track as usize);
+            break;
+        }
         let gap = other.along - me.along;
-        let slot = if other.along - other.half_length > my_front {
-            &mut preceding
-        } else if other.along + other.half_length < my_rear {
-            &mut following
-        } else {
-            &mut alongside
-        };
-        if slot.is_none_or(|(best, _)| gap.abs() < best) {
-            *slot = Some((gap.abs(), other.track as usize));
+        if alongside.is_none_or(|(best, _)| gap < best) {
+            alongside = Some((gap, other.track as usize));
         }
     }
-    [preceding, alongside, following].map(|s| s.map(|(_, t)| t))
+    let mut following = None;
+    for other in side[..split].iter().rev() {
+        if other.along + other.half_length < my_rear {
+            following = Some(other.track as usize);
+            break;
+        }
+        let gap = me.along - other.along;
+        if alongside.is_none_or(|(best, _)| gap < best) {
+            alongside = Some((gap, other.track as usize));
+        }
+    }
+    [preceding, alongside.map(|(_, t)| t), following]
 }

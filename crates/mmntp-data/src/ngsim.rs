@@ -501,7 +501,8 @@ fn build(
 
     // Periods: `Global_Time - 100 Frame_ID` is the period's time origin; distinct origins
     // more than a second apart are different periods.
-    rows.sort_unstable_by_key(|r| r.origin);
+    // Stable sorts: both layouts are usually sorted already, which makes these linear.
+    rows.sort_by_key(|r| r.origin);
     let mut period_bounds = vec![0];
     for i in 1..rows.len() {
         if rows[i].origin - rows[i - 1].origin > PERIOD_SEPARATION {
@@ -549,7 +550,7 @@ fn build_period(
     lower_lane_markings: &[f64],
     vehicle_column: &str,
 ) -> Result<NgsimPeriod> {
-    rows.sort_unstable_by_key(|r| (r.vehicle, r.frame, r.line));
+    rows.sort_by_key(|r| (r.vehicle, r.frame));
     if let Some(w) = rows
         .windows(2)
         .find(|w| w[0].vehicle == w[1].vehicle && w[0].frame == w[1].frame)
