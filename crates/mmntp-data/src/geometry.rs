@@ -124,8 +124,14 @@ impl ReferenceLine {
 
     /// `(s, d)` of a point: the nearest segment wins (ties to the first).
     pub fn frenet(&self, p: (f64, f64)) -> (f64, f64) {
+        let (s, d, _) = self.frenet_with_tangent(p);
+        (s, d)
+    }
+
+    /// `(s, d)` and the unit tangent of the segment the point projects onto.
+    pub fn frenet_with_tangent(&self, p: (f64, f64)) -> (f64, f64, (f64, f64)) {
         let last = self.points.len() - 2;
-        let mut best = (f64::INFINITY, 0.0, 0.0);
+        let mut best = (f64::INFINITY, 0.0, 0.0, (1.0, 0.0));
         for i in 0..=last {
             let a = self.points[i];
             let b = self.points[i + 1];
@@ -144,10 +150,10 @@ impl ReferenceLine {
             let dist = (p.0 - cx).hypot(p.1 - cy);
             if dist < best.0 - 1e-12 {
                 let side = tx * (p.1 - a.1) - ty * (p.0 - a.0);
-                best = (dist, self.arc[i] + along, side);
+                best = (dist, self.arc[i] + along, side, (tx, ty));
             }
         }
-        (best.1, best.2)
+        (best.1, best.2, best.3)
     }
 }
 
@@ -170,6 +176,23 @@ pub fn principal_direction(points: &[(f64, f64)]) -> Option<(f64, f64)> {
         syy += dy * dy;
     }
     if sxx + syy <= 0.0 {
+        return None;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    Some((angle.cos(), angle.sin()))
+}
+
+/// Unit vector of the axis that carries most of the vectors' energy (eigenvector of the
+/// uncentred second moment `sum v v^T`), so `v` and `-v` pull the same way; `None` for all
+/// zero vectors.
+pub fn dominant_axis(vectors: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for v in vectors {
+        sxx += v.0 * v.0;
+        sxy += v.0 * v.1;
+        syy += v.1 * v.1;
+    }
+    if sxx + syy <= 0.0 || (sxx + syy).is_nan() {
         return None;
     }
     let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
@@ -225,5 +248,12 @@ mod tests {
         assert!((distance_to_polygon((3.0, 1.0), &square) - 1.0).abs() < 1e-12);
         let dir = principal_direction(&[(0.0, 0.0), (1.0, 1.0), (2.0, 2.0)]).unwrap();
         assert!((dir.0.abs() - 0.5f64.sqrt()).abs() < 1e-12);
+        // Opposite motions along 30 degrees, plus a small sideways one.
+        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+        let axis =
+            dominant_axis(&[(25.0 * c, 25.0 * s), (-20.0 * c, -20.0 * s), (0.1, -0.2)]).unwrap();
+        let angle = axis.1.atan2(axis.0).to_degrees().rem_euclid(180.0);
+        assert!((angle - 30.0).abs() < 0.1, "{angle}");
+        assert_eq!(dominant_axis(&[(0.0, 0.0)]), None);
     }
 }

@@ -18,5 +18,10 @@ pub use neighbours::fill_neighbours;
 pub use ngsim::{
     read_ngsim, read_ngsim_portal_csv, read_ngsim_text, NgsimOptions, NgsimPeriod, NgsimReading,
 };
+mod cells;
 pub mod commonroad;
 pub use commonroad::{read_commonroad, CommonRoadReading, LaneletMove};
+pub mod exid;
+pub use exid::{
+    read_exid, read_exid_files, ExidNeighbours, ExidOptions, ExidReading, ExidReference,
+};

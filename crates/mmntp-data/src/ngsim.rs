@@ -33,6 +33,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use crate::cells::Cell;
 use crate::error::{DataError, Result};
 use crate::geometry::{central_difference, markings_from_centres, median};
 use crate::neighbours::fill_neighbours;
@@ -151,80 +152,6 @@ struct RawRow {
     /// `Global_Time - 100 Frame_ID`: constant within one recording period.
     origin: i64,
     line: u32,
-}
-
-/// Where a cell came from, for error messages.
-struct Cell<'a> {
-    path: &'a Path,
-    row: usize,
-    column: &'a str,
-}
-
-impl Cell<'_> {
-    fn invalid(&self, value: &[u8], expected: &'static str) -> DataError {
-        DataError::InvalidNumber {
-            path: self.path.to_path_buf(),
-            row: self.row,
-            column: self.column.to_string(),
-            value: String::from_utf8_lossy(value).into_owned(),
-            expected,
-        }
-    }
-
-    fn real(&self, value: &[u8]) -> Result<f64> {
-        std::str::from_utf8(value)
-            .ok()
-            .and_then(|s| s.trim().parse::<f64>().ok())
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| self.invalid(value, "finite number"))
-    }
-
-    /// An integer, also accepted when written as an integral float (`121.0`).
-    fn integer(&self, value: &[u8]) -> Result<i64> {
-        let v = value.trim_ascii();
-        let digits = v.strip_prefix(b"-").unwrap_or(v);
-        if !digits.is_empty() && digits.len() < 18 && digits.iter().all(u8::is_ascii_digit) {
-            let magnitude = digits
-                .iter()
-                .fold(0i64, |acc, d| acc * 10 + i64::from(d - b'0'));
-            return Ok(if v[0] == b'-' { -magnitude } else { magnitude });
-        }
-        std::str::from_utf8(v)
-            .ok()
-            .and_then(|s| s.parse::<f64>().ok())
-            .filter(|f| f.is_finite() && f.fract() == 0.0 && f.abs() < 9.0e15)
-            .map(|f| f as i64)
-            .ok_or_else(|| self.invalid(value, "integer"))
-    }
-
-    fn positive(&self, value: &[u8]) -> Result<f64> {
-        let v = self.real(value)?;
-        if v > 0.0 {
-            Ok(v)
-        } else {
-            Err(DataError::InvalidValue {
-                path: self.path.to_path_buf(),
-                row: self.row,
-                column: self.column.to_string(),
-                message: format!("a vehicle dimension must be positive, got {v}"),
-            })
-        }
-    }
-
-    fn vehicle_id(&self, value: &[u8]) -> Result<u32> {
-        let id = self.integer(value)?;
-        u32::try_from(id).map_err(|_| DataError::InvalidValue {
-            path: self.path.to_path_buf(),
-            row: self.row,
-            column: self.column.to_string(),
-            message: format!("vehicle id {id} is not a non-negative 32-bit integer"),
-        })
-    }
-
-    fn lane(&self, value: &[u8]) -> Result<i32> {
-        let lane = self.integer(value)?;
-        i32::try_from(lane).map_err(|_| self.invalid(value, "lane id"))
-    }
 }
 
 /// Indices into [`TEXT_COLUMNS`] of what the reader uses.

@@ -1,0 +1,164 @@
+//! Typed cell parsing with the file, row and column in every error.
+
+use std::path::Path;
+
+use crate::error::{DataError, Result};
+
+/// Where a cell came from, for error messages.
+pub(crate) struct Cell<'a> {
+    pub path: &'a Path,
+    pub row: usize,
+    pub column: &'a str,
+}
+
+impl Cell<'_> {
+    pub fn invalid(&self, value: &[u8], expected: &'static str) -> DataError {
+        DataError::InvalidNumber {
+            path: self.path.to_path_buf(),
+            row: self.row,
+            column: self.column.to_string(),
+            value: String::from_utf8_lossy(value).into_owned(),
+            expected,
+        }
+    }
+
+    pub fn real(&self, value: &[u8]) -> Result<f64> {
+        std::str::from_utf8(value)
+            .ok()
+            .and_then(|s| s.trim().parse::<f64>().ok())
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| self.invalid(value, "finite number"))
+    }
+
+    /// An integer, also accepted when written as an integral float (`121.0`).
+    pub fn integer(&self, value: &[u8]) -> Result<i64> {
+        let v = value.trim_ascii();
+        let digits = v.strip_prefix(b"-").unwrap_or(v);
+        if !digits.is_empty() && digits.len() < 18 && digits.iter().all(u8::is_ascii_digit) {
+            let magnitude = digits
+                .iter()
+                .fold(0i64, |acc, d| acc * 10 + i64::from(d - b'0'));
+            return Ok(if v[0] == b'-' { -magnitude } else { magnitude });
+        }
+        std::str::from_utf8(v)
+            .ok()
+            .and_then(|s| s.parse::<f64>().ok())
+            .filter(|f| f.is_finite() && f.fract() == 0.0 && f.abs() < 9.0e15)
+            .map(|f| f as i64)
+            .ok_or_else(|| self.invalid(value, "integer"))
+    }
+
+    pub fn positive(&self, value: &[u8]) -> Result<f64> {
+        let v = self.real(value)?;
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(DataError::InvalidValue {
+                path: self.path.to_path_buf(),
+                row: self.row,
+                column: self.column.to_string(),
+                message: format!("a vehicle dimension must be positive, got {v}"),
+            })
+        }
+    }
+
+    pub fn vehicle_id(&self, value: &[u8]) -> Result<u32> {
+        let id = self.integer(value)?;
+        u32::try_from(id).map_err(|_| DataError::InvalidValue {
+            path: self.path.to_path_buf(),
+            row: self.row,
+            column: self.column.to_string(),
+            message: format!("vehicle id {id} is not a non-negative 32-bit integer"),
+        })
+    }
+
+    pub fn lane(&self, value: &[u8]) -> Result<i32> {
+        let lane = self.integer(value)?;
+        i32::try_from(lane).map_err(|_| self.invalid(value, "lane id"))
+    }
+}
+
+/// A headed CSV file read row by row, columns looked up by name.
+pub(crate) struct CsvTable {
+    pub path: std::path::PathBuf,
+    header: csv::ByteRecord,
+    reader: csv::Reader<std::fs::File>,
+}
+
+impl CsvTable {
+    pub fn open(path: &Path) -> Result<Self> {
+        let file = std::fs::File::open(path).map_err(|source| DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .flexible(true)
+            .from_reader(file);
+        let header = reader
+            .byte_headers()
+            .map_err(|e| csv_error(path, e))?
+            .clone();
+        if header.is_empty() || (header.len() == 1 && header[0].trim_ascii().is_empty()) {
+            return Err(DataError::Empty {
+                path: path.to_path_buf(),
+            });
+        }
+        Ok(CsvTable {
+            path: path.to_path_buf(),
+            header,
+            reader,
+        })
+    }
+
+    pub fn optional_column(&self, name: &str) -> Option<usize> {
+        self.header.iter().position(|h| {
+            let h = h.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(h);
+            h.trim_ascii() == name.as_bytes()
+        })
+    }
+
+    pub fn column(&self, name: &str) -> Result<usize> {
+        self.optional_column(name)
+            .ok_or_else(|| DataError::MissingColumn {
+                path: self.path.clone(),
+                column: name.to_string(),
+            })
+    }
+
+    /// Reads the next non-blank row into `record`; returns its 1-based line, `None` at the
+    /// end. A row with fewer cells than the header is an error.
+    pub fn next_row(&mut self, record: &mut csv::ByteRecord) -> Result<Option<usize>> {
+        loop {
+            if !self
+                .reader
+                .read_byte_record(record)
+                .map_err(|e| csv_error(&self.path, e))?
+            {
+                return Ok(None);
+            }
+            let row = record.position().map_or(0, |p| p.line() as usize);
+            if record.len() == 1 && record[0].trim_ascii().is_empty() {
+                continue;
+            }
+            if record.len() < self.header.len() {
+                return Err(DataError::TruncatedRow {
+                    path: self.path.clone(),
+                    row,
+                    expected: self.header.len(),
+                    found: record.len(),
+                    positional: false,
+                });
+            }
+            return Ok(Some(row));
+        }
+    }
+}
+
+pub(crate) fn csv_error(path: &Path, e: csv::Error) -> DataError {
+    DataError::Csv {
+        path: path.to_path_buf(),
+        row: e.position().map_or(0, |p| p.line() as usize),
+        message: e.to_string(),
+    }
+}
