@@ -36,17 +36,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let options = NgsimOptions::default();
     for (name, path) in [("text", &text), ("portal csv", &csv)] {
         let start = Instant::now();
+        let cpu_start = thread_cpu_seconds();
         let reading = if name == "text" {
             read_ngsim_text(path, &options)?
         } else {
             read_ngsim_portal_csv(path, &options)?
         };
         let seconds = start.elapsed().as_secs_f64();
+        let cpu = thread_cpu_seconds().zip(cpu_start).map(|(b, a)| b - a);
         let n: usize = reading.periods.iter().map(|p| p.recording.rows()).sum();
         println!(
-            "{name}: {n} rows in {seconds:.3} s = {:.2} M rows/s (tracks, neighbours included)",
+            "{name}: {n} rows in {seconds:.3} s wall = {:.2} M rows/s (tracks, neighbours included)",
             n as f64 / seconds / 1e6
         );
+        if let Some(cpu) = cpu {
+            // On a shared machine wall time includes waiting for a core.
+            println!(
+                "  CPU time {cpu:.3} s = {:.2} M rows/s per core",
+                n as f64 / cpu / 1e6
+            );
+        }
         let mut tracks = reading.periods[0].recording.tracks.clone();
         let start = Instant::now();
         mmntp_data::fill_neighbours(&mut tracks);
@@ -56,4 +65,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     Ok(())
+}
+
+/// This thread's CPU time (Linux `schedstat`), `None` elsewhere.
+fn thread_cpu_seconds() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(ns / 1e9)
 }

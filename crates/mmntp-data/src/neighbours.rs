@@ -186,3 +186,64 @@ fn side_neighbours(me: &Occupant, side: &[Occupant]) -> [Option<usize>; 3] {
     }
     [preceding, alongside.map(|(_, t)| t), following]
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::VehicleClass;
+
+    fn one_frame(id: u32, direction: DrivingDirection, lane: i32, x: f64, length: f64) -> Track {
+        let mut t = Track::new(id, length, 2.0, VehicleClass::Car, direction);
+        t.frame = vec![7];
+        t.x = vec![x];
+        t.y = vec![0.0];
+        t.lane_id = vec![lane];
+        t
+    }
+
+    #[test]
+    fn upper_carriageway_looks_towards_minus_x_and_left_is_the_higher_id() {
+        use DrivingDirection::{Lower, Upper};
+        let mut tracks = vec![
+            // Upper, lane 3: box x [100, 105] and, ahead of it (smaller x), [60, 65].
+            one_frame(1, Upper, 3, 100.0, 5.0),
+            one_frame(2, Upper, 3, 60.0, 5.0),
+            // Upper, lane 4 (the driver's left on the upper carriageway), overlapping 1.
+            one_frame(3, Upper, 4, 98.0, 5.0),
+            // Upper, lane 2 (right), wholly behind 1 (larger x).
+            one_frame(4, Upper, 2, 130.0, 5.0),
+            // Lower, lane 3 in the other carriageway's numbering: never a neighbour.
+            one_frame(5, Lower, 3, 101.0, 5.0),
+        ];
+        fill_neighbours(&mut tracks);
+        let n1 = tracks[0].neighbours[0];
+        assert_eq!(n1[Neighbour::Preceding as usize], 2);
+        assert_eq!(n1[Neighbour::Following as usize], 0);
+        assert_eq!(n1[Neighbour::LeftAlongside as usize], 3);
+        assert_eq!(n1[Neighbour::RightFollowing as usize], 4);
+        assert_eq!(n1[Neighbour::RightAlongside as usize], 0);
+        assert_eq!(tracks[1].neighbours[0][Neighbour::Following as usize], 1);
+        assert_eq!(
+            tracks[2].neighbours[0][Neighbour::RightAlongside as usize],
+            1
+        );
+        assert_eq!(tracks[4].neighbours[0], [0; 8]);
+    }
+
+    #[test]
+    fn alongside_prefers_the_nearest_centre_and_edges_touching_count_as_overlap() {
+        use DrivingDirection::Lower;
+        let mut tracks = vec![
+            one_frame(1, Lower, 2, 100.0, 10.0), // [100, 110], centre 105
+            one_frame(2, Lower, 3, 95.0, 6.0),   // [95, 101]: overlaps, centre 98
+            one_frame(3, Lower, 3, 103.0, 4.0),  // [103, 107]: overlaps, centre 105
+            one_frame(4, Lower, 3, 110.0, 4.0),  // [110, 114]: touches the front edge
+            one_frame(5, Lower, 3, 120.0, 4.0),  // wholly ahead
+        ];
+        fill_neighbours(&mut tracks);
+        let n1 = tracks[0].neighbours[0];
+        assert_eq!(n1[Neighbour::RightAlongside as usize], 3);
+        assert_eq!(n1[Neighbour::RightPreceding as usize], 5);
+        assert_eq!(n1[Neighbour::RightFollowing as usize], 0);
+    }
+}
