@@ -36,14 +36,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let options = NgsimOptions::default();
     for (name, path) in [("text", &text), ("portal csv", &csv)] {
         let start = Instant::now();
-        let cpu_start = thread_cpu_seconds();
+        let cpu_start = process_cpu_seconds();
         let reading = if name == "text" {
             read_ngsim_text(path, &options)?
         } else {
             read_ngsim_portal_csv(path, &options)?
         };
         let seconds = start.elapsed().as_secs_f64();
-        let cpu = thread_cpu_seconds().zip(cpu_start).map(|(b, a)| b - a);
+        let cpu = process_cpu_seconds().zip(cpu_start).map(|(b, a)| b - a);
         let n: usize = reading.periods.iter().map(|p| p.recording.rows()).sum();
         println!(
             "{name}: {n} rows in {seconds:.3} s wall = {:.2} M rows/s (tracks, neighbours included)",
@@ -67,9 +67,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
-/// This thread's CPU time (Linux `schedstat`), `None` elsewhere.
-fn thread_cpu_seconds() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
-    Some(ns / 1e9)
+/// The process's CPU time over all threads (Linux `/proc/self/stat` utime + stime, assuming
+/// the usual 100 ticks per second), `None` elsewhere.
+fn process_cpu_seconds() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &text[text.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }

@@ -13,6 +13,8 @@
 //! down) the left lane has the lower lane id, on [`DrivingDirection::Upper`] the higher one.
 //! Only vehicles of the same driving direction are neighbours.
 
+use rayon::prelude::*;
+
 use crate::recording::{DrivingDirection, Neighbour, Track};
 
 /// One vehicle in one frame, as the finder sees it.
@@ -77,24 +79,20 @@ pub fn fill_neighbours(tracks: &mut [Track]) {
             *slot += 1;
         }
         occupants = bucketed;
-        for w in starts.windows(2) {
-            occupants[w[0]..w[1]].sort_unstable_by(within_frame);
-        }
+        occupants
+            .par_chunk_by_mut(|a, b| a.frame == b.frame)
+            .for_each(|frame| frame.sort_unstable_by(within_frame));
     } else {
         occupants.sort_unstable_by(|a, b| a.frame.cmp(&b.frame).then(within_frame(a, b)));
     }
 
-    let mut group_start = 0;
-    while group_start < occupants.len() {
-        let head = occupants[group_start];
-        let group_end = group_start
-            + occupants[group_start..]
-                .iter()
-                .position(|o| o.frame != head.frame || o.direction != head.direction)
-                .unwrap_or(occupants.len() - group_start);
-        let group = &occupants[group_start..group_end];
-        fill_group(group, head.direction, &ids, tracks);
-        group_start = group_end;
+    // Frames are independent: find every group's neighbours in parallel, in occupant order.
+    let found: Vec<[u32; 8]> = occupants
+        .par_chunk_by(|a, b| a.frame == b.frame && a.direction == b.direction)
+        .flat_map_iter(|group| group_neighbours(group, &ids))
+        .collect();
+    for (o, f) in occupants.iter().zip(found) {
+        tracks[o.track as usize].neighbours[o.row as usize] = f;
     }
 }
 
@@ -104,8 +102,11 @@ fn within_frame(a: &Occupant, b: &Occupant) -> std::cmp::Ordering {
         .then(a.along.total_cmp(&b.along))
 }
 
-/// One frame, one driving direction; `group` is sorted by lane, then `along`.
-fn fill_group(group: &[Occupant], direction: DrivingDirection, ids: &[u32], tracks: &mut [Track]) {
+/// One frame, one driving direction; `group` is sorted by lane, then `along`. Returns the
+/// neighbour ids of each occupant, in `group` order.
+fn group_neighbours(group: &[Occupant], ids: &[u32]) -> Vec<[u32; 8]> {
+    let direction = group[0].direction;
+    let mut out = Vec::with_capacity(group.len());
     // Lane runs: (lane, start, end) into `group`.
     let mut lanes: Vec<(i32, usize, usize)> = Vec::new();
     for (i, o) in group.iter().enumerate() {
@@ -148,9 +149,10 @@ fn fill_group(group: &[Occupant], direction: DrivingDirection, ids: &[u32], trac
                 found[Neighbour::RightAlongside as usize] = a.map_or(0, |t| ids[t]);
                 found[Neighbour::RightFollowing as usize] = f.map_or(0, |t| ids[t]);
             }
-            tracks[me.track as usize].neighbours[me.row as usize] = found;
+            out.push(found);
         }
     }
+    out
 }
 
 /// `[preceding, alongside, following]` track indices on one adjacent lane (`side` sorted by

@@ -33,6 +33,8 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use rayon::prelude::*;
+
 use crate::cells::Cell;
 use crate::error::{DataError, Result};
 use crate::geometry::{central_difference, markings_from_centres, median};
@@ -168,44 +170,130 @@ mod text_col {
     pub const LANE: usize = 13;
 }
 
+/// Splits `bytes` into pieces ending at line ends (about `CHUNK_BYTES` each) and gives each
+/// the 1-based number of its first line, so pieces can be parsed in parallel.
+fn line_chunks(bytes: &[u8], first_line: usize) -> Vec<(&[u8], usize)> {
+    let mut pieces = Vec::new();
+    let mut rest = bytes;
+    while !rest.is_empty() {
+        let cut = if rest.len() <= CHUNK_BYTES {
+            rest.len()
+        } else {
+            rest[CHUNK_BYTES..]
+                .iter()
+                .position(|&b| b == b'\n')
+                .map_or(rest.len(), |p| CHUNK_BYTES + p + 1)
+        };
+        pieces.push(&rest[..cut]);
+        rest = &rest[cut..];
+    }
+    let newlines: Vec<usize> = pieces
+        .par_iter()
+        .map(|p| p.iter().filter(|&&b| b == b'\n').count())
+        .collect();
+    let mut line = first_line;
+    pieces
+        .into_iter()
+        .zip(newlines)
+        .map(|(p, n)| {
+            let start = line;
+            line += n;
+            (p, start)
+        })
+        .collect()
+}
+
+const CHUNK_BYTES: usize = 1 << 22;
+
+/// Concatenates per-chunk results in file order; the first error in file order wins.
+fn concat_chunks<T>(parts: Vec<Result<Vec<T>>>) -> Result<Vec<T>> {
+    let total = parts.iter().map(|p| p.as_ref().map_or(0, Vec::len)).sum();
+    let mut out = Vec::with_capacity(total);
+    for part in parts {
+        out.extend(part?);
+    }
+    Ok(out)
+}
+
 fn text_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Result<NgsimReading> {
-    let mut rows = Vec::with_capacity(bytes.len() / 120);
-    let mut first_global_x = None;
+    let parts: Vec<Result<Vec<RawRow>>> = line_chunks(bytes, 1)
+        .into_par_iter()
+        .map(|(chunk, first_line)| text_chunk(path, chunk, first_line))
+        .collect();
+    let rows = concat_chunks(parts)?;
+    let Some(first) = rows.first() else {
+        return Err(DataError::Empty {
+            path: path.to_path_buf(),
+        });
+    };
+    let global_x = first_global_x(path, bytes, first.line as usize)?;
+    let location = options
+        .location
+        .as_ref()
+        .map(|l| l.to_ascii_lowercase())
+        .or_else(|| road_from_global_x(global_x).map(str::to_string));
+    build(
+        path,
+        rows,
+        location,
+        options,
+        TEXT_COLUMNS[text_col::VEHICLE],
+    )
+}
+
+/// Splits a text-layout line into its 18 cells, or says how many it has.
+fn text_cells(line: &[u8]) -> std::result::Result<[&[u8]; 18], usize> {
     let mut fields: [&[u8]; 18] = [&[]; 18];
-    for (index, line) in bytes.split(|&b| b == b'\n').enumerate() {
-        let row = index + 1;
+    let mut found = 0;
+    for field in line
+        .split(|b| b.is_ascii_whitespace())
+        .filter(|f| !f.is_empty())
+    {
+        if found < 18 {
+            fields[found] = field;
+        }
+        found += 1;
+    }
+    if found == 18 {
+        Ok(fields)
+    } else {
+        Err(found)
+    }
+}
+
+/// `Global_X` of the first data row (it names the road).
+fn first_global_x(path: &Path, bytes: &[u8], row: usize) -> Result<f64> {
+    let line = bytes.split(|&b| b == b'\n').nth(row - 1).unwrap_or(&[]);
+    let fields = text_cells(line).unwrap_or([&[]; 18]);
+    Cell {
+        path,
+        row,
+        column: TEXT_COLUMNS[text_col::GLOBAL_X],
+    }
+    .real(fields[text_col::GLOBAL_X])
+}
+
+fn text_chunk(path: &Path, chunk: &[u8], first_line: usize) -> Result<Vec<RawRow>> {
+    let mut rows = Vec::with_capacity(chunk.len() / 120);
+    for (index, line) in chunk.split(|&b| b == b'\n').enumerate() {
+        let row = first_line + index;
         let line = line.strip_suffix(b"\r").unwrap_or(line);
         if line.trim_ascii().is_empty() {
             continue;
         }
-        let mut found = 0;
-        for field in line
-            .split(|b| b.is_ascii_whitespace())
-            .filter(|f| !f.is_empty())
-        {
-            if found < 18 {
-                fields[found] = field;
-            }
-            found += 1;
-        }
-        if found != 18 {
-            return Err(DataError::TruncatedRow {
-                path: path.to_path_buf(),
-                row,
-                expected: 18,
-                found,
-                positional: true,
-            });
-        }
+        let fields = text_cells(line).map_err(|found| DataError::TruncatedRow {
+            path: path.to_path_buf(),
+            row,
+            expected: 18,
+            found,
+            positional: true,
+        })?;
         let cell = |column: usize| Cell {
             path,
             row,
             column: TEXT_COLUMNS[column],
         };
         use text_col::*;
-        if first_global_x.is_none() {
-            first_global_x = Some(cell(GLOBAL_X).real(fields[GLOBAL_X])?);
-        }
         let frame = cell(FRAME).integer(fields[FRAME])?;
         rows.push(RawRow {
             vehicle: cell(VEHICLE).vehicle_id(fields[VEHICLE])?,
@@ -220,23 +308,7 @@ fn text_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Result<
             line: row as u32,
         });
     }
-    let Some(global_x) = first_global_x else {
-        return Err(DataError::Empty {
-            path: path.to_path_buf(),
-        });
-    };
-    let location = options
-        .location
-        .as_ref()
-        .map(|l| l.to_ascii_lowercase())
-        .or_else(|| road_from_global_x(global_x).map(str::to_string));
-    build(
-        path,
-        rows,
-        location,
-        options,
-        TEXT_COLUMNS[text_col::VEHICLE],
-    )
+    Ok(rows)
 }
 
 /// Recognises the freeway from the state-plane x of the front centre (feet), using the
@@ -306,75 +378,47 @@ fn portal_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Resul
         .location
         .as_ref()
         .map(|l| l.trim().to_ascii_lowercase());
-
+    let layout = PortalLayout {
+        path,
+        names,
+        columns,
+        location_column,
+        needed,
+        header_len: header.len(),
+        wanted: wanted.as_deref(),
+    };
+    let body_start = reader.position().byte() as usize;
+    let body_line = reader.position().line() as usize;
+    let body = &bytes[body_start.min(bytes.len())..];
+    // NGSIM exports quote nothing; a quoted cell could hide a line break, so such files
+    // are read as one piece.
+    let chunks = if body.contains(&b'"') {
+        vec![(body, body_line)]
+    } else {
+        line_chunks(body, body_line)
+    };
+    let parts: Vec<Result<(Vec<RawRow>, Vec<String>)>> = chunks
+        .into_par_iter()
+        .map(|(chunk, first_line)| layout.chunk(chunk, first_line))
+        .collect();
     let mut present: Vec<String> = Vec::new();
-    let mut chosen: Option<String> = wanted.clone();
-    let mut several = false;
-    let mut rows = Vec::with_capacity(bytes.len() / 150);
-    let mut record = csv::ByteRecord::new();
-    loop {
-        match reader.read_byte_record(&mut record) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(e) => return Err(csv_error(e)),
-        }
-        let row = record.position().map_or(0, |p| p.line() as usize);
-        if record.len() == 1 && record[0].trim_ascii().is_empty() {
-            continue;
-        }
-        if record.len() < needed {
-            return Err(DataError::TruncatedRow {
-                path: path.to_path_buf(),
-                row,
-                expected: header.len(),
-                found: record.len(),
-                positional: false,
-            });
-        }
-        if let Some(lc) = location_column {
-            let here = record[lc].trim_ascii();
-            if !present
-                .iter()
-                .any(|p| p.as_bytes().eq_ignore_ascii_case(here))
-            {
-                present.push(String::from_utf8_lossy(here).to_ascii_lowercase());
-            }
-            match &chosen {
-                Some(c) if c.as_bytes().eq_ignore_ascii_case(here) => {}
-                Some(_) if wanted.is_some() => continue,
-                Some(_) => {
-                    // Keep scanning only to list every location in the error.
-                    several = true;
-                    continue;
-                }
-                None => chosen = Some(String::from_utf8_lossy(here).to_ascii_lowercase()),
+    let mut row_parts = Vec::with_capacity(parts.len());
+    for part in parts {
+        let (rows, seen) = part?;
+        for l in seen {
+            if !present.contains(&l) {
+                present.push(l);
             }
         }
-        let cell = |k: usize| Cell {
-            path,
-            row,
-            column: names[k],
-        };
-        let frame = cell(1).integer(&record[columns[1]])?;
-        rows.push(RawRow {
-            vehicle: cell(0).vehicle_id(&record[columns[0]])?,
-            frame,
-            origin: cell(8).integer(&record[columns[8]])? - 100 * frame,
-            local_x: cell(2).real(&record[columns[2]])?,
-            local_y: cell(3).real(&record[columns[3]])?,
-            length: cell(4).positive(&record[columns[4]])?,
-            width: cell(5).positive(&record[columns[5]])?,
-            class: cell(6).integer(&record[columns[6]])?,
-            lane: cell(7).lane(&record[columns[7]])?,
-            line: row as u32,
-        });
+        row_parts.push(Ok(rows));
     }
+    let rows = concat_chunks(row_parts)?;
     if present.is_empty() && rows.is_empty() {
         return Err(DataError::Empty {
             path: path.to_path_buf(),
         });
     }
-    if several || (wanted.is_some() && rows.is_empty()) {
+    if (wanted.is_none() && present.len() > 1) || (wanted.is_some() && rows.is_empty()) {
         present.sort();
         return Err(DataError::Location {
             path: path.to_path_buf(),
@@ -382,7 +426,94 @@ fn portal_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Resul
             present,
         });
     }
+    let chosen = wanted.or_else(|| present.into_iter().next());
     build(path, rows, chosen, options, names[0])
+}
+
+/// What a chunk of a portal CSV needs to know about the file's columns.
+struct PortalLayout<'a> {
+    path: &'a Path,
+    names: [&'static str; 9],
+    columns: [usize; 9],
+    location_column: Option<usize>,
+    needed: usize,
+    header_len: usize,
+    wanted: Option<&'a str>,
+}
+
+impl PortalLayout<'_> {
+    /// Rows of the wanted location (all rows when none is wanted) and every location seen.
+    fn chunk(&self, chunk: &[u8], first_line: usize) -> Result<(Vec<RawRow>, Vec<String>)> {
+        let path = self.path;
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .from_reader(chunk);
+        let mut present: Vec<String> = Vec::new();
+        let mut rows = Vec::with_capacity(chunk.len() / 150);
+        let mut record = csv::ByteRecord::new();
+        loop {
+            match reader.read_byte_record(&mut record) {
+                Ok(true) => {}
+                Ok(false) => break,
+                Err(e) => {
+                    return Err(DataError::Csv {
+                        path: path.to_path_buf(),
+                        row: first_line + e.position().map_or(1, |p| p.line() as usize) - 1,
+                        message: e.to_string(),
+                    })
+                }
+            }
+            let row = first_line + record.position().map_or(1, |p| p.line() as usize) - 1;
+            if record.len() == 1 && record[0].trim_ascii().is_empty() {
+                continue;
+            }
+            if record.len() < self.needed {
+                return Err(DataError::TruncatedRow {
+                    path: path.to_path_buf(),
+                    row,
+                    expected: self.header_len,
+                    found: record.len(),
+                    positional: false,
+                });
+            }
+            if let Some(lc) = self.location_column {
+                let here = record[lc].trim_ascii();
+                if !present
+                    .iter()
+                    .any(|p| p.as_bytes().eq_ignore_ascii_case(here))
+                {
+                    present.push(String::from_utf8_lossy(here).to_ascii_lowercase());
+                }
+                if self
+                    .wanted
+                    .is_some_and(|w| !w.as_bytes().eq_ignore_ascii_case(here))
+                {
+                    continue;
+                }
+            }
+            let (names, columns) = (&self.names, &self.columns);
+            let cell = |k: usize| Cell {
+                path,
+                row,
+                column: names[k],
+            };
+            let frame = cell(1).integer(&record[columns[1]])?;
+            rows.push(RawRow {
+                vehicle: cell(0).vehicle_id(&record[columns[0]])?,
+                frame,
+                origin: cell(8).integer(&record[columns[8]])? - 100 * frame,
+                local_x: cell(2).real(&record[columns[2]])?,
+                local_y: cell(3).real(&record[columns[3]])?,
+                length: cell(4).positive(&record[columns[4]])?,
+                width: cell(5).positive(&record[columns[5]])?,
+                class: cell(6).integer(&record[columns[6]])?,
+                lane: cell(7).lane(&record[columns[7]])?,
+                line: row as u32,
+            });
+        }
+        Ok((rows, present))
+    }
 }
 
 fn default_main_lanes(location: Option<&str>, rows: &[RawRow]) -> (i32, i32) {

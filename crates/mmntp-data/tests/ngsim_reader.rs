@@ -510,3 +510,54 @@ fn text_layout_is_positional() {
     assert!(matches!(read_ngsim_text(&p, &NgsimOptions::default()),
         Err(DataError::InvalidValue { row: 1, ref column, .. }) if column == "v_Length"));
 }
+
+/// Files above the 4 MiB parsing chunk are split at line ends and parsed in parallel: row
+/// numbers in errors and the row count must not notice.
+#[test]
+fn large_files_keep_row_numbers_across_parsing_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    // 60 000 rows of about 130 bytes: two chunks or more in both layouts.
+    let rows = 60_000;
+    let mut text = String::new();
+    let mut csv = String::from(HEADER);
+    for i in 0..rows {
+        let vehicle = i / 500 + 1;
+        let frame = vehicle * 5 + i % 500;
+        let local_y = 20.0 + 4.5 * (i % 500) as f64;
+        let time = 1118846979700u64 + 100 * frame as u64;
+        let lane = vehicle % 5 + 1;
+        text += &format!("{vehicle:5} {frame:6} 500 {time} {:8.3} {local_y:9.3} 6451137.641 1873344.962 15.0 6.0 2 45.00 0.00 {lane} 0 0 0.00 0.00\n", 6.0 + 12.0 * (lane - 1) as f64);
+        csv += &format!("\n{vehicle},{frame},500,{time},{},{local_y},6451137.6,1873344.9,15.0,6.0,2,45.0,0.0,{lane},,,,,,,0,0,0.0,0.0,us-101", 6.0 + 12.0 * (lane - 1) as f64);
+    }
+    assert!(text.len() > 5 << 20 && csv.len() > 5 << 20);
+    let t = write(&dir, "big.txt", &text);
+    let c = write(&dir, "big.csv", &csv);
+    let a = read_ngsim_text(&t, &NgsimOptions::default()).unwrap();
+    let b = read_ngsim_portal_csv(&c, &NgsimOptions::default()).unwrap();
+    assert_eq!(a.periods[0].recording.rows(), rows as usize);
+    assert_eq!(b.periods[0].recording.rows(), rows as usize);
+    assert_eq!(a.periods[0].recording.tracks.len(), 120);
+
+    // Break line 55 001 of the text file (a later chunk) and data row 55 001 of the CSV
+    // (line 55 002, after the header).
+    let mut lines: Vec<&str> = text.lines().collect();
+    let bad = lines[55_000].replacen(" 15.0 ", " x15 ", 1);
+    lines[55_000] = &bad;
+    let t = write(&dir, "bad.txt", &lines.join("\n"));
+    match read_ngsim_text(&t, &NgsimOptions::default()) {
+        Err(DataError::InvalidNumber { row, column, .. }) => {
+            assert_eq!((row, column.as_str()), (55_001, "v_Length"))
+        }
+        other => panic!("{other:?}"),
+    }
+    let mut lines: Vec<&str> = csv.lines().collect();
+    let bad = lines[55_001].replacen(",15.0,", ",x15,", 1);
+    lines[55_001] = &bad;
+    let c = write(&dir, "bad.csv", &lines.join("\n"));
+    match read_ngsim_portal_csv(&c, &NgsimOptions::default()) {
+        Err(DataError::InvalidNumber { row, column, .. }) => {
+            assert_eq!((row, column.as_str()), (55_002, "v_length"))
+        }
+        other => panic!("{other:?}"),
+    }
+}
