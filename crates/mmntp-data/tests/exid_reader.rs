@@ -344,3 +344,29 @@ fn bad_meta_and_map() {
     );
     assert!(matches!(missing, Err(DataError::Io { .. })));
 }
+
+#[test]
+fn a_given_parallel_reference_gives_the_same_image() {
+    // Lanelet 101's left bound is the line d = -3.5, parallel to the automatic reference:
+    // d shifts by 3.5 everywhere and so does y0, so image coordinates do not move.
+    let auto = read_exid(fixtures(), "01", &with_map()).unwrap();
+    let options = ExidOptions {
+        reference_lanelets: Some(vec![101]),
+        ..with_map()
+    };
+    let given = read_exid(fixtures(), "01", &options).unwrap();
+    assert_eq!(given.reference, ExidReference::MapLanelets(vec![101]));
+    let (a, g) = (&auto.recording, &given.recording);
+    for (x, y) in a.lower_lane_markings.iter().zip(&g.lower_lane_markings) {
+        assert!(close(*x, *y, MM));
+    }
+    for (ta, tg) in a.tracks.iter().zip(&g.tracks) {
+        assert_eq!(
+            (ta.id, &ta.lane_id, ta.direction),
+            (tg.id, &tg.lane_id, tg.direction)
+        );
+        for k in 0..ta.len() {
+            assert!(close(ta.x[k], tg.x[k], MM) && close(ta.y[k], tg.y[k], MM));
+        }
+    }
+}

@@ -33,6 +33,8 @@ use std::path::{Path, PathBuf};
 
 pub use lanelet2::{read_lanelet2_map, MapLanelet};
 
+use rayon::prelude::*;
+
 use crate::cells::{Cell, CsvTable};
 use crate::error::{DataError, Result};
 use crate::geometry::{dominant_axis, median, ReferenceLine};
@@ -178,16 +180,18 @@ pub fn read_exid_files(
     let (line, reference) = reference_line(tracks, &rows, map.as_deref(), options)?;
 
     // Road coordinates of every row.
-    let mut s = Vec::with_capacity(rows.len());
-    let mut d = Vec::with_capacity(rows.len());
-    let mut along = Vec::with_capacity(rows.len());
-    for r in &rows {
-        let (si, di, (tx, ty)) = line.frenet_with_tangent(r.centre);
-        s.push(si);
-        d.push(di);
-        let rotate = |(vx, vy): (f64, f64)| (vx * tx + vy * ty, -vx * ty + vy * tx);
-        along.push((rotate(r.velocity), rotate(r.acceleration)));
-    }
+    // The projection scans every segment of the reference line: parallel over rows.
+    let projected: Vec<(f64, f64, RoadVector)> = rows
+        .par_iter()
+        .map(|r| {
+            let (si, di, (tx, ty)) = line.frenet_with_tangent(r.centre);
+            let rotate = |(vx, vy): (f64, f64)| (vx * tx + vy * ty, -vx * ty + vy * tx);
+            (si, di, (rotate(r.velocity), rotate(r.acceleration)))
+        })
+        .collect();
+    let s: Vec<f64> = projected.iter().map(|p| p.0).collect();
+    let d: Vec<f64> = projected.iter().map(|p| p.1).collect();
+    let along: Vec<RoadVector> = projected.into_iter().map(|p| p.2).collect();
 
     // Track ranges and directions.
     let mut ranges: Vec<(usize, usize)> = Vec::new();
@@ -387,6 +391,9 @@ pub fn read_exid_files(
 }
 
 const DEFAULT_LANE_WIDTH: f64 = 3.5;
+
+/// ((velocity along, velocity left), (acceleration along, acceleration left)).
+type RoadVector = ((f64, f64), (f64, f64));
 
 struct LaneletExtent {
     id: i64,
