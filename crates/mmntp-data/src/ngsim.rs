@@ -23,7 +23,7 @@
 //!   NGSIM's `v_Vel`/`v_Acc` are not used. Neighbours are recomputed geometrically.
 //! - A `Vehicle_ID` seen in two disjoint frame ranges of one file (ids are reused, and a
 //!   partial export can cut a track) becomes one track per contiguous range; the first
-//!   range keeps the NGSIM id, the others get fresh ids above the file's largest one.
+//!   range keeps the NGSIM id, the others get fresh ids above the period's largest one.
 //!   [`NgsimPeriod::vehicle_ids`] maps every track back to its `Vehicle_ID`.
 //! - The portal export puts all recording periods of a location in one table, and
 //!   `Vehicle_ID`/`Frame_ID` restart in each. `Global_Time - 100 Frame_ID` is constant within

@@ -91,6 +91,39 @@ fn check_real(
         .collect();
     assert_eq!(from_ids, from_moves, "{name}");
     assert_eq!(reading.states_outside_lanelets, outside, "{name}");
+    // The geometric lane order agrees with the map's adjacency: an `adjacentLeft`
+    // (same direction) lanelet is in the lane just left (one id lower).
+    let lane_of = |lanelet: i64| {
+        reading
+            .lanes
+            .iter()
+            .position(|l| l.contains(&lanelet))
+            .unwrap()
+    };
+    let text = std::fs::read_to_string(&path).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap();
+    let mut checked = 0;
+    for lanelet in doc
+        .root_element()
+        .children()
+        .filter(|c| c.has_tag_name("lanelet"))
+    {
+        let id: i64 = lanelet.attribute("id").unwrap().parse().unwrap();
+        for (tag, step) in [("adjacentLeft", -1i64), ("adjacentRight", 1)] {
+            if let Some(a) = lanelet.children().find(|c| c.has_tag_name(tag)) {
+                if a.attribute("drivingDir") == Some("same") {
+                    let other: i64 = a.attribute("ref").unwrap().parse().unwrap();
+                    assert_eq!(
+                        lane_of(other) as i64,
+                        lane_of(id) as i64 + step,
+                        "{name}: {id} {tag} {other}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked >= 8, "{name}: {checked}");
     // Every lane id names a lane between two markings, and every centre is on the road
     // within a lane width (the markings are straight-line estimates).
     let markings = &rec.lower_lane_markings;
