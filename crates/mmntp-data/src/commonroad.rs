@@ -24,7 +24,7 @@
 //! - Neighbours are derived geometrically ([`fill_neighbours`]). Obstacle `type` is kept
 //!   as written (every NGSIM-derived obstacle is typed `car`, trucks included).
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 use roxmltree::{Document, Node};
@@ -343,9 +343,9 @@ impl<'input> Scenario<'_, 'input> {
             })
             .map(|n| self.obstacle(n))
             .collect::<Result<Vec<_>>>()?;
-        let mut seen = HashMap::new();
+        let mut seen = HashSet::new();
         for o in &obstacles {
-            if let Some(_previous) = seen.insert(o.id, ()) {
+            if !seen.insert(o.id) {
                 return Err(DataError::Inconsistent {
                     path: self.path.to_path_buf(),
                     message: format!("obstacle id {} is used twice", o.id),

@@ -271,6 +271,12 @@ fn bad_tracks_name_file_row_and_column() {
     assert!(matches!(read_exid(&root, "01", &ExidOptions::default()),
         Err(DataError::InvalidValue { row: 2, ref column, .. }) if column == "trackId"));
 
+    // leadId (column 29, index 28) naming a track that does not exist.
+    let root = copy_fixture(&dir);
+    edit(&tracks, |l| l[1] = set_cell(&l[1], 28, "42"));
+    assert!(matches!(read_exid(&root, "01", &ExidOptions::default()),
+        Err(DataError::InvalidValue { row: 2, ref column, .. }) if column == "leadId"));
+
     // Header only.
     let root = copy_fixture(&dir);
     edit(&tracks, |l| l.truncate(1));

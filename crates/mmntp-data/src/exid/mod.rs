@@ -179,8 +179,8 @@ pub fn read_exid_files(
     };
     let (line, reference) = reference_line(tracks, &rows, map.as_deref(), options)?;
 
-    // Road coordinates of every row.
-    // The projection scans every segment of the reference line: parallel over rows.
+    // Road coordinates of every row; the projection scans every segment of the reference
+    // line, so rows go in parallel.
     let projected: Vec<(f64, f64, RoadVector)> = rows
         .par_iter()
         .map(|r| {
@@ -208,8 +208,8 @@ pub fn read_exid_files(
         .iter()
         .map(|&(a, b)| {
             let moved = s[b - 1] - s[a];
-            let mean_speed: f64 = along[a..b].iter().map(|v| v.0 .0).sum();
-            if moved < 0.0 || (moved == 0.0 && mean_speed < 0.0) {
+            let speed_sum: f64 = along[a..b].iter().map(|v| v.0 .0).sum();
+            if moved < 0.0 || (moved == 0.0 && speed_sum < 0.0) {
                 DrivingDirection::Upper
             } else {
                 DrivingDirection::Lower
@@ -590,6 +590,14 @@ fn read_tracks(
                 };
                 if let Some(v) = first_of_list(&record[neighbour_cols[k]]) {
                     *slot = c.integer(v)?;
+                    if *slot >= 0 && !meta.contains_key(slot) {
+                        return Err(DataError::InvalidValue {
+                            path: path.to_path_buf(),
+                            row,
+                            column: NEIGHBOUR_COLUMNS[k].into(),
+                            message: format!("neighbour {slot} is not in the tracksMeta file"),
+                        });
+                    }
                 }
             }
         }
