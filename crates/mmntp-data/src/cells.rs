@@ -62,14 +62,18 @@ impl Cell<'_> {
         }
     }
 
+    /// A vehicle id below 2^31, so readers can hand out fresh ids above the largest one.
     pub fn vehicle_id(&self, value: &[u8]) -> Result<u32> {
         let id = self.integer(value)?;
-        u32::try_from(id).map_err(|_| DataError::InvalidValue {
-            path: self.path.to_path_buf(),
-            row: self.row,
-            column: self.column.to_string(),
-            message: format!("vehicle id {id} is not a non-negative 32-bit integer"),
-        })
+        u32::try_from(id)
+            .ok()
+            .filter(|&i| i < 1 << 31)
+            .ok_or_else(|| DataError::InvalidValue {
+                path: self.path.to_path_buf(),
+                row: self.row,
+                column: self.column.to_string(),
+                message: format!("vehicle id {id} is not in 0..2^31"),
+            })
     }
 
     pub fn lane(&self, value: &[u8]) -> Result<i32> {

@@ -298,7 +298,7 @@ fn text_chunk(path: &Path, chunk: &[u8], first_line: usize) -> Result<Vec<RawRow
         rows.push(RawRow {
             vehicle: cell(VEHICLE).vehicle_id(fields[VEHICLE])?,
             frame,
-            origin: cell(GLOBAL_TIME).integer(fields[GLOBAL_TIME])? - 100 * frame,
+            origin: period_origin(cell(GLOBAL_TIME).integer(fields[GLOBAL_TIME])?, frame),
             local_x: cell(LOCAL_X).real(fields[LOCAL_X])?,
             local_y: cell(LOCAL_Y).real(fields[LOCAL_Y])?,
             length: cell(LENGTH).positive(fields[LENGTH])?,
@@ -502,7 +502,7 @@ impl PortalLayout<'_> {
             rows.push(RawRow {
                 vehicle: cell(0).vehicle_id(&record[columns[0]])?,
                 frame,
-                origin: cell(8).integer(&record[columns[8]])? - 100 * frame,
+                origin: period_origin(cell(8).integer(&record[columns[8]])?, frame),
                 local_x: cell(2).real(&record[columns[2]])?,
                 local_y: cell(3).real(&record[columns[3]])?,
                 length: cell(4).positive(&record[columns[4]])?,
@@ -548,10 +548,10 @@ fn build(
     let main_lanes = options
         .main_lanes
         .unwrap_or_else(|| default_main_lanes(location.as_deref(), &rows));
-    if main_lanes.0 > main_lanes.1 {
+    if main_lanes.0 > main_lanes.1 || main_lanes.0 < 0 || main_lanes.1 > 1000 {
         return Err(DataError::Inconsistent {
             path: path.to_path_buf(),
-            message: format!("empty main-lane range {main_lanes:?}"),
+            message: format!("main-lane range {main_lanes:?} is empty or outside 0..=1000"),
         });
     }
     // One road, so one set of markings for all periods.
@@ -563,7 +563,7 @@ fn build(
     rows.sort_by_key(|r| r.origin);
     let mut period_bounds = vec![0];
     for i in 1..rows.len() {
-        if rows[i].origin - rows[i - 1].origin > PERIOD_SEPARATION {
+        if rows[i].origin.saturating_sub(rows[i - 1].origin) > PERIOD_SEPARATION {
             period_bounds.push(i);
         }
     }
@@ -596,6 +596,11 @@ fn build(
     })
 }
 
+/// `Global_Time - 100 Frame_ID`, saturating so absurd cells cannot overflow.
+fn period_origin(global_time: i64, frame: i64) -> i64 {
+    global_time.saturating_sub(frame.saturating_mul(100))
+}
+
 /// `Global_Time` units (ms) between period origins that make two periods; NGSIM's periods
 /// are minutes apart (Peachtree's corrupted 10-digit times: 11.7 s), frames are 100 apart.
 const PERIOD_SEPARATION: i64 = 1000;
@@ -624,7 +629,7 @@ fn build_period(
     }
     let start_time_ms = rows
         .iter()
-        .map(|r| r.origin + 100 * r.frame)
+        .map(|r| r.origin.saturating_add(r.frame.saturating_mul(100)))
         .min()
         .unwrap_or(0);
     let mut next_id = rows.iter().map(|r| r.vehicle).max().unwrap_or(0) + 1;
