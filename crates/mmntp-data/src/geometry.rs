@@ -94,6 +94,8 @@ pub struct ReferenceLine {
     points: Vec<(f64, f64)>,
     /// Arc length at each point.
     arc: Vec<f64>,
+    /// Unit tangent at each point (mean of the adjacent segments' directions).
+    vertex_tangent: Vec<(f64, f64)>,
 }
 
 impl ReferenceLine {
@@ -115,7 +117,33 @@ impl ReferenceLine {
         for i in 1..kept.len() {
             arc[i] = arc[i - 1] + (kept[i].0 - kept[i - 1].0).hypot(kept[i].1 - kept[i - 1].1);
         }
-        Some(ReferenceLine { points: kept, arc })
+        let direction = |i: usize| {
+            let (a, b) = (kept[i], kept[i + 1]);
+            let len = (b.0 - a.0).hypot(b.1 - a.1);
+            ((b.0 - a.0) / len, (b.1 - a.1) / len)
+        };
+        let segments = kept.len() - 1;
+        let vertex_tangent = (0..kept.len())
+            .map(|i| {
+                let (before, after) = (
+                    direction(i.saturating_sub(1)),
+                    direction(i.min(segments - 1)),
+                );
+                let (x, y) = (before.0 + after.0, before.1 + after.1);
+                let len = x.hypot(y);
+                // A reversal leaves no mean direction: keep the outgoing one.
+                if len < 1e-9 {
+                    after
+                } else {
+                    (x / len, y / len)
+                }
+            })
+            .collect();
+        Some(ReferenceLine {
+            points: kept,
+            arc,
+            vertex_tangent,
+        })
     }
 
     pub fn length(&self) -> f64 {
@@ -128,7 +156,9 @@ impl ReferenceLine {
         (s, d)
     }
 
-    /// `(s, d)` and the unit tangent of the segment the point projects onto.
+    /// `(s, d)` and the unit tangent at the projection, interpolated between the vertex
+    /// tangents so that it turns smoothly along a sampled curve instead of jumping at
+    /// every vertex.
     pub fn frenet_with_tangent(&self, p: (f64, f64)) -> (f64, f64, (f64, f64)) {
         let last = self.points.len() - 2;
         let mut best = (f64::INFINITY, 0.0, 0.0, (1.0, 0.0));
@@ -150,7 +180,12 @@ impl ReferenceLine {
             let dist = (p.0 - cx).hypot(p.1 - cy);
             if dist < best.0 - 1e-12 {
                 let side = tx * (p.1 - a.1) - ty * (p.0 - a.0);
-                best = (dist, self.arc[i] + along, side, (tx, ty));
+                let u = (along / len).clamp(0.0, 1.0);
+                let (a_t, b_t) = (self.vertex_tangent[i], self.vertex_tangent[i + 1]);
+                let (mx, my) = ((1.0 - u) * a_t.0 + u * b_t.0, (1.0 - u) * a_t.1 + u * b_t.1);
+                let m = mx.hypot(my);
+                let tangent = if m < 1e-9 { (tx, ty) } else { (mx / m, my / m) };
+                best = (dist, self.arc[i] + along, side, tangent);
             }
         }
         (best.1, best.2, best.3)
@@ -238,6 +273,24 @@ mod tests {
         // Before the start: the first segment extends backwards.
         let (s, d) = line.frenet((-3.0, -2.0));
         assert!((s + 3.0).abs() < 1e-12 && (d + 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tangent_turns_smoothly_on_a_sampled_circle() {
+        // Unit-radius circle sampled every 10 degrees; at a point a quarter of the way into
+        // a chord (true angle 2.5 degrees past a vertex) the chord direction is 2.5 degrees
+        // off the true tangent, the interpolated tangent well under a degree.
+        let pts: Vec<(f64, f64)> = (0..=9)
+            .map(|k| (10.0 * k as f64).to_radians())
+            .map(|a| (a.cos(), a.sin()))
+            .collect();
+        let line = ReferenceLine::new(&pts).unwrap();
+        let a = 32.5f64.to_radians();
+        let (_, _, (tx, ty)) = line.frenet_with_tangent((a.cos(), a.sin()));
+        let error = (ty.atan2(tx) - (a + std::f64::consts::FRAC_PI_2))
+            .abs()
+            .to_degrees();
+        assert!(error < 0.5, "{error}");
     }
 
     #[test]

@@ -376,3 +376,59 @@ fn a_given_parallel_reference_gives_the_same_image() {
         }
     }
 }
+
+/// Recording 02 (`curved_map.osm`): a left bend of radius 200 m, the reference being the
+/// left bound of lanelets 300 -> 310 (a quarter circle sampled every 0.5 degrees, chords
+/// within 2 mm of the arc). trackId 0 drives the left lane (d = -1.75) for 40 frames at
+/// 25 m/s along its own path, so its reference arc length grows by 200 / 201.75 m per frame;
+/// it passes from lanelet 300 into 310. trackId 1 drives the right lane (d = -5.25).
+#[test]
+fn frenet_coordinates_follow_a_bend() {
+    let options = ExidOptions {
+        map: Some(fixtures().join("curved_map.osm")),
+        ..Default::default()
+    };
+    let reading = read_exid(fixtures(), "02", &options).unwrap();
+    let rec = &reading.recording;
+    // 310 has the most rows (22 of 40), 300 precedes it.
+    assert_eq!(
+        reading.reference,
+        ExidReference::MapLanelets(vec![300, 310])
+    );
+    assert!(rec.upper_lane_markings.is_empty());
+    let want = [0.0, 3.5, 7.0];
+    for (g, w) in rec.lower_lane_markings.iter().zip(want) {
+        assert!(close(*g, w, 3.0 * MM), "{:?}", rec.lower_lane_markings);
+    }
+    let car = &rec.tracks[0];
+    assert_eq!(car.direction, DrivingDirection::Lower);
+    assert_eq!(car.lane_id, vec![2; 40]);
+    let step = 200.0 / 201.75;
+    for k in 0..40 {
+        // Constant lateral position through the bend, to the chord error.
+        assert!(
+            close(car.y[k] + car.width / 2.0, 1.75, 3.0 * MM),
+            "frame {k}: {}",
+            car.y[k]
+        );
+        // Projecting onto a chord instead of the arc moves s by up to |d| * (half the chord
+        // angle) = 1.75 m * 0.25 degrees = 7.6 mm, and the chords are shorter than the arc by
+        // theta^2 / 24 of the length (0.6 mm at s = 180).
+        assert!(
+            close(car.x[k], 140.0 + k as f64 * step - 2.25, 8.5 * MM),
+            "frame {k}: {}",
+            car.x[k]
+        );
+        // The velocity rotated into the interpolated tangent: all along the road (with the
+        // chord's own direction it would lean by up to 0.25 degrees, 0.11 m/s across).
+        assert!(
+            close(car.x_velocity[k], 25.0, 0.05) && car.y_velocity[k].abs() < 0.05,
+            "frame {k}: {} {}",
+            car.x_velocity[k],
+            car.y_velocity[k]
+        );
+    }
+    let truck = &rec.tracks[1];
+    assert_eq!(truck.lane_id, vec![3; 5]);
+    assert!(close(truck.y[0] + truck.width / 2.0, 5.25, 3.0 * MM));
+}
