@@ -128,8 +128,11 @@ fn check_real(
     // within a lane width (the markings are straight-line estimates).
     let markings = &rec.lower_lane_markings;
     assert_eq!(markings.len(), reading.lanes.len() + 1, "{name}");
+    // US-101 lanes are 12 ft (3.66 m) wide by design; the estimates land within 0.6 m.
     assert!(
-        markings.windows(2).all(|w| w[1] > w[0] + 2.5),
+        markings
+            .windows(2)
+            .all(|w| (3.1..4.2).contains(&(w[1] - w[0]))),
         "{name}: {markings:?}"
     );
     for t in &rec.tracks {
