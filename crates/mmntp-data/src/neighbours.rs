@@ -248,4 +248,91 @@ mod tests {
         assert_eq!(n1[Neighbour::RightPreceding as usize], 5);
         assert_eq!(n1[Neighbour::RightFollowing as usize], 0);
     }
+
+    /// Brute-force reference: every definition checked against every other vehicle.
+    fn reference(tracks: &[Track]) -> Vec<[u32; 8]> {
+        let along = |t: &Track| match t.direction {
+            DrivingDirection::Lower => t.x[0] + t.length / 2.0,
+            DrivingDirection::Upper => -(t.x[0] + t.length / 2.0),
+        };
+        tracks
+            .iter()
+            .map(|me| {
+                let mut out = [0u32; 8];
+                let (left, right) = match me.direction {
+                    DrivingDirection::Lower => (me.lane_id[0] - 1, me.lane_id[0] + 1),
+                    DrivingDirection::Upper => (me.lane_id[0] + 1, me.lane_id[0] - 1),
+                };
+                let nearest = |lane: i32, keep: &dyn Fn(&Track) -> bool| {
+                    tracks
+                        .iter()
+                        .filter(|o| {
+                            o.id != me.id
+                                && o.direction == me.direction
+                                && o.lane_id[0] == lane
+                                && keep(o)
+                        })
+                        .min_by(|a, b| {
+                            (along(a) - along(me))
+                                .abs()
+                                .total_cmp(&(along(b) - along(me)).abs())
+                        })
+                        .map_or(0, |o| o.id)
+                };
+                let front = along(me) + me.length / 2.0;
+                let rear = along(me) - me.length / 2.0;
+                let lane = me.lane_id[0];
+                out[Neighbour::Preceding as usize] = nearest(lane, &|o| along(o) > along(me));
+                out[Neighbour::Following as usize] = nearest(lane, &|o| along(o) < along(me));
+                for (side, p, a, f) in [
+                    (
+                        left,
+                        Neighbour::LeftPreceding,
+                        Neighbour::LeftAlongside,
+                        Neighbour::LeftFollowing,
+                    ),
+                    (
+                        right,
+                        Neighbour::RightPreceding,
+                        Neighbour::RightAlongside,
+                        Neighbour::RightFollowing,
+                    ),
+                ] {
+                    out[p as usize] = nearest(side, &|o| along(o) - o.length / 2.0 > front);
+                    out[f as usize] = nearest(side, &|o| along(o) + o.length / 2.0 < rear);
+                    out[a as usize] = nearest(side, &|o| {
+                        along(o) - o.length / 2.0 <= front && along(o) + o.length / 2.0 >= rear
+                    });
+                }
+                out
+            })
+            .collect()
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config { cases: 200, ..Default::default() })]
+
+        /// Random single-frame traffic on both carriageways (boxes in one lane never
+        /// overlap, as on a road) agrees with the brute-force definitions.
+        #[test]
+        fn agrees_with_brute_force(
+            vehicles in proptest::collection::vec((0u8..2, 2i32..6, 0.0f64..300.0, 3.0f64..18.0), 1..40)
+        ) {
+            let mut tracks: Vec<Track> = Vec::new();
+            for (k, (dir, lane, x, length)) in vehicles.into_iter().enumerate() {
+                let direction = if dir == 0 { DrivingDirection::Lower } else { DrivingDirection::Upper };
+                let overlaps = tracks.iter().any(|t| {
+                    t.direction == direction && t.lane_id[0] == lane && x < t.x[0] + t.length && t.x[0] < x + length
+                });
+                if !overlaps {
+                    tracks.push(one_frame(k as u32 + 1, direction, lane, x, length));
+                }
+            }
+            let expected = reference(&tracks);
+            fill_neighbours(&mut tracks);
+            for (t, e) in tracks.iter().zip(&expected) {
+                proptest::prop_assert_eq!(&t.neighbours[0], e, "track {}", t.id);
+            }
+        }
+    }
 }
