@@ -109,7 +109,8 @@ pub fn read_ngsim(path: impl AsRef<Path>, options: &NgsimOptions) -> Result<Ngsi
     let bytes = std::fs::read(path).map_err(|source| io_error(path, source))?;
     let first = bytes.split(|&b| b == b'\n').next().unwrap_or(&[]);
     let trimmed = first.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(first);
-    if trimmed.trim_ascii_start().starts_with(b"Vehicle_ID") {
+    // Some mirrors give the whitespace layout a header line: no comma means text.
+    if trimmed.trim_ascii_start().starts_with(b"Vehicle_ID") && first.contains(&b',') {
         portal_from_bytes(path, &bytes, options)
     } else {
         text_from_bytes(path, &bytes, options)
@@ -216,7 +217,16 @@ fn concat_chunks<T>(parts: Vec<Result<Vec<T>>>) -> Result<Vec<T>> {
 }
 
 fn text_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Result<NgsimReading> {
-    let parts: Vec<Result<Vec<RawRow>>> = line_chunks(bytes, 1)
+    // An optional header line (`Vehicle_ID Frame_ID ...`, as some mirrors write) is
+    // skipped; the columns stay positional.
+    let raw_first = bytes.split(|&b| b == b'\n').next().unwrap_or(&[]);
+    let first = raw_first.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(raw_first);
+    let (body, first_line) = if first.trim_ascii_start().starts_with(b"Vehicle_ID") {
+        (&bytes[(raw_first.len() + 1).min(bytes.len())..], 2)
+    } else {
+        (bytes, 1)
+    };
+    let parts: Vec<Result<Vec<RawRow>>> = line_chunks(body, first_line)
         .into_par_iter()
         .map(|(chunk, first_line)| text_chunk(path, chunk, first_line))
         .collect();

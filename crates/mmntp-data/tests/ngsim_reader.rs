@@ -170,6 +170,20 @@ fn read_ngsim_detects_the_layout() {
     let a = read_ngsim(fixture(), &NgsimOptions::default()).unwrap();
     let b = read_ngsim_text(fixture(), &NgsimOptions::default()).unwrap();
     assert_eq!(a.periods[0].recording, b.periods[0].recording);
+    // A whitespace header line (as some mirrors write) is skipped; rows keep their numbers.
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!(
+        "{}\n{}",
+        mmntp_data::ngsim::TEXT_COLUMNS.join(" "),
+        std::fs::read_to_string(fixture()).unwrap()
+    );
+    let p = write(&dir, "headed.txt", &text);
+    let c = read_ngsim(&p, &NgsimOptions::default()).unwrap();
+    assert_eq!(c.periods[0].recording.tracks, a.periods[0].recording.tracks);
+    let broken = text.replacen(" 15.0 ", " x ", 1);
+    let p = write(&dir, "headed_bad.txt", &broken);
+    assert!(matches!(read_ngsim(&p, &NgsimOptions::default()),
+        Err(DataError::InvalidNumber { row: 2, ref column, .. }) if column == "v_Length"));
 }
 
 // ---------------------------------------------------------------- real data
