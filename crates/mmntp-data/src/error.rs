@@ -121,6 +121,47 @@ pub enum DataError {
         message: String,
     },
 
+    // Readers of NGSIM, CommonRoad and exiD.
+    /// The same vehicle appears twice in one frame.
+    #[error("{}, row {row}, column `{column}`: vehicle {vehicle} appears twice in frame {frame} (first at row {first_row})", path.display())]
+    DuplicateFrame {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        vehicle: i64,
+        frame: i64,
+        first_row: usize,
+    },
+
+    /// A multi-location NGSIM export was read without choosing a location, or with one that
+    /// is not in the file.
+    #[error("{}: {}; locations present: {}", path.display(),
+        match requested { Some(l) => format!("location `{l}` not found"), None => "several locations and none chosen (set `location`)".to_string() },
+        present.join(", "))]
+    Location {
+        path: PathBuf,
+        requested: Option<String>,
+        present: Vec<String>,
+    },
+
+    /// Not well-formed XML.
+    #[error("{}, line {line}, column {column}: malformed XML: {message}", path.display())]
+    Xml {
+        path: PathBuf,
+        line: u32,
+        column: u32,
+        message: String,
+    },
+
+    /// A required XML element or attribute is absent or malformed.
+    #[error("{}, line {line}: <{element}>: {message}", path.display())]
+    XmlContent {
+        path: PathBuf,
+        line: u32,
+        element: String,
+        message: String,
+    },
+
     // Prepared datasets and the sample pipeline.
     #[error(
         "{}: dataset format version {found}, this build reads version {expected}; \

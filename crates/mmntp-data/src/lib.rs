@@ -4,25 +4,38 @@
 //! recordings into windows of the 18 input features, targets and manoeuvre vectors
 //! (SPEC section 1). Nothing here depends on the tensor core.
 
+mod cells;
+pub mod commonroad;
 pub mod dataset;
 pub mod error;
+pub mod exid;
 pub mod features;
+pub mod geometry;
 pub mod highd;
 pub mod labels;
+pub mod neighbours;
+pub mod ngsim;
 pub mod npz;
 pub mod recording;
 pub mod split;
 pub mod synthetic;
 pub mod windows;
 
-pub use error::DataError;
-pub use highd::{find_highd_recordings, read_highd, write_highd};
-pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
-pub use synthetic::{simulate, write_synthetic, SimulationConfig};
-
+pub use commonroad::{read_commonroad, CommonRoadReading, LaneletMove};
 pub use dataset::{prepare, Dataset, DatasetMeta, PrepareConfig, SplitCounts, FORMAT_VERSION};
+pub use error::DataError;
+pub use exid::{
+    read_exid, read_exid_files, ExidNeighbours, ExidOptions, ExidReading, ExidReference,
+};
 pub use features::{Carriageway, RecordingIndex, SvSlot, TrackSteps, FEATURES, FEATURE_NAMES};
+pub use highd::{find_highd_recordings, read_highd, write_highd};
 pub use labels::{ManoeuvreVector, LK, LLC, RLC};
+pub use neighbours::fill_neighbours;
+pub use ngsim::{
+    read_ngsim, read_ngsim_portal_csv, read_ngsim_text, NgsimOptions, NgsimPeriod, NgsimReading,
+};
 pub use npz::export_npz;
+pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
 pub use split::{Split, SplitConfig, Statistics};
+pub use synthetic::{simulate, write_synthetic, SimulationConfig};
 pub use windows::{WindowConfig, WindowSet};
