@@ -1,0 +1,747 @@
+//! The closed set of differentiable ops and reverse-mode differentiation over them.
+//!
+//! Adding an op = one `Op` variant, its forward (in `ops.rs` / `fused.rs`), its arm in
+//! [`backward_step`] and its gradient check in `tests/gradcheck.rs`.
+//!
+//! Order: ids are handed out by a monotonic counter, so every op output has a larger id than
+//! its inputs and processing nodes by descending id is a reverse topological order. The
+//! reachable graph is collected with an explicit stack: no recursion anywhere.
+
+use crate::fused;
+use crate::matmul::{batched_gemm, Operand};
+use crate::ops::{broadcast_zip, dropout_keep, permute_data, Reduction};
+use crate::shape::{broadcast_to, sum_to_shape, Shape, MAX_RANK};
+use crate::tensor::{Tensor, TensorId};
+use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
+
+/// Shapes of one (batched) matrix product, recorded for its backward pass.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct MatmulDims {
+    pub batch: usize,
+    pub a_rows: usize,
+    pub a_cols: usize,
+    pub b_rows: usize,
+    pub b_cols: usize,
+    pub m: usize,
+    pub n: usize,
+    pub trans_a: bool,
+    pub trans_b: bool,
+    pub a_batched: bool,
+    pub b_batched: bool,
+}
+
+/// Every differentiable op with the inputs (and only the saved values) its backward needs.
+/// Ops whose derivative is a function of their output (exp, tanh, sigmoid, sqrt, softmax,
+/// log-softmax) read it from the output node itself instead of saving a copy.
+pub(crate) enum Op {
+    Add(Tensor, Tensor),
+    Sub(Tensor, Tensor),
+    Mul(Tensor, Tensor),
+    Div(Tensor, Tensor),
+    AddScalar(Tensor),
+    MulScalar(Tensor, f32),
+    Powf(Tensor, f32),
+    Neg(Tensor),
+    Exp(Tensor),
+    Log(Tensor),
+    Tanh(Tensor),
+    Sigmoid(Tensor),
+    Relu(Tensor),
+    Sqrt(Tensor),
+    /// Sum (times `scale`: 1 for sum, 1/count for mean) down to `keep`, the input shape with
+    /// reduced dims set to 1.
+    Sum {
+        input: Tensor,
+        keep: Shape,
+        scale: f32,
+    },
+    Matmul {
+        a: Tensor,
+        b: Tensor,
+        dims: MatmulDims,
+    },
+    Reshape(Tensor),
+    Permute {
+        input: Tensor,
+        perm: [usize; MAX_RANK],
+    },
+    Narrow {
+        input: Tensor,
+        axis: usize,
+        start: usize,
+    },
+    Cat {
+        inputs: Vec<Tensor>,
+        axis: usize,
+    },
+    IndexSelect {
+        input: Tensor,
+        axis: usize,
+        indices: Arc<[usize]>,
+    },
+    Gather {
+        input: Tensor,
+        axis: usize,
+        indices: Arc<[usize]>,
+    },
+    MaskedFill {
+        input: Tensor,
+        mask: Tensor,
+    },
+    Dropout {
+        input: Tensor,
+        p: f32,
+        seed: u64,
+    },
+    /// Plain or masked softmax over the last axis (an additive mask has no gradient).
+    Softmax(Tensor),
+    LogSoftmax(Tensor),
+    CrossEntropy {
+        logits: Tensor,
+        targets: Arc<[usize]>,
+        weights: Option<Arc<[f32]>>,
+        lse: Arc<[f32]>,
+        reduction: Reduction,
+        scale: f32,
+    },
+    LayerNorm {
+        input: Tensor,
+        gamma: Tensor,
+        beta: Tensor,
+        /// `(mean, 1/std)` per row.
+        stats: Arc<[f32]>,
+    },
+    BivariateNll {
+        params: Tensor,
+        targets: Tensor,
+    },
+}
+
+impl Op {
+    /// Calls `f` on every differentiable input.
+    fn for_each_input(&self, mut f: impl FnMut(&Tensor)) {
+        match self {
+            Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) => {
+                f(a);
+                f(b);
+            }
+            Op::Matmul { a, b, .. } => {
+                f(a);
+                f(b);
+            }
+            Op::AddScalar(x)
+            | Op::MulScalar(x, _)
+            | Op::Powf(x, _)
+            | Op::Neg(x)
+            | Op::Exp(x)
+            | Op::Log(x)
+            | Op::Tanh(x)
+            | Op::Sigmoid(x)
+            | Op::Relu(x)
+            | Op::Sqrt(x)
+            | Op::Reshape(x)
+            | Op::Softmax(x)
+            | Op::LogSoftmax(x) => f(x),
+            Op::Sum { input, .. }
+            | Op::Permute { input, .. }
+            | Op::Narrow { input, .. }
+            | Op::IndexSelect { input, .. }
+            | Op::Gather { input, .. }
+            | Op::MaskedFill { input, .. }
+            | Op::Dropout { input, .. } => f(input),
+            Op::Cat { inputs, .. } => inputs.iter().for_each(f),
+            Op::CrossEntropy { logits, .. } => f(logits),
+            Op::LayerNorm {
+                input, gamma, beta, ..
+            } => {
+                f(input);
+                f(gamma);
+                f(beta);
+            }
+            Op::BivariateNll { params, .. } => f(params),
+        }
+    }
+
+    /// Moves every held tensor (constants included) into `out`, for the iterative drop.
+    pub(crate) fn into_inputs(self, out: &mut Vec<Tensor>) {
+        match self {
+            Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Div(a, b) => {
+                out.push(a);
+                out.push(b);
+            }
+            Op::Matmul { a, b, .. } => {
+                out.push(a);
+                out.push(b);
+            }
+            Op::AddScalar(x)
+            | Op::MulScalar(x, _)
+            | Op::Powf(x, _)
+            | Op::Neg(x)
+            | Op::Exp(x)
+            | Op::Log(x)
+            | Op::Tanh(x)
+            | Op::Sigmoid(x)
+            | Op::Relu(x)
+            | Op::Sqrt(x)
+            | Op::Reshape(x)
+            | Op::Softmax(x)
+            | Op::LogSoftmax(x) => out.push(x),
+            Op::Sum { input, .. }
+            | Op::Permute { input, .. }
+            | Op::Narrow { input, .. }
+            | Op::IndexSelect { input, .. }
+            | Op::Gather { input, .. }
+            | Op::Dropout { input, .. } => out.push(input),
+            Op::MaskedFill { input, mask } => {
+                out.push(input);
+                out.push(mask);
+            }
+            Op::Cat { inputs, .. } => out.extend(inputs),
+            Op::CrossEntropy { logits, .. } => out.push(logits),
+            Op::LayerNorm {
+                input, gamma, beta, ..
+            } => {
+                out.push(input);
+                out.push(gamma);
+                out.push(beta);
+            }
+            Op::BivariateNll { params, targets } => {
+                out.push(params);
+                out.push(targets);
+            }
+        }
+    }
+}
+
+/// Gradients of the leaves (parameters) of one backward pass, keyed by tensor id.
+#[derive(Default)]
+pub struct GradStore {
+    grads: HashMap<TensorId, Tensor>,
+}
+
+impl std::fmt::Debug for GradStore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GradStore")
+            .field("len", &self.grads.len())
+            .finish()
+    }
+}
+
+impl GradStore {
+    pub fn new() -> GradStore {
+        GradStore::default()
+    }
+
+    /// The gradient of `t`, if it is a leaf reached by the backward pass.
+    pub fn get(&self, t: &Tensor) -> Option<&Tensor> {
+        self.grads.get(&t.id())
+    }
+
+    pub fn get_id(&self, id: TensorId) -> Option<&Tensor> {
+        self.grads.get(&id)
+    }
+
+    pub fn remove(&mut self, t: &Tensor) -> Option<Tensor> {
+        self.grads.remove(&t.id())
+    }
+
+    /// Sets (replaces) the gradient stored for `t`.
+    #[track_caller]
+    pub fn insert(&mut self, t: &Tensor, grad: Tensor) {
+        assert!(
+            grad.shape() == t.shape(),
+            "GradStore::insert: gradient {:?} for tensor {:?}",
+            grad.shape(),
+            t.shape()
+        );
+        self.grads.insert(t.id(), grad.detach());
+    }
+
+    pub fn len(&self) -> usize {
+        self.grads.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.grads.is_empty()
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (TensorId, &Tensor)> {
+        self.grads.iter().map(|(k, v)| (*k, v))
+    }
+
+    /// Adds every gradient of `other` into this store (summing half-batch gradients computed
+    /// on two threads against the same parameters).
+    #[track_caller]
+    pub fn accumulate(&mut self, other: GradStore) {
+        for (id, g) in other.grads {
+            match self.grads.remove(&id) {
+                Some(mine) => {
+                    assert!(
+                        mine.shape() == g.shape(),
+                        "GradStore::accumulate: gradient shapes {:?} and {:?} for one tensor",
+                        mine.shape(),
+                        g.shape()
+                    );
+                    let mut data = mine.to_vec();
+                    data.iter_mut().zip(g.data()).for_each(|(a, b)| *a += b);
+                    let shape = *g.shp();
+                    self.grads.insert(id, Tensor::make(data, shape, None));
+                }
+                None => {
+                    self.grads.insert(id, g);
+                }
+            }
+        }
+    }
+
+    /// Multiplies every gradient by `c` (e.g. averaging accumulated stores).
+    pub fn scale(&mut self, c: f32) {
+        for g in self.grads.values_mut() {
+            g.update_data(|d| d.iter_mut().for_each(|x| *x *= c));
+        }
+    }
+}
+
+/// Every tensor reachable from `root` through recorded ops that needs a gradient.
+pub(crate) fn reachable(root: &Tensor) -> Vec<Tensor> {
+    let mut seen: HashSet<TensorId> = HashSet::new();
+    let mut out = Vec::new();
+    let mut stack = vec![root.clone()];
+    seen.insert(root.id());
+    while let Some(t) = stack.pop() {
+        if let Some(op) = &t.0.op {
+            op.for_each_input(|x| {
+                if x.requires_grad() && seen.insert(x.id()) {
+                    stack.push(x.clone());
+                }
+            });
+        }
+        out.push(t);
+    }
+    out
+}
+
+impl Tensor {
+    /// Gradients of this one-element tensor w.r.t. every leaf that requires a gradient.
+    #[track_caller]
+    pub fn backward(&self) -> GradStore {
+        assert!(
+            self.numel() == 1,
+            "backward: the loss must have one element, got shape {:?} (use backward_with)",
+            self.shape()
+        );
+        self.backward_with(&Tensor::make(vec![1.0], *self.shp(), None))
+    }
+
+    /// Vector-Jacobian product: backpropagates `seed` (the gradient of some scalar w.r.t.
+    /// this tensor, same shape) and returns the leaf gradients.
+    ///
+    /// Each intermediate gradient is dropped as soon as it has been pushed to the op's
+    /// inputs; gradients of a tensor used several times are summed.
+    #[track_caller]
+    pub fn backward_with(&self, seed: &Tensor) -> GradStore {
+        assert!(
+            seed.shape() == self.shape(),
+            "backward_with: seed {:?} for tensor {:?}",
+            seed.shape(),
+            self.shape()
+        );
+        let mut store = GradStore::new();
+        if !self.requires_grad() {
+            return store;
+        }
+        let mut nodes = reachable(self);
+        nodes.sort_unstable_by_key(|t| std::cmp::Reverse(t.id()));
+        let mut pending: HashMap<TensorId, Vec<f32>> = HashMap::new();
+        pending.insert(self.id(), seed.to_vec());
+        for node in nodes {
+            let Some(grad) = pending.remove(&node.id()) else {
+                continue;
+            };
+            match &node.0.op {
+                Some(op) => backward_step(op, &node, grad, &mut |t: &Tensor, g: Vec<f32>| {
+                    accumulate(&mut pending, t, g)
+                }),
+                None => {
+                    let shape = *node.shp();
+                    store
+                        .grads
+                        .insert(node.id(), Tensor::make(grad, shape, None));
+                }
+            }
+        }
+        store
+    }
+}
+
+fn accumulate(pending: &mut HashMap<TensorId, Vec<f32>>, t: &Tensor, g: Vec<f32>) {
+    debug_assert_eq!(g.len(), t.numel(), "gradient size for {:?}", t.shape());
+    match pending.get_mut(&t.id()) {
+        Some(acc) => acc.iter_mut().zip(&g).for_each(|(a, b)| *a += b),
+        None => {
+            pending.insert(t.id(), g);
+        }
+    }
+}
+
+/// Pushes the gradient of `out` (produced by `op`) to the op's inputs that need one.
+fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tensor, Vec<f32>)) {
+    let so = *out.shp();
+    let y = out.data();
+    let unary =
+        |x: &Tensor, push: &mut dyn FnMut(&Tensor, Vec<f32>), f: &dyn Fn(usize, f32) -> f32| {
+            if x.requires_grad() {
+                push(x, g.iter().enumerate().map(|(i, &gv)| f(i, gv)).collect());
+            }
+        };
+    match op {
+        Op::Add(a, b) => match (a.requires_grad(), b.requires_grad()) {
+            (true, true) => {
+                push(a, sum_to_shape(g.clone(), &so, a.shp()));
+                push(b, sum_to_shape(g, &so, b.shp()));
+            }
+            (true, false) => push(a, sum_to_shape(g, &so, a.shp())),
+            (false, true) => push(b, sum_to_shape(g, &so, b.shp())),
+            (false, false) => {}
+        },
+        Op::Sub(a, b) => {
+            if a.requires_grad() {
+                push(a, sum_to_shape(g.clone(), &so, a.shp()));
+            }
+            if b.requires_grad() {
+                let neg: Vec<f32> = g.iter().map(|v| -v).collect();
+                push(b, sum_to_shape(neg, &so, b.shp()));
+            }
+        }
+        Op::Mul(a, b) => {
+            if a.requires_grad() {
+                let (ga, _) =
+                    broadcast_zip("mul backward", &g, &so, b.data(), b.shp(), |g, b| g * b);
+                push(a, sum_to_shape(ga, &so, a.shp()));
+            }
+            if b.requires_grad() {
+                let (gb, _) =
+                    broadcast_zip("mul backward", &g, &so, a.data(), a.shp(), |g, a| g * a);
+                push(b, sum_to_shape(gb, &so, b.shp()));
+            }
+        }
+        Op::Div(a, b) => {
+            if a.requires_grad() {
+                let (ga, _) =
+                    broadcast_zip("div backward", &g, &so, b.data(), b.shp(), |g, b| g / b);
+                push(a, sum_to_shape(ga, &so, a.shp()));
+            }
+            if b.requires_grad() {
+                // d(a/b)/db = -(a/b)/b = -y/b.
+                let gy: Vec<f32> = g.iter().zip(y).map(|(g, y)| -g * y).collect();
+                let (gb, _) =
+                    broadcast_zip("div backward", &gy, &so, b.data(), b.shp(), |t, b| t / b);
+                push(b, sum_to_shape(gb, &so, b.shp()));
+            }
+        }
+        Op::AddScalar(x) => {
+            if x.requires_grad() {
+                push(x, g);
+            }
+        }
+        Op::MulScalar(x, c) => unary(x, push, &|_, gv| gv * c),
+        Op::Powf(x, p) => {
+            let xd = x.data();
+            unary(x, push, &|i, gv| gv * p * xd[i].powf(p - 1.0))
+        }
+        Op::Neg(x) => unary(x, push, &|_, gv| -gv),
+        Op::Exp(x) => unary(x, push, &|i, gv| gv * y[i]),
+        Op::Log(x) => {
+            let xd = x.data();
+            unary(x, push, &|i, gv| gv / xd[i])
+        }
+        Op::Tanh(x) => unary(x, push, &|i, gv| gv * (1.0 - y[i] * y[i])),
+        Op::Sigmoid(x) => unary(x, push, &|i, gv| gv * y[i] * (1.0 - y[i])),
+        Op::Relu(x) => {
+            let xd = x.data();
+            unary(x, push, &|i, gv| if xd[i] > 0.0 { gv } else { 0.0 })
+        }
+        Op::Sqrt(x) => unary(x, push, &|i, gv| gv * 0.5 / y[i]),
+        Op::Sum { input, keep, scale } => {
+            if input.requires_grad() {
+                let mut gi = broadcast_to(&g, keep, input.shp());
+                if *scale != 1.0 {
+                    gi.iter_mut().for_each(|v| *v *= scale);
+                }
+                push(input, gi);
+            }
+        }
+        Op::Matmul { a, b, dims: d } => matmul_backward(a, b, d, &g, push),
+        Op::Reshape(x) => {
+            if x.requires_grad() {
+                push(x, g);
+            }
+        }
+        Op::Permute { input, perm } => {
+            if input.requires_grad() {
+                let r = so.rank();
+                let mut inv = [0usize; MAX_RANK];
+                for i in 0..r {
+                    inv[perm[i]] = i;
+                }
+                push(input, permute_data(&g, &so, &inv));
+            }
+        }
+        Op::Narrow { input, axis, start } => {
+            if input.requires_grad() {
+                let si = input.shp();
+                let (outer, size, inner) = si.split_at_axis(*axis);
+                let len = so[*axis];
+                let mut gi = vec![0.0f32; si.numel()];
+                for o in 0..outer {
+                    let dst = (o * size + start) * inner;
+                    let src = o * len * inner;
+                    gi[dst..dst + len * inner].copy_from_slice(&g[src..src + len * inner]);
+                }
+                push(input, gi);
+            }
+        }
+        Op::Cat { inputs, axis } => {
+            let (outer, total, inner) = so.split_at_axis(*axis);
+            let mut offset = 0;
+            for t in inputs {
+                let len = t.shp()[*axis];
+                if t.requires_grad() {
+                    let mut gi = Vec::with_capacity(t.numel());
+                    for o in 0..outer {
+                        let src = (o * total + offset) * inner;
+                        gi.extend_from_slice(&g[src..src + len * inner]);
+                    }
+                    push(t, gi);
+                }
+                offset += len;
+            }
+        }
+        Op::IndexSelect {
+            input,
+            axis,
+            indices,
+        } => {
+            if input.requires_grad() {
+                let si = input.shp();
+                let (outer, size, inner) = si.split_at_axis(*axis);
+                let k = indices.len();
+                let mut gi = vec![0.0f32; si.numel()];
+                for o in 0..outer {
+                    for (j, &idx) in indices.iter().enumerate() {
+                        let dst = (o * size + idx) * inner;
+                        let src = (o * k + j) * inner;
+                        gi[dst..dst + inner]
+                            .iter_mut()
+                            .zip(&g[src..src + inner])
+                            .for_each(|(a, b)| *a += b);
+                    }
+                }
+                push(input, gi);
+            }
+        }
+        Op::Gather {
+            input,
+            axis,
+            indices,
+        } => {
+            if input.requires_grad() {
+                let si = input.shp();
+                let (outer, size, inner) = si.split_at_axis(*axis);
+                let k = so[*axis];
+                let mut gi = vec![0.0f32; si.numel()];
+                for o in 0..outer {
+                    for j in 0..k {
+                        let idx = indices[o * k + j];
+                        let dst = (o * size + idx) * inner;
+                        let src = (o * k + j) * inner;
+                        gi[dst..dst + inner]
+                            .iter_mut()
+                            .zip(&g[src..src + inner])
+                            .for_each(|(a, b)| *a += b);
+                    }
+                }
+                push(input, gi);
+            }
+        }
+        Op::MaskedFill { input, mask } => {
+            if input.requires_grad() {
+                let (gi, _) = broadcast_zip(
+                    "masked_fill backward",
+                    &g,
+                    &so,
+                    mask.data(),
+                    mask.shp(),
+                    |g, m| {
+                        if m != 0.0 {
+                            0.0
+                        } else {
+                            g
+                        }
+                    },
+                );
+                push(input, gi);
+            }
+        }
+        Op::Dropout { input, p, seed } => {
+            let scale = 1.0 / (1.0 - p);
+            unary(input, push, &|i, gv| {
+                if dropout_keep(*seed, i, *p) {
+                    gv * scale
+                } else {
+                    0.0
+                }
+            })
+        }
+        Op::Softmax(x) => {
+            if x.requires_grad() {
+                push(x, fused::softmax_backward(y, &g, so[so.rank() - 1]));
+            }
+        }
+        Op::LogSoftmax(x) => {
+            if x.requires_grad() {
+                push(x, fused::log_softmax_backward(y, &g, so[so.rank() - 1]));
+            }
+        }
+        Op::CrossEntropy {
+            logits,
+            targets,
+            weights,
+            lse,
+            reduction,
+            scale,
+        } => {
+            if logits.requires_grad() {
+                let s = logits.shp();
+                push(
+                    logits,
+                    fused::cross_entropy_backward(
+                        logits.data(),
+                        s[s.rank() - 1],
+                        targets,
+                        weights.as_deref(),
+                        lse,
+                        *reduction,
+                        *scale,
+                        &g,
+                    ),
+                );
+            }
+        }
+        Op::LayerNorm {
+            input,
+            gamma,
+            beta,
+            stats,
+        } => {
+            let (dx, dgamma, dbeta) =
+                fused::layer_norm_backward(input.data(), gamma.data(), stats, &g);
+            if input.requires_grad() {
+                push(input, dx);
+            }
+            if gamma.requires_grad() {
+                push(gamma, dgamma);
+            }
+            if beta.requires_grad() {
+                push(beta, dbeta);
+            }
+        }
+        Op::BivariateNll { params, targets } => {
+            if params.requires_grad() {
+                let p = params.data();
+                let t = targets.data();
+                let mut gp = vec![0.0f32; p.len()];
+                for (i, gv) in g.iter().enumerate() {
+                    let (_, d) = fused::nll_terms(&p[i * 5..i * 5 + 5], &t[i * 2..i * 2 + 2]);
+                    for c in 0..5 {
+                        gp[i * 5 + c] = (*gv as f64 * d[c]) as f32;
+                    }
+                }
+                push(params, gp);
+            }
+        }
+    }
+}
+
+/// For `C = op(A) op(B)`: `d op(A) = dC op(B)^T` and `d op(B) = op(A)^T dC`, rewritten on the
+/// stored (possibly transposed) operands so no transpose is ever materialised.
+fn matmul_backward(
+    a: &Tensor,
+    b: &Tensor,
+    d: &MatmulDims,
+    g: &[f32],
+    push: &mut dyn FnMut(&Tensor, Vec<f32>),
+) {
+    let grad = |trans: bool| Operand {
+        data: g,
+        rows: d.m,
+        cols: d.n,
+        trans,
+        batched: true,
+    };
+    let a_op = |trans: bool| Operand {
+        data: a.data(),
+        rows: d.a_rows,
+        cols: d.a_cols,
+        trans,
+        batched: d.a_batched,
+    };
+    let b_op = |trans: bool| Operand {
+        data: b.data(),
+        rows: d.b_rows,
+        cols: d.b_cols,
+        trans,
+        batched: d.b_batched,
+    };
+    if a.requires_grad() {
+        let mut ga = vec![0.0f32; a.numel()];
+        if !d.trans_a {
+            // dA = dC · op(B)^T
+            batched_gemm(
+                &mut ga,
+                d.a_batched,
+                false,
+                d.batch,
+                grad(false),
+                b_op(!d.trans_b),
+            );
+        } else {
+            // A stored as op(A)^T: dA = op(B) · dC^T
+            batched_gemm(
+                &mut ga,
+                d.a_batched,
+                false,
+                d.batch,
+                b_op(d.trans_b),
+                grad(true),
+            );
+        }
+        push(a, ga);
+    }
+    if b.requires_grad() {
+        let mut gb = vec![0.0f32; b.numel()];
+        if !d.trans_b {
+            // dB = op(A)^T · dC
+            batched_gemm(
+                &mut gb,
+                d.b_batched,
+                false,
+                d.batch,
+                a_op(!d.trans_a),
+                grad(false),
+            );
+        } else {
+            // B stored as op(B)^T: dB = dC^T · op(A)
+            batched_gemm(
+                &mut gb,
+                d.b_batched,
+                false,
+                d.batch,
+                grad(true),
+                a_op(d.trans_a),
+            );
+        }
+        push(b, gb);
+    }
+}

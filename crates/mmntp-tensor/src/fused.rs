@@ -1,0 +1,391 @@
+//! Fused ops with hand-written backward kernels: softmax (optionally masked), log-softmax,
+//! cross-entropy, layer norm and the bivariate-Gaussian negative log-likelihood.
+//!
+//! Composing these from `exp`/`sum`/`div` would be slower and numerically worse; each kernel
+//! here works row by row on the last axis.
+
+use crate::backprop::Op;
+use crate::ops::{broadcast_zip, Reduction};
+use crate::shape::Shape;
+use crate::tensor::Tensor;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Rows of this many values or more in total are processed in parallel.
+const PAR_MIN_ELEMS: usize = 1 << 15;
+
+/// `|rho|` is clamped to this in [`Tensor::bivariate_nll`].
+pub const NLL_RHO_MAX: f64 = 1.0 - 1e-6;
+/// Standard deviations are clamped from below to this in [`Tensor::bivariate_nll`].
+pub const NLL_SIGMA_MIN: f64 = 1e-6;
+
+fn last_dim(name: &str, s: &Shape) -> usize {
+    assert!(s.rank() >= 1, "{name}: needs rank >= 1, got {s}");
+    s[s.rank() - 1]
+}
+
+fn for_rows(data: &mut [f32], row: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
+    if row == 0 {
+        return;
+    }
+    if data.len() >= PAR_MIN_ELEMS {
+        data.par_chunks_mut(row)
+            .enumerate()
+            .for_each(|(i, r)| f(i, r));
+    } else {
+        data.chunks_mut(row).enumerate().for_each(|(i, r)| f(i, r));
+    }
+}
+
+/// Softmax of one row in place. A row that is entirely `-inf` (fully masked) becomes zeros
+/// rather than NaN.
+#[inline]
+fn softmax_row(r: &mut [f32]) {
+    let max = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    if max == f32::NEG_INFINITY {
+        r.fill(0.0);
+        return;
+    }
+    let mut sum = 0.0f32;
+    for v in r.iter_mut() {
+        *v = (*v - max).exp();
+        sum += *v;
+    }
+    let inv = 1.0 / sum;
+    r.iter_mut().for_each(|v| *v *= inv);
+}
+
+/// `log(sum(exp(row)))`, stable.
+#[inline]
+fn logsumexp(r: &[f32]) -> f32 {
+    let max = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    if max == f32::NEG_INFINITY {
+        return max;
+    }
+    let s: f32 = r.iter().map(|&v| (v - max).exp()).sum();
+    max + s.ln()
+}
+
+impl Tensor {
+    /// Softmax over the last axis.
+    #[track_caller]
+    pub fn softmax(&self) -> Tensor {
+        let c = last_dim("softmax", self.shp());
+        let mut v = self.to_vec();
+        for_rows(&mut v, c, |_, r| softmax_row(r));
+        Tensor::from_op(v, *self.shp(), self.requires_grad(), || {
+            Op::Softmax(self.clone())
+        })
+    }
+
+    /// `softmax(self + mask)` over the last axis, fused. `mask` is additive (0 to keep,
+    /// `-inf` or a large negative to hide), broadcasts to `self` (e.g. a causal `[T, T]`
+    /// mask for `[B, H, T, T]` scores) and is a constant. Fully masked rows give zeros.
+    #[track_caller]
+    pub fn softmax_masked(&self, mask: &Tensor) -> Tensor {
+        let s = self.shp();
+        let c = last_dim("softmax_masked", s);
+        let (mut v, out) = broadcast_zip(
+            "softmax_masked",
+            self.data(),
+            s,
+            mask.data(),
+            mask.shp(),
+            |x, m| x + m,
+        );
+        assert!(
+            out == *s,
+            "softmax_masked: mask {} must broadcast to the scores {s}",
+            mask.shp()
+        );
+        for_rows(&mut v, c, |_, r| softmax_row(r));
+        Tensor::from_op(v, *s, self.requires_grad(), || Op::Softmax(self.clone()))
+    }
+
+    /// `log(softmax(self))` over the last axis, fused and stable.
+    #[track_caller]
+    pub fn log_softmax(&self) -> Tensor {
+        let c = last_dim("log_softmax", self.shp());
+        let mut v = self.to_vec();
+        for_rows(&mut v, c, |_, r| {
+            let lse = logsumexp(r);
+            r.iter_mut().for_each(|x| *x -= lse);
+        });
+        Tensor::from_op(v, *self.shp(), self.requires_grad(), || {
+            Op::LogSoftmax(self.clone())
+        })
+    }
+
+    /// Cross-entropy `-log softmax(logits)[target]` over the last axis, fused.
+    ///
+    /// `self` is logits `[..., C]`; `targets` holds one class per row (`numel / C` values);
+    /// `weights` (optional, one per row) scale each row's loss, 0 masks a row out.
+    /// `Reduction::None` returns `[...]`, `Sum` and `Mean` a scalar (see [`Reduction`]).
+    #[track_caller]
+    pub fn cross_entropy(
+        &self,
+        targets: &[usize],
+        weights: Option<&[f32]>,
+        reduction: Reduction,
+    ) -> Tensor {
+        let s = self.shp();
+        let c = last_dim("cross_entropy", s);
+        let rows = self.numel().checked_div(c).unwrap_or(0);
+        assert!(
+            targets.len() == rows,
+            "cross_entropy: {} targets for logits {s} ({rows} rows)",
+            targets.len()
+        );
+        if let Some(&bad) = targets.iter().find(|&&t| t >= c) {
+            panic!("cross_entropy: target class {bad} out of range for logits {s}");
+        }
+        if let Some(w) = weights {
+            assert!(
+                w.len() == rows,
+                "cross_entropy: {} weights for logits {s} ({rows} rows)",
+                w.len()
+            );
+        }
+        let x = self.data();
+        let lse: Vec<f32> = x.chunks_exact(c.max(1)).map(logsumexp).collect();
+        let per_row: Vec<f32> = (0..rows)
+            .map(|i| {
+                let l = lse[i] - x[i * c + targets[i]];
+                weights.map_or(l, |w| l * w[i])
+            })
+            .collect();
+        let (v, out_shape, scale) = match reduction {
+            Reduction::None => (per_row, Shape::of(&s[..s.rank() - 1]), 1.0),
+            Reduction::Sum => (vec![per_row.iter().sum()], Shape::scalar(), 1.0),
+            Reduction::Mean => {
+                let denom = weights.map_or(rows as f32, |w| w.iter().sum());
+                let scale = if denom == 0.0 { 0.0 } else { 1.0 / denom };
+                (
+                    vec![per_row.iter().sum::<f32>() * scale],
+                    Shape::scalar(),
+                    scale,
+                )
+            }
+        };
+        Tensor::from_op(v, out_shape, self.requires_grad(), || Op::CrossEntropy {
+            logits: self.clone(),
+            targets: Arc::from(targets),
+            weights: weights.map(Arc::from),
+            lse: Arc::from(lse),
+            reduction,
+            scale,
+        })
+    }
+
+    /// Layer norm over the last axis with affine parameters `gamma`, `beta` (both `[D]`):
+    /// `(x - mean) / sqrt(var + eps) * gamma + beta`, biased variance as in PyTorch.
+    #[track_caller]
+    pub fn layer_norm(&self, gamma: &Tensor, beta: &Tensor, eps: f32) -> Tensor {
+        let s = self.shp();
+        let d = last_dim("layer_norm", s);
+        assert!(
+            gamma.shape() == [d] && beta.shape() == [d],
+            "layer_norm: gamma {:?} and beta {:?} must be [{d}] for input {s}",
+            gamma.shape(),
+            beta.shape()
+        );
+        let rows = self.numel().checked_div(d).unwrap_or(0);
+        let mut v = self.to_vec();
+        let mut stats = vec![0.0f32; 2 * rows];
+        let (g, b) = (gamma.data(), beta.data());
+        let kernel = |r: &mut [f32], st: &mut [f32]| {
+            let mean = r.iter().sum::<f32>() / d as f32;
+            let var = r.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / d as f32;
+            let rstd = 1.0 / (var + eps).sqrt();
+            for ((x, gj), bj) in r.iter_mut().zip(g).zip(b) {
+                *x = (*x - mean) * rstd * gj + bj;
+            }
+            st[0] = mean;
+            st[1] = rstd;
+        };
+        if d > 0 {
+            if v.len() >= PAR_MIN_ELEMS {
+                v.par_chunks_mut(d)
+                    .zip(stats.par_chunks_mut(2))
+                    .for_each(|(r, st)| kernel(r, st));
+            } else {
+                v.chunks_mut(d)
+                    .zip(stats.chunks_mut(2))
+                    .for_each(|(r, st)| kernel(r, st));
+            }
+        }
+        let needs = self.requires_grad() || gamma.requires_grad() || beta.requires_grad();
+        Tensor::from_op(v, *s, needs, || Op::LayerNorm {
+            input: self.clone(),
+            gamma: gamma.clone(),
+            beta: beta.clone(),
+            stats: Arc::from(stats),
+        })
+    }
+
+    /// Per-element bivariate-Gaussian negative log-likelihood (SPEC section 3).
+    ///
+    /// `self` is `[..., 5]` with channels `(mu_x, mu_y, sigma_x, sigma_y, rho)` (sigmas
+    /// already positive, rho already in (-1, 1)); `targets` is `[..., 2]` `(x, y)`, a
+    /// constant. Returns `[...]` (reduction none), so callers can mask and average:
+    /// `nll = log(2 pi sx sy sqrt(1 - rho^2)) + z / (2 (1 - rho^2))`,
+    /// `z = dx^2/sx^2 + dy^2/sy^2 - 2 rho dx dy / (sx sy)`.
+    ///
+    /// Numerical guard: each element is computed in f64, with `1 - rho^2` as
+    /// `(1 - rho)(1 + rho)`, after clamping `rho` to `[-NLL_RHO_MAX, NLL_RHO_MAX]`
+    /// (`1 - 1e-6`) and each sigma to at least `NLL_SIGMA_MIN` (`1e-6`). So the output stays
+    /// finite for tiny sigmas and `|rho| -> 1` (and for `rho = ±1` or `sigma <= 0` exactly).
+    /// Gradient at a clamp: straight-through. The derivative is evaluated at the clamped
+    /// value and passed to the raw input unchanged (not zeroed as `clamp` would), so a
+    /// parameter pushed past a bound still feels the pull back into range.
+    #[track_caller]
+    pub fn bivariate_nll(&self, targets: &Tensor) -> Tensor {
+        let s = self.shp();
+        let t = targets.shp();
+        assert!(
+            s.rank() >= 1
+                && s[s.rank() - 1] == 5
+                && t.rank() == s.rank()
+                && t[t.rank() - 1] == 2
+                && s[..s.rank() - 1] == t[..t.rank() - 1],
+            "bivariate_nll: params {s} must be [..., 5] and targets {t} the matching [..., 2]"
+        );
+        let p = self.data();
+        let y = targets.data();
+        let n = p.len() / 5;
+        let v: Vec<f32> = (0..n)
+            .map(|i| nll_terms(&p[i * 5..i * 5 + 5], &y[i * 2..i * 2 + 2]).0 as f32)
+            .collect();
+        Tensor::from_op(
+            v,
+            Shape::of(&s[..s.rank() - 1]),
+            self.requires_grad(),
+            || Op::BivariateNll {
+                params: self.clone(),
+                targets: targets.detach(),
+            },
+        )
+    }
+}
+
+/// NLL of one element and its gradient w.r.t. `(mu_x, mu_y, sigma_x, sigma_y, rho)`.
+pub(crate) fn nll_terms(p: &[f32], y: &[f32]) -> (f64, [f64; 5]) {
+    let (mx, my) = (p[0] as f64, p[1] as f64);
+    let sx = (p[2] as f64).max(NLL_SIGMA_MIN);
+    let sy = (p[3] as f64).max(NLL_SIGMA_MIN);
+    let rho = (p[4] as f64).clamp(-NLL_RHO_MAX, NLL_RHO_MAX);
+    let nx = (y[0] as f64 - mx) / sx;
+    let ny = (y[1] as f64 - my) / sy;
+    let q = (1.0 - rho) * (1.0 + rho);
+    let z = nx * nx + ny * ny - 2.0 * rho * nx * ny;
+    let nll = (2.0 * std::f64::consts::PI).ln() + sx.ln() + sy.ln() + 0.5 * q.ln() + z / (2.0 * q);
+    // d/dmu_x: dx = y - mu, dz/dnx = 2 (nx - rho ny), dnx/dmu_x = -1/sx.
+    let g_mx = -(nx - rho * ny) / (sx * q);
+    let g_my = -(ny - rho * nx) / (sy * q);
+    // d/dsx: 1/sx + (dz/dsx) / (2q), dz/dsx = (-2 nx^2 + 2 rho nx ny) / sx.
+    let g_sx = (1.0 - (nx * nx - rho * nx * ny) / q) / sx;
+    let g_sy = (1.0 - (ny * ny - rho * nx * ny) / q) / sy;
+    // d/drho: -rho/q (log term) - nx ny / q + rho z / q^2 (quadratic term).
+    let g_rho = -rho / q - nx * ny / q + rho * z / (q * q);
+    (nll, [g_mx, g_my, g_sx, g_sy, g_rho])
+}
+
+pub(crate) fn softmax_backward(y: &[f32], g: &[f32], c: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; y.len()];
+    if c == 0 {
+        return out;
+    }
+    for ((o, yr), gr) in out.chunks_mut(c).zip(y.chunks(c)).zip(g.chunks(c)) {
+        let dot: f32 = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
+        for ((o, &yv), &gv) in o.iter_mut().zip(yr).zip(gr) {
+            *o = yv * (gv - dot);
+        }
+    }
+    out
+}
+
+pub(crate) fn log_softmax_backward(y: &[f32], g: &[f32], c: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; y.len()];
+    if c == 0 {
+        return out;
+    }
+    for ((o, yr), gr) in out.chunks_mut(c).zip(y.chunks(c)).zip(g.chunks(c)) {
+        let gsum: f32 = gr.iter().sum();
+        for ((o, &yv), &gv) in o.iter_mut().zip(yr).zip(gr) {
+            *o = gv - yv.exp() * gsum;
+        }
+    }
+    out
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn cross_entropy_backward(
+    x: &[f32],
+    c: usize,
+    targets: &[usize],
+    weights: Option<&[f32]>,
+    lse: &[f32],
+    reduction: Reduction,
+    scale: f32,
+    g: &[f32],
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; x.len()];
+    for (i, (o, xr)) in out.chunks_mut(c.max(1)).zip(x.chunks(c.max(1))).enumerate() {
+        let gi = match reduction {
+            Reduction::None => g[i],
+            Reduction::Sum => g[0],
+            Reduction::Mean => g[0] * scale,
+        };
+        let coef = weights.map_or(gi, |w| gi * w[i]);
+        if coef == 0.0 {
+            continue;
+        }
+        for (o, &xv) in o.iter_mut().zip(xr) {
+            *o = coef * (xv - lse[i]).exp();
+        }
+        o[targets[i]] -= coef;
+    }
+    out
+}
+
+/// Gradients of layer norm w.r.t. input, gamma and beta.
+pub(crate) fn layer_norm_backward(
+    x: &[f32],
+    gamma: &[f32],
+    stats: &[f32],
+    g: &[f32],
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let d = gamma.len();
+    let mut dx = vec![0.0f32; x.len()];
+    let mut dgamma = vec![0.0f32; d];
+    let mut dbeta = vec![0.0f32; d];
+    if d == 0 {
+        return (dx, dgamma, dbeta);
+    }
+    let mut xhat = vec![0.0f32; d];
+    let mut dxhat = vec![0.0f32; d];
+    for (row, ((dxr, xr), gr)) in dx
+        .chunks_mut(d)
+        .zip(x.chunks(d))
+        .zip(g.chunks(d))
+        .enumerate()
+    {
+        let (mean, rstd) = (stats[2 * row], stats[2 * row + 1]);
+        let mut m1 = 0.0f32;
+        let mut m2 = 0.0f32;
+        for j in 0..d {
+            xhat[j] = (xr[j] - mean) * rstd;
+            dxhat[j] = gr[j] * gamma[j];
+            m1 += dxhat[j];
+            m2 += dxhat[j] * xhat[j];
+            dgamma[j] += gr[j] * xhat[j];
+            dbeta[j] += gr[j];
+        }
+        m1 /= d as f32;
+        m2 /= d as f32;
+        for j in 0..d {
+            dxr[j] = rstd * (dxhat[j] - m1 - xhat[j] * m2);
+        }
+    }
+    (dx, dgamma, dbeta)
+}

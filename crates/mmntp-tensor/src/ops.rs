@@ -1,0 +1,870 @@
+//! Forward passes of the elementwise, reduction, shape and indexing ops.
+//!
+//! Every op checks its shapes first and panics naming itself and the shapes (`#[track_caller]`
+//! points at the caller). The graph is recorded through `Tensor::from_op`, only when an input
+//! needs a gradient and grad mode is on.
+
+use crate::backprop::{MatmulDims, Op};
+use crate::matmul::{batched_gemm, Operand};
+use crate::shape::{broadcast_shapes, for_each1, for_each2, is_suffix, Shape, MAX_RANK};
+use crate::tensor::Tensor;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Elementwise work above this many values is split across rayon threads.
+pub(crate) const PAR_MIN_ELEMS: usize = 1 << 15;
+
+#[inline]
+pub(crate) fn map(x: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) -> Vec<f32> {
+    if x.len() >= PAR_MIN_ELEMS {
+        x.par_iter().with_min_len(4096).map(|&v| f(v)).collect()
+    } else {
+        x.iter().map(|&v| f(v)).collect()
+    }
+}
+
+#[inline]
+pub(crate) fn zip_map(x: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f32 + Sync + Send) -> Vec<f32> {
+    if x.len() >= PAR_MIN_ELEMS {
+        x.par_iter()
+            .zip(y.par_iter())
+            .with_min_len(4096)
+            .map(|(&a, &b)| f(a, b))
+            .collect()
+    } else {
+        x.iter().zip(y).map(|(&a, &b)| f(a, b)).collect()
+    }
+}
+
+/// `f(x, y)` with NumPy broadcasting; fast paths for equal shapes, scalars and trailing-row
+/// operands (biases, masks).
+#[track_caller]
+pub(crate) fn broadcast_zip(
+    name: &str,
+    x: &[f32],
+    sx: &Shape,
+    y: &[f32],
+    sy: &Shape,
+    f: impl Fn(f32, f32) -> f32 + Sync + Send,
+) -> (Vec<f32>, Shape) {
+    if sx == sy {
+        return (zip_map(x, y, f), *sx);
+    }
+    let out = match broadcast_shapes(sx, sy) {
+        Some(s) => s,
+        None => panic!("{name}: shapes {sx} and {sy} do not broadcast"),
+    };
+    if out.numel() == 0 {
+        return (Vec::new(), out);
+    }
+    if out == *sx && y.len() == 1 {
+        let c = y[0];
+        return (map(x, |a| f(a, c)), out);
+    }
+    if out == *sy && x.len() == 1 {
+        let c = x[0];
+        return (map(y, |b| f(c, b)), out);
+    }
+    if out == *sx && is_suffix(sy, sx) {
+        let mut v = Vec::with_capacity(x.len());
+        for chunk in x.chunks_exact(y.len()) {
+            v.extend(chunk.iter().zip(y).map(|(&a, &b)| f(a, b)));
+        }
+        return (v, out);
+    }
+    if out == *sy && is_suffix(sx, sy) {
+        let mut v = Vec::with_capacity(y.len());
+        for chunk in y.chunks_exact(x.len()) {
+            v.extend(x.iter().zip(chunk).map(|(&a, &b)| f(a, b)));
+        }
+        return (v, out);
+    }
+    let stx = crate::shape::broadcast_strides(sx, &out);
+    let sty = crate::shape::broadcast_strides(sy, &out);
+    let mut v = vec![0.0f32; out.numel()];
+    for_each2(&out, &stx, &sty, |o, i, j| v[o] = f(x[i], y[j]));
+    (v, out)
+}
+
+/// Reduction over selected axes.
+fn keep_shape(name: &str, s: &Shape, axes: &[usize]) -> Shape {
+    let mut k = *s;
+    for &a in axes {
+        assert!(a < s.rank(), "{name}: axis {a} out of range for shape {s}");
+        k = k.with_dim(a, 1);
+    }
+    k
+}
+
+fn drop_axes(s: &Shape, axes: &[usize]) -> Shape {
+    let dims: Vec<usize> = (0..s.rank())
+        .filter(|d| !axes.contains(d))
+        .map(|d| s[d])
+        .collect();
+    Shape::of(&dims)
+}
+
+/// Which reduction a loss applies to its per-sample values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reduction {
+    /// Per-sample values, shape of the inputs without the class/channel axis.
+    None,
+    /// `sum_i w_i l_i` (weights default to 1).
+    Sum,
+    /// `sum_i w_i l_i / sum_i w_i`, or the plain mean without weights; 0 when all weights are 0.
+    Mean,
+}
+
+impl Tensor {
+    // ---------------------------------------------------------------- binary, broadcasting
+
+    /// `self + rhs` with broadcasting.
+    #[track_caller]
+    pub fn add(&self, rhs: &Tensor) -> Tensor {
+        let (v, s) = broadcast_zip(
+            "add",
+            self.data(),
+            self.shp(),
+            rhs.data(),
+            rhs.shp(),
+            |a, b| a + b,
+        );
+        Tensor::from_op(v, s, self.requires_grad() || rhs.requires_grad(), || {
+            Op::Add(self.clone(), rhs.clone())
+        })
+    }
+
+    /// `self - rhs` with broadcasting.
+    #[track_caller]
+    pub fn sub(&self, rhs: &Tensor) -> Tensor {
+        let (v, s) = broadcast_zip(
+            "sub",
+            self.data(),
+            self.shp(),
+            rhs.data(),
+            rhs.shp(),
+            |a, b| a - b,
+        );
+        Tensor::from_op(v, s, self.requires_grad() || rhs.requires_grad(), || {
+            Op::Sub(self.clone(), rhs.clone())
+        })
+    }
+
+    /// `self * rhs` elementwise with broadcasting.
+    #[track_caller]
+    pub fn mul(&self, rhs: &Tensor) -> Tensor {
+        let (v, s) = broadcast_zip(
+            "mul",
+            self.data(),
+            self.shp(),
+            rhs.data(),
+            rhs.shp(),
+            |a, b| a * b,
+        );
+        Tensor::from_op(v, s, self.requires_grad() || rhs.requires_grad(), || {
+            Op::Mul(self.clone(), rhs.clone())
+        })
+    }
+
+    /// `self / rhs` elementwise with broadcasting.
+    #[track_caller]
+    pub fn div(&self, rhs: &Tensor) -> Tensor {
+        let (v, s) = broadcast_zip(
+            "div",
+            self.data(),
+            self.shp(),
+            rhs.data(),
+            rhs.shp(),
+            |a, b| a / b,
+        );
+        Tensor::from_op(v, s, self.requires_grad() || rhs.requires_grad(), || {
+            Op::Div(self.clone(), rhs.clone())
+        })
+    }
+
+    // ---------------------------------------------------------------- scalar and unary
+
+    pub fn add_scalar(&self, c: f32) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), |x| x + c),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::AddScalar(self.clone()),
+        )
+    }
+
+    pub fn sub_scalar(&self, c: f32) -> Tensor {
+        self.add_scalar(-c)
+    }
+
+    pub fn mul_scalar(&self, c: f32) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), |x| x * c),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::MulScalar(self.clone(), c),
+        )
+    }
+
+    pub fn div_scalar(&self, c: f32) -> Tensor {
+        self.mul_scalar(1.0 / c)
+    }
+
+    /// `c - self`.
+    pub fn rsub_scalar(&self, c: f32) -> Tensor {
+        self.neg().add_scalar(c)
+    }
+
+    /// `self^p` elementwise (keep `self > 0` for non-integer `p`).
+    pub fn powf(&self, p: f32) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), |x| x.powf(p)),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Powf(self.clone(), p),
+        )
+    }
+
+    /// `self * self`.
+    pub fn square(&self) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), |x| x * x),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Powf(self.clone(), 2.0),
+        )
+    }
+
+    #[allow(clippy::should_implement_trait)]
+    pub fn neg(&self) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), |x| -x),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Neg(self.clone()),
+        )
+    }
+
+    pub fn exp(&self) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), f32::exp),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Exp(self.clone()),
+        )
+    }
+
+    pub fn log(&self) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), f32::ln),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Log(self.clone()),
+        )
+    }
+
+    pub fn tanh(&self) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), f32::tanh),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Tanh(self.clone()),
+        )
+    }
+
+    pub fn sigmoid(&self) -> Tensor {
+        let f = |x: f32| {
+            if x >= 0.0 {
+                1.0 / (1.0 + (-x).exp())
+            } else {
+                let e = x.exp();
+                e / (1.0 + e)
+            }
+        };
+        Tensor::from_op(
+            map(self.data(), f),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Sigmoid(self.clone()),
+        )
+    }
+
+    /// `max(x, 0)`; the gradient at exactly 0 is taken as 0.
+    pub fn relu(&self) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), |x| x.max(0.0)),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Relu(self.clone()),
+        )
+    }
+
+    pub fn sqrt(&self) -> Tensor {
+        Tensor::from_op(
+            map(self.data(), f32::sqrt),
+            *self.shp(),
+            self.requires_grad(),
+            || Op::Sqrt(self.clone()),
+        )
+    }
+
+    // ---------------------------------------------------------------- reductions
+
+    /// Sum over `axes`; `keepdim` keeps them as size-1 dims.
+    #[track_caller]
+    pub fn sum(&self, axes: &[usize], keepdim: bool) -> Tensor {
+        self.reduce("sum", axes, keepdim, 1.0)
+    }
+
+    /// Mean over `axes`; `keepdim` keeps them as size-1 dims.
+    #[track_caller]
+    pub fn mean(&self, axes: &[usize], keepdim: bool) -> Tensor {
+        let keep = keep_shape("mean", self.shp(), axes);
+        let count = self.numel() / keep.numel().max(1);
+        self.reduce("mean", axes, keepdim, 1.0 / count.max(1) as f32)
+    }
+
+    /// Sum of all values, a scalar `[]`.
+    pub fn sum_all(&self) -> Tensor {
+        let axes: Vec<usize> = (0..self.rank()).collect();
+        self.reduce("sum_all", &axes, false, 1.0)
+    }
+
+    /// Mean of all values, a scalar `[]`.
+    pub fn mean_all(&self) -> Tensor {
+        let axes: Vec<usize> = (0..self.rank()).collect();
+        self.reduce("mean_all", &axes, false, 1.0 / self.numel().max(1) as f32)
+    }
+
+    #[track_caller]
+    fn reduce(&self, name: &str, axes: &[usize], keepdim: bool, scale: f32) -> Tensor {
+        let keep = keep_shape(name, self.shp(), axes);
+        let mut v = crate::shape::reduce_sum(self.data(), self.shp(), &keep);
+        if scale != 1.0 {
+            v.iter_mut().for_each(|x| *x *= scale);
+        }
+        let out = if keepdim {
+            keep
+        } else {
+            drop_axes(self.shp(), axes)
+        };
+        Tensor::from_op(v, out, self.requires_grad(), || Op::Sum {
+            input: self.clone(),
+            keep,
+            scale,
+        })
+    }
+
+    // ---------------------------------------------------------------- matrix products
+
+    /// `self · rhs` over the last two dims; leading (batch) dims must match, or one side has
+    /// none (a shared weight, broadcast over the other's batch).
+    #[track_caller]
+    pub fn matmul(&self, rhs: &Tensor) -> Tensor {
+        self.matmul_ex(rhs, false, false)
+    }
+
+    /// `self · rhs^T` (attention scores `Q K^T`) without materialising the transpose.
+    #[track_caller]
+    pub fn matmul_t(&self, rhs: &Tensor) -> Tensor {
+        self.matmul_ex(rhs, false, true)
+    }
+
+    /// `op(self) · op(rhs)` where `op` transposes the last two dims when its flag is set.
+    #[track_caller]
+    pub fn matmul_ex(&self, rhs: &Tensor, trans_a: bool, trans_b: bool) -> Tensor {
+        let (sa, sb) = (self.shp(), rhs.shp());
+        let (ra, rb) = (sa.rank(), sb.rank());
+        assert!(
+            ra >= 2 && rb >= 2,
+            "matmul: operands need rank >= 2, got {sa} and {sb}"
+        );
+        let (a_rows, a_cols) = (sa[ra - 2], sa[ra - 1]);
+        let (b_rows, b_cols) = (sb[rb - 2], sb[rb - 1]);
+        let (m, k) = if trans_a {
+            (a_cols, a_rows)
+        } else {
+            (a_rows, a_cols)
+        };
+        let (k2, n) = if trans_b {
+            (b_cols, b_rows)
+        } else {
+            (b_rows, b_cols)
+        };
+        assert!(
+            k == k2,
+            "matmul: inner dims differ for {sa} x {sb} (trans_a={trans_a}, trans_b={trans_b})"
+        );
+        let (ba, bb) = (&sa[..ra - 2], &sb[..rb - 2]);
+        let (batch_dims, a_batched, b_batched) = if ba == bb {
+            (ba, true, true)
+        } else if bb.is_empty() {
+            (ba, true, false)
+        } else if ba.is_empty() {
+            (bb, false, true)
+        } else {
+            panic!("matmul: batch dims of {sa} and {sb} differ (they must match, or one side has none)");
+        };
+        let batch: usize = batch_dims.iter().product();
+        let mut out_dims = [0usize; MAX_RANK];
+        out_dims[..batch_dims.len()].copy_from_slice(batch_dims);
+        out_dims[batch_dims.len()] = m;
+        out_dims[batch_dims.len() + 1] = n;
+        let out_shape = Shape::of(&out_dims[..batch_dims.len() + 2]);
+        let mut out = vec![0.0f32; batch * m * n];
+        let dims = MatmulDims {
+            batch,
+            a_rows,
+            a_cols,
+            b_rows,
+            b_cols,
+            m,
+            n,
+            trans_a,
+            trans_b,
+            a_batched,
+            b_batched,
+        };
+        batched_gemm(
+            &mut out,
+            true,
+            false,
+            batch,
+            Operand {
+                data: self.data(),
+                rows: a_rows,
+                cols: a_cols,
+                trans: trans_a,
+                batched: a_batched,
+            },
+            Operand {
+                data: rhs.data(),
+                rows: b_rows,
+                cols: b_cols,
+                trans: trans_b,
+                batched: b_batched,
+            },
+        );
+        Tensor::from_op(
+            out,
+            out_shape,
+            self.requires_grad() || rhs.requires_grad(),
+            || Op::Matmul {
+                a: self.clone(),
+                b: rhs.clone(),
+                dims,
+            },
+        )
+    }
+
+    // ---------------------------------------------------------------- shape ops
+
+    /// Same values, new shape (zero-copy: the storage is shared).
+    #[track_caller]
+    pub fn reshape(&self, shape: &[usize]) -> Tensor {
+        let s = Shape::of(shape);
+        assert!(
+            s.numel() == self.numel(),
+            "reshape: cannot view {} as {s}",
+            self.shp()
+        );
+        let op = if self.requires_grad() && crate::tensor::is_grad_enabled() {
+            Some(Op::Reshape(self.clone()))
+        } else {
+            None
+        };
+        Tensor::share(self, s, op)
+    }
+
+    /// Inserts a size-1 dim at `axis`.
+    #[track_caller]
+    pub fn unsqueeze(&self, axis: usize) -> Tensor {
+        let d = self.shape();
+        assert!(
+            axis <= d.len(),
+            "unsqueeze: axis {axis} out of range for {:?}",
+            d
+        );
+        let mut v = d.to_vec();
+        v.insert(axis, 1);
+        self.reshape(&v)
+    }
+
+    /// Removes the size-1 dim at `axis`.
+    #[track_caller]
+    pub fn squeeze(&self, axis: usize) -> Tensor {
+        let d = self.shape();
+        assert!(
+            axis < d.len() && d[axis] == 1,
+            "squeeze: axis {axis} of {:?} is not of size 1",
+            d
+        );
+        let mut v = d.to_vec();
+        v.remove(axis);
+        self.reshape(&v)
+    }
+
+    /// Reorders the dims: output dim `i` is input dim `perm[i]` (copies into a new buffer).
+    #[track_caller]
+    pub fn permute(&self, perm: &[usize]) -> Tensor {
+        let s = self.shp();
+        let r = s.rank();
+        let mut seen = [false; MAX_RANK];
+        assert!(
+            perm.len() == r
+                && perm
+                    .iter()
+                    .all(|&p| p < r && !std::mem::replace(&mut seen[p], true)),
+            "permute: {perm:?} is not a permutation of the dims of {s}"
+        );
+        let mut p = [0usize; MAX_RANK];
+        p[..r].copy_from_slice(perm);
+        let v = permute_data(self.data(), s, &p);
+        let out = permute_shape(s, &p);
+        Tensor::from_op(v, out, self.requires_grad(), || Op::Permute {
+            input: self.clone(),
+            perm: p,
+        })
+    }
+
+    /// Swaps two dims.
+    #[track_caller]
+    pub fn transpose(&self, d0: usize, d1: usize) -> Tensor {
+        let r = self.rank();
+        assert!(
+            d0 < r && d1 < r,
+            "transpose: dims ({d0}, {d1}) out of range for {:?}",
+            self.shape()
+        );
+        let mut perm: Vec<usize> = (0..r).collect();
+        perm.swap(d0, d1);
+        self.permute(&perm)
+    }
+
+    /// Swaps the last two dims.
+    #[track_caller]
+    pub fn t(&self) -> Tensor {
+        let r = self.rank();
+        assert!(r >= 2, "t: needs rank >= 2, got {:?}", self.shape());
+        self.transpose(r - 2, r - 1)
+    }
+
+    /// `len` entries of `axis` starting at `start` (a copy).
+    #[track_caller]
+    pub fn narrow(&self, axis: usize, start: usize, len: usize) -> Tensor {
+        let s = self.shp();
+        assert!(
+            axis < s.rank() && start + len <= s[axis],
+            "narrow: axis {axis}, range {start}..{} out of bounds for {s}",
+            start + len
+        );
+        let (outer, size, inner) = s.split_at_axis(axis);
+        let mut v = Vec::with_capacity(outer * len * inner);
+        let x = self.data();
+        for o in 0..outer {
+            let base = (o * size + start) * inner;
+            v.extend_from_slice(&x[base..base + len * inner]);
+        }
+        Tensor::from_op(v, s.with_dim(axis, len), self.requires_grad(), || {
+            Op::Narrow {
+                input: self.clone(),
+                axis,
+                start,
+            }
+        })
+    }
+
+    /// Joins tensors along an existing axis; all other dims must agree.
+    #[track_caller]
+    pub fn cat(tensors: &[&Tensor], axis: usize) -> Tensor {
+        assert!(!tensors.is_empty(), "cat: no tensors");
+        let s0 = *tensors[0].shp();
+        assert!(axis < s0.rank(), "cat: axis {axis} out of range for {s0}");
+        let mut total = 0;
+        for t in tensors {
+            let s = t.shp();
+            assert!(
+                s.rank() == s0.rank() && (0..s0.rank()).all(|d| d == axis || s[d] == s0[d]),
+                "cat: shape {s} does not match {s0} outside axis {axis}"
+            );
+            total += s[axis];
+        }
+        let out = s0.with_dim(axis, total);
+        let (outer, _, inner) = out.split_at_axis(axis);
+        let mut v = Vec::with_capacity(out.numel());
+        for o in 0..outer {
+            for t in tensors {
+                let chunk = t.shp()[axis] * inner;
+                v.extend_from_slice(&t.data()[o * chunk..(o + 1) * chunk]);
+            }
+        }
+        let needs = tensors.iter().any(|t| t.requires_grad());
+        Tensor::from_op(v, out, needs, || Op::Cat {
+            inputs: tensors.iter().map(|t| (*t).clone()).collect(),
+            axis,
+        })
+    }
+
+    /// Joins equally shaped tensors along a new axis.
+    #[track_caller]
+    pub fn stack(tensors: &[&Tensor], axis: usize) -> Tensor {
+        assert!(!tensors.is_empty(), "stack: no tensors");
+        let s0 = tensors[0].shape();
+        for t in tensors {
+            assert!(
+                t.shape() == s0,
+                "stack: shape {:?} differs from {:?}",
+                t.shape(),
+                s0
+            );
+        }
+        let parts: Vec<Tensor> = tensors.iter().map(|t| t.unsqueeze(axis)).collect();
+        let refs: Vec<&Tensor> = parts.iter().collect();
+        Tensor::cat(&refs, axis)
+    }
+
+    // ---------------------------------------------------------------- indexing and masks
+
+    /// Picks entries `indices` along `axis`, the same for every position of the other dims:
+    /// output `dims[axis] = indices.len()` (embedding lookup is `table.index_select(0, ids)`).
+    #[track_caller]
+    pub fn index_select(&self, axis: usize, indices: &[usize]) -> Tensor {
+        let s = self.shp();
+        assert!(
+            axis < s.rank(),
+            "index_select: axis {axis} out of range for {s}"
+        );
+        let (outer, size, inner) = s.split_at_axis(axis);
+        if let Some(&bad) = indices.iter().find(|&&i| i >= size) {
+            panic!("index_select: index {bad} out of range for axis {axis} of {s}");
+        }
+        let x = self.data();
+        let mut v = Vec::with_capacity(outer * indices.len() * inner);
+        for o in 0..outer {
+            for &i in indices {
+                let base = (o * size + i) * inner;
+                v.extend_from_slice(&x[base..base + inner]);
+            }
+        }
+        Tensor::from_op(
+            v,
+            s.with_dim(axis, indices.len()),
+            self.requires_grad(),
+            || Op::IndexSelect {
+                input: self.clone(),
+                axis,
+                indices: Arc::from(indices),
+            },
+        )
+    }
+
+    /// Picks `k` entries along `axis` separately for each position of the dims before it:
+    /// `indices` holds `prod(dims[..axis]) * k` values (row-major over those dims, then `k`),
+    /// and output `dims[axis] = k`. The dims after `axis` are carried along whole.
+    ///
+    /// Choosing the manoeuvre head per step: heads `[B,T,3,5]`, indices `[B*T]` (k = 1),
+    /// `heads.gather(2, &idx)` gives `[B,T,1,5]`.
+    #[track_caller]
+    pub fn gather(&self, axis: usize, indices: &[usize]) -> Tensor {
+        let s = self.shp();
+        assert!(axis < s.rank(), "gather: axis {axis} out of range for {s}");
+        let (outer, size, inner) = s.split_at_axis(axis);
+        assert!(
+            outer > 0 && indices.len() % outer == 0,
+            "gather: {} indices do not split into the {outer} positions before axis {axis} of {s}",
+            indices.len()
+        );
+        let k = indices.len() / outer;
+        if let Some(&bad) = indices.iter().find(|&&i| i >= size) {
+            panic!("gather: index {bad} out of range for axis {axis} of {s}");
+        }
+        let x = self.data();
+        let mut v = Vec::with_capacity(outer * k * inner);
+        for o in 0..outer {
+            for &i in &indices[o * k..(o + 1) * k] {
+                let base = (o * size + i) * inner;
+                v.extend_from_slice(&x[base..base + inner]);
+            }
+        }
+        Tensor::from_op(v, s.with_dim(axis, k), self.requires_grad(), || {
+            Op::Gather {
+                input: self.clone(),
+                axis,
+                indices: Arc::from(indices),
+            }
+        })
+    }
+
+    /// `value` where `mask != 0`, `self` elsewhere; `mask` broadcasts to `self` and is a
+    /// constant (no gradient flows into it).
+    #[track_caller]
+    pub fn masked_fill(&self, mask: &Tensor, value: f32) -> Tensor {
+        let s = self.shp();
+        let (v, out) = broadcast_zip(
+            "masked_fill",
+            self.data(),
+            s,
+            mask.data(),
+            mask.shp(),
+            |x, m| {
+                if m != 0.0 {
+                    value
+                } else {
+                    x
+                }
+            },
+        );
+        assert!(
+            out == *s,
+            "masked_fill: mask {} must broadcast to the input {s}",
+            mask.shp()
+        );
+        Tensor::from_op(v, out, self.requires_grad(), || Op::MaskedFill {
+            input: self.clone(),
+            mask: mask.detach(),
+        })
+    }
+
+    /// Dropout with drop probability `p`, survivors scaled by `1/(1-p)`. The mask is a pure
+    /// function of `(seed, flat index)`: the same seed drops the same entries, and backward
+    /// regenerates it instead of storing it. Call it only in training.
+    #[track_caller]
+    pub fn dropout(&self, p: f32, seed: u64) -> Tensor {
+        assert!(
+            (0.0..1.0).contains(&p),
+            "dropout: p = {p} must be in [0, 1)"
+        );
+        if p == 0.0 {
+            return self.clone();
+        }
+        let scale = 1.0 / (1.0 - p);
+        let v: Vec<f32> = self
+            .data()
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| {
+                if dropout_keep(seed, i, p) {
+                    x * scale
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Tensor::from_op(v, *self.shp(), self.requires_grad(), || Op::Dropout {
+            input: self.clone(),
+            p,
+            seed,
+        })
+    }
+
+    /// Index of the largest value along the last axis, per row (not differentiable).
+    pub fn argmax_last(&self) -> Vec<usize> {
+        let s = self.shp();
+        let c = if s.rank() == 0 { 1 } else { s[s.rank() - 1] };
+        if c == 0 {
+            return Vec::new();
+        }
+        self.data()
+            .chunks_exact(c)
+            .map(|row| {
+                let mut best = 0;
+                for (j, &v) in row.iter().enumerate() {
+                    if v > row[best] {
+                        best = j;
+                    }
+                }
+                best
+            })
+            .collect()
+    }
+}
+
+#[inline]
+pub(crate) fn dropout_keep(seed: u64, i: usize, p: f32) -> bool {
+    crate::rng::uniform01(seed, i as u64) >= p
+}
+
+pub(crate) fn permute_shape(s: &Shape, p: &[usize; MAX_RANK]) -> Shape {
+    let r = s.rank();
+    let mut d = [0usize; MAX_RANK];
+    for i in 0..r {
+        d[i] = s[p[i]];
+    }
+    Shape::of(&d[..r])
+}
+
+pub(crate) fn permute_data(x: &[f32], s: &Shape, p: &[usize; MAX_RANK]) -> Vec<f32> {
+    let r = s.rank();
+    let out = permute_shape(s, p);
+    let st = s.strides();
+    let mut ps = [0usize; MAX_RANK];
+    for i in 0..r {
+        ps[i] = st[p[i]];
+    }
+    let mut v = vec![0.0f32; x.len()];
+    for_each1(&out, &ps, |o, i| v[o] = x[i]);
+    v
+}
+
+impl Tensor {
+    /// A new node viewing `src`'s storage with another shape.
+    pub(crate) fn share(src: &Tensor, shape: Shape, op: Option<Op>) -> Tensor {
+        Tensor(Arc::new(crate::tensor::Node {
+            id: crate::tensor::TensorId::fresh(),
+            shape,
+            storage: src.0.storage.clone(),
+            requires_grad: op.is_some(),
+            op,
+        }))
+    }
+}
+
+macro_rules! bin_operator {
+    ($trait:ident, $method:ident, $scalar:expr) => {
+        impl std::ops::$trait<&Tensor> for &Tensor {
+            type Output = Tensor;
+            #[track_caller]
+            fn $method(self, rhs: &Tensor) -> Tensor {
+                Tensor::$method(self, rhs)
+            }
+        }
+        impl std::ops::$trait<Tensor> for Tensor {
+            type Output = Tensor;
+            #[track_caller]
+            fn $method(self, rhs: Tensor) -> Tensor {
+                Tensor::$method(&self, &rhs)
+            }
+        }
+        impl std::ops::$trait<f32> for &Tensor {
+            type Output = Tensor;
+            fn $method(self, rhs: f32) -> Tensor {
+                $scalar(self, rhs)
+            }
+        }
+        impl std::ops::$trait<f32> for Tensor {
+            type Output = Tensor;
+            fn $method(self, rhs: f32) -> Tensor {
+                $scalar(&self, rhs)
+            }
+        }
+    };
+}
+
+bin_operator!(Add, add, Tensor::add_scalar);
+bin_operator!(Sub, sub, Tensor::sub_scalar);
+bin_operator!(Mul, mul, Tensor::mul_scalar);
+bin_operator!(Div, div, Tensor::div_scalar);
+
+impl std::ops::Neg for &Tensor {
+    type Output = Tensor;
+    fn neg(self) -> Tensor {
+        Tensor::neg(self)
+    }
+}
+
+impl std::ops::Neg for Tensor {
+    type Output = Tensor;
+    fn neg(self) -> Tensor {
+        Tensor::neg(&self)
+    }
+}
