@@ -13,7 +13,30 @@ use crate::ops::{broadcast_zip, dropout_keep, permute_data, Reduction};
 use crate::shape::{broadcast_to, sum_to_shape, Shape, MAX_RANK};
 use crate::tensor::{Tensor, TensorId};
 use std::collections::{HashMap, HashSet};
+use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::Arc;
+
+/// Ids are distinct counters: one multiply spreads them well enough, and SipHash would be a
+/// visible share of a small graph's backward pass.
+#[derive(Default)]
+pub(crate) struct IdHasher(u64);
+
+impl Hasher for IdHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (v ^ (v >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+type IdMap<V> = HashMap<TensorId, V, BuildHasherDefault<IdHasher>>;
+type IdSet = HashSet<TensorId, BuildHasherDefault<IdHasher>>;
 
 /// Shapes of one (batched) matrix product, recorded for its backward pass.
 #[derive(Clone, Copy, Debug)]
@@ -217,7 +240,7 @@ impl Op {
 /// Gradients of the leaves (parameters) of one backward pass, keyed by tensor id.
 #[derive(Default)]
 pub struct GradStore {
-    grads: HashMap<TensorId, Tensor>,
+    grads: IdMap<Tensor>,
 }
 
 impl std::fmt::Debug for GradStore {
@@ -305,7 +328,7 @@ impl GradStore {
 
 /// Every tensor reachable from `root` through recorded ops that needs a gradient.
 pub(crate) fn reachable(root: &Tensor) -> Vec<Tensor> {
-    let mut seen: HashSet<TensorId> = HashSet::new();
+    let mut seen = IdSet::default();
     let mut out = Vec::new();
     let mut stack = vec![root.clone()];
     seen.insert(root.id());
@@ -353,7 +376,7 @@ impl Tensor {
         }
         let mut nodes = reachable(self);
         nodes.sort_unstable_by_key(|t| std::cmp::Reverse(t.id()));
-        let mut pending: HashMap<TensorId, Vec<f32>> = HashMap::new();
+        let mut pending: IdMap<Vec<f32>> = IdMap::default();
         pending.insert(self.id(), seed.to_vec());
         for node in nodes {
             let Some(grad) = pending.remove(&node.id()) else {
@@ -375,7 +398,7 @@ impl Tensor {
     }
 }
 
-fn accumulate(pending: &mut HashMap<TensorId, Vec<f32>>, t: &Tensor, g: Vec<f32>) {
+fn accumulate(pending: &mut IdMap<Vec<f32>>, t: &Tensor, g: Vec<f32>) {
     debug_assert_eq!(g.len(), t.numel(), "gradient size for {:?}", t.shape());
     match pending.get_mut(&t.id()) {
         Some(acc) => acc.iter_mut().zip(&g).for_each(|(a, b)| *a += b),

@@ -279,6 +279,16 @@ pub(crate) fn broadcast_to(data: &[f32], from: &Shape, to: &Shape) -> Vec<f32> {
         }
         return out;
     }
+    let r = to.rank();
+    if from.rank() == r && from[r - 1] == 1 && from[..r - 1] == to[..r - 1] {
+        // Per-row values (a row mean's gradient) repeated along the last axis.
+        let d = to[r - 1];
+        let mut out = Vec::with_capacity(to.numel());
+        for &v in data {
+            out.extend(std::iter::repeat_n(v, d));
+        }
+        return out;
+    }
     let mut out = vec![0.0f32; to.numel()];
     let st = broadcast_strides(from, to);
     for_each1(to, &st, |o, i| out[o] = data[i]);
@@ -297,6 +307,19 @@ mod tests {
         assert!(broadcast_shapes(&Shape::of(&[2, 3]), &Shape::of(&[4])).is_none());
         assert!(is_suffix(&Shape::of(&[1, 3]), &Shape::of(&[2, 3])));
         assert!(!is_suffix(&Shape::of(&[2, 1]), &Shape::of(&[2, 3])));
+    }
+
+    #[test]
+    fn broadcast_to_rows_and_general() {
+        let rows = broadcast_to(&[1., 2.], &Shape::of(&[2, 1]), &Shape::of(&[2, 3]));
+        assert_eq!(rows, vec![1., 1., 1., 2., 2., 2.]);
+        // [2,1,2] -> [2,2,2]: each row of the middle axis repeated.
+        let g = broadcast_to(
+            &[1., 2., 3., 4.],
+            &Shape::of(&[2, 1, 2]),
+            &Shape::of(&[2, 2, 2]),
+        );
+        assert_eq!(g, vec![1., 2., 1., 2., 3., 4., 3., 4.]);
     }
 
     #[test]
