@@ -19,6 +19,7 @@ pub const NLL_RHO_MAX: f64 = 1.0 - 1e-6;
 /// Standard deviations are clamped from below to this in [`Tensor::bivariate_nll`].
 pub const NLL_SIGMA_MIN: f64 = 1e-6;
 
+#[track_caller]
 fn last_dim(name: &str, s: &Shape) -> usize {
     assert!(s.rank() >= 1, "{name}: needs rank >= 1, got {s}");
     s[s.rank() - 1]

@@ -7,10 +7,15 @@
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
 
 /// Below this many multiply-adds a product runs on the calling thread: thread hand-off
 /// costs more than it saves (about 256^3).
 pub(crate) const PAR_MIN_FLOPS: usize = 256 * 256 * 256;
+
+/// A batch of small products (each below [`PAR_MIN_FLOPS`]) is split across rayon threads
+/// above this many multiply-adds in total (e.g. attention over `[B*H]` heads).
+pub(crate) const PAR_BATCH_MIN_FLOPS: usize = 1 << 18;
 
 /// One operand of a (batched) product: stored row-major as `rows x cols` per batch item.
 #[derive(Clone, Copy)]
@@ -109,6 +114,19 @@ pub(crate) fn batched_gemm(
         return;
     }
     let out_size = m * n;
+    let (k, _) = rhs.logical();
+    let item_flops = m * n * k;
+    if dst_batched
+        && batch > 1
+        && out_size > 0
+        && item_flops < PAR_MIN_FLOPS
+        && batch * item_flops >= PAR_BATCH_MIN_FLOPS
+    {
+        dst.par_chunks_mut(out_size)
+            .enumerate()
+            .for_each(|(b, slot)| gemm(slot, accumulate, lhs.view(b), rhs.view(b)));
+        return;
+    }
     for b in 0..batch {
         let (slot, acc) = if dst_batched {
             (&mut dst[b * out_size..(b + 1) * out_size], accumulate)

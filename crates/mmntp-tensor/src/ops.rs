@@ -86,7 +86,8 @@ pub(crate) fn broadcast_zip(
     (v, out)
 }
 
-/// Reduction over selected axes.
+/// The input shape with the reduced `axes` set to 1.
+#[track_caller]
 fn keep_shape(name: &str, s: &Shape, axes: &[usize]) -> Shape {
     let mut k = *s;
     for &a in axes {

@@ -42,6 +42,37 @@ fn batched_matmul_matches_per_item_products() {
 }
 
 #[test]
+fn large_batches_of_small_products_match_per_item_products() {
+    // 64 items of 16x16x16 = 2^18 multiply-adds: the batch is split across threads, in the
+    // forward and in both gradients; the per-item products run one by one.
+    let a = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 21).to_param();
+    let b = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 22).to_param();
+    let w = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 23);
+    let c = a.matmul_t(&b);
+    let g = c.mul(&w).sum_all().backward();
+    let mut items = Vec::new();
+    for i in 0..64 {
+        let ai = a.narrow(0, i, 1).reshape(&[16, 16]);
+        let bi = b.narrow(0, i, 1).reshape(&[16, 16]);
+        items.push(ai.matmul(&bi.t()).unsqueeze(0));
+    }
+    let refs: Vec<&Tensor> = items.iter().collect();
+    let c_ref = Tensor::cat(&refs, 0);
+    close(&c.to_vec(), &c_ref.to_vec(), 1e-5);
+    let g_ref = c_ref.mul(&w).sum_all().backward();
+    close(
+        &g.get(&a).unwrap().to_vec(),
+        &g_ref.get(&a).unwrap().to_vec(),
+        1e-5,
+    );
+    close(
+        &g.get(&b).unwrap().to_vec(),
+        &g_ref.get(&b).unwrap().to_vec(),
+        1e-5,
+    );
+}
+
+#[test]
 fn broadcasting_add_and_mul() {
     // [2,3] + [3] adds the row to each row; [2,3] * [2,1] scales each row.
     let a = Tensor::new(vec![1., 2., 3., 4., 5., 6.], &[2, 3]);

@@ -76,6 +76,10 @@ proptest! {
         check_grad(std::slice::from_ref(&a), |x| x[0].add_scalar(c))?;
         check_grad(std::slice::from_ref(&a), |x| x[0].mul_scalar(c))?;
         check_grad(std::slice::from_ref(&a), |x| x[0].rsub_scalar(c))?;
+        check_grad(std::slice::from_ref(&a), |x| x[0].sub_scalar(c))?;
+        check_grad(std::slice::from_ref(&a), |x| x[0].div_scalar(c.abs() + 0.5))?;
+        // Operator forms route to the same ops.
+        check_grad(std::slice::from_ref(&a), |x| -(&(&x[0] * 2.0) + 1.0) / 3.0 - 0.5)?;
         check_grad(&[a], |x| x[0].neg())?;
     }
 
