@@ -9,9 +9,10 @@
 
 use crate::fused;
 use crate::matmul::{batched_gemm, Operand};
-use crate::ops::{broadcast_zip, dropout_keep, permute_data, Reduction};
+use crate::ops::{broadcast_zip, dropout_keep, permute_data, Reduction, PAR_MIN_ELEMS};
 use crate::shape::{broadcast_to, sum_to_shape, Shape, MAX_RANK};
 use crate::tensor::{Tensor, TensorId};
+use rayon::prelude::*;
 use std::collections::{HashMap, HashSet};
 use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::Arc;
@@ -238,7 +239,7 @@ impl Op {
 }
 
 /// Gradients of the leaves (parameters) of one backward pass, keyed by tensor id.
-#[derive(Default)]
+#[derive(Default, Clone)]
 pub struct GradStore {
     grads: IdMap<Tensor>,
 }
@@ -377,15 +378,21 @@ impl Tensor {
         let mut nodes = reachable(self);
         nodes.sort_unstable_by_key(|t| std::cmp::Reverse(t.id()));
         let mut pending: IdMap<Vec<f32>> = IdMap::default();
+        #[cfg(test)]
+        PEAK_PENDING.with(|p| p.set(0));
         pending.insert(self.id(), seed.to_vec());
         for node in nodes {
             let Some(grad) = pending.remove(&node.id()) else {
                 continue;
             };
             match &node.0.op {
-                Some(op) => backward_step(op, &node, grad, &mut |t: &Tensor, g: Vec<f32>| {
-                    accumulate(&mut pending, t, g)
-                }),
+                Some(op) => {
+                    backward_step(op, &node, grad, &mut |t: &Tensor, g: Vec<f32>| {
+                        accumulate(&mut pending, t, g)
+                    });
+                    #[cfg(test)]
+                    PEAK_PENDING.with(|p| p.set(p.get().max(pending.len())));
+                }
                 None => {
                     let shape = *node.shp();
                     store
@@ -396,6 +403,12 @@ impl Tensor {
         }
         store
     }
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Most gradients held at once by the last backward pass on this thread.
+    pub(crate) static PEAK_PENDING: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
 }
 
 fn accumulate(pending: &mut IdMap<Vec<f32>>, t: &Tensor, g: Vec<f32>) {
@@ -412,12 +425,22 @@ fn accumulate(pending: &mut IdMap<Vec<f32>>, t: &Tensor, g: Vec<f32>) {
 fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tensor, Vec<f32>)) {
     let so = *out.shp();
     let y = out.data();
-    let unary =
-        |x: &Tensor, push: &mut dyn FnMut(&Tensor, Vec<f32>), f: &dyn Fn(usize, f32) -> f32| {
-            if x.requires_grad() {
-                push(x, g.iter().enumerate().map(|(i, &gv)| f(i, gv)).collect());
-            }
-        };
+    let unary = |x: &Tensor,
+                 push: &mut dyn FnMut(&Tensor, Vec<f32>),
+                 f: &(dyn Fn(usize, f32) -> f32 + Sync)| {
+        if x.requires_grad() {
+            let gi = if g.len() >= PAR_MIN_ELEMS {
+                g.par_iter()
+                    .enumerate()
+                    .with_min_len(4096)
+                    .map(|(i, &gv)| f(i, gv))
+                    .collect()
+            } else {
+                g.iter().enumerate().map(|(i, &gv)| f(i, gv)).collect()
+            };
+            push(x, gi);
+        }
+    };
     match op {
         Op::Add(a, b) => match (a.requires_grad(), b.requires_grad()) {
             (true, true) => {
@@ -766,5 +789,29 @@ fn matmul_backward(
             );
         }
         push(b, gb);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PEAK_PENDING;
+    use crate::Tensor;
+
+    #[test]
+    fn intermediate_gradients_are_freed_once_consumed() {
+        // A chain of 1000 ops holds at most one pending gradient at a time.
+        let x = Tensor::param(vec![1.0, 2.0], &[2]);
+        let mut y = x.clone();
+        for _ in 0..1000 {
+            y = y.tanh().mul_scalar(1.5);
+        }
+        let g = y.sum_all().backward();
+        assert_eq!(g.len(), 1);
+        assert!(PEAK_PENDING.with(|p| p.get()) <= 1);
+        // Two branches joined at the end: at most both branches at once.
+        let a = x.exp().mul_scalar(2.0).tanh();
+        let b = x.sqrt().mul_scalar(3.0).tanh();
+        a.add(&b).sum_all().backward();
+        assert!(PEAK_PENDING.with(|p| p.get()) <= 2);
     }
 }
