@@ -741,7 +741,7 @@ fn matmul_backward(
         batched: d.b_batched,
     };
     if a.requires_grad() {
-        let mut ga = vec![0.0f32; a.numel()];
+        let mut ga = crate::pool::take(a.numel());
         if !d.trans_a {
             // dA = dC · op(B)^T
             batched_gemm(
@@ -766,7 +766,7 @@ fn matmul_backward(
         push(a, ga);
     }
     if b.requires_grad() {
-        let mut gb = vec![0.0f32; b.numel()];
+        let mut gb = crate::pool::take(b.numel());
         if !d.trans_b {
             // dB = op(A)^T · dC
             batched_gemm(

@@ -236,6 +236,7 @@ impl Tensor {
     /// `(1 - rho)(1 + rho)`, after clamping `rho` to `[-NLL_RHO_MAX, NLL_RHO_MAX]`
     /// (`1 - 1e-6`) and each sigma to at least `NLL_SIGMA_MIN` (`1e-6`). So the output stays
     /// finite for tiny sigmas and `|rho| -> 1` (and for `rho = ±1` or `sigma <= 0` exactly).
+    /// NaN inputs stay NaN (the guard never hides a diverged model).
     /// Gradient at a clamp: straight-through. The derivative is evaluated at the clamped
     /// value and passed to the raw input unchanged (not zeroed as `clamp` would), so a
     /// parameter pushed past a bound still feels the pull back into range.
@@ -272,8 +273,10 @@ impl Tensor {
 /// NLL of one element and its gradient w.r.t. `(mu_x, mu_y, sigma_x, sigma_y, rho)`.
 pub(crate) fn nll_terms(p: &[f32], y: &[f32]) -> (f64, [f64; 5]) {
     let (mx, my) = (p[0] as f64, p[1] as f64);
-    let sx = (p[2] as f64).max(NLL_SIGMA_MIN);
-    let sy = (p[3] as f64).max(NLL_SIGMA_MIN);
+    // `f64::max` would turn a NaN sigma into the bound and hide a diverged model: keep NaN.
+    let floor = |s: f64| if s.is_nan() { s } else { s.max(NLL_SIGMA_MIN) };
+    let sx = floor(p[2] as f64);
+    let sy = floor(p[3] as f64);
     let rho = (p[4] as f64).clamp(-NLL_RHO_MAX, NLL_RHO_MAX);
     let nx = (y[0] as f64 - mx) / sx;
     let ny = (y[1] as f64 - my) / sy;

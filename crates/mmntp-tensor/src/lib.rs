@@ -19,6 +19,7 @@ mod error;
 mod fused;
 mod matmul;
 mod ops;
+mod pool;
 mod rng;
 mod shape;
 mod tensor;

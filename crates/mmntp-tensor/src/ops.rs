@@ -412,7 +412,8 @@ impl Tensor {
         out_dims[batch_dims.len()] = m;
         out_dims[batch_dims.len() + 1] = n;
         let out_shape = Shape::of(&out_dims[..batch_dims.len() + 2]);
-        let mut out = vec![0.0f32; batch * m * n];
+        // Every value is overwritten by the product (Accum::Replace).
+        let mut out = crate::pool::take(batch * m * n);
         let dims = MatmulDims {
             batch,
             a_rows,

@@ -35,6 +35,9 @@ impl Drop for Node {
     // A chain of 10^5 recorded ops is 10^5 nested Arcs: the default drop would recurse once
     // per node and overflow the stack. Unlink iteratively instead.
     fn drop(&mut self) {
+        if let Some(buffer) = Arc::get_mut(&mut self.storage) {
+            crate::pool::give(std::mem::take(buffer));
+        }
         let Some(op) = self.op.take() else { return };
         let mut pending: Vec<Tensor> = Vec::new();
         op.into_inputs(&mut pending);

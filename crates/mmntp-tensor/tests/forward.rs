@@ -251,6 +251,9 @@ fn bivariate_nll_is_guarded_at_the_edges() {
     // Tiny and zero sigma stay finite.
     assert!(at(0.0, 1e-30).is_finite());
     assert!(at(0.0, 0.0).is_finite());
+    // NaN is not clamped away: a diverged model must show in the loss.
+    assert!(at(0.0, f32::NAN).is_nan());
+    assert!(at(f32::NAN, 1.0).is_nan());
     // Gradients at the clamps are finite and straight-through (equal past the bound).
     let grad = |rho: f32| {
         let p = Tensor::param(vec![0., 0., 1e-8, 1.0, rho], &[5]);
@@ -298,4 +301,39 @@ fn shape_mismatch_names_op_and_shapes() {
 #[should_panic(expected = "matmul: inner dims differ for [2, 3] x [2, 3]")]
 fn matmul_mismatch_names_shapes() {
     let _ = Tensor::zeros(&[2, 3]).matmul(&Tensor::zeros(&[2, 3]));
+}
+
+#[test]
+fn reused_output_buffers_never_leak_stale_values() {
+    // Large outputs come from a per-thread pool of freed buffers with stale contents: every
+    // path must overwrite them. Fill the pool with non-zero garbage first.
+    let b = Tensor::rand_uniform(&[128, 128], -1.0, 1.0, 31);
+    for seed in 0..4 {
+        drop(Tensor::rand_uniform(&[128, 128], 5.0, 6.0, seed).matmul(&b));
+    }
+    // 0 · B = 0
+    assert!(Tensor::zeros(&[128, 128])
+        .matmul(&b)
+        .data()
+        .iter()
+        .all(|&v| v == 0.0));
+    // Empty inner dimension: the product is all zeros.
+    drop(Tensor::rand_uniform(&[128, 128], 5.0, 6.0, 9).matmul(&b));
+    let empty = Tensor::zeros(&[16384, 0]).matmul(&Tensor::zeros(&[0, 1]));
+    assert!(empty.data().iter().all(|&v| v == 0.0));
+    // Gradients: L = sum(A B)  =>  dA[i][j] = sum_n B[j][n], dB[j][n] = sum_i A[i][j].
+    drop(Tensor::rand_uniform(&[128, 128], 5.0, 6.0, 10).matmul(&b));
+    let a = Tensor::rand_uniform(&[128, 128], -1.0, 1.0, 32).to_param();
+    let bp = b.to_param();
+    let g = a.matmul(&bp).sum_all().backward();
+    let b_row_sums = b.sum(&[1], false).to_vec();
+    let a_col_sums = a.sum(&[0], false).to_vec();
+    let ga = g.get(&a).unwrap().to_vec();
+    let gb = g.get(&bp).unwrap().to_vec();
+    for i in 0..128 {
+        for j in 0..128 {
+            assert_abs_diff_eq!(ga[i * 128 + j], b_row_sums[j], epsilon = 1e-3);
+            assert_abs_diff_eq!(gb[i * 128 + j], a_col_sums[i], epsilon = 1e-3);
+        }
+    }
 }
