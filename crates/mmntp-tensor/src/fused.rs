@@ -72,7 +72,7 @@ impl Tensor {
     #[track_caller]
     pub fn softmax(&self) -> Tensor {
         let c = last_dim("softmax", self.shp());
-        let mut v = self.to_vec();
+        let mut v = crate::pool::copy_of(self.data());
         for_rows(&mut v, c, |_, r| softmax_row(r));
         Tensor::from_op(v, *self.shp(), self.requires_grad(), || {
             Op::Softmax(self.clone())
@@ -107,7 +107,7 @@ impl Tensor {
     #[track_caller]
     pub fn log_softmax(&self) -> Tensor {
         let c = last_dim("log_softmax", self.shp());
-        let mut v = self.to_vec();
+        let mut v = crate::pool::copy_of(self.data());
         for_rows(&mut v, c, |_, r| {
             let lse = logsumexp(r);
             r.iter_mut().for_each(|x| *x -= lse);
@@ -191,7 +191,7 @@ impl Tensor {
             beta.shape()
         );
         let rows = self.numel().checked_div(d).unwrap_or(0);
-        let mut v = self.to_vec();
+        let mut v = crate::pool::copy_of(self.data());
         let mut stats = vec![0.0f32; 2 * rows];
         let (g, b) = (gamma.data(), beta.data());
         let kernel = |r: &mut [f32], st: &mut [f32]| {

@@ -16,24 +16,38 @@ pub(crate) const PAR_MIN_ELEMS: usize = 1 << 15;
 
 #[inline]
 pub(crate) fn map(x: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) -> Vec<f32> {
-    if x.len() >= PAR_MIN_ELEMS {
-        x.par_iter().with_min_len(4096).map(|&v| f(v)).collect()
-    } else {
-        x.iter().map(|&v| f(v)).collect()
+    if x.len() < crate::pool::MIN_POOLED {
+        return x.iter().map(|&v| f(v)).collect();
     }
+    let mut out = crate::pool::take(x.len());
+    if x.len() >= PAR_MIN_ELEMS {
+        out.par_iter_mut()
+            .zip(x.par_iter())
+            .with_min_len(4096)
+            .for_each(|(o, &v)| *o = f(v));
+    } else {
+        out.iter_mut().zip(x).for_each(|(o, &v)| *o = f(v));
+    }
+    out
 }
 
 #[inline]
 pub(crate) fn zip_map(x: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f32 + Sync + Send) -> Vec<f32> {
-    if x.len() >= PAR_MIN_ELEMS {
-        x.par_iter()
-            .zip(y.par_iter())
-            .with_min_len(4096)
-            .map(|(&a, &b)| f(a, b))
-            .collect()
-    } else {
-        x.iter().zip(y).map(|(&a, &b)| f(a, b)).collect()
+    if x.len() < crate::pool::MIN_POOLED {
+        return x.iter().zip(y).map(|(&a, &b)| f(a, b)).collect();
     }
+    let mut out = crate::pool::take(x.len());
+    if x.len() >= PAR_MIN_ELEMS {
+        out.par_iter_mut()
+            .zip(x.par_iter().zip(y.par_iter()))
+            .with_min_len(4096)
+            .for_each(|(o, (&a, &b))| *o = f(a, b));
+    } else {
+        out.iter_mut()
+            .zip(x.iter().zip(y))
+            .for_each(|(o, (&a, &b))| *o = f(a, b));
+    }
+    out
 }
 
 /// `f(x, y)` with NumPy broadcasting; fast paths for equal shapes, scalars and trailing-row

@@ -7,7 +7,7 @@
 use std::cell::RefCell;
 
 /// Buffers smaller than this (in values) go through the allocator as usual.
-const MIN_POOLED: usize = 1 << 14;
+pub(crate) const MIN_POOLED: usize = 1 << 14;
 /// At most this many idle buffers are kept per thread.
 const MAX_IDLE: usize = 16;
 
@@ -34,6 +34,16 @@ pub(crate) fn take(n: usize) -> Vec<f32> {
         }
     }
     vec![0.0; n]
+}
+
+/// A copy of `x`, in a reused buffer when large.
+pub(crate) fn copy_of(x: &[f32]) -> Vec<f32> {
+    if x.len() < MIN_POOLED {
+        return x.to_vec();
+    }
+    let mut v = take(x.len());
+    v.copy_from_slice(x);
+    v
 }
 
 /// Hands a no-longer-used buffer back for reuse on this thread.

@@ -337,3 +337,32 @@ fn reused_output_buffers_never_leak_stale_values() {
         }
     }
 }
+
+#[test]
+fn large_elementwise_and_row_ops_match_per_element_math() {
+    // 20000 values: pooled buffer, one thread; 40000: pooled and split across threads.
+    for rows in [200usize, 400] {
+        for seed in 0..3 {
+            drop(Tensor::rand_uniform(&[rows, 100], 7.0, 8.0, seed).exp());
+        }
+        let x = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 40);
+        let y = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 41);
+        let (xd, yd) = (x.data(), y.data());
+        let e = x.exp();
+        let s = x.add(&y);
+        let p = x.mul(&y);
+        for i in 0..xd.len() {
+            assert_eq!(e.data()[i], xd[i].exp());
+            assert_eq!(s.data()[i], xd[i] + yd[i]);
+            assert_eq!(p.data()[i], xd[i] * yd[i]);
+        }
+        for row in x.softmax().data().chunks(100) {
+            assert_abs_diff_eq!(row.iter().sum::<f32>(), 1.0, epsilon = 1e-5);
+        }
+        let ls = x.log_softmax();
+        let sm = x.softmax();
+        for (a, b) in ls.data().iter().zip(sm.data()) {
+            assert_abs_diff_eq!(*a, b.ln(), epsilon = 1e-4);
+        }
+    }
+}
