@@ -8,6 +8,8 @@ use std::cell::RefCell;
 
 /// Buffers smaller than this (in values) go through the allocator as usual.
 pub(crate) const MIN_POOLED: usize = 1 << 14;
+/// Larger buffers are not kept: one huge tensor must not stay pinned after its use.
+const MAX_POOLED: usize = 1 << 24;
 /// At most this many idle buffers are kept per thread.
 const MAX_IDLE: usize = 16;
 
@@ -48,7 +50,7 @@ pub(crate) fn copy_of(x: &[f32]) -> Vec<f32> {
 
 /// Hands a no-longer-used buffer back for reuse on this thread.
 pub(crate) fn give(v: Vec<f32>) {
-    if v.len() < MIN_POOLED {
+    if v.len() < MIN_POOLED || v.capacity() > MAX_POOLED {
         return;
     }
     // During thread teardown the pool may be gone: then the buffer is simply freed.
