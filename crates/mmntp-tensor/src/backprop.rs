@@ -632,8 +632,9 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
         }
         Op::Dropout { input, p, seed } => {
             let scale = 1.0 / (1.0 - p);
+            let stream = crate::rng::Stream::new(*seed);
             unary(input, push, &|i, gv| {
-                if dropout_keep(*seed, i, *p) {
+                if dropout_keep(stream, i, *p) {
                     gv * scale
                 } else {
                     0.0

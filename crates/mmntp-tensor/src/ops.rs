@@ -754,18 +754,26 @@ impl Tensor {
             return self.clone();
         }
         let scale = 1.0 / (1.0 - p);
-        let v: Vec<f32> = self
-            .data()
-            .iter()
-            .enumerate()
-            .map(|(i, &x)| {
-                if dropout_keep(seed, i, p) {
-                    x * scale
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let stream = crate::rng::Stream::new(seed);
+        let x = self.data();
+        let keep = |i: usize, v: f32| {
+            if dropout_keep(stream, i, p) {
+                v * scale
+            } else {
+                0.0
+            }
+        };
+        let v: Vec<f32> = if x.len() >= PAR_MIN_ELEMS {
+            let mut out = crate::pool::take(x.len());
+            out.par_iter_mut()
+                .zip(x.par_iter())
+                .enumerate()
+                .with_min_len(4096)
+                .for_each(|(i, (o, &v))| *o = keep(i, v));
+            out
+        } else {
+            x.iter().enumerate().map(|(i, &v)| keep(i, v)).collect()
+        };
         Tensor::from_op(v, *self.shp(), self.requires_grad(), || Op::Dropout {
             input: self.clone(),
             p,
@@ -795,9 +803,10 @@ impl Tensor {
     }
 }
 
+/// Whether dropout keeps value `i`; the forward pass uses the same rule on the same stream.
 #[inline]
-pub(crate) fn dropout_keep(seed: u64, i: usize, p: f32) -> bool {
-    crate::rng::uniform01(seed, i as u64) >= p
+pub(crate) fn dropout_keep(stream: crate::rng::Stream, i: usize, p: f32) -> bool {
+    stream.uniform01(i as u64) >= p
 }
 
 pub(crate) fn permute_shape(s: &Shape, p: &[usize; MAX_RANK]) -> Shape {

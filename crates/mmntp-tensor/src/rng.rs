@@ -12,13 +12,36 @@ fn splitmix64(mut z: u64) -> u64 {
 
 #[inline]
 pub(crate) fn bits(seed: u64, i: u64) -> u64 {
-    splitmix64(splitmix64(seed) ^ i.wrapping_mul(0xD1B5_4A32_D192_ED03))
+    Stream::new(seed).bits(i)
+}
+
+/// One seed's stream with the seed already mixed, for loops over many indices.
+#[derive(Clone, Copy)]
+pub(crate) struct Stream(u64);
+
+impl Stream {
+    #[inline]
+    pub(crate) fn new(seed: u64) -> Stream {
+        Stream(splitmix64(seed))
+    }
+
+    /// Same values as [`bits`]`(seed, i)`.
+    #[inline]
+    pub(crate) fn bits(self, i: u64) -> u64 {
+        splitmix64(self.0 ^ i.wrapping_mul(0xD1B5_4A32_D192_ED03))
+    }
+
+    /// Same values as [`uniform01`]`(seed, i)`.
+    #[inline]
+    pub(crate) fn uniform01(self, i: u64) -> f32 {
+        (self.bits(i) >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+    }
 }
 
 /// Uniform in `[0, 1)` with 24 random bits (exactly representable in f32).
 #[inline]
 pub(crate) fn uniform01(seed: u64, i: u64) -> f32 {
-    (bits(seed, i) >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+    Stream::new(seed).uniform01(i)
 }
 
 /// Standard normal via Box-Muller on two 53-bit uniforms.

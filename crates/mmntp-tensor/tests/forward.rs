@@ -359,6 +359,13 @@ fn large_elementwise_and_row_ops_match_per_element_math() {
         for row in x.softmax().data().chunks(100) {
             assert_abs_diff_eq!(row.iter().sum::<f32>(), 1.0, epsilon = 1e-5);
         }
+        // Dropout: the mask regenerated in backward is the forward's (scale 1/(1-0.2) = 1.25).
+        let xp = x.to_param();
+        let dropped = xp.dropout(0.2, 77);
+        let g = dropped.sum_all().backward();
+        for (o, gv) in dropped.data().iter().zip(g.get(&xp).unwrap().data()) {
+            assert_eq!(*gv, if *o != 0.0 { 1.25 } else { 0.0 });
+        }
         let ls = x.log_softmax();
         let sm = x.softmax();
         for (a, b) in ls.data().iter().zip(sm.data()) {
