@@ -826,8 +826,20 @@ pub(crate) fn permute_data(x: &[f32], s: &Shape, p: &[usize; MAX_RANK]) -> Vec<f
     for i in 0..r {
         ps[i] = st[p[i]];
     }
-    let mut v = vec![0.0f32; x.len()];
-    for_each1(&out, &ps, |o, i| v[o] = x[i]);
+    if x.is_empty() {
+        return Vec::new();
+    }
+    let mut v = crate::pool::take(x.len());
+    if r >= 2 && p[r - 1] == r - 1 {
+        // The last dim stays last (attention head splits): copy whole contiguous rows.
+        let inner = s[r - 1];
+        let rows = Shape::of(&out[..r - 1]);
+        for_each1(&rows, &ps, |o, i| {
+            v[o * inner..(o + 1) * inner].copy_from_slice(&x[i..i + inner])
+        });
+    } else {
+        for_each1(&out, &ps, |o, i| v[o] = x[i]);
+    }
     v
 }
 

@@ -373,3 +373,27 @@ fn large_elementwise_and_row_ops_match_per_element_math() {
         }
     }
 }
+
+#[test]
+fn permutes_match_index_arithmetic() {
+    // out[b][h][t][c] = x[b][t][h][c] for the head split, and a full reversal.
+    let (b, t, h, c) = (2usize, 3usize, 4usize, 5usize);
+    let x = Tensor::new(
+        (0..b * t * h * c).map(|v| v as f32).collect(),
+        &[b, t, h, c],
+    );
+    let split = x.permute(&[0, 2, 1, 3]);
+    assert_eq!(split.shape(), &[b, h, t, c]);
+    let rev = x.permute(&[3, 2, 1, 0]);
+    for bi in 0..b {
+        for ti in 0..t {
+            for hi in 0..h {
+                for ci in 0..c {
+                    let src = x.data()[((bi * t + ti) * h + hi) * c + ci];
+                    assert_eq!(split.data()[((bi * h + hi) * t + ti) * c + ci], src);
+                    assert_eq!(rev.data()[((ci * h + hi) * t + ti) * b + bi], src);
+                }
+            }
+        }
+    }
+}
