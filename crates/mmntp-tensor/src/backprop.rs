@@ -307,10 +307,10 @@ impl GradStore {
                         mine.shape(),
                         g.shape()
                     );
-                    let mut data = mine.to_vec();
-                    data.iter_mut().zip(g.data()).for_each(|(a, b)| *a += b);
-                    let shape = *g.shp();
-                    self.grads.insert(id, Tensor::make(data, shape, None));
+                    let mut mine = mine;
+                    // In place when this store holds the only reference (the usual case).
+                    mine.update_data(|d| d.iter_mut().zip(g.data()).for_each(|(a, b)| *a += b));
+                    self.grads.insert(id, mine);
                 }
                 None => {
                     self.grads.insert(id, g);
