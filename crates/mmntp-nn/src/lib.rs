@@ -1,1 +1,19 @@
-//! mmntp-nn
+//! MMnTP (Mozaffari et al., RA-L 2023): the model, its losses and training loop, a fast
+//! KV-cached inference path and PyTorch-compatible safetensors checkpoints.
+//!
+//! See `README.md` for the architecture and the API tour.
+
+pub mod checkpoint;
+pub mod config;
+mod error;
+pub mod manoeuvre;
+pub mod optim;
+pub mod params;
+pub mod sample;
+
+pub use checkpoint::{load_checkpoint, load_checkpoint_for, save_checkpoint, Checkpoint};
+pub use config::{ModelConfig, Variant};
+pub use error::NnError;
+pub use manoeuvre::{DecodedMode, ManoeuvreVector};
+pub use params::{ParamStore, Prefix};
+pub use sample::{Normalisation, TrainingSample};

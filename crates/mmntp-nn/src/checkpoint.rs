@@ -1,0 +1,369 @@
+//! safetensors checkpoints with PyTorch `state_dict` names (SPEC section 7).
+//!
+//! Model files hold exactly the model's tensors, so `torch.load_state_dict(strict=True)`
+//! accepts them; the config and normalisation statistics are JSON strings in the metadata
+//! (`mmntp.config`, `mmntp.normalisation`). Training state for resuming lives in a separate
+//! file (see [`crate::train`]) so that model files stay loadable by PyTorch unchanged.
+
+use std::collections::{HashMap, HashSet};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use crate::config::ModelConfig;
+use crate::params::{param_specs, Param, ParamStore};
+use crate::sample::Normalisation;
+use crate::NnError;
+
+/// Metadata key of the model config JSON.
+pub const CONFIG_KEY: &str = "mmntp.config";
+/// Metadata key of the normalisation statistics JSON.
+pub const NORMALISATION_KEY: &str = "mmntp.normalisation";
+/// Metadata key of the format marker.
+pub const FORMAT_KEY: &str = "format";
+
+/// A loaded model: config, statistics and weights.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Checkpoint {
+    /// The architecture.
+    pub config: ModelConfig,
+    /// Statistics to de-normalise predictions.
+    pub normalisation: Normalisation,
+    /// Weights in `state_dict` order.
+    pub params: ParamStore,
+}
+
+/// Writes `bytes` to `path` atomically: a temp file in the same directory, synced, renamed.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
+    let io = |source| NnError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
+}
+
+pub(crate) fn f32_bytes(data: &[f32]) -> Vec<u8> {
+    data.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Serialises named f32 tensors plus metadata into safetensors bytes.
+pub(crate) fn serialise(
+    tensors: &[(String, Vec<usize>, Vec<u8>)],
+    metadata: HashMap<String, String>,
+) -> Result<Vec<u8>, NnError> {
+    let views = tensors
+        .iter()
+        .map(|(name, shape, bytes)| {
+            TensorView::new(Dtype::F32, shape.clone(), bytes)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| NnError::Config(format!("tensor `{name}`: {e}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    safetensors::serialize(views, &Some(metadata))
+        .map_err(|e| NnError::Config(format!("serialising: {e}")))
+}
+
+/// Saves a model checkpoint atomically.
+pub fn save_checkpoint(
+    path: &Path,
+    config: &ModelConfig,
+    normalisation: &Normalisation,
+    params: &ParamStore,
+) -> Result<(), NnError> {
+    let tensors: Vec<_> = params
+        .iter()
+        .map(|p| (p.name.clone(), p.shape.clone(), f32_bytes(&p.data)))
+        .collect();
+    let metadata = HashMap::from([
+        (FORMAT_KEY.to_string(), "pt".to_string()),
+        (CONFIG_KEY.to_string(), config.to_json()),
+        (
+            NORMALISATION_KEY.to_string(),
+            serde_json::to_string(normalisation).expect("normalisation serialises"),
+        ),
+    ]);
+    write_atomically(path, &serialise(&tensors, metadata)?)
+}
+
+pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, NnError> {
+    std::fs::read(path).map_err(|source| NnError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+pub(crate) fn parse<'a>(
+    path: &Path,
+    bytes: &'a [u8],
+) -> Result<(SafeTensors<'a>, HashMap<String, String>), NnError> {
+    let corrupt = |e: safetensors::SafeTensorError| NnError::CorruptCheckpoint {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    };
+    let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(corrupt)?;
+    let tensors = SafeTensors::deserialize(bytes).map_err(corrupt)?;
+    Ok((tensors, metadata.metadata().clone().unwrap_or_default()))
+}
+
+fn metadata_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    metadata: &HashMap<String, String>,
+    key: &str,
+) -> Result<T, NnError> {
+    let err = |reason: String| NnError::Metadata {
+        path: path.to_path_buf(),
+        key: key.to_string(),
+        reason,
+    };
+    let text = metadata.get(key).ok_or_else(|| err("absent".into()))?;
+    serde_json::from_str(text).map_err(|e| err(e.to_string()))
+}
+
+/// Reads the tensors named by `specs` from `tensors`, checking names, shapes and dtypes.
+/// `extra_ok` names prefixes of tensors that may be present besides the model's.
+pub(crate) fn read_params(
+    path: &Path,
+    tensors: &SafeTensors<'_>,
+    config: &ModelConfig,
+    extra_ok: &[&str],
+) -> Result<ParamStore, NnError> {
+    let specs = param_specs(config);
+    let wanted: HashSet<&str> = specs.iter().map(|s| s.name.as_str()).collect();
+    let mut names: Vec<&str> = tensors.iter().map(|(n, _)| n).collect();
+    names.sort_unstable();
+    if let Some(extra) = names
+        .iter()
+        .find(|n| !wanted.contains(*n) && !extra_ok.iter().any(|p| n.starts_with(p)))
+    {
+        return Err(NnError::UnexpectedTensor {
+            path: path.to_path_buf(),
+            name: extra.to_string(),
+        });
+    }
+    let params = specs
+        .into_iter()
+        .map(|spec| {
+            let data = read_f32(path, tensors, &spec.name, &spec.shape)?;
+            Ok(Param {
+                name: spec.name,
+                shape: spec.shape,
+                data,
+            })
+        })
+        .collect::<Result<Vec<_>, NnError>>()?;
+    Ok(ParamStore::from_params(params))
+}
+
+pub(crate) fn read_f32(
+    path: &Path,
+    tensors: &SafeTensors<'_>,
+    name: &str,
+    shape: &[usize],
+) -> Result<Vec<f32>, NnError> {
+    let view = tensors.tensor(name).map_err(|_| NnError::MissingTensor {
+        path: path.to_path_buf(),
+        name: name.to_string(),
+    })?;
+    if view.dtype() != Dtype::F32 {
+        return Err(NnError::WrongDtype {
+            path: path.to_path_buf(),
+            name: name.to_string(),
+            found: format!("{:?}", view.dtype()),
+        });
+    }
+    if view.shape() != shape {
+        return Err(NnError::WrongShape {
+            path: path.to_path_buf(),
+            name: name.to_string(),
+            expected: shape.to_vec(),
+            found: view.shape().to_vec(),
+        });
+    }
+    let data: Vec<f32> = view
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    if data.iter().any(|v| !v.is_finite()) {
+        return Err(NnError::NonFiniteTensor {
+            path: path.to_path_buf(),
+            name: name.to_string(),
+        });
+    }
+    Ok(data)
+}
+
+/// Loads a model checkpoint, taking the architecture from its metadata.
+pub fn load_checkpoint(path: &Path) -> Result<Checkpoint, NnError> {
+    let bytes = read_file(path)?;
+    let (tensors, metadata) = parse(path, &bytes)?;
+    let config: ModelConfig = metadata_json(path, &metadata, CONFIG_KEY)?;
+    config.validate().map_err(|e| NnError::Metadata {
+        path: path.to_path_buf(),
+        key: CONFIG_KEY.into(),
+        reason: e.to_string(),
+    })?;
+    let normalisation: Normalisation = metadata_json(path, &metadata, NORMALISATION_KEY)?;
+    normalisation
+        .validate(&config)
+        .map_err(|e| NnError::Metadata {
+            path: path.to_path_buf(),
+            key: NORMALISATION_KEY.into(),
+            reason: e.to_string(),
+        })?;
+    let params = read_params(path, &tensors, &config, &[])?;
+    Ok(Checkpoint {
+        config,
+        normalisation,
+        params,
+    })
+}
+
+/// Loads a checkpoint and checks that its architecture is `expected`.
+pub fn load_checkpoint_for(path: &Path, expected: &ModelConfig) -> Result<Checkpoint, NnError> {
+    let ckpt = load_checkpoint(path)?;
+    if &ckpt.config != expected {
+        return Err(NnError::ConfigMismatch {
+            path: path.to_path_buf(),
+            reason: format!(
+                "file has {}, expected {}",
+                ckpt.config.to_json(),
+                expected.to_json()
+            ),
+        });
+    }
+    Ok(ckpt)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> ModelConfig {
+        ModelConfig {
+            d_model: 8,
+            heads: 2,
+            ff: 6,
+            man_hidden: 5,
+            ..ModelConfig::small()
+        }
+    }
+
+    #[test]
+    fn round_trip_is_bit_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.safetensors");
+        let c = tiny();
+        let params = ParamStore::init(&c, 3);
+        let norm = Normalisation {
+            target_min: [-0.5, 0.1],
+            target_max: [0.5, 7.25],
+            ..Normalisation::identity(18)
+        };
+        save_checkpoint(&path, &c, &norm, &params).unwrap();
+        let back = load_checkpoint_for(&path, &c).unwrap();
+        assert_eq!(back.params, params);
+        assert_eq!(back.normalisation, norm);
+        let other = ModelConfig { modes: 3, ..c };
+        assert!(matches!(
+            load_checkpoint_for(&path, &other),
+            Err(NnError::ConfigMismatch { .. })
+        ));
+    }
+
+    fn write_with(
+        path: &Path,
+        c: &ModelConfig,
+        edit: impl FnOnce(&mut Vec<(String, Vec<usize>, Vec<u8>)>),
+    ) {
+        let params = ParamStore::init(c, 3);
+        let mut t: Vec<_> = params
+            .iter()
+            .map(|p| (p.name.clone(), p.shape.clone(), f32_bytes(&p.data)))
+            .collect();
+        edit(&mut t);
+        let meta = HashMap::from([
+            (CONFIG_KEY.to_string(), c.to_json()),
+            (
+                NORMALISATION_KEY.to_string(),
+                serde_json::to_string(&Normalisation::identity(18)).unwrap(),
+            ),
+        ]);
+        std::fs::write(path, serialise(&t, meta).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn bad_files_name_the_tensor() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.safetensors");
+        let c = tiny();
+        write_with(&path, &c, |t| {
+            let i = t
+                .iter()
+                .position(|x| x.0 == "decoder_embedding.weight")
+                .unwrap();
+            t[i].1 = vec![2, 8];
+            t[i].2 = f32_bytes(&[0.0; 16]);
+        });
+        let msg = load_checkpoint(&path).unwrap_err().to_string();
+        assert!(
+            msg.contains("decoder_embedding.weight")
+                && msg.contains("[2, 8]")
+                && msg.contains("[8, 2]"),
+            "{msg}"
+        );
+
+        write_with(&path, &c, |t| t.retain(|x| x.0 != "rlc_trajectory_fc.bias"));
+        let err = load_checkpoint(&path).unwrap_err();
+        assert!(
+            matches!(&err, NnError::MissingTensor { name, .. } if name == "rlc_trajectory_fc.bias"),
+            "{err}"
+        );
+
+        write_with(&path, &c, |t| {
+            t.push(("extra.weight".into(), vec![1], f32_bytes(&[1.0])))
+        });
+        assert!(matches!(
+            load_checkpoint(&path),
+            Err(NnError::UnexpectedTensor { .. })
+        ));
+
+        let good = dir.path().join("good.safetensors");
+        save_checkpoint(
+            &good,
+            &c,
+            &Normalisation::identity(18),
+            &ParamStore::init(&c, 1),
+        )
+        .unwrap();
+        let bytes = std::fs::read(&good).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 10]).unwrap();
+        let err = load_checkpoint(&path).unwrap_err();
+        assert!(matches!(err, NnError::CorruptCheckpoint { .. }), "{err}");
+        assert!(err.to_string().contains("bad.safetensors"));
+        std::fs::write(&path, &bytes[..5]).unwrap();
+        assert!(matches!(
+            load_checkpoint(&path),
+            Err(NnError::CorruptCheckpoint { .. })
+        ));
+    }
+}

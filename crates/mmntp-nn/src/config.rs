@@ -1,0 +1,255 @@
+//! Model configuration, presets and the shape arithmetic every other module derives from.
+
+use serde::{Deserialize, Serialize};
+
+use crate::NnError;
+
+/// Number of manoeuvre classes (`LK = 0, RLC = 1, LLC = 2`).
+pub const MANOEUVRE_CLASSES: usize = 3;
+/// Outputs of one manoeuvre-specific trajectory head (`r0..r4`).
+pub const HEAD_OUTPUTS: usize = 5;
+
+/// How the model is trained and what its `N` outputs mean.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// MMnTP: the manoeuvre generator proposes `N` manoeuvre vectors; each one selects
+    /// the trajectory head per step; MMP loss (SPEC section 3).
+    Mmntp,
+    /// MTP ablation: no manoeuvre conditioning. The same architecture is reused: mode `n`
+    /// decodes with head `n % 3` for all 25 steps (so `N <= 3` gives `N` distinct
+    /// trajectories; larger `N` repeat heads and are rejected by [`ModelConfig::validate`]).
+    /// The mode logits are still the first `N` manoeuvre outputs; the rest of the
+    /// manoeuvre output is unused.
+    Mtp,
+}
+
+/// Hyper-parameters of one MMnTP model. `Default` is the `paper` preset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Model width `d`.
+    pub d_model: usize,
+    /// Attention heads `h` (must divide `d`).
+    pub heads: usize,
+    /// Feed-forward width `f` of every transformer layer.
+    pub ff: usize,
+    /// Encoder layers = decoder layers `L`.
+    pub layers: usize,
+    /// Number of modes `N`.
+    pub modes: usize,
+    /// Input features per observed step (18).
+    pub features: usize,
+    /// Observed steps (15 = 3 s at 5 Hz).
+    pub obs_len: usize,
+    /// Predicted steps (25 = 5 s).
+    pub pred_len: usize,
+    /// Change periods `C` of the manoeuvre vector (2).
+    pub change_periods: usize,
+    /// Hidden width of the manoeuvre generator (256).
+    pub man_hidden: usize,
+    /// Dropout probability used in training (0.1).
+    pub dropout: f32,
+    /// LayerNorm epsilon (1e-5).
+    pub layer_norm_eps: f32,
+    /// MMnTP or the MTP ablation.
+    pub variant: Variant,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl ModelConfig {
+    /// The paper's highD model: `d 512, 8 heads, ff 128, 1 layer, N 6` (5,424,215 parameters).
+    pub fn paper() -> Self {
+        Self {
+            d_model: 512,
+            heads: 8,
+            ff: 128,
+            layers: 1,
+            modes: 6,
+            features: 18,
+            obs_len: 15,
+            pred_len: 25,
+            change_periods: 2,
+            man_hidden: 256,
+            dropout: 0.1,
+            layer_norm_eps: 1e-5,
+            variant: Variant::Mmntp,
+        }
+    }
+
+    /// A CPU-sized model for quick runs and CI: `d 64, 4 heads, ff 128, 1 layer, N 6`
+    /// (350,615 parameters).
+    pub fn small() -> Self {
+        Self {
+            d_model: 64,
+            heads: 4,
+            ff: 128,
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name (`paper` or `small`).
+    pub fn preset(name: &str) -> Result<Self, NnError> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "small" => Ok(Self::small()),
+            other => Err(NnError::Config(format!(
+                "unknown preset `{other}` (expected `paper` or `small`)"
+            ))),
+        }
+    }
+
+    /// Checks the invariants the model relies on.
+    pub fn validate(&self) -> Result<(), NnError> {
+        let fail = |why: String| Err(NnError::Config(why));
+        if self.d_model == 0 || self.heads == 0 || self.d_model % self.heads != 0 {
+            return fail(format!(
+                "d_model {} must be a positive multiple of heads {}",
+                self.d_model, self.heads
+            ));
+        }
+        if self.d_model % 2 != 0 {
+            return fail(format!(
+                "d_model {} must be even for the sin/cos positional encoding",
+                self.d_model
+            ));
+        }
+        if self.ff == 0
+            || self.layers == 0
+            || self.modes == 0
+            || self.features == 0
+            || self.obs_len == 0
+            || self.man_hidden == 0
+        {
+            return fail(
+                "ff, layers, modes, features, obs_len and man_hidden must be positive".into(),
+            );
+        }
+        if self.change_periods == 0 || self.pred_len < self.change_periods {
+            return fail(format!(
+                "pred_len {} must be at least change_periods {} (>= 1)",
+                self.pred_len, self.change_periods
+            ));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return fail(format!("dropout {} must be in [0, 1)", self.dropout));
+        }
+        if self.variant == Variant::Mtp && self.modes > MANOEUVRE_CLASSES {
+            return fail(format!(
+                "the MTP variant maps mode n to head n, so modes {} must be <= 3",
+                self.modes
+            ));
+        }
+        Ok(())
+    }
+
+    /// Per-head width `d / h`.
+    pub fn head_dim(&self) -> usize {
+        self.d_model / self.heads
+    }
+
+    /// Positions of the type vector `U` (`C + 1`).
+    pub fn type_positions(&self) -> usize {
+        self.change_periods + 1
+    }
+
+    /// Width of one mode's share of the manoeuvre output, not counting its logit:
+    /// `(C + 1) * 3` type logits and `C` change times.
+    pub fn manoeuvre_outputs(&self) -> usize {
+        self.modes * (1 + self.type_positions() * MANOEUVRE_CLASSES + self.change_periods)
+    }
+
+    /// Length `floor(T_pred / C)` of every change period but the last, which absorbs the rest.
+    pub fn change_period_len(&self) -> usize {
+        self.pred_len / self.change_periods
+    }
+
+    /// `(start, len)` of change period `i`.
+    pub fn change_period(&self, i: usize) -> (usize, usize) {
+        let base = self.change_period_len();
+        let start = i * base;
+        let len = if i + 1 == self.change_periods {
+            self.pred_len - start
+        } else {
+            base
+        };
+        (start, len)
+    }
+
+    /// Step index of type position `c` of `U`: the start of each period, then the last step.
+    pub fn type_position_step(&self, c: usize) -> usize {
+        if c < self.change_periods {
+            self.change_period(c).0
+        } else {
+            self.pred_len - 1
+        }
+    }
+
+    /// Total number of trainable scalars (sum over [`crate::params::param_specs`]).
+    pub fn parameter_count(&self) -> usize {
+        crate::params::param_specs(self)
+            .iter()
+            .map(|s| s.numel())
+            .sum()
+    }
+
+    /// Serialised form stored in checkpoints.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("ModelConfig always serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_preset_has_the_papers_parameter_count() {
+        // Worked by hand (d = 512, f = 128, N = 6):
+        // encoder_embedding 18*512+512 = 9,728; encoder layer: in_proj 3*512*512+1536 = 787,968,
+        // out_proj 262,656, linear1 65,664, linear2 66,048, 2 norms 2,048 -> 1,184,384;
+        // decoder_embedding 1,536; decoder layer 2*(787,968+262,656) + 131,712 + 3,072 = 2,236,032;
+        // dec_man_fc1 7680*256+256 = 1,966,336; dec_man_fc2 256*72+72 = 18,504; heads 3*2,565 = 7,695.
+        assert_eq!(ModelConfig::paper().parameter_count(), 5_424_215);
+    }
+
+    #[test]
+    fn small_preset_count_is_documented() {
+        assert_eq!(ModelConfig::small().parameter_count(), 350_615);
+    }
+
+    #[test]
+    fn change_periods_match_the_spec() {
+        let c = ModelConfig::paper();
+        assert_eq!(c.change_period(0), (0, 12));
+        assert_eq!(c.change_period(1), (12, 13));
+        assert_eq!(
+            (0..3).map(|i| c.type_position_step(i)).collect::<Vec<_>>(),
+            vec![0, 12, 24]
+        );
+        assert_eq!(c.manoeuvre_outputs(), 72);
+    }
+
+    #[test]
+    fn invalid_configs_are_rejected() {
+        assert!(ModelConfig {
+            heads: 3,
+            ..ModelConfig::small()
+        }
+        .validate()
+        .is_err());
+        assert!(ModelConfig {
+            variant: Variant::Mtp,
+            modes: 6,
+            ..ModelConfig::small()
+        }
+        .validate()
+        .is_err());
+        assert!(ModelConfig::preset("huge").is_err());
+        assert!(ModelConfig::paper().validate().is_ok());
+    }
+}

@@ -1,0 +1,187 @@
+//! Forward-only building blocks on row-major f32 slices for the inference path.
+//!
+//! These are inference kernels, not a second autograd: no graph, no gradients, buffers owned
+//! by the caller so that the autoregressive loop allocates nothing per step.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+/// `out[rows, n_out] = x[rows, n_in] * w[n_out, n_in]^T + b` (PyTorch `Linear` layout).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linear(out: &mut [f32], x: &[f32], rows: usize, w: &[f32], b: &[f32], n_out: usize, n_in: usize, par: Par) {
+    let out = &mut out[..rows * n_out];
+    let lhs = MatRef::from_row_major_slice(&x[..rows * n_in], rows, n_in);
+    let rhs = MatRef::from_row_major_slice(w, n_out, n_in).transpose();
+    matmul(MatMut::from_row_major_slice_mut(out, rows, n_out), Accum::Replace, lhs, rhs, 1.0f32, par);
+    for row in out.chunks_exact_mut(n_out) {
+        for (o, bias) in row.iter_mut().zip(b) {
+            *o += bias;
+        }
+    }
+}
+
+/// In-place ReLU.
+pub(crate) fn relu(x: &mut [f32]) {
+    for v in x {
+        *v = v.max(0.0);
+    }
+}
+
+/// `x = LayerNorm(x + residual)` per row of width `d` (biased variance, as PyTorch).
+pub(crate) fn add_layer_norm(x: &mut [f32], residual: &[f32], gamma: &[f32], beta: &[f32], d: usize, eps: f32) {
+    for (row, res) in x.chunks_exact_mut(d).zip(residual.chunks_exact(d)) {
+        for (v, r) in row.iter_mut().zip(res) {
+            *v += r;
+        }
+        let mean = row.iter().sum::<f32>() / d as f32;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+        let inv = 1.0 / (var + eps).sqrt();
+        for ((v, g), b) in row.iter_mut().zip(gamma).zip(beta) {
+            *v = (*v - mean) * inv * g + b;
+        }
+    }
+}
+
+/// Sinusoidal positional encoding table `[max_len, d]`, computed in f32 as the PyTorch module.
+pub(crate) fn positional_encoding(max_len: usize, d: usize) -> Vec<f32> {
+    let mut pe = vec![0.0f32; max_len * d];
+    let scale = -(10000.0f32).ln() / d as f32;
+    for pos in 0..max_len {
+        for i in (0..d).step_by(2) {
+            let angle = pos as f32 * (i as f32 * scale).exp();
+            pe[pos * d + i] = angle.sin();
+            pe[pos * d + i + 1] = angle.cos();
+        }
+    }
+    pe
+}
+
+/// Where the queries, keys and values of one attention call live.
+pub(crate) struct AttentionInputs<'a> {
+    /// Queries, row `(r * tq + i)` at `q[.. * q_stride ..]`, width `d`.
+    pub q: &'a [f32],
+    pub q_stride: usize,
+    /// Keys and values of key-row `kr`, position `s` at `(kr * kv_len + s) * kv_stride`.
+    pub k: &'a [f32],
+    pub v: &'a [f32],
+    pub kv_stride: usize,
+    pub kv_len: usize,
+}
+
+/// Scaled dot-product attention over `heads` heads of width `hd`.
+///
+/// Query rows are `rows x tq`; query `(r, i)` sits at sequence position `t0 + i` and uses key
+/// row `key_row(r)`. With `causal` it sees keys `0..=t0+i`, otherwise all `kv_len`.
+/// Writes `out[(r * tq + i) * d ..]` (width `d = heads * hd`). `scores` needs `kv_len` floats.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn attention(
+    out: &mut [f32],
+    inp: &AttentionInputs<'_>,
+    rows: usize,
+    tq: usize,
+    t0: usize,
+    causal: bool,
+    key_row: impl Fn(usize) -> usize,
+    heads: usize,
+    hd: usize,
+    scores: &mut [f32],
+) {
+    let d = heads * hd;
+    let scale = 1.0 / (hd as f32).sqrt();
+    for r in 0..rows {
+        let kr = key_row(r);
+        for i in 0..tq {
+            let n_keys = if causal { t0 + i + 1 } else { inp.kv_len };
+            let qrow = &inp.q[(r * tq + i) * inp.q_stride..][..d];
+            let orow = &mut out[(r * tq + i) * d..][..d];
+            for h in 0..heads {
+                let qh = &qrow[h * hd..(h + 1) * hd];
+                let mut max = f32::NEG_INFINITY;
+                for (s, score) in scores[..n_keys].iter_mut().enumerate() {
+                    let kh = &inp.k[(kr * inp.kv_len + s) * inp.kv_stride + h * hd..][..hd];
+                    *score = dot(qh, kh) * scale;
+                    max = max.max(*score);
+                }
+                let mut total = 0.0;
+                for score in &mut scores[..n_keys] {
+                    *score = (*score - max).exp();
+                    total += *score;
+                }
+                let oh = &mut orow[h * hd..(h + 1) * hd];
+                oh.fill(0.0);
+                for (s, score) in scores[..n_keys].iter().enumerate() {
+                    let a = score / total;
+                    let vh = &inp.v[(kr * inp.kv_len + s) * inp.kv_stride + h * hd..][..hd];
+                    for (o, v) in oh.iter_mut().zip(vh) {
+                        *o += a * v;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Dot product with 8 independent accumulators so the compiler vectorises it.
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ac, ar) = a.split_at(a.len() / 8 * 8);
+    let (bc, br) = b.split_at(ac.len());
+    for (x, y) in ac.chunks_exact(8).zip(bc.chunks_exact(8)) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut sum: f32 = acc.iter().sum();
+    for (x, y) in ar.iter().zip(br) {
+        sum += x * y;
+    }
+    sum
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linear_uses_the_pytorch_weight_layout() {
+        // w = [[1, 2], [3, 4], [5, 6]] (out 3, in 2), x = [1, -1], b = [0.5, 0, 0]:
+        // out = [1-2+0.5, 3-4, 5-6] = [-0.5, -1, -1].
+        let mut out = [0.0; 3];
+        linear(&mut out, &[1.0, -1.0], 1, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], &[0.5, 0.0, 0.0], 3, 2, Par::Seq);
+        assert_eq!(out, [-0.5, -1.0, -1.0]);
+    }
+
+    #[test]
+    fn layer_norm_of_a_hand_row() {
+        // [1, 3] + [0, 0]: mean 2, var 1, normalised [-1, 1] / sqrt(1 + eps).
+        let mut x = [1.0, 3.0];
+        add_layer_norm(&mut x, &[0.0, 0.0], &[2.0, 1.0], &[0.0, 0.5], 2, 0.0);
+        assert_eq!(x, [-2.0, 1.5]);
+    }
+
+    #[test]
+    fn positional_encoding_matches_the_formula() {
+        let pe = positional_encoding(3, 4);
+        // pos 1, i = 2: angle = 1 * 10000^(-2/4) = 0.01.
+        assert!((pe[4 + 2] - 0.01f32.sin()).abs() < 1e-7);
+        assert!((pe[4 + 3] - 0.01f32.cos()).abs() < 1e-7);
+        assert_eq!(pe[0..4], [0.0, 1.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn causal_attention_with_one_key_returns_its_value() {
+        // The first query of a causal sequence sees only key 0, so its output is value 0.
+        let q = [1.0, 2.0, 3.0, 4.0];
+        let k = [0.3, -0.2, 5.0, 1.0];
+        let v = [7.0, 8.0, -1.0, 2.0];
+        let mut out = [0.0; 4];
+        let mut scores = [0.0; 2];
+        let inp = AttentionInputs { q: &q, q_stride: 2, k: &k, v: &v, kv_stride: 2, kv_len: 2 };
+        attention(&mut out, &inp, 1, 2, 0, true, |r| r, 1, 2, &mut scores);
+        assert_eq!(&out[..2], &[7.0, 8.0]);
+        // Query 1 = [3, 4] sees both keys: scores (3*0.3 - 4*0.2, 15 + 4) / sqrt 2.
+        let s = [(0.9f32 - 0.8) / 2f32.sqrt(), 19.0 / 2f32.sqrt()];
+        let w1 = 1.0 / (1.0 + (s[0] - s[1]).exp());
+        assert!((out[2] - ((1.0 - w1) * 7.0 + w1 * -1.0)).abs() < 1e-5);
+    }
+}

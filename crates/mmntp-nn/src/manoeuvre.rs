@@ -1,0 +1,198 @@
+//! Decoding of the manoeuvre generator's output (SPEC section 2 layout, 1.2 item 8 vectors).
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ModelConfig, MANOEUVRE_CLASSES};
+
+/// Offsets of the three blocks of one sample's manoeuvre output
+/// `[N mode logits | N x (C+1) positions x 3 classes | N x C change times]`.
+#[derive(Clone, Copy, Debug)]
+pub struct ManoeuvreLayout {
+    /// Modes `N`.
+    pub modes: usize,
+    /// Type positions `C + 1`.
+    pub positions: usize,
+    /// Change periods `C`.
+    pub periods: usize,
+}
+
+impl ManoeuvreLayout {
+    /// The layout of `config`.
+    pub fn new(config: &ModelConfig) -> Self {
+        Self {
+            modes: config.modes,
+            positions: config.type_positions(),
+            periods: config.change_periods,
+        }
+    }
+
+    /// Index of mode `n`'s logit.
+    pub fn mode_logit(&self, n: usize) -> usize {
+        n
+    }
+
+    /// Index of the first of the 3 class logits of mode `n`, type position `c`.
+    pub fn type_logits(&self, n: usize, c: usize) -> usize {
+        self.modes + (n * self.positions + c) * MANOEUVRE_CLASSES
+    }
+
+    /// Index of the raw change time of mode `n`, period `i`.
+    pub fn change_time(&self, n: usize, i: usize) -> usize {
+        self.modes * (1 + self.positions * MANOEUVRE_CLASSES) + n * self.periods + i
+    }
+
+    /// Total width (`12 N` for `C = 2`).
+    pub fn len(&self) -> usize {
+        self.modes * (1 + self.positions * MANOEUVRE_CLASSES + self.periods)
+    }
+
+    /// Whether the layout is empty (never, for a valid config).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Normalised change time `tau = r / 2 + 0.5` from the raw output `r`.
+pub fn change_time_from_raw(r: f32) -> f32 {
+    r / 2.0 + 0.5
+}
+
+/// A manoeuvre vector: `C + 1` types and `C` normalised change times.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ManoeuvreVector {
+    /// `U`: the type at the start of each period and at the last step.
+    pub types: Vec<u8>,
+    /// `V`: normalised change time per period; `-1` means no change in that period.
+    pub change_times: Vec<f32>,
+}
+
+impl ManoeuvreVector {
+    /// Number of steps of period `len` spent on the period's first type: `round(tau * len)`
+    /// clamped to the period; the whole period for `-1`.
+    pub fn steps_before_change(tau: f32, len: usize) -> usize {
+        if tau < 0.0 {
+            return len;
+        }
+        // floor(x + 0.5): rounds halves up, the same rule the PyTorch parity script uses.
+        ((tau * len as f32 + 0.5).floor().max(0.0) as usize).min(len)
+    }
+
+    /// The per-step manoeuvre: in period `i`, the first `round(V_i * len_i)` steps are `U_i`
+    /// and the rest `U_{i+1}`.
+    pub fn per_step(&self, config: &ModelConfig) -> Vec<u8> {
+        let mut steps = vec![0u8; config.pred_len];
+        self.fill_per_step(config, &mut steps);
+        steps
+    }
+
+    /// [`Self::per_step`] into a caller's buffer of `pred_len` labels.
+    pub fn fill_per_step(&self, config: &ModelConfig, steps: &mut [u8]) {
+        for i in 0..config.change_periods {
+            let (start, len) = config.change_period(i);
+            let k = Self::steps_before_change(self.change_times[i], len);
+            steps[start..start + k].fill(self.types[i]);
+            steps[start + k..start + len].fill(self.types[i + 1]);
+        }
+    }
+}
+
+/// One mode as decoded from the manoeuvre output.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DecodedMode {
+    /// Index `n` of the mode in the model's output.
+    pub mode: usize,
+    /// Softmax probability over the mode logits.
+    pub probability: f32,
+    /// `argmax` types and `tau` change times.
+    pub vector: ManoeuvreVector,
+}
+
+/// Decodes the `N` modes of one sample's raw manoeuvre output, in output order.
+pub fn decode_modes(config: &ModelConfig, raw: &[f32]) -> Vec<DecodedMode> {
+    let lay = ManoeuvreLayout::new(config);
+    debug_assert_eq!(raw.len(), lay.len());
+    let logits = &raw[..lay.modes];
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let exps: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
+    let total: f32 = exps.iter().sum();
+    (0..lay.modes)
+        .map(|n| {
+            let types = (0..lay.positions)
+                .map(|c| {
+                    let o = lay.type_logits(n, c);
+                    argmax(&raw[o..o + MANOEUVRE_CLASSES]) as u8
+                })
+                .collect();
+            let change_times = (0..lay.periods)
+                .map(|i| change_time_from_raw(raw[lay.change_time(n, i)]))
+                .collect();
+            DecodedMode {
+                mode: n,
+                probability: exps[n] / total,
+                vector: ManoeuvreVector {
+                    types,
+                    change_times,
+                },
+            }
+        })
+        .collect()
+}
+
+/// Index of the largest value, the first one on ties (as `torch.argmax`).
+pub fn argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reconstruction_follows_the_spec() {
+        let c = ModelConfig::paper();
+        // RLC from the start, back to LK at step 3 of period 0 (tau 0.25 * 12 = 3), no change
+        // in period 1 (-1): steps 0..3 RLC, 3..12 LK, 12..25 LK.
+        let v = ManoeuvreVector {
+            types: vec![1, 0, 0],
+            change_times: vec![0.25, -1.0],
+        };
+        let m = v.per_step(&c);
+        assert_eq!(&m[..3], &[1, 1, 1]);
+        assert!(m[3..].iter().all(|&x| x == 0));
+        // Period 1 has 13 steps: tau 0.5 -> round(6.5) = 7 steps of LK, then LLC from step 19.
+        let v = ManoeuvreVector {
+            types: vec![0, 0, 2],
+            change_times: vec![0.9, 0.5],
+        };
+        let m = v.per_step(&c);
+        assert!(m[..19].iter().all(|&x| x == 0));
+        assert!(m[19..].iter().all(|&x| x == 2));
+    }
+
+    #[test]
+    fn decoding_reads_the_reference_layout() {
+        let c = ModelConfig {
+            modes: 2,
+            ..ModelConfig::small()
+        };
+        let lay = ManoeuvreLayout::new(&c);
+        assert_eq!(lay.len(), 24);
+        let mut raw = vec![0.0f32; 24];
+        raw[1] = 2f32.ln(); // mode 1 twice as likely as mode 0
+                            // Mode 1, position 2, class LLC (index 2 + (1*3+2)*3 + 2 = 19).
+        raw[lay.type_logits(1, 2) + 2] = 5.0;
+        assert_eq!(lay.type_logits(1, 2) + 2, 19);
+        raw[lay.change_time(1, 0)] = 0.5; // tau = 0.75
+        assert_eq!(lay.change_time(1, 0), 22);
+        let modes = decode_modes(&c, &raw);
+        assert!((modes[1].probability - 2.0 / 3.0).abs() < 1e-6);
+        assert_eq!(modes[1].vector.types, vec![0, 0, 2]);
+        assert_eq!(modes[1].vector.change_times, vec![0.75, 0.5]);
+    }
+}

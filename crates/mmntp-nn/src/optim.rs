@@ -1,0 +1,136 @@
+//! Adam on plain f32 slices and the warm-up / inverse-square-root learning-rate schedule.
+
+use serde::{Deserialize, Serialize};
+
+/// Adam hyper-parameters (PyTorch's defaults: 0.9, 0.999, 1e-8).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    /// First-moment decay.
+    pub beta1: f32,
+    /// Second-moment decay.
+    pub beta2: f32,
+    /// Added to the denominator.
+    pub eps: f32,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+/// Adam state: first and second moments per parameter tensor and the step count.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Adam {
+    /// Hyper-parameters.
+    pub config: AdamConfig,
+    /// Steps taken so far.
+    pub step: u64,
+    /// First moments, one vector per parameter tensor.
+    pub m: Vec<Vec<f32>>,
+    /// Second moments.
+    pub v: Vec<Vec<f32>>,
+}
+
+impl Adam {
+    /// Zero state for tensors of the given sizes.
+    pub fn new(config: AdamConfig, sizes: impl IntoIterator<Item = usize>) -> Self {
+        let sizes: Vec<usize> = sizes.into_iter().collect();
+        Self {
+            config,
+            step: 0,
+            m: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+            v: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+        }
+    }
+
+    /// One step at learning rate `lr`, as `torch.optim.Adam` (no weight decay, no amsgrad).
+    /// `params[i]` and `grads[i]` belong to tensor `i`.
+    pub fn step<'a>(
+        &mut self,
+        params: impl IntoIterator<Item = &'a mut [f32]>,
+        grads: &[&[f32]],
+        lr: f32,
+    ) {
+        self.step += 1;
+        let AdamConfig { beta1, beta2, eps } = self.config;
+        let t = self.step as i32;
+        let bias1 = 1.0 - beta1.powi(t);
+        let bias2_sqrt = (1.0 - beta2.powi(t)).sqrt();
+        let step_size = lr / bias1;
+        for (i, p) in params.into_iter().enumerate() {
+            let (m, v, g) = (&mut self.m[i], &mut self.v[i], grads[i]);
+            for j in 0..p.len() {
+                m[j] = beta1 * m[j] + (1.0 - beta1) * g[j];
+                v[j] = beta2 * v[j] + (1.0 - beta2) * g[j] * g[j];
+                p[j] -= step_size * m[j] / (v[j].sqrt() / bias2_sqrt + eps);
+            }
+        }
+    }
+}
+
+/// Linear warm-up to `base_lr` over `warmup_steps`, then `base_lr * sqrt(warmup / step)`:
+/// both pieces give `base_lr` at `step = warmup`, so the rate is continuous there.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LrSchedule {
+    /// Peak learning rate (1e-3).
+    pub base_lr: f32,
+    /// Warm-up length in optimiser steps.
+    pub warmup_steps: u64,
+}
+
+impl LrSchedule {
+    /// Learning rate of optimiser step `step` (1-based).
+    pub fn lr(&self, step: u64) -> f32 {
+        let s = step.max(1) as f64;
+        let w = self.warmup_steps.max(1) as f64;
+        let factor = if s <= w { s / w } else { (w / s).sqrt() };
+        (self.base_lr as f64 * factor) as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adam_matches_a_hand_computed_step() {
+        // Step 1 with gradient g: m = 0.1 g, v = 0.001 g^2, m_hat = g, v_hat = g^2, so the update
+        // is lr * g / (|g| + eps) = lr * sign(g) (up to eps).
+        let mut adam = Adam::new(AdamConfig::default(), [2]);
+        let mut p = vec![1.0f32, -2.0];
+        adam.step([p.as_mut_slice()], &[&[0.5, -3.0]], 0.1);
+        assert!(
+            (p[0] - 0.9).abs() < 1e-6 && (p[1] + 1.9).abs() < 1e-6,
+            "{p:?}"
+        );
+        // Step 2 with gradient 0 on tensor 0: m = 0.09 g1, m_hat = 0.09*0.5/0.19,
+        // v = 0.999*0.001*0.25, v_hat = that / (1 - 0.999^2) = 0.25*0.000999/0.001999.
+        adam.step([p.as_mut_slice()], &[&[0.0, -3.0]], 0.1);
+        let m_hat = 0.09 * 0.5 / 0.19;
+        let v_hat: f64 = 0.25 * 0.000999 / 0.001999;
+        let expected = 0.9 - 0.1 * m_hat / (v_hat.sqrt() + 1e-8);
+        assert!(
+            (p[0] as f64 - expected).abs() < 1e-6,
+            "{} vs {expected}",
+            p[0]
+        );
+    }
+
+    #[test]
+    fn schedule_is_continuous_at_the_end_of_warm_up() {
+        let s = LrSchedule {
+            base_lr: 1e-3,
+            warmup_steps: 100,
+        };
+        assert!((s.lr(1) - 1e-5).abs() < 1e-9);
+        assert!((s.lr(50) - 5e-4).abs() < 1e-9);
+        assert!((s.lr(100) - 1e-3).abs() < 1e-9);
+        assert!((s.lr(101) - 1e-3 * (100f32 / 101.0).sqrt()).abs() < 1e-9);
+        assert!((s.lr(400) - 5e-4).abs() < 1e-9);
+    }
+}
