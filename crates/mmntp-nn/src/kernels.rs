@@ -8,11 +8,27 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 /// `out[rows, n_out] = x[rows, n_in] * w[n_out, n_in]^T + b` (PyTorch `Linear` layout).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn linear(out: &mut [f32], x: &[f32], rows: usize, w: &[f32], b: &[f32], n_out: usize, n_in: usize, par: Par) {
+pub(crate) fn linear(
+    out: &mut [f32],
+    x: &[f32],
+    rows: usize,
+    w: &[f32],
+    b: &[f32],
+    n_out: usize,
+    n_in: usize,
+    par: Par,
+) {
     let out = &mut out[..rows * n_out];
     let lhs = MatRef::from_row_major_slice(&x[..rows * n_in], rows, n_in);
     let rhs = MatRef::from_row_major_slice(w, n_out, n_in).transpose();
-    matmul(MatMut::from_row_major_slice_mut(out, rows, n_out), Accum::Replace, lhs, rhs, 1.0f32, par);
+    matmul(
+        MatMut::from_row_major_slice_mut(out, rows, n_out),
+        Accum::Replace,
+        lhs,
+        rhs,
+        1.0f32,
+        par,
+    );
     for row in out.chunks_exact_mut(n_out) {
         for (o, bias) in row.iter_mut().zip(b) {
             *o += bias;
@@ -28,7 +44,14 @@ pub(crate) fn relu(x: &mut [f32]) {
 }
 
 /// `x = LayerNorm(x + residual)` per row of width `d` (biased variance, as PyTorch).
-pub(crate) fn add_layer_norm(x: &mut [f32], residual: &[f32], gamma: &[f32], beta: &[f32], d: usize, eps: f32) {
+pub(crate) fn add_layer_norm(
+    x: &mut [f32],
+    residual: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    d: usize,
+    eps: f32,
+) {
     for (row, res) in x.chunks_exact_mut(d).zip(residual.chunks_exact(d)) {
         for (v, r) in row.iter_mut().zip(res) {
             *v += r;
@@ -147,7 +170,16 @@ mod tests {
         // w = [[1, 2], [3, 4], [5, 6]] (out 3, in 2), x = [1, -1], b = [0.5, 0, 0]:
         // out = [1-2+0.5, 3-4, 5-6] = [-0.5, -1, -1].
         let mut out = [0.0; 3];
-        linear(&mut out, &[1.0, -1.0], 1, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], &[0.5, 0.0, 0.0], 3, 2, Par::Seq);
+        linear(
+            &mut out,
+            &[1.0, -1.0],
+            1,
+            &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            &[0.5, 0.0, 0.0],
+            3,
+            2,
+            Par::Seq,
+        );
         assert_eq!(out, [-0.5, -1.0, -1.0]);
     }
 
@@ -176,7 +208,14 @@ mod tests {
         let v = [7.0, 8.0, -1.0, 2.0];
         let mut out = [0.0; 4];
         let mut scores = [0.0; 2];
-        let inp = AttentionInputs { q: &q, q_stride: 2, k: &k, v: &v, kv_stride: 2, kv_len: 2 };
+        let inp = AttentionInputs {
+            q: &q,
+            q_stride: 2,
+            k: &k,
+            v: &v,
+            kv_stride: 2,
+            kv_len: 2,
+        };
         attention(&mut out, &inp, 1, 2, 0, true, |r| r, 1, 2, &mut scores);
         assert_eq!(&out[..2], &[7.0, 8.0]);
         // Query 1 = [3, 4] sees both keys: scores (3*0.3 - 4*0.2, 15 + 4) / sqrt 2.

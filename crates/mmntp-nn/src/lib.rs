@@ -6,6 +6,8 @@
 pub mod checkpoint;
 pub mod config;
 mod error;
+pub mod infer;
+mod kernels;
 pub mod manoeuvre;
 pub mod optim;
 pub mod params;
@@ -14,6 +16,7 @@ pub mod sample;
 pub use checkpoint::{load_checkpoint, load_checkpoint_for, save_checkpoint, Checkpoint};
 pub use config::{ModelConfig, Variant};
 pub use error::NnError;
+pub use infer::{Decoding, ModePrediction, Prediction, Predictor};
 pub use manoeuvre::{DecodedMode, ManoeuvreVector};
 pub use params::{ParamStore, Prefix};
 pub use sample::{Normalisation, TrainingSample};

@@ -1,0 +1,756 @@
+//! Fast inference: eval mode, no graph, a key/value cache, all modes of all targets decoded
+//! as one batch (SPEC section 4).
+//!
+//! The encoder and the manoeuvre generator run once per target. The decoder runs 25 steps;
+//! each step embeds only the newest token, appends its keys/values to a per-layer cache and
+//! attends over it, while the cross-attention keys/values of the 15 encoder outputs are
+//! computed once per target and shared by its `N` modes.
+
+use faer::Par;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::Checkpoint;
+use crate::config::{ModelConfig, Variant, HEAD_OUTPUTS};
+use crate::kernels::{
+    add_layer_norm, attention, linear, positional_encoding, relu, AttentionInputs,
+};
+use crate::manoeuvre::{decode_modes, ManoeuvreVector};
+use crate::params::{ParamStore, Prefix, HEAD_NAMES};
+use crate::sample::Normalisation;
+use crate::NnError;
+
+/// One bivariate Gaussian per step, normalised units:
+/// `[mu_lat, mu_long, sigma_lat, sigma_long, rho]`.
+pub type StepGaussian = [f32; 5];
+
+/// One mode of one target's prediction.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModePrediction {
+    /// Index of the mode in the model's output (before sorting).
+    pub mode: usize,
+    /// Softmax probability.
+    pub probability: f32,
+    /// The decoded manoeuvre vector (`argmax` types, normalised change times).
+    pub manoeuvre: ManoeuvreVector,
+    /// The manoeuvre of every predicted step (selects the trajectory head).
+    pub step_manoeuvres: Vec<u8>,
+    /// Per-step displacement Gaussians in normalised units.
+    pub gaussians: Vec<StepGaussian>,
+    /// Positions `[lat, long]` in metres relative to the last observed position (road frame):
+    /// the cumulative sum of the de-normalised mean displacements.
+    pub positions_m: Vec<[f32; 2]>,
+    /// Per-step displacement sigmas `[lat, long]` in metres (normalised sigma times the range).
+    pub sigmas_m: Vec<[f32; 2]>,
+}
+
+/// One target's prediction: its modes, most probable first.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Prediction {
+    /// Modes sorted by decreasing probability (ties keep output order).
+    pub modes: Vec<ModePrediction>,
+}
+
+/// How the decoder reuses earlier steps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Decoding {
+    /// Keys/values of earlier steps cached; each step processes one token.
+    KvCache,
+    /// The whole prefix re-run at every step (as the reference code): slow, for checking.
+    FullPrefix,
+}
+
+struct Lin {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    n_out: usize,
+    n_in: usize,
+}
+
+impl Lin {
+    fn load(p: &ParamStore, pre: &Prefix) -> Self {
+        let w = p
+            .get(&pre.name("weight"))
+            .expect("weight present in a validated store");
+        Self {
+            w: w.data.clone(),
+            b: p.values(&pre.name("bias")).to_vec(),
+            n_out: w.shape[0],
+            n_in: w.shape[1],
+        }
+    }
+    fn apply(&self, out: &mut [f32], x: &[f32], rows: usize, par: Par) {
+        linear(out, x, rows, &self.w, &self.b, self.n_out, self.n_in, par);
+    }
+}
+
+struct Norm {
+    g: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Norm {
+    fn load(p: &ParamStore, pre: &Prefix) -> Self {
+        Self {
+            g: p.values(&pre.name("weight")).to_vec(),
+            b: p.values(&pre.name("bias")).to_vec(),
+        }
+    }
+}
+
+/// Packed `[3d, d]` projection plus output projection, PyTorch `MultiheadAttention` layout.
+struct Attn {
+    in_w: Vec<f32>,
+    in_b: Vec<f32>,
+    out: Lin,
+}
+
+impl Attn {
+    fn load(p: &ParamStore, pre: &Prefix) -> Self {
+        Self {
+            in_w: p.values(&pre.name("in_proj_weight")).to_vec(),
+            in_b: p.values(&pre.name("in_proj_bias")).to_vec(),
+            out: Lin::load(p, &pre.pp("out_proj")),
+        }
+    }
+    /// Rows `[part * d, (part + 1) * d)` of the packed projection (0 = q, 1 = k, 2 = v).
+    fn part(&self, part: usize, d: usize) -> (&[f32], &[f32]) {
+        (
+            &self.in_w[part * d * d..(part + 1) * d * d],
+            &self.in_b[part * d..(part + 1) * d],
+        )
+    }
+}
+
+struct EncLayer {
+    sa: Attn,
+    l1: Lin,
+    l2: Lin,
+    n1: Norm,
+    n2: Norm,
+}
+
+struct DecLayer {
+    sa: Attn,
+    ca: Attn,
+    l1: Lin,
+    l2: Lin,
+    n1: Norm,
+    n2: Norm,
+    n3: Norm,
+}
+
+/// The model prepared for inference.
+pub struct Predictor {
+    config: ModelConfig,
+    normalisation: Normalisation,
+    enc_emb: Lin,
+    enc: Vec<EncLayer>,
+    dec_emb: Lin,
+    dec: Vec<DecLayer>,
+    fc1: Lin,
+    fc2: Lin,
+    heads: Vec<Lin>,
+    pe: Vec<f32>,
+    par: Par,
+}
+
+impl std::fmt::Debug for Predictor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Predictor")
+            .field("config", &self.config)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Scratch buffers of one decoder run, allocated once per call.
+struct DecoderScratch {
+    x: Vec<f32>,
+    qkv: Vec<f32>,
+    att: Vec<f32>,
+    tmp: Vec<f32>,
+    hidden: Vec<f32>,
+    scores: Vec<f32>,
+    cache_k: Vec<Vec<f32>>,
+    cache_v: Vec<Vec<f32>>,
+}
+
+impl Predictor {
+    /// Prepares a loaded checkpoint. `threads` > 1 lets the matmuls use the rayon pool.
+    pub fn new(checkpoint: &Checkpoint, threads: usize) -> Self {
+        Self::from_parts(
+            &checkpoint.config,
+            &checkpoint.normalisation,
+            &checkpoint.params,
+            threads,
+        )
+    }
+
+    /// Prepares weights held in a store built for `config` (from [`crate::params::param_specs`]).
+    pub fn from_parts(
+        config: &ModelConfig,
+        normalisation: &Normalisation,
+        params: &ParamStore,
+        threads: usize,
+    ) -> Self {
+        let root = Prefix::root();
+        let enc = (0..config.layers)
+            .map(|i| {
+                let l = root.pp("transformer_encoder").pp("layers").pp(i);
+                EncLayer {
+                    sa: Attn::load(params, &l.pp("self_attn")),
+                    l1: Lin::load(params, &l.pp("linear1")),
+                    l2: Lin::load(params, &l.pp("linear2")),
+                    n1: Norm::load(params, &l.pp("norm1")),
+                    n2: Norm::load(params, &l.pp("norm2")),
+                }
+            })
+            .collect();
+        let dec = (0..config.layers)
+            .map(|i| {
+                let l = root.pp("transformer_decoder").pp("layers").pp(i);
+                DecLayer {
+                    sa: Attn::load(params, &l.pp("self_attn")),
+                    ca: Attn::load(params, &l.pp("multihead_attn")),
+                    l1: Lin::load(params, &l.pp("linear1")),
+                    l2: Lin::load(params, &l.pp("linear2")),
+                    n1: Norm::load(params, &l.pp("norm1")),
+                    n2: Norm::load(params, &l.pp("norm2")),
+                    n3: Norm::load(params, &l.pp("norm3")),
+                }
+            })
+            .collect();
+        Self {
+            config: config.clone(),
+            normalisation: normalisation.clone(),
+            enc_emb: Lin::load(params, &root.pp("encoder_embedding")),
+            enc,
+            dec_emb: Lin::load(params, &root.pp("decoder_embedding")),
+            dec,
+            fc1: Lin::load(params, &root.pp("dec_man_fc1")),
+            fc2: Lin::load(params, &root.pp("dec_man_fc2")),
+            heads: HEAD_NAMES
+                .iter()
+                .map(|h| Lin::load(params, &root.pp(h)))
+                .collect(),
+            pe: positional_encoding(config.obs_len.max(config.pred_len), config.d_model),
+            par: if threads > 1 {
+                Par::rayon(threads)
+            } else {
+                Par::Seq
+            },
+        }
+    }
+
+    /// The architecture.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Predicts every target. `windows` holds `B x obs_len x features` normalised inputs
+    /// (row-major), `last_displacements` the `B` last observed normalised displacements.
+    pub fn predict(
+        &self,
+        windows: &[f32],
+        last_displacements: &[[f32; 2]],
+    ) -> Result<Vec<Prediction>, NnError> {
+        self.predict_with(windows, last_displacements, Decoding::KvCache)
+    }
+
+    /// [`Self::predict`] with a chosen decoding strategy.
+    pub fn predict_with(
+        &self,
+        windows: &[f32],
+        last_displacements: &[[f32; 2]],
+        decoding: Decoding,
+    ) -> Result<Vec<Prediction>, NnError> {
+        let c = &self.config;
+        let b = last_displacements.len();
+        let per_window = c.obs_len * c.features;
+        if windows.len() != b * per_window {
+            return Err(NnError::InvalidSample {
+                index: 0,
+                reason: format!(
+                    "{} input values for {b} targets, expected {b} x {} x {}",
+                    windows.len(),
+                    c.obs_len,
+                    c.features
+                ),
+            });
+        }
+        if let Some(i) = (0..b).find(|&i| {
+            windows[i * per_window..(i + 1) * per_window]
+                .iter()
+                .chain(&last_displacements[i])
+                .any(|v| !v.is_finite())
+        }) {
+            return Err(NnError::InvalidSample {
+                index: i,
+                reason: "input holds a non-finite value".into(),
+            });
+        }
+        let (memory, manoeuvre_raw) = self.encode(windows, b);
+        let n = c.modes;
+        let lay_len = c.manoeuvre_outputs();
+        // Row r = target r / N, mode r % N.
+        let mut rows_modes = Vec::with_capacity(b * n);
+        let mut step_manoeuvres = vec![0u8; b * n * c.pred_len];
+        for t in 0..b {
+            let decoded = decode_modes(c, &manoeuvre_raw[t * lay_len..(t + 1) * lay_len]);
+            for (m, mut mode) in decoded.into_iter().enumerate() {
+                if c.variant == Variant::Mtp {
+                    // MTP: mode n is the trajectory of head n; there is no manoeuvre vector.
+                    mode.vector = ManoeuvreVector {
+                        types: vec![m as u8; c.type_positions()],
+                        change_times: vec![-1.0; c.change_periods],
+                    };
+                }
+                let r = t * n + m;
+                mode.vector.fill_per_step(
+                    c,
+                    &mut step_manoeuvres[r * c.pred_len..(r + 1) * c.pred_len],
+                );
+                rows_modes.push(mode);
+            }
+        }
+        let first: Vec<[f32; 2]> = (0..b * n).map(|r| last_displacements[r / n]).collect();
+        let gaussians = self.decode(&memory, b, &first, &step_manoeuvres, |r| r / n, decoding);
+        let mut out = Vec::with_capacity(b);
+        let mut modes_iter = rows_modes.into_iter();
+        for t in 0..b {
+            let mut modes: Vec<ModePrediction> = (0..n)
+                .map(|m| {
+                    let r = t * n + m;
+                    let dm = modes_iter.next().expect("one decoded mode per row");
+                    let g: Vec<StepGaussian> =
+                        gaussians[r * c.pred_len..(r + 1) * c.pred_len].to_vec();
+                    let (positions_m, sigmas_m) = self.to_metres(&g);
+                    ModePrediction {
+                        mode: m,
+                        probability: dm.probability,
+                        manoeuvre: dm.vector,
+                        step_manoeuvres: step_manoeuvres[r * c.pred_len..(r + 1) * c.pred_len]
+                            .to_vec(),
+                        gaussians: g,
+                        positions_m,
+                        sigmas_m,
+                    }
+                })
+                .collect();
+            modes.sort_by(|a, b| b.probability.total_cmp(&a.probability));
+            out.push(Prediction { modes });
+        }
+        Ok(out)
+    }
+
+    fn to_metres(&self, g: &[StepGaussian]) -> (Vec<[f32; 2]>, Vec<[f32; 2]>) {
+        let norm = &self.normalisation;
+        let mut pos = [0.0f32; 2];
+        let mut positions = Vec::with_capacity(g.len());
+        let mut sigmas = Vec::with_capacity(g.len());
+        for s in g {
+            for ch in 0..2 {
+                pos[ch] += norm.denormalise_target(ch, s[ch]);
+            }
+            positions.push(pos);
+            sigmas.push([s[2] * norm.target_range(0), s[3] * norm.target_range(1)]);
+        }
+        (positions, sigmas)
+    }
+
+    /// Encoder (eval mode) and manoeuvre generator: memory `[B*obs_len, d]`, raw manoeuvre
+    /// outputs `[B, 12N]`.
+    pub(crate) fn encode(&self, windows: &[f32], b: usize) -> (Vec<f32>, Vec<f32>) {
+        let c = &self.config;
+        let (d, t) = (c.d_model, c.obs_len);
+        let rows = b * t;
+        let mut x = vec![0.0; rows * d];
+        self.enc_emb.apply(&mut x, windows, rows, self.par);
+        for (i, row) in x.chunks_exact_mut(d).enumerate() {
+            let p = &self.pe[(i % t) * d..(i % t + 1) * d];
+            for (v, pe) in row.iter_mut().zip(p) {
+                *v += pe;
+            }
+        }
+        let mut qkv = vec![0.0; rows * 3 * d];
+        let mut att = vec![0.0; rows * d];
+        let mut tmp = vec![0.0; rows * d];
+        let mut hidden = vec![0.0; rows * c.ff];
+        let mut scores = vec![0.0; t];
+        for layer in &self.enc {
+            linear(
+                &mut qkv,
+                &x,
+                rows,
+                &layer.sa.in_w,
+                &layer.sa.in_b,
+                3 * d,
+                d,
+                self.par,
+            );
+            let inp = AttentionInputs {
+                q: &qkv,
+                q_stride: 3 * d,
+                k: &qkv[d..],
+                v: &qkv[2 * d..],
+                kv_stride: 3 * d,
+                kv_len: t,
+            };
+            attention(
+                &mut att,
+                &inp,
+                b,
+                t,
+                0,
+                false,
+                |r| r,
+                c.heads,
+                c.head_dim(),
+                &mut scores,
+            );
+            layer.sa.out.apply(&mut tmp, &att, rows, self.par);
+            add_layer_norm(&mut x, &tmp, &layer.n1.g, &layer.n1.b, d, c.layer_norm_eps);
+            layer.l1.apply(&mut hidden, &x, rows, self.par);
+            relu(&mut hidden);
+            layer.l2.apply(&mut tmp, &hidden, rows, self.par);
+            add_layer_norm(&mut x, &tmp, &layer.n2.g, &layer.n2.b, d, c.layer_norm_eps);
+        }
+        let mut h = vec![0.0; b * c.man_hidden];
+        self.fc1.apply(&mut h, &x, b, self.par);
+        relu(&mut h);
+        let mut man = vec![0.0; b * self.fc2.n_out];
+        self.fc2.apply(&mut man, &h, b, self.par);
+        (x, man)
+    }
+
+    /// Autoregressive decoding of `first.len()` rows over memory `[B*obs_len, d]`; row `r`
+    /// attends to memory `memory_of(r)` and uses head `step_manoeuvres[r * pred_len + t]` at
+    /// step `t`. Returns `[rows, pred_len]` Gaussians.
+    pub(crate) fn decode(
+        &self,
+        memory: &[f32],
+        b: usize,
+        first: &[[f32; 2]],
+        step_manoeuvres: &[u8],
+        memory_of: impl Fn(usize) -> usize + Copy,
+        decoding: Decoding,
+    ) -> Vec<StepGaussian> {
+        let c = &self.config;
+        let (d, tp, to) = (c.d_model, c.pred_len, c.obs_len);
+        let rows = first.len();
+        // Cross-attention keys/values of the memory: once per target and layer.
+        let mem_kv: Vec<(Vec<f32>, Vec<f32>)> = self
+            .dec
+            .iter()
+            .map(|layer| {
+                let mut k = vec![0.0; b * to * d];
+                let mut v = vec![0.0; b * to * d];
+                let (wk, bk) = layer.ca.part(1, d);
+                let (wv, bv) = layer.ca.part(2, d);
+                linear(&mut k, memory, b * to, wk, bk, d, d, self.par);
+                linear(&mut v, memory, b * to, wv, bv, d, d, self.par);
+                (k, v)
+            })
+            .collect();
+        let max_tokens = match decoding {
+            Decoding::KvCache => rows,
+            Decoding::FullPrefix => rows * tp,
+        };
+        let mut s = DecoderScratch {
+            x: vec![0.0; max_tokens * d],
+            qkv: vec![0.0; max_tokens * 3 * d],
+            att: vec![0.0; max_tokens * d],
+            tmp: vec![0.0; max_tokens * d],
+            hidden: vec![0.0; max_tokens * c.ff],
+            scores: vec![0.0; tp.max(to)],
+            cache_k: vec![vec![0.0; rows * tp * d]; self.dec.len()],
+            cache_v: vec![vec![0.0; rows * tp * d]; self.dec.len()],
+        };
+        // Decoder inputs of every row and step: the first is given, the rest fed back.
+        let mut tokens = vec![0.0f32; rows * tp * 2];
+        for (r, f) in first.iter().enumerate() {
+            tokens[r * tp * 2..r * tp * 2 + 2].copy_from_slice(f);
+        }
+        let mut out = vec![[0.0f32; 5]; rows * tp];
+        let mut input = vec![0.0f32; max_tokens * 2];
+        let mut head_out = [0.0f32; HEAD_OUTPUTS];
+        for t in 0..tp {
+            let (t0, tq) = match decoding {
+                Decoding::KvCache => (t, 1),
+                Decoding::FullPrefix => (0, t + 1),
+            };
+            for r in 0..rows {
+                for i in 0..tq {
+                    let src = (r * tp + t0 + i) * 2;
+                    input[(r * tq + i) * 2..(r * tq + i) * 2 + 2]
+                        .copy_from_slice(&tokens[src..src + 2]);
+                }
+            }
+            self.decoder_layers(&mut s, &input, &mem_kv, rows, t0, tq, memory_of);
+            for r in 0..rows {
+                let man = step_manoeuvres[r * tp + t] as usize;
+                let last = &s.x[(r * tq + tq - 1) * d..(r * tq + tq) * d];
+                self.heads[man].apply(&mut head_out, last, 1, Par::Seq);
+                let g = gaussian_from_head(&head_out);
+                out[r * tp + t] = g;
+                if t + 1 < tp {
+                    tokens[(r * tp + t + 1) * 2] = g[0];
+                    tokens[(r * tp + t + 1) * 2 + 1] = g[1];
+                }
+            }
+        }
+        out
+    }
+
+    /// Runs every decoder layer on `rows x tq` new tokens at positions `t0..t0+tq`, writing
+    /// their keys/values into the cache; the result is left in `s.x`.
+    #[allow(clippy::too_many_arguments)]
+    fn decoder_layers(
+        &self,
+        s: &mut DecoderScratch,
+        input: &[f32],
+        mem_kv: &[(Vec<f32>, Vec<f32>)],
+        rows: usize,
+        t0: usize,
+        tq: usize,
+        memory_of: impl Fn(usize) -> usize + Copy,
+    ) {
+        let c = &self.config;
+        let (d, tp) = (c.d_model, c.pred_len);
+        let n_tok = rows * tq;
+        self.dec_emb.apply(&mut s.x, input, n_tok, self.par);
+        for r in 0..rows {
+            for i in 0..tq {
+                let row = &mut s.x[(r * tq + i) * d..(r * tq + i + 1) * d];
+                for (v, pe) in row.iter_mut().zip(&self.pe[(t0 + i) * d..(t0 + i + 1) * d]) {
+                    *v += pe;
+                }
+            }
+        }
+        for (l, layer) in self.dec.iter().enumerate() {
+            let x = &mut s.x[..n_tok * d];
+            linear(
+                &mut s.qkv,
+                x,
+                n_tok,
+                &layer.sa.in_w,
+                &layer.sa.in_b,
+                3 * d,
+                d,
+                self.par,
+            );
+            for r in 0..rows {
+                for i in 0..tq {
+                    let src = &s.qkv[(r * tq + i) * 3 * d..(r * tq + i + 1) * 3 * d];
+                    let dst = (r * tp + t0 + i) * d;
+                    s.cache_k[l][dst..dst + d].copy_from_slice(&src[d..2 * d]);
+                    s.cache_v[l][dst..dst + d].copy_from_slice(&src[2 * d..]);
+                }
+            }
+            let inp = AttentionInputs {
+                q: &s.qkv,
+                q_stride: 3 * d,
+                k: &s.cache_k[l],
+                v: &s.cache_v[l],
+                kv_stride: d,
+                kv_len: tp,
+            };
+            attention(
+                &mut s.att,
+                &inp,
+                rows,
+                tq,
+                t0,
+                true,
+                |r| r,
+                c.heads,
+                c.head_dim(),
+                &mut s.scores,
+            );
+            layer.sa.out.apply(&mut s.tmp, &s.att, n_tok, self.par);
+            add_layer_norm(
+                x,
+                &s.tmp[..n_tok * d],
+                &layer.n1.g,
+                &layer.n1.b,
+                d,
+                c.layer_norm_eps,
+            );
+
+            let (wq, bq) = layer.ca.part(0, d);
+            linear(&mut s.qkv, x, n_tok, wq, bq, d, d, self.par);
+            let (mk, mv) = &mem_kv[l];
+            let inp = AttentionInputs {
+                q: &s.qkv,
+                q_stride: d,
+                k: mk,
+                v: mv,
+                kv_stride: d,
+                kv_len: c.obs_len,
+            };
+            attention(
+                &mut s.att,
+                &inp,
+                rows,
+                tq,
+                t0,
+                false,
+                memory_of,
+                c.heads,
+                c.head_dim(),
+                &mut s.scores,
+            );
+            layer.ca.out.apply(&mut s.tmp, &s.att, n_tok, self.par);
+            add_layer_norm(
+                x,
+                &s.tmp[..n_tok * d],
+                &layer.n2.g,
+                &layer.n2.b,
+                d,
+                c.layer_norm_eps,
+            );
+
+            layer.l1.apply(&mut s.hidden, x, n_tok, self.par);
+            relu(&mut s.hidden[..n_tok * c.ff]);
+            layer.l2.apply(&mut s.tmp, &s.hidden, n_tok, self.par);
+            add_layer_norm(
+                x,
+                &s.tmp[..n_tok * d],
+                &layer.n3.g,
+                &layer.n3.b,
+                d,
+                c.layer_norm_eps,
+            );
+        }
+    }
+}
+
+/// The reference's channel order: `mu_lat = r1, mu_long = r0, sigma_lat = exp(r3),
+/// sigma_long = exp(r2), rho = tanh(r4)`.
+pub fn gaussian_from_head(r: &[f32; HEAD_OUTPUTS]) -> StepGaussian {
+    [r[1], r[0], r[3].exp(), r[2].exp(), r[4].tanh()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> (ModelConfig, ParamStore) {
+        let c = ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ff: 12,
+            layers: 2,
+            man_hidden: 10,
+            modes: 3,
+            ..ModelConfig::small()
+        };
+        let p = ParamStore::init(&c, 11);
+        (c, p)
+    }
+
+    fn inputs(b: usize, c: &ModelConfig) -> (Vec<f32>, Vec<[f32; 2]>) {
+        let w = (0..b * c.obs_len * c.features)
+            .map(|i| ((i * 37 % 101) as f32) / 101.0)
+            .collect();
+        let l = (0..b).map(|i| [0.3 + 0.1 * i as f32, 0.6]).collect();
+        (w, l)
+    }
+
+    fn max_diff(a: &[Prediction], b: &[Prediction]) -> f32 {
+        let mut m = 0.0f32;
+        for (pa, pb) in a.iter().zip(b) {
+            for (ma, mb) in pa.modes.iter().zip(&pb.modes) {
+                assert_eq!(ma.mode, mb.mode);
+                for (ga, gb) in ma.gaussians.iter().zip(&mb.gaussians) {
+                    for k in 0..5 {
+                        m = m.max((ga[k] - gb[k]).abs());
+                    }
+                }
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn kv_cache_equals_full_prefix_recomputation() {
+        let (c, p) = tiny();
+        let pred = Predictor::from_parts(&c, &Normalisation::identity(18), &p, 1);
+        let (w, l) = inputs(2, &c);
+        let cached = pred.predict_with(&w, &l, Decoding::KvCache).unwrap();
+        let full = pred.predict_with(&w, &l, Decoding::FullPrefix).unwrap();
+        let diff = max_diff(&cached, &full);
+        assert!(diff < 1e-5, "max difference {diff}");
+        assert_eq!(cached[0].modes.len(), 3);
+        assert!(cached[0]
+            .modes
+            .windows(2)
+            .all(|m| m[0].probability >= m[1].probability));
+    }
+
+    #[test]
+    fn batched_modes_and_targets_equal_one_at_a_time() {
+        let (c, p) = tiny();
+        let pred = Predictor::from_parts(&c, &Normalisation::identity(18), &p, 1);
+        let (w, l) = inputs(3, &c);
+        let (memory, man) = pred.encode(&w, 3);
+        let per = c.modes;
+        let mut manoeuvres = vec![0u8; 3 * per * c.pred_len];
+        for (r, m) in manoeuvres.chunks_exact_mut(c.pred_len).enumerate() {
+            // Distinct per-row manoeuvres so that mixing rows up would show.
+            for (t, v) in m.iter_mut().enumerate() {
+                *v = ((r + t / 9) % 3) as u8;
+            }
+        }
+        let first: Vec<_> = (0..3 * per).map(|r| l[r / per]).collect();
+        let together = pred.decode(
+            &memory,
+            3,
+            &first,
+            &manoeuvres,
+            |r| r / per,
+            Decoding::KvCache,
+        );
+        for r in 0..3 * per {
+            let alone = pred.decode(
+                &memory,
+                3,
+                &first[r..r + 1],
+                &manoeuvres[r * c.pred_len..(r + 1) * c.pred_len],
+                |_| r / per,
+                Decoding::KvCache,
+            );
+            for (a, b) in alone.iter().zip(&together[r * c.pred_len..]) {
+                for k in 0..5 {
+                    assert!((a[k] - b[k]).abs() < 1e-6, "row {r}: {a:?} vs {b:?}");
+                }
+            }
+        }
+        // And the encoder: target 1 alone gives the same manoeuvre output as in the batch.
+        let (_, man1) = pred.encode(&w[c.obs_len * c.features..2 * c.obs_len * c.features], 1);
+        let lay = c.manoeuvre_outputs();
+        for (a, b) in man1.iter().zip(&man[lay..2 * lay]) {
+            assert!((a - b).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn positions_are_cumulative_denormalised_displacements() {
+        let (c, p) = tiny();
+        let norm = Normalisation {
+            target_min: [-1.0, 0.5],
+            target_max: [1.0, 4.5],
+            ..Normalisation::identity(18)
+        };
+        let pred = Predictor::from_parts(&c, &norm, &p, 1);
+        let (w, l) = inputs(1, &c);
+        let out = pred.predict(&w, &l).unwrap();
+        let m = &out[0].modes[0];
+        // Step 0 lat: mu * 2 - 1; long: mu * 4 + 0.5; step 1 adds its own displacement.
+        let g0 = m.gaussians[0];
+        let g1 = m.gaussians[1];
+        assert!((m.positions_m[0][0] - (g0[0] * 2.0 - 1.0)).abs() < 1e-6);
+        assert!((m.positions_m[1][1] - (g0[1] * 4.0 + 0.5 + g1[1] * 4.0 + 0.5)).abs() < 1e-5);
+        assert!((m.sigmas_m[1][0] - g1[2] * 2.0).abs() < 1e-6);
+        assert!(pred.predict(&w[1..], &l).is_err());
+    }
+}
