@@ -50,6 +50,51 @@ pub struct Prediction {
     pub modes: Vec<ModePrediction>,
 }
 
+/// The JSON record of one target written by `mmntp predict` (and read by the PyTorch
+/// parity script): every per-mode list is in the same order, most probable first; `modes`
+/// gives each entry's index in the model output. Gaussians and change times are normalised.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PredictionRecord {
+    /// Output index of each mode.
+    pub modes: Vec<usize>,
+    /// Probability of each mode.
+    pub mode_probabilities: Vec<f32>,
+    /// `N x (C+1)` manoeuvre types.
+    pub manoeuvre_types: Vec<Vec<u8>>,
+    /// `N x C` normalised change times.
+    pub change_times: Vec<Vec<f32>>,
+    /// `N x pred_len` per-step manoeuvres.
+    pub step_manoeuvres: Vec<Vec<u8>>,
+    /// `N x pred_len x 5` Gaussians `[mu_lat, mu_long, sigma_lat, sigma_long, rho]`.
+    pub gaussians: Vec<Vec<StepGaussian>>,
+    /// `N x pred_len` positions in metres (omitted for raw runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub positions_m: Option<Vec<Vec<[f32; 2]>>>,
+    /// `N x pred_len` displacement sigmas in metres (omitted for raw runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigmas_m: Option<Vec<Vec<[f32; 2]>>>,
+}
+
+impl PredictionRecord {
+    /// The record of `p`; `metres` adds the de-normalised positions and sigmas.
+    pub fn new(p: &Prediction, metres: bool) -> Self {
+        Self {
+            modes: p.modes.iter().map(|m| m.mode).collect(),
+            mode_probabilities: p.modes.iter().map(|m| m.probability).collect(),
+            manoeuvre_types: p.modes.iter().map(|m| m.manoeuvre.types.clone()).collect(),
+            change_times: p
+                .modes
+                .iter()
+                .map(|m| m.manoeuvre.change_times.clone())
+                .collect(),
+            step_manoeuvres: p.modes.iter().map(|m| m.step_manoeuvres.clone()).collect(),
+            gaussians: p.modes.iter().map(|m| m.gaussians.clone()).collect(),
+            positions_m: metres.then(|| p.modes.iter().map(|m| m.positions_m.clone()).collect()),
+            sigmas_m: metres.then(|| p.modes.iter().map(|m| m.sigmas_m.clone()).collect()),
+        }
+    }
+}
+
 /// How the decoder reuses earlier steps.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Decoding {

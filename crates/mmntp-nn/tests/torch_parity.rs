@@ -1,0 +1,175 @@
+//! Weights move both ways between this crate and PyTorch: a Rust checkpoint loads into the
+//! PyTorch MMnTP of `python/torch_parity.py` (module names of the reference) and predicts the
+//! same numbers, and a torch `state_dict` saved as safetensors loads here and predicts the same.
+//! Skips with a note where `python3 -c 'import torch'` fails.
+
+use std::path::Path;
+use std::process::Command;
+
+use mmntp_nn::infer::PredictionRecord;
+use mmntp_nn::{
+    load_checkpoint, save_checkpoint, ModelConfig, Normalisation, ParamStore, Predictor, Variant,
+};
+
+const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/python/torch_parity.py");
+
+fn torch_available() -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", "import torch, safetensors"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !ok {
+        println!("skipping: python3 with torch and safetensors is not available");
+    }
+    ok
+}
+
+fn python(args: &[&str]) -> String {
+    let out = Command::new("python3")
+        .arg(SCRIPT)
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "torch_parity.py {args:?} failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+/// Predicts with the Rust path on the windows file and writes the `--raw` output JSON.
+fn rust_predict(checkpoint: &Path, windows: &Path, out: &Path) {
+    #[derive(serde::Deserialize)]
+    struct Windows {
+        windows: Vec<Vec<Vec<f32>>>,
+        last_displacements: Vec<[f32; 2]>,
+    }
+    let ckpt = load_checkpoint(checkpoint).unwrap();
+    let w: Windows = serde_json::from_str(&std::fs::read_to_string(windows).unwrap()).unwrap();
+    let flat: Vec<f32> = w.windows.iter().flatten().flatten().copied().collect();
+    let preds = Predictor::new(&ckpt, 1)
+        .predict(&flat, &w.last_displacements)
+        .unwrap();
+    let records: Vec<_> = preds
+        .iter()
+        .map(|p| PredictionRecord::new(p, false))
+        .collect();
+    std::fs::write(
+        out,
+        serde_json::to_string(&serde_json::json!({ "predictions": records })).unwrap(),
+    )
+    .unwrap();
+}
+
+fn check(dir: &Path, ckpt: &Path) {
+    let (windows, out) = (dir.join("in.json"), dir.join("out.json"));
+    // Deterministic pseudo-random normalised inputs (a multiplicative hash in [0, 1)).
+    let value = |i: usize| ((i as u64).wrapping_mul(2_654_435_761) % 10_007) as f32 / 10_007.0;
+    let wins: Vec<Vec<Vec<f32>>> = (0..3)
+        .map(|b| {
+            (0..15)
+                .map(|t| (0..18).map(|f| value(b * 1000 + t * 18 + f)).collect())
+                .collect()
+        })
+        .collect();
+    let last: Vec<[f32; 2]> = (0..3).map(|b| [0.4 + 0.1 * value(b), 0.5]).collect();
+    let json = serde_json::json!({ "windows": wins, "last_displacements": last });
+    std::fs::write(&windows, json.to_string()).unwrap();
+    rust_predict(ckpt, &windows, &out);
+    let report = python(&[
+        "compare",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--windows",
+        windows.to_str().unwrap(),
+        "--rust-out",
+        out.to_str().unwrap(),
+        "--tol",
+        "1e-4",
+    ]);
+    println!("{report}");
+    assert!(report.contains("\"ok\": true"), "{report}");
+}
+
+#[test]
+fn rust_checkpoint_predicts_the_same_in_pytorch() {
+    if !torch_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for (i, config) in [
+        ModelConfig {
+            d_model: 32,
+            heads: 4,
+            ff: 48,
+            layers: 2,
+            man_hidden: 40,
+            ..ModelConfig::small()
+        },
+        ModelConfig {
+            d_model: 32,
+            heads: 2,
+            ff: 16,
+            modes: 3,
+            variant: Variant::Mtp,
+            ..ModelConfig::small()
+        },
+        ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ff: 16,
+            modes: 2,
+            change_periods: 3,
+            pred_len: 20,
+            ..ModelConfig::small()
+        },
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let ckpt = dir.path().join(format!("rust{i}.safetensors"));
+        let norm = Normalisation {
+            target_min: [-0.4, 0.2],
+            target_max: [0.4, 6.0],
+            ..Normalisation::identity(18)
+        };
+        save_checkpoint(
+            &ckpt,
+            &config,
+            &norm,
+            &ParamStore::init(&config, 5 + i as u64),
+        )
+        .unwrap();
+        check(dir.path(), &ckpt);
+    }
+}
+
+#[test]
+fn pytorch_state_dict_loads_and_predicts_the_same_in_rust() {
+    if !torch_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let config = ModelConfig {
+        d_model: 64,
+        heads: 4,
+        ff: 32,
+        ..ModelConfig::small()
+    };
+    let ckpt = dir.path().join("torch.safetensors");
+    python(&[
+        "export",
+        "--config",
+        &config.to_json(),
+        "--out",
+        ckpt.to_str().unwrap(),
+        "--seed",
+        "3",
+    ]);
+    let loaded = mmntp_nn::load_checkpoint_for(&ckpt, &config).unwrap();
+    assert_eq!(loaded.params.numel(), config.parameter_count());
+    check(dir.path(), &ckpt);
+}
