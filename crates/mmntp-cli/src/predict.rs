@@ -108,10 +108,10 @@ fn normalise(norm: &Normalisation, features: usize, windows: &mut [f32], last: &
         };
     }
     for l in last {
-        for c in 0..2 {
+        for (c, v) in l.iter_mut().enumerate() {
             let range = norm.target_range(c);
-            l[c] = if range > 0.0 {
-                (l[c] - norm.target_min[c]) / range
+            *v = if range > 0.0 {
+                (*v - norm.target_min[c]) / range
             } else {
                 0.0
             };

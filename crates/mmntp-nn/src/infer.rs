@@ -387,6 +387,7 @@ impl Predictor {
         Ok(out)
     }
 
+    #[allow(clippy::needless_range_loop)]
     fn to_metres(&self, g: &[StepGaussian]) -> (Vec<[f32; 2]>, Vec<[f32; 2]>) {
         let norm = &self.normalisation;
         let mut pos = [0.0f32; 2];

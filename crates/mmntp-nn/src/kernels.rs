@@ -221,6 +221,6 @@ mod tests {
         // Query 1 = [3, 4] sees both keys: scores (3*0.3 - 4*0.2, 15 + 4) / sqrt 2.
         let s = [(0.9f32 - 0.8) / 2f32.sqrt(), 19.0 / 2f32.sqrt()];
         let w1 = 1.0 / (1.0 + (s[0] - s[1]).exp());
-        assert!((out[2] - ((1.0 - w1) * 7.0 + w1 * -1.0)).abs() < 1e-5);
+        assert!((out[2] - ((1.0 - w1) * 7.0 - w1)).abs() < 1e-5);
     }
 }

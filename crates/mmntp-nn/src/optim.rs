@@ -56,19 +56,30 @@ impl Adam {
         grads: &[&[f32]],
         lr: f32,
     ) {
+        self.begin_step();
+        for (i, p) in params.into_iter().enumerate() {
+            self.update_tensor(i, p, grads[i], lr);
+        }
+    }
+
+    /// Starts a step (advances the bias corrections); follow with one
+    /// [`Self::update_tensor`] per tensor.
+    pub fn begin_step(&mut self) {
         self.step += 1;
+    }
+
+    /// Updates tensor `i` within the current step.
+    pub fn update_tensor(&mut self, i: usize, p: &mut [f32], g: &[f32], lr: f32) {
         let AdamConfig { beta1, beta2, eps } = self.config;
         let t = self.step as i32;
         let bias1 = 1.0 - beta1.powi(t);
         let bias2_sqrt = (1.0 - beta2.powi(t)).sqrt();
         let step_size = lr / bias1;
-        for (i, p) in params.into_iter().enumerate() {
-            let (m, v, g) = (&mut self.m[i], &mut self.v[i], grads[i]);
-            for j in 0..p.len() {
-                m[j] = beta1 * m[j] + (1.0 - beta1) * g[j];
-                v[j] = beta2 * v[j] + (1.0 - beta2) * g[j] * g[j];
-                p[j] -= step_size * m[j] / (v[j].sqrt() / bias2_sqrt + eps);
-            }
+        let (m, v) = (&mut self.m[i], &mut self.v[i]);
+        for j in 0..p.len() {
+            m[j] = beta1 * m[j] + (1.0 - beta1) * g[j];
+            v[j] = beta2 * v[j] + (1.0 - beta2) * g[j] * g[j];
+            p[j] -= step_size * m[j] / (v[j].sqrt() / bias2_sqrt + eps);
         }
     }
 }

@@ -1,0 +1,243 @@
+//! The MMnTP network on the autograd tensor core (SPEC section 2): encoder, manoeuvre
+//! generator, shared decoder and the three manoeuvre-specific heads.
+
+use mmntp_tensor::Tensor;
+
+use crate::config::{ModelConfig, HEAD_OUTPUTS, MANOEUVRE_CLASSES};
+use crate::kernels::positional_encoding;
+use crate::layers::{
+    DecoderLayer, EncoderLayer, ForwardCtx, Linear, TransformerLayerConfig, Visitor,
+};
+use crate::params::{Param, ParamStore, Prefix, HEAD_NAMES};
+
+/// The differentiable model; parameters are tensor-core leaves named as the `state_dict`.
+#[derive(Clone, Debug)]
+pub struct MmntpModel {
+    /// Architecture.
+    pub config: ModelConfig,
+    /// `Linear(features, d)`.
+    pub encoder_embedding: Linear,
+    /// Post-norm encoder layers.
+    pub encoder_layers: Vec<EncoderLayer>,
+    /// `Linear(2, d)`.
+    pub decoder_embedding: Linear,
+    /// Post-norm decoder layers.
+    pub decoder_layers: Vec<DecoderLayer>,
+    /// `Linear(obs_len * d, man_hidden)`.
+    pub dec_man_fc1: Linear,
+    /// `Linear(man_hidden, 12 N)`.
+    pub dec_man_fc2: Linear,
+    /// LK, RLC, LLC heads, `Linear(d, 5)` each.
+    pub heads: Vec<Linear>,
+    pe: Tensor,
+    causal_mask: Tensor,
+}
+
+impl MmntpModel {
+    /// Builds the model from a store made for `config`.
+    pub fn new(config: &ModelConfig, store: &ParamStore) -> Self {
+        let layer = TransformerLayerConfig {
+            d_model: config.d_model,
+            heads: config.heads,
+            ff: config.ff,
+            eps: config.layer_norm_eps,
+        };
+        let root = Prefix::root();
+        let tp = config.pred_len;
+        let mut mask = vec![0.0f32; tp * tp];
+        for i in 0..tp {
+            for j in i + 1..tp {
+                mask[i * tp + j] = f32::NEG_INFINITY;
+            }
+        }
+        let max_len = config.obs_len.max(config.pred_len);
+        Self {
+            config: config.clone(),
+            encoder_embedding: Linear::new(store, &root.pp("encoder_embedding")),
+            encoder_layers: (0..config.layers)
+                .map(|i| {
+                    EncoderLayer::new(
+                        layer,
+                        store,
+                        &root.pp("transformer_encoder").pp("layers").pp(i),
+                    )
+                })
+                .collect(),
+            decoder_embedding: Linear::new(store, &root.pp("decoder_embedding")),
+            decoder_layers: (0..config.layers)
+                .map(|i| {
+                    DecoderLayer::new(
+                        layer,
+                        store,
+                        &root.pp("transformer_decoder").pp("layers").pp(i),
+                    )
+                })
+                .collect(),
+            dec_man_fc1: Linear::new(store, &root.pp("dec_man_fc1")),
+            dec_man_fc2: Linear::new(store, &root.pp("dec_man_fc2")),
+            heads: HEAD_NAMES
+                .iter()
+                .map(|h| Linear::new(store, &root.pp(h)))
+                .collect(),
+            pe: Tensor::new(
+                positional_encoding(max_len, config.d_model),
+                &[max_len, config.d_model],
+            ),
+            causal_mask: Tensor::new(mask, &[tp, tp]),
+        }
+    }
+
+    /// Visits every parameter in `state_dict` order with its dotted name.
+    pub fn visit(&self, f: &mut Visitor<'_>) {
+        let root = Prefix::root();
+        self.encoder_embedding
+            .visit(&root.pp("encoder_embedding"), f);
+        for (i, l) in self.encoder_layers.iter().enumerate() {
+            l.visit(&root.pp("transformer_encoder").pp("layers").pp(i), f);
+        }
+        self.decoder_embedding
+            .visit(&root.pp("decoder_embedding"), f);
+        for (i, l) in self.decoder_layers.iter().enumerate() {
+            l.visit(&root.pp("transformer_decoder").pp("layers").pp(i), f);
+        }
+        self.dec_man_fc1.visit(&root.pp("dec_man_fc1"), f);
+        self.dec_man_fc2.visit(&root.pp("dec_man_fc2"), f);
+        for (h, name) in self.heads.iter().zip(HEAD_NAMES) {
+            h.visit(&root.pp(name), f);
+        }
+    }
+
+    /// `(name, tensor)` of every parameter in `state_dict` order.
+    pub fn params(&self) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        self.visit(&mut |name, t| out.push((name, t.clone())));
+        out
+    }
+
+    /// Mutable handles on every parameter, in the order of [`Self::params`] (for optimisers).
+    pub fn params_mut(&mut self) -> Vec<&mut Tensor> {
+        let mut out: Vec<&mut Tensor> = Vec::new();
+        fn push_linear<'a>(l: &'a mut Linear, out: &mut Vec<&'a mut Tensor>) {
+            out.push(&mut l.weight);
+            out.push(&mut l.bias);
+        }
+        push_linear(&mut self.encoder_embedding, &mut out);
+        for l in &mut self.encoder_layers {
+            let EncoderLayer {
+                self_attn,
+                linear1,
+                linear2,
+                norm1,
+                norm2,
+            } = l;
+            out.push(&mut self_attn.in_proj_weight);
+            out.push(&mut self_attn.in_proj_bias);
+            push_linear(&mut self_attn.out_proj, &mut out);
+            push_linear(linear1, &mut out);
+            push_linear(linear2, &mut out);
+            for n in [norm1, norm2] {
+                out.push(&mut n.weight);
+                out.push(&mut n.bias);
+            }
+        }
+        push_linear(&mut self.decoder_embedding, &mut out);
+        for l in &mut self.decoder_layers {
+            let DecoderLayer {
+                self_attn,
+                multihead_attn,
+                linear1,
+                linear2,
+                norm1,
+                norm2,
+                norm3,
+            } = l;
+            for a in [self_attn, multihead_attn] {
+                out.push(&mut a.in_proj_weight);
+                out.push(&mut a.in_proj_bias);
+                push_linear(&mut a.out_proj, &mut out);
+            }
+            push_linear(linear1, &mut out);
+            push_linear(linear2, &mut out);
+            for n in [norm1, norm2, norm3] {
+                out.push(&mut n.weight);
+                out.push(&mut n.bias);
+            }
+        }
+        push_linear(&mut self.dec_man_fc1, &mut out);
+        push_linear(&mut self.dec_man_fc2, &mut out);
+        for h in &mut self.heads {
+            push_linear(h, &mut out);
+        }
+        out
+    }
+
+    /// The current values as a plain store (checkpoints, the inference path).
+    pub fn to_store(&self) -> ParamStore {
+        let params = self
+            .params()
+            .into_iter()
+            .map(|(name, t)| Param {
+                name,
+                shape: t.shape().to_vec(),
+                data: t.to_vec(),
+            })
+            .collect();
+        ParamStore::from_params(params)
+    }
+
+    fn add_positions(&self, x: &Tensor) -> Tensor {
+        x.add(&self.pe.narrow(0, 0, x.dim(1)))
+    }
+
+    /// Encoder and manoeuvre generator: `inputs [B, obs_len, features]` to
+    /// `(memory [B, obs_len, d], manoeuvre output [B, 12 N])`.
+    pub fn encode(&self, inputs: &Tensor, ctx: &ForwardCtx) -> (Tensor, Tensor) {
+        let mut x = ctx.dropout(&self.add_positions(&self.encoder_embedding.forward(inputs)));
+        for layer in &self.encoder_layers {
+            x = layer.forward(&x, ctx);
+        }
+        let b = inputs.dim(0);
+        let flat = x.reshape(&[b, self.config.obs_len * self.config.d_model]);
+        let man = self
+            .dec_man_fc2
+            .forward(&self.dec_man_fc1.forward(&flat).relu());
+        (x, man)
+    }
+
+    /// Decoder with all three heads: `decoder_inputs [B, T, 2]` to raw head outputs
+    /// `[B, T, 3, 5]` (`r0..r4` per head; see [`gaussian_params`]).
+    pub fn decode(&self, memory: &Tensor, decoder_inputs: &Tensor, ctx: &ForwardCtx) -> Tensor {
+        let (b, t) = (decoder_inputs.dim(0), decoder_inputs.dim(1));
+        let mut x =
+            ctx.dropout(&self.add_positions(&self.decoder_embedding.forward(decoder_inputs)));
+        let mask = if t == self.config.pred_len {
+            self.causal_mask.clone()
+        } else {
+            self.causal_mask.narrow(0, 0, t).narrow(1, 0, t)
+        };
+        for layer in &self.decoder_layers {
+            x = layer.forward(&x, memory, &mask, ctx);
+        }
+        // The three heads as one [15, d] projection.
+        let w: Vec<&Tensor> = self.heads.iter().map(|h| &h.weight).collect();
+        let bias: Vec<&Tensor> = self.heads.iter().map(|h| &h.bias).collect();
+        let raw = x.matmul_t(&Tensor::cat(&w, 0)).add(&Tensor::cat(&bias, 0));
+        raw.reshape(&[b, t, MANOEUVRE_CLASSES, HEAD_OUTPUTS])
+    }
+}
+
+/// Raw head outputs `[..., 5]` to `[mu_lat, mu_long, sigma_lat, sigma_long, rho]`
+/// (`r1, r0, exp r3, exp r2, tanh r4`: the reference's channel order).
+pub fn gaussian_params(raw: &Tensor) -> Tensor {
+    let ax = raw.rank() - 1;
+    Tensor::cat(
+        &[
+            &raw.narrow(ax, 1, 1),
+            &raw.narrow(ax, 0, 1),
+            &raw.narrow(ax, 3, 1).exp(),
+            &raw.narrow(ax, 2, 1).exp(),
+            &raw.narrow(ax, 4, 1).tanh(),
+        ],
+        ax,
+    )
+}

@@ -1,0 +1,542 @@
+//! The training loop: seeded shuffling, mini-batches split over two threads, Adam with the
+//! warm-up / inverse-square-root schedule, validation on minRMSE-1 at 5 s, best and last
+//! checkpoints, bit-exact resume and early stopping.
+//!
+//! Determinism: epoch `e`'s order is a pure function of `(seed, e)` and step `s`'s dropout
+//! masks of `(seed, s, half)`, so a run is a pure function of its seed, data and thread count
+//! (one thread processes each batch whole, two split it in fixed halves); timing never
+//! matters because the halves' gradients are combined in a fixed order.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use mmntp_tensor::GradStore;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{self, f32_bytes, save_checkpoint, CONFIG_KEY, NORMALISATION_KEY};
+use crate::config::ModelConfig;
+use crate::infer::Predictor;
+use crate::layers::{splitmix, ForwardCtx};
+use crate::loss::{loss, Batch};
+use crate::model::MmntpModel;
+use crate::optim::{Adam, AdamConfig, LrSchedule};
+use crate::params::ParamStore;
+use crate::sample::{Normalisation, TrainingSample};
+use crate::NnError;
+
+/// Training hyper-parameters (SPEC section 3 defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Maximum epochs.
+    pub epochs: usize,
+    /// Mini-batch size (32).
+    pub batch_size: usize,
+    /// Peak learning rate (1e-3).
+    pub lr: f32,
+    /// Linear warm-up length in optimiser steps.
+    pub warmup_steps: u64,
+    /// Stop after this many epochs without a better validation minRMSE-1 at 5 s.
+    pub patience: usize,
+    /// Seed of the initialisation, shuffling and dropout.
+    pub seed: u64,
+    /// 1: each batch whole on this thread; 2 or more: two halves on two rayon threads.
+    pub threads: usize,
+    /// Adam's betas and epsilon.
+    pub adam: AdamConfig,
+    /// Where `best.safetensors`, `last.safetensors` and `last.train.safetensors` go.
+    pub out_dir: Option<PathBuf>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 50,
+            batch_size: 32,
+            lr: 1e-3,
+            warmup_steps: 1000,
+            patience: 5,
+            seed: 0,
+            threads: 2,
+            adam: AdamConfig::default(),
+            out_dir: None,
+        }
+    }
+}
+
+/// What the progress callback is told.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TrainEvent {
+    /// After every optimiser step.
+    Step {
+        /// Epoch (0-based).
+        epoch: usize,
+        /// Global optimiser step (1-based).
+        step: u64,
+        /// Mean loss of the batch.
+        loss: f32,
+    },
+    /// After every epoch's validation.
+    Epoch {
+        /// Epoch (0-based).
+        epoch: usize,
+        /// Mean training loss of the epoch.
+        train_loss: f32,
+        /// Validation minRMSE-1 at 5 s in metres.
+        val_min_rmse_5s: f32,
+    },
+}
+
+/// Position of a run, stored with the resume state.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Current epoch.
+    pub epoch: usize,
+    /// Batches of the current epoch already taken.
+    pub batch_in_epoch: usize,
+    /// Best validation minRMSE-1 at 5 s so far.
+    pub best_val: Option<f32>,
+    /// Epoch of the best validation.
+    pub best_epoch: Option<usize>,
+    /// Epochs since the best one.
+    pub epochs_since_best: usize,
+    /// Sum and count of the current epoch's batch losses.
+    pub epoch_loss_sum: f64,
+    /// Batches in `epoch_loss_sum`.
+    pub epoch_batches: usize,
+}
+
+/// Outcome of [`Trainer::fit`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitReport {
+    /// Epochs completed in total.
+    pub epochs: usize,
+    /// Optimiser steps taken in total.
+    pub steps: u64,
+    /// Best validation minRMSE-1 at 5 s (metres) and its epoch.
+    pub best: Option<(f32, usize)>,
+    /// Whether the patience ran out.
+    pub stopped_early: bool,
+}
+
+/// A model being trained, with its optimiser and position.
+#[derive(Debug)]
+pub struct Trainer {
+    /// The model.
+    pub model: MmntpModel,
+    /// Statistics stored with every checkpoint.
+    pub normalisation: Normalisation,
+    /// Hyper-parameters.
+    pub train_config: TrainConfig,
+    /// Adam moments and step count.
+    pub adam: Adam,
+    /// Epoch and batch position.
+    pub state: TrainState,
+}
+
+const STATE_KEY: &str = "mmntp.train_state";
+const TRAIN_CONFIG_KEY: &str = "mmntp.train_config";
+
+impl Trainer {
+    /// A fresh model initialised from `train_config.seed`.
+    pub fn new(
+        config: &ModelConfig,
+        normalisation: Normalisation,
+        train_config: TrainConfig,
+    ) -> Result<Self, NnError> {
+        config.validate()?;
+        normalisation.validate(config)?;
+        if train_config.batch_size == 0 {
+            return Err(NnError::Config("batch_size must be positive".into()));
+        }
+        let store = ParamStore::init(config, train_config.seed);
+        Ok(Self::from_store(
+            config,
+            normalisation,
+            train_config,
+            &store,
+        ))
+    }
+
+    /// A trainer starting from given weights.
+    pub fn from_store(
+        config: &ModelConfig,
+        normalisation: Normalisation,
+        train_config: TrainConfig,
+        store: &ParamStore,
+    ) -> Self {
+        let model = MmntpModel::new(config, store);
+        let adam = Adam::new(train_config.adam, store.iter().map(|p| p.data.len()));
+        Self {
+            model,
+            normalisation,
+            train_config,
+            adam,
+            state: TrainState::default(),
+        }
+    }
+
+    /// Optimiser steps taken.
+    pub fn step(&self) -> u64 {
+        self.adam.step
+    }
+
+    /// The learning-rate schedule.
+    pub fn schedule(&self) -> LrSchedule {
+        LrSchedule {
+            base_lr: self.train_config.lr,
+            warmup_steps: self.train_config.warmup_steps,
+        }
+    }
+
+    fn epoch_order(&self, n: usize, epoch: usize) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..n).collect();
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(splitmix(
+            self.train_config.seed ^ splitmix(epoch as u64 + 1),
+        )));
+        order
+    }
+
+    fn half_loss(&self, samples: &[&TrainingSample], seed: u64) -> (f32, GradStore) {
+        let batch = Batch::new(&self.model.config, samples);
+        let ctx = ForwardCtx::train(self.model.config.dropout, seed);
+        let l = loss(&self.model, &batch, &ctx);
+        let value = l.total.item();
+        (value, l.total.backward())
+    }
+
+    /// One optimiser step on `samples`; returns the mean loss. A non-finite loss or gradient
+    /// leaves the weights untouched and returns [`NnError::Diverged`].
+    pub fn train_step(&mut self, samples: &[&TrainingSample]) -> Result<f32, NnError> {
+        let step = self.adam.step + 1;
+        let seed = splitmix(self.train_config.seed ^ splitmix(step.wrapping_mul(0x9E37)));
+        let n = samples.len();
+        let (loss_value, grads) = if self.train_config.threads > 1 && n >= 2 {
+            let (a, b) = samples.split_at(n / 2);
+            let ((la, mut ga), (lb, mut gb)) = rayon::join(
+                || self.half_loss(a, splitmix(seed ^ 1)),
+                || self.half_loss(b, splitmix(seed ^ 2)),
+            );
+            // Both halves report means: weight them by their sizes for the full-batch mean.
+            let (wa, wb) = (a.len() as f32 / n as f32, b.len() as f32 / n as f32);
+            ga.scale(wa);
+            gb.scale(wb);
+            ga.accumulate(gb);
+            (la * wa + lb * wb, ga)
+        } else {
+            self.half_loss(samples, splitmix(seed ^ 1))
+        };
+        let diverged = |what: String| NnError::Diverged {
+            epoch: self.state.epoch,
+            step,
+            what,
+        };
+        if !loss_value.is_finite() {
+            return Err(diverged("loss".into()));
+        }
+        let params = self.model.params();
+        let mut grad_data: Vec<Option<&[f32]>> = Vec::with_capacity(params.len());
+        for (name, t) in &params {
+            let g = grads.get(t).map(|g| g.data());
+            if let Some(g) = g {
+                if g.iter().any(|v| !v.is_finite()) {
+                    return Err(diverged(format!("gradient of {name}")));
+                }
+            }
+            grad_data.push(g);
+        }
+        let lr = self.schedule().lr(step);
+        self.adam.begin_step();
+        let sizes: Vec<usize> = params.iter().map(|(_, t)| t.numel()).collect();
+        drop(params);
+        let zeros = vec![0.0f32; sizes.iter().copied().max().unwrap_or(0)];
+        for (i, p) in self.model.params_mut().into_iter().enumerate() {
+            let g = grad_data[i].unwrap_or(&zeros[..sizes[i]]);
+            let adam = &mut self.adam;
+            p.update_data(|d| adam.update_tensor(i, d, g, lr));
+        }
+        Ok(loss_value)
+    }
+
+    fn check_samples(&self, samples: &[TrainingSample]) -> Result<(), NnError> {
+        if samples.is_empty() {
+            return Err(NnError::Config("no training samples".into()));
+        }
+        samples
+            .iter()
+            .enumerate()
+            .try_for_each(|(i, s)| s.validate(&self.model.config, i))
+    }
+
+    /// Takes the next batch of the seeded epoch walk and trains on it; rolls the epoch over
+    /// when it is exhausted. Returns `(epoch, loss, epoch_finished)`.
+    fn next_batch(&mut self, samples: &[TrainingSample]) -> Result<(usize, f32, bool), NnError> {
+        let bs = self.train_config.batch_size;
+        let batches = samples.len().div_ceil(bs);
+        let epoch = self.state.epoch;
+        let order = self.epoch_order(samples.len(), epoch);
+        let k = self.state.batch_in_epoch;
+        let chosen: Vec<&TrainingSample> = order[k * bs..((k + 1) * bs).min(samples.len())]
+            .iter()
+            .map(|&i| &samples[i])
+            .collect();
+        let loss = self.train_step(&chosen)?;
+        self.state.batch_in_epoch += 1;
+        self.state.epoch_loss_sum += loss as f64;
+        self.state.epoch_batches += 1;
+        Ok((epoch, loss, self.state.batch_in_epoch == batches))
+    }
+
+    /// `steps` optimiser steps along the seeded epoch walk, without validation.
+    pub fn run_steps(
+        &mut self,
+        samples: &[TrainingSample],
+        steps: u64,
+        progress: &mut dyn FnMut(TrainEvent),
+    ) -> Result<(), NnError> {
+        self.check_samples(samples)?;
+        for _ in 0..steps {
+            let (epoch, loss, finished) = self.next_batch(samples)?;
+            progress(TrainEvent::Step {
+                epoch,
+                step: self.adam.step,
+                loss,
+            });
+            if finished {
+                self.finish_epoch();
+            }
+        }
+        Ok(())
+    }
+
+    fn finish_epoch(&mut self) {
+        self.state.epoch += 1;
+        self.state.batch_in_epoch = 0;
+        self.state.epoch_loss_sum = 0.0;
+        self.state.epoch_batches = 0;
+    }
+
+    /// Trains until `epochs` or the patience runs out, validating after every epoch. With an
+    /// `out_dir`, keeps `best.safetensors` (best validation) and, after every epoch,
+    /// `last.safetensors` plus the resume state `last.train.safetensors`.
+    pub fn fit(
+        &mut self,
+        train: &[TrainingSample],
+        val: &[TrainingSample],
+        progress: &mut dyn FnMut(TrainEvent),
+    ) -> Result<FitReport, NnError> {
+        self.check_samples(train)?;
+        val.iter()
+            .enumerate()
+            .try_for_each(|(i, s)| s.validate(&self.model.config, i))?;
+        let mut stopped_early = false;
+        while self.state.epoch < self.train_config.epochs {
+            if self.state.epochs_since_best >= self.train_config.patience
+                && self.state.best_val.is_some()
+            {
+                stopped_early = true;
+                break;
+            }
+            loop {
+                let (epoch, loss, finished) = self.next_batch(train)?;
+                progress(TrainEvent::Step {
+                    epoch,
+                    step: self.adam.step,
+                    loss,
+                });
+                if finished {
+                    break;
+                }
+            }
+            let epoch = self.state.epoch;
+            let train_loss =
+                (self.state.epoch_loss_sum / self.state.epoch_batches.max(1) as f64) as f32;
+            let val_rmse = if val.is_empty() {
+                f32::NAN
+            } else {
+                self.validate(val)?
+            };
+            progress(TrainEvent::Epoch {
+                epoch,
+                train_loss,
+                val_min_rmse_5s: val_rmse,
+            });
+            let improved = val_rmse.is_finite() && self.state.best_val.is_none_or(|b| val_rmse < b);
+            if improved {
+                self.state.best_val = Some(val_rmse);
+                self.state.best_epoch = Some(epoch);
+                self.state.epochs_since_best = 0;
+            } else {
+                self.state.epochs_since_best += 1;
+            }
+            self.finish_epoch();
+            if let Some(dir) = self.train_config.out_dir.clone() {
+                std::fs::create_dir_all(&dir).map_err(|source| NnError::Io {
+                    path: dir.clone(),
+                    source,
+                })?;
+                let store = self.model.to_store();
+                if improved {
+                    save_checkpoint(
+                        &dir.join("best.safetensors"),
+                        &self.model.config,
+                        &self.normalisation,
+                        &store,
+                    )?;
+                }
+                save_checkpoint(
+                    &dir.join("last.safetensors"),
+                    &self.model.config,
+                    &self.normalisation,
+                    &store,
+                )?;
+                self.save_state(&dir.join("last.train.safetensors"))?;
+            }
+        }
+        Ok(FitReport {
+            epochs: self.state.epoch,
+            steps: self.adam.step,
+            best: self.state.best_val.zip(self.state.best_epoch),
+            stopped_early,
+        })
+    }
+
+    /// minRMSE-1 at 5 s in metres (reference convention: squared 2-D errors of the most
+    /// probable mode pooled over all samples and all steps up to the horizon, then the root).
+    pub fn validate(&self, val: &[TrainingSample]) -> Result<f32, NnError> {
+        let predictor = Predictor::from_parts(
+            &self.model.config,
+            &self.normalisation,
+            &self.model.to_store(),
+            self.train_config.threads,
+        );
+        min_rmse_1(&predictor, &self.normalisation, val)
+    }
+
+    /// Writes weights, Adam moments and the run position atomically.
+    pub fn save_state(&self, path: &Path) -> Result<(), NnError> {
+        let mut tensors = Vec::new();
+        for (i, (name, t)) in self.model.params().into_iter().enumerate() {
+            let shape = t.shape().to_vec();
+            tensors.push((
+                format!("adam.m.{name}"),
+                shape.clone(),
+                f32_bytes(&self.adam.m[i]),
+            ));
+            tensors.push((
+                format!("adam.v.{name}"),
+                shape.clone(),
+                f32_bytes(&self.adam.v[i]),
+            ));
+            tensors.push((name, shape, f32_bytes(t.data())));
+        }
+        let json = |v: &dyn erased::Json| v.to_json();
+        let metadata = HashMap::from([
+            (CONFIG_KEY.to_string(), self.model.config.to_json()),
+            (NORMALISATION_KEY.to_string(), json(&self.normalisation)),
+            (TRAIN_CONFIG_KEY.to_string(), json(&self.train_config)),
+            (
+                STATE_KEY.to_string(),
+                json(&StoredState {
+                    step: self.adam.step,
+                    state: self.state.clone(),
+                }),
+            ),
+        ]);
+        checkpoint::write_atomically(path, &checkpoint::serialise(&tensors, metadata)?)
+    }
+
+    /// Continues a run from [`Self::save_state`]'s file.
+    pub fn resume(path: &Path) -> Result<Self, NnError> {
+        let bytes = checkpoint::read_file(path)?;
+        let (tensors, metadata) = checkpoint::parse(path, &bytes)?;
+        let meta = |key: &str| {
+            metadata.get(key).ok_or_else(|| NnError::Metadata {
+                path: path.to_path_buf(),
+                key: key.into(),
+                reason: "absent".into(),
+            })
+        };
+        let bad = |key: &str, e: serde_json::Error| NnError::Metadata {
+            path: path.to_path_buf(),
+            key: key.into(),
+            reason: e.to_string(),
+        };
+        let config: ModelConfig =
+            serde_json::from_str(meta(CONFIG_KEY)?).map_err(|e| bad(CONFIG_KEY, e))?;
+        let normalisation: Normalisation = serde_json::from_str(meta(NORMALISATION_KEY)?)
+            .map_err(|e| bad(NORMALISATION_KEY, e))?;
+        let train_config: TrainConfig =
+            serde_json::from_str(meta(TRAIN_CONFIG_KEY)?).map_err(|e| bad(TRAIN_CONFIG_KEY, e))?;
+        let stored: StoredState =
+            serde_json::from_str(meta(STATE_KEY)?).map_err(|e| bad(STATE_KEY, e))?;
+        config.validate()?;
+        let store = checkpoint::read_params(path, &tensors, &config, &["adam.m.", "adam.v."])?;
+        let mut trainer = Self::from_store(&config, normalisation, train_config, &store);
+        for (i, p) in store.iter().enumerate() {
+            trainer.adam.m[i] =
+                checkpoint::read_f32(path, &tensors, &format!("adam.m.{}", p.name), &p.shape)?;
+            trainer.adam.v[i] =
+                checkpoint::read_f32(path, &tensors, &format!("adam.v.{}", p.name), &p.shape)?;
+        }
+        trainer.adam.step = stored.step;
+        trainer.state = stored.state;
+        Ok(trainer)
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct StoredState {
+    step: u64,
+    state: TrainState,
+}
+
+mod erased {
+    /// JSON of any serialisable value (lets the metadata map take mixed types).
+    pub trait Json {
+        fn to_json(&self) -> String;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn to_json(&self) -> String {
+            serde_json::to_string(self).expect("plain structs serialise")
+        }
+    }
+}
+
+/// minRMSE-1 at the last predicted step (5 s), reference convention, in metres.
+#[allow(clippy::needless_range_loop)]
+pub fn min_rmse_1(
+    predictor: &Predictor,
+    norm: &Normalisation,
+    samples: &[TrainingSample],
+) -> Result<f32, NnError> {
+    let c = predictor.config().clone();
+    let mut sq = 0.0f64;
+    let mut count = 0usize;
+    for chunk in samples.chunks(256) {
+        let windows: Vec<f32> = chunk
+            .iter()
+            .flat_map(|s| s.inputs.iter().copied())
+            .collect();
+        let last: Vec<[f32; 2]> = chunk.iter().map(|s| s.history_last).collect();
+        let preds = predictor.predict(&windows, &last)?;
+        for (s, p) in chunk.iter().zip(&preds) {
+            let best = &p.modes[0];
+            let mut truth = [0.0f32; 2];
+            for t in 0..c.pred_len {
+                for ch in 0..2 {
+                    truth[ch] += norm.denormalise_target(ch, s.targets[t * 2 + ch]);
+                }
+                let e = [
+                    best.positions_m[t][0] - truth[0],
+                    best.positions_m[t][1] - truth[1],
+                ];
+                sq += (e[0] * e[0] + e[1] * e[1]) as f64;
+                count += 1;
+            }
+        }
+    }
+    Ok((sq / count.max(1) as f64).sqrt() as f32)
+}
