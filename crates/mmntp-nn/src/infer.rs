@@ -6,7 +6,8 @@
 //! attends over it, while the cross-attention keys/values of the 15 encoder outputs are
 //! computed once per target and shared by its `N` modes.
 
-use faer::Par;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::Checkpoint;
@@ -196,7 +197,26 @@ pub struct Predictor {
     fc2: Lin,
     heads: Vec<Lin>,
     pe: Vec<f32>,
+    /// The first decoder layer's packed projection folded into the 2-wide embedding:
+    /// `qkv = A y + c[t]` with `A = W_in W_emb` `[3d, 2]` and
+    /// `c[t] = W_in (b_emb + pe[t]) + b_in` `[max_len, 3d]`.
+    first_qkv_a: Vec<f32>,
+    first_qkv_c: Vec<f32>,
     par: Par,
+}
+
+/// Cross-attention of one decoder layer folded into per-target tables (the memory is fixed):
+/// `score[h, s] = x . G[h, s] + g0[h, s]` with `G[h, s] = Wq_h^T K[s, h]`, and the attended
+/// output projected `sum_{h,s} a[h, s] U[h, s] + b_o` with `U[h, s] = Wo_h V[s, h]`.
+struct CrossTables {
+    /// `[B, H * S, d]`.
+    g: Vec<f32>,
+    /// `[B, H * S]`.
+    g0: Vec<f32>,
+    /// `[B, H * S, d]`.
+    u: Vec<f32>,
+    /// Output-projection bias `[d]`.
+    bo: Vec<f32>,
 }
 
 impl std::fmt::Debug for Predictor {
@@ -250,7 +270,7 @@ impl Predictor {
                 }
             })
             .collect();
-        let dec = (0..config.layers)
+        let dec: Vec<DecLayer> = (0..config.layers)
             .map(|i| {
                 let l = root.pp("transformer_decoder").pp("layers").pp(i);
                 DecLayer {
@@ -264,20 +284,56 @@ impl Predictor {
                 }
             })
             .collect();
+        let d = config.d_model;
+        let max_len = config.obs_len.max(config.pred_len);
+        let pe = positional_encoding(max_len, d);
+        let dec_emb = Lin::load(params, &root.pp("decoder_embedding"));
+        let first: &DecLayer = &dec[0];
+        // A^T [2, 3d] = W_emb^T [2, d] W_in^T.
+        let emb_t: Vec<f32> = (0..2)
+            .flat_map(|c| (0..d).map(move |j| (c, j)))
+            .map(|(c, j)| dec_emb.w[j * 2 + c])
+            .collect();
+        let mut a_t = vec![0.0; 2 * 3 * d];
+        linear(
+            &mut a_t,
+            &emb_t,
+            2,
+            &first.sa.in_w,
+            &vec![0.0; 3 * d],
+            3 * d,
+            d,
+            Par::Seq,
+        );
+        let first_qkv_a: Vec<f32> = (0..3 * d).flat_map(|o| [a_t[o], a_t[3 * d + o]]).collect();
+        let shifted: Vec<f32> = (0..max_len * d).map(|i| pe[i] + dec_emb.b[i % d]).collect();
+        let mut first_qkv_c = vec![0.0; max_len * 3 * d];
+        linear(
+            &mut first_qkv_c,
+            &shifted,
+            max_len,
+            &first.sa.in_w,
+            &first.sa.in_b,
+            3 * d,
+            d,
+            Par::Seq,
+        );
         Self {
             config: config.clone(),
             normalisation: normalisation.clone(),
             enc_emb: Lin::load(params, &root.pp("encoder_embedding")),
             enc,
-            dec_emb: Lin::load(params, &root.pp("decoder_embedding")),
+            dec_emb,
             dec,
+            first_qkv_a,
+            first_qkv_c,
             fc1: Lin::load(params, &root.pp("dec_man_fc1")),
             fc2: Lin::load(params, &root.pp("dec_man_fc2")),
             heads: HEAD_NAMES
                 .iter()
                 .map(|h| Lin::load(params, &root.pp(h)))
                 .collect(),
-            pe: positional_encoding(config.obs_len.max(config.pred_len), config.d_model),
+            pe,
             par: if threads > 1 {
                 Par::rayon(threads)
             } else {
@@ -483,19 +539,11 @@ impl Predictor {
         let c = &self.config;
         let (d, tp, to) = (c.d_model, c.pred_len, c.obs_len);
         let rows = first.len();
-        // Cross-attention keys/values of the memory: once per target and layer.
-        let mem_kv: Vec<(Vec<f32>, Vec<f32>)> = self
+        // Cross-attention tables of the memory: once per target and layer.
+        let cross: Vec<CrossTables> = self
             .dec
             .iter()
-            .map(|layer| {
-                let mut k = vec![0.0; b * to * d];
-                let mut v = vec![0.0; b * to * d];
-                let (wk, bk) = layer.ca.part(1, d);
-                let (wv, bv) = layer.ca.part(2, d);
-                linear(&mut k, memory, b * to, wk, bk, d, d, self.par);
-                linear(&mut v, memory, b * to, wv, bv, d, d, self.par);
-                (k, v)
-            })
+            .map(|layer| self.cross_tables(layer, memory, b))
             .collect();
         let max_tokens = match decoding {
             Decoding::KvCache => rows,
@@ -507,7 +555,7 @@ impl Predictor {
             att: vec![0.0; max_tokens * d],
             tmp: vec![0.0; max_tokens * d],
             hidden: vec![0.0; max_tokens * c.ff],
-            scores: vec![0.0; tp.max(to)],
+            scores: vec![0.0; (tp.max(to)).max(max_tokens * c.heads * to)],
             cache_k: vec![vec![0.0; rows * tp * d]; self.dec.len()],
             cache_v: vec![vec![0.0; rows * tp * d]; self.dec.len()],
         };
@@ -531,7 +579,7 @@ impl Predictor {
                         .copy_from_slice(&tokens[src..src + 2]);
                 }
             }
-            self.decoder_layers(&mut s, &input, &mem_kv, rows, t0, tq, memory_of);
+            self.decoder_layers(&mut s, &input, &cross, rows, t0, tq, memory_of);
             for r in 0..rows {
                 let man = step_manoeuvres[r * tp + t] as usize;
                 let last = &s.x[(r * tq + tq - 1) * d..(r * tq + tq) * d];
@@ -547,6 +595,139 @@ impl Predictor {
         out
     }
 
+    /// Folds one layer's cross-attention projections into per-target tables.
+    fn cross_tables(&self, layer: &DecLayer, memory: &[f32], b: usize) -> CrossTables {
+        let c = &self.config;
+        let (d, s_len, heads, hd) = (c.d_model, c.obs_len, c.heads, c.head_dim());
+        let hs = heads * s_len;
+        let (mut k, mut v) = (vec![0.0; b * s_len * d], vec![0.0; b * s_len * d]);
+        let (wq, bq) = layer.ca.part(0, d);
+        let (wk, bk) = layer.ca.part(1, d);
+        let (wv, bv) = layer.ca.part(2, d);
+        linear(&mut k, memory, b * s_len, wk, bk, d, d, self.par);
+        linear(&mut v, memory, b * s_len, wv, bv, d, d, self.par);
+        let mut g = vec![0.0; b * hs * d];
+        let mut u = vec![0.0; b * hs * d];
+        let mut g0 = vec![0.0; b * hs];
+        let wo = &layer.ca.out.w;
+        for t in 0..b {
+            let kt = MatRef::from_row_major_slice(&k[t * s_len * d..(t + 1) * s_len * d], s_len, d);
+            let vt = MatRef::from_row_major_slice(&v[t * s_len * d..(t + 1) * s_len * d], s_len, d);
+            for h in 0..heads {
+                let rows = (t * hs + h * s_len) * d..(t * hs + (h + 1) * s_len) * d;
+                // G_h [S, d] = K[:, h] [S, hd] x Wq[h rows] [hd, d].
+                let wq_h = MatRef::from_row_major_slice(&wq[h * hd * d..(h + 1) * hd * d], hd, d);
+                let dst = MatMut::from_row_major_slice_mut(&mut g[rows.clone()], s_len, d);
+                matmul(
+                    dst,
+                    Accum::Replace,
+                    kt.subcols(h * hd, hd),
+                    wq_h,
+                    1.0f32,
+                    Par::Seq,
+                );
+                // U_h [S, d] = V[:, h] [S, hd] x Wo[:, h]^T [hd, d].
+                let wo_h = MatRef::from_row_major_slice(wo, d, d)
+                    .subcols(h * hd, hd)
+                    .transpose();
+                let dst = MatMut::from_row_major_slice_mut(&mut u[rows], s_len, d);
+                matmul(
+                    dst,
+                    Accum::Replace,
+                    vt.subcols(h * hd, hd),
+                    wo_h,
+                    1.0f32,
+                    Par::Seq,
+                );
+                for s in 0..s_len {
+                    let key = &k[(t * s_len + s) * d + h * hd..][..hd];
+                    g0[t * hs + h * s_len + s] =
+                        crate::kernels::dot(&bq[h * hd..(h + 1) * hd], key);
+                }
+            }
+        }
+        CrossTables {
+            g,
+            g0,
+            u,
+            bo: layer.ca.out.b.clone(),
+        }
+    }
+
+    /// Cross-attention of `rows x tq` tokens `x` through the folded tables into `out`
+    /// (output projection and its bias included). Rows sharing a memory must be adjacent.
+    #[allow(clippy::too_many_arguments)]
+    fn cross_attend(
+        &self,
+        out: &mut [f32],
+        x: &[f32],
+        scores: &mut [f32],
+        tables: &CrossTables,
+        rows: usize,
+        tq: usize,
+        memory_of: impl Fn(usize) -> usize,
+    ) {
+        let c = &self.config;
+        let (d, s_len, heads) = (c.d_model, c.obs_len, c.heads);
+        let hs = heads * s_len;
+        let scale = 1.0 / (c.head_dim() as f32).sqrt();
+        let bo = &tables.bo;
+        let mut r0 = 0;
+        while r0 < rows {
+            let t = memory_of(r0);
+            let mut r1 = r0 + 1;
+            while r1 < rows && memory_of(r1) == t {
+                r1 += 1;
+            }
+            let n = (r1 - r0) * tq;
+            let xs = MatRef::from_row_major_slice(&x[r0 * tq * d..r1 * tq * d], n, d);
+            let g = MatRef::from_row_major_slice(&tables.g[t * hs * d..(t + 1) * hs * d], hs, d);
+            let sc = &mut scores[..n * hs];
+            matmul(
+                MatMut::from_row_major_slice_mut(sc, n, hs),
+                Accum::Replace,
+                xs,
+                g.transpose(),
+                1.0f32,
+                self.par,
+            );
+            let g0 = &tables.g0[t * hs..(t + 1) * hs];
+            for row in sc.chunks_exact_mut(hs) {
+                for (head, z) in row.chunks_exact_mut(s_len).zip(g0.chunks_exact(s_len)) {
+                    let mut max = f32::NEG_INFINITY;
+                    for (v, z0) in head.iter_mut().zip(z) {
+                        *v = (*v + z0) * scale;
+                        max = max.max(*v);
+                    }
+                    let mut total = 0.0;
+                    for v in head.iter_mut() {
+                        *v = (*v - max).exp();
+                        total += *v;
+                    }
+                    for v in head.iter_mut() {
+                        *v /= total;
+                    }
+                }
+            }
+            let u = MatRef::from_row_major_slice(&tables.u[t * hs * d..(t + 1) * hs * d], hs, d);
+            let dst = MatMut::from_row_major_slice_mut(&mut out[r0 * tq * d..r1 * tq * d], n, d);
+            matmul(
+                dst,
+                Accum::Replace,
+                MatRef::from_row_major_slice(sc, n, hs),
+                u,
+                1.0f32,
+                self.par,
+            );
+            for row in out[r0 * tq * d..r1 * tq * d].chunks_exact_mut(d) {
+                for (v, b) in row.iter_mut().zip(bo) {
+                    *v += b;
+                }
+            }
+            r0 = r1;
+        }
+    }
+
     /// Runs every decoder layer on `rows x tq` new tokens at positions `t0..t0+tq`, writing
     /// their keys/values into the cache; the result is left in `s.x`.
     #[allow(clippy::too_many_arguments)]
@@ -554,7 +735,7 @@ impl Predictor {
         &self,
         s: &mut DecoderScratch,
         input: &[f32],
-        mem_kv: &[(Vec<f32>, Vec<f32>)],
+        cross: &[CrossTables],
         rows: usize,
         t0: usize,
         tq: usize,
@@ -563,27 +744,36 @@ impl Predictor {
         let c = &self.config;
         let (d, tp) = (c.d_model, c.pred_len);
         let n_tok = rows * tq;
-        self.dec_emb.apply(&mut s.x, input, n_tok, self.par);
+        let (a, w_emb, b_emb) = (&self.first_qkv_a, &self.dec_emb.w, &self.dec_emb.b);
         for r in 0..rows {
             for i in 0..tq {
-                let row = &mut s.x[(r * tq + i) * d..(r * tq + i + 1) * d];
-                for (v, pe) in row.iter_mut().zip(&self.pe[(t0 + i) * d..(t0 + i + 1) * d]) {
-                    *v += pe;
+                let tok = r * tq + i;
+                let (y0, y1) = (input[tok * 2], input[tok * 2 + 1]);
+                let pe = &self.pe[(t0 + i) * d..(t0 + i + 1) * d];
+                for (j, v) in s.x[tok * d..(tok + 1) * d].iter_mut().enumerate() {
+                    *v = w_emb[j * 2] * y0 + w_emb[j * 2 + 1] * y1 + b_emb[j] + pe[j];
+                }
+                // The first layer's q, k, v straight from the 2-wide input.
+                let c = &self.first_qkv_c[(t0 + i) * 3 * d..(t0 + i + 1) * 3 * d];
+                for (o, v) in s.qkv[tok * 3 * d..(tok + 1) * 3 * d].iter_mut().enumerate() {
+                    *v = a[o * 2] * y0 + a[o * 2 + 1] * y1 + c[o];
                 }
             }
         }
         for (l, layer) in self.dec.iter().enumerate() {
             let x = &mut s.x[..n_tok * d];
-            linear(
-                &mut s.qkv,
-                x,
-                n_tok,
-                &layer.sa.in_w,
-                &layer.sa.in_b,
-                3 * d,
-                d,
-                self.par,
-            );
+            if l > 0 {
+                linear(
+                    &mut s.qkv,
+                    x,
+                    n_tok,
+                    &layer.sa.in_w,
+                    &layer.sa.in_b,
+                    3 * d,
+                    d,
+                    self.par,
+                );
+            }
             for r in 0..rows {
                 for i in 0..tq {
                     let src = &s.qkv[(r * tq + i) * 3 * d..(r * tq + i + 1) * 3 * d];
@@ -622,30 +812,7 @@ impl Predictor {
                 c.layer_norm_eps,
             );
 
-            let (wq, bq) = layer.ca.part(0, d);
-            linear(&mut s.qkv, x, n_tok, wq, bq, d, d, self.par);
-            let (mk, mv) = &mem_kv[l];
-            let inp = AttentionInputs {
-                q: &s.qkv,
-                q_stride: d,
-                k: mk,
-                v: mv,
-                kv_stride: d,
-                kv_len: c.obs_len,
-            };
-            attention(
-                &mut s.att,
-                &inp,
-                rows,
-                tq,
-                t0,
-                false,
-                memory_of,
-                c.heads,
-                c.head_dim(),
-                &mut s.scores,
-            );
-            layer.ca.out.apply(&mut s.tmp, &s.att, n_tok, self.par);
+            self.cross_attend(&mut s.tmp, x, &mut s.scores, &cross[l], rows, tq, memory_of);
             add_layer_norm(
                 x,
                 &s.tmp[..n_tok * d],
