@@ -203,6 +203,7 @@ pub struct Predictor {
     first_qkv_a: Vec<f32>,
     first_qkv_c: Vec<f32>,
     par: Par,
+    threads: usize,
 }
 
 /// Cross-attention of one decoder layer folded into per-target tables (the memory is fixed):
@@ -339,6 +340,7 @@ impl Predictor {
             } else {
                 Par::Seq
             },
+            threads,
         }
     }
 
@@ -533,11 +535,11 @@ impl Predictor {
         b: usize,
         first: &[[f32; 2]],
         step_manoeuvres: &[u8],
-        memory_of: impl Fn(usize) -> usize + Copy,
+        memory_of: impl Fn(usize) -> usize + Copy + Send + Sync,
         decoding: Decoding,
     ) -> Vec<StepGaussian> {
         let c = &self.config;
-        let (d, tp, to) = (c.d_model, c.pred_len, c.obs_len);
+        let tp = c.pred_len;
         let rows = first.len();
         // Cross-attention tables of the memory: once per target and layer.
         let cross: Vec<CrossTables> = self
@@ -545,6 +547,56 @@ impl Predictor {
             .iter()
             .map(|layer| self.cross_tables(layer, memory, b))
             .collect();
+        let half = rows / 2;
+        if self.threads > 1 && half > 0 {
+            // Two threads, each decoding a fixed half of the rows: the result cannot depend
+            // on timing, each row's arithmetic is the same as decoding it alone.
+            let (a, b) = rayon::join(
+                || {
+                    self.decode_rows(
+                        &cross,
+                        &first[..half],
+                        &step_manoeuvres[..half * tp],
+                        memory_of,
+                        decoding,
+                        Par::Seq,
+                    )
+                },
+                || {
+                    self.decode_rows(
+                        &cross,
+                        &first[half..],
+                        &step_manoeuvres[half * tp..],
+                        move |r| memory_of(r + half),
+                        decoding,
+                        Par::Seq,
+                    )
+                },
+            );
+            return a.into_iter().chain(b).collect();
+        }
+        self.decode_rows(
+            &cross,
+            first,
+            step_manoeuvres,
+            memory_of,
+            decoding,
+            self.par,
+        )
+    }
+
+    fn decode_rows(
+        &self,
+        cross: &[CrossTables],
+        first: &[[f32; 2]],
+        step_manoeuvres: &[u8],
+        memory_of: impl Fn(usize) -> usize + Copy + Send + Sync,
+        decoding: Decoding,
+        par: Par,
+    ) -> Vec<StepGaussian> {
+        let c = &self.config;
+        let (d, tp, to) = (c.d_model, c.pred_len, c.obs_len);
+        let rows = first.len();
         let max_tokens = match decoding {
             Decoding::KvCache => rows,
             Decoding::FullPrefix => rows * tp,
@@ -579,11 +631,14 @@ impl Predictor {
                         .copy_from_slice(&tokens[src..src + 2]);
                 }
             }
-            self.decoder_layers(&mut s, &input, &cross, rows, t0, tq, memory_of);
+            self.decoder_layers(&mut s, &input, cross, rows, t0, tq, memory_of, par);
             for r in 0..rows {
                 let man = step_manoeuvres[r * tp + t] as usize;
                 let last = &s.x[(r * tq + tq - 1) * d..(r * tq + tq) * d];
-                self.heads[man].apply(&mut head_out, last, 1, Par::Seq);
+                let head = &self.heads[man];
+                for (o, v) in head_out.iter_mut().enumerate() {
+                    *v = crate::kernels::dot(&head.w[o * d..(o + 1) * d], last) + head.b[o];
+                }
                 let g = gaussian_from_head(&head_out);
                 out[r * tp + t] = g;
                 if t + 1 < tp {
@@ -666,6 +721,7 @@ impl Predictor {
         rows: usize,
         tq: usize,
         memory_of: impl Fn(usize) -> usize,
+        par: Par,
     ) {
         let c = &self.config;
         let (d, s_len, heads) = (c.d_model, c.obs_len, c.heads);
@@ -689,7 +745,7 @@ impl Predictor {
                 xs,
                 g.transpose(),
                 1.0f32,
-                self.par,
+                par,
             );
             let g0 = &tables.g0[t * hs..(t + 1) * hs];
             for row in sc.chunks_exact_mut(hs) {
@@ -717,7 +773,7 @@ impl Predictor {
                 MatRef::from_row_major_slice(sc, n, hs),
                 u,
                 1.0f32,
-                self.par,
+                par,
             );
             for row in out[r0 * tq * d..r1 * tq * d].chunks_exact_mut(d) {
                 for (v, b) in row.iter_mut().zip(bo) {
@@ -740,6 +796,7 @@ impl Predictor {
         t0: usize,
         tq: usize,
         memory_of: impl Fn(usize) -> usize + Copy,
+        par: Par,
     ) {
         let c = &self.config;
         let (d, tp) = (c.d_model, c.pred_len);
@@ -771,7 +828,7 @@ impl Predictor {
                     &layer.sa.in_b,
                     3 * d,
                     d,
-                    self.par,
+                    par,
                 );
             }
             for r in 0..rows {
@@ -802,7 +859,7 @@ impl Predictor {
                 c.head_dim(),
                 &mut s.scores,
             );
-            layer.sa.out.apply(&mut s.tmp, &s.att, n_tok, self.par);
+            layer.sa.out.apply(&mut s.tmp, &s.att, n_tok, par);
             add_layer_norm(
                 x,
                 &s.tmp[..n_tok * d],
@@ -812,7 +869,16 @@ impl Predictor {
                 c.layer_norm_eps,
             );
 
-            self.cross_attend(&mut s.tmp, x, &mut s.scores, &cross[l], rows, tq, memory_of);
+            self.cross_attend(
+                &mut s.tmp,
+                x,
+                &mut s.scores,
+                &cross[l],
+                rows,
+                tq,
+                memory_of,
+                par,
+            );
             add_layer_norm(
                 x,
                 &s.tmp[..n_tok * d],
@@ -822,9 +888,9 @@ impl Predictor {
                 c.layer_norm_eps,
             );
 
-            layer.l1.apply(&mut s.hidden, x, n_tok, self.par);
+            layer.l1.apply(&mut s.hidden, x, n_tok, par);
             relu(&mut s.hidden[..n_tok * c.ff]);
-            layer.l2.apply(&mut s.tmp, &s.hidden, n_tok, self.par);
+            layer.l2.apply(&mut s.tmp, &s.hidden, n_tok, par);
             add_layer_norm(
                 x,
                 &s.tmp[..n_tok * d],
@@ -898,6 +964,19 @@ mod tests {
             .modes
             .windows(2)
             .all(|m| m[0].probability >= m[1].probability));
+    }
+
+    #[test]
+    fn two_threads_give_the_same_predictions() {
+        let (c, p) = tiny();
+        let (w, l) = inputs(3, &c);
+        let one = Predictor::from_parts(&c, &Normalisation::identity(18), &p, 1)
+            .predict(&w, &l)
+            .unwrap();
+        let two = Predictor::from_parts(&c, &Normalisation::identity(18), &p, 2)
+            .predict(&w, &l)
+            .unwrap();
+        assert!(max_diff(&one, &two) < 1e-6);
     }
 
     #[test]
