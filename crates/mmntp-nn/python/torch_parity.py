@@ -9,7 +9,7 @@ Subcommands:
            a torch-initialised model saved as safetensors with the Rust metadata keys
   windows  --out IN.json --count B [--seed S] [--obs 15 --features 18]
            random normalised inputs in the `mmntp predict --raw` format
-  compare  --checkpoint FILE --windows IN.json --rust-out OUT.json [--tol 1e-4]
+  compare  --checkpoint FILE... --windows IN.json --rust-out OUT.json... [--tol 1e-4]
            loads the checkpoint into torch, predicts in eval mode with the same autoregressive
            decoding, compares with the Rust output; prints one JSON line, exit 1 on mismatch
 Needs: torch, safetensors (python package), numpy is not required.
@@ -145,10 +145,19 @@ def cmd_windows(a):
 
 def cmd_compare(a):
     torch.set_num_threads(1)
-    model = load_model(a.checkpoint)
-    with open(a.windows) as f:
+    if len(a.checkpoint) != len(a.rust_out):
+        sys.exit("compare: give one --rust-out per --checkpoint")
+    results = [compare_one(ckpt, a.windows, out, a.tol) for ckpt, out in zip(a.checkpoint, a.rust_out)]
+    for r in results:
+        print(json.dumps(r))
+    sys.exit(0 if all(r["ok"] for r in results) else 1)
+
+
+def compare_one(checkpoint, windows, rust_out, tol):
+    model = load_model(checkpoint)
+    with open(windows) as f:
         inp = json.load(f)
-    with open(a.rust_out) as f:
+    with open(rust_out) as f:
         rust = json.load(f)["predictions"]
     x = torch.tensor(inp["windows"], dtype=torch.float32)
     last = torch.tensor(inp["last_displacements"], dtype=torch.float32)
@@ -169,11 +178,10 @@ def cmd_compare(a):
             dg = (torch.tensor(pred["gaussians"][j]) - gauss[b, k]).abs().max().item()
             worst["gaussian"] = max(worst["gaussian"], dg)
     for what, v in worst.items():
-        if not v <= a.tol:
-            mismatches.append(f"max |{what} difference| {v:.3g} > {a.tol}")
-    print(json.dumps({"ok": not mismatches, "max_abs_diff": worst, "windows": int(x.shape[0]),
-                      "modes": model.modes, "mismatches": mismatches[:10]}))
-    sys.exit(0 if not mismatches else 1)
+        if not v <= tol:
+            mismatches.append(f"max |{what} difference| {v:.3g} > {tol}")
+    return {"checkpoint": checkpoint, "ok": not mismatches, "max_abs_diff": worst, "windows": int(x.shape[0]),
+            "modes": model.modes, "mismatches": mismatches[:10]}
 
 
 def main():
@@ -184,8 +192,8 @@ def main():
     w = sub.add_parser("windows"); w.add_argument("--out", required=True); w.add_argument("--count", type=int, default=4)
     w.add_argument("--seed", type=int, default=1); w.add_argument("--obs", type=int, default=15)
     w.add_argument("--features", type=int, default=18)
-    c = sub.add_parser("compare"); c.add_argument("--checkpoint", required=True); c.add_argument("--windows", required=True)
-    c.add_argument("--rust-out", required=True); c.add_argument("--tol", type=float, default=1e-4)
+    c = sub.add_parser("compare"); c.add_argument("--checkpoint", required=True, nargs="+"); c.add_argument("--windows", required=True)
+    c.add_argument("--rust-out", required=True, nargs="+"); c.add_argument("--tol", type=float, default=1e-4)
     a = ap.parse_args()
     {"export": cmd_export, "windows": cmd_windows, "compare": cmd_compare}[a.cmd](a)
 

@@ -3,7 +3,7 @@
 //! same numbers, and a torch `state_dict` saved as safetensors loads here and predicts the same.
 //! Skips with a note where `python3 -c 'import torch'` fails.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use mmntp_nn::infer::PredictionRecord;
@@ -64,8 +64,10 @@ fn rust_predict(checkpoint: &Path, windows: &Path, out: &Path) {
     .unwrap();
 }
 
-fn check(dir: &Path, ckpt: &Path) {
-    let (windows, out) = (dir.join("in.json"), dir.join("out.json"));
+/// Predicts with Rust for every checkpoint, then compares them all in one Python process
+/// (importing torch dominates the test's time).
+fn check(dir: &Path, ckpts: &[PathBuf]) {
+    let windows = dir.join("in.json");
     // Deterministic pseudo-random normalised inputs (a multiplicative hash in [0, 1)).
     let value = |i: usize| ((i as u64).wrapping_mul(2_654_435_761) % 10_007) as f32 / 10_007.0;
     let wins: Vec<Vec<Vec<f32>>> = (0..3)
@@ -78,20 +80,31 @@ fn check(dir: &Path, ckpt: &Path) {
     let last: Vec<[f32; 2]> = (0..3).map(|b| [0.4 + 0.1 * value(b), 0.5]).collect();
     let json = serde_json::json!({ "windows": wins, "last_displacements": last });
     std::fs::write(&windows, json.to_string()).unwrap();
-    rust_predict(ckpt, &windows, &out);
-    let report = python(&[
-        "compare",
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-        "--windows",
-        windows.to_str().unwrap(),
-        "--rust-out",
-        out.to_str().unwrap(),
-        "--tol",
-        "1e-4",
-    ]);
+    let outs: Vec<PathBuf> = (0..ckpts.len())
+        .map(|i| dir.join(format!("out{i}.json")))
+        .collect();
+    for (ckpt, out) in ckpts.iter().zip(&outs) {
+        rust_predict(ckpt, &windows, out);
+    }
+    let mut args = vec![
+        "compare".to_string(),
+        "--windows".into(),
+        windows.display().to_string(),
+        "--tol".into(),
+        "1e-4".into(),
+    ];
+    args.push("--checkpoint".into());
+    args.extend(ckpts.iter().map(|p| p.display().to_string()));
+    args.push("--rust-out".into());
+    args.extend(outs.iter().map(|p| p.display().to_string()));
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let report = python(&refs);
     println!("{report}");
-    assert!(report.contains("\"ok\": true"), "{report}");
+    assert_eq!(
+        report.matches("\"ok\": true").count(),
+        ckpts.len(),
+        "{report}"
+    );
 }
 
 #[test]
@@ -100,6 +113,7 @@ fn rust_checkpoint_predicts_the_same_in_pytorch() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
+    let mut ckpts = Vec::new();
     for (i, config) in [
         ModelConfig {
             d_model: 32,
@@ -143,8 +157,9 @@ fn rust_checkpoint_predicts_the_same_in_pytorch() {
             &ParamStore::init(&config, 5 + i as u64),
         )
         .unwrap();
-        check(dir.path(), &ckpt);
+        ckpts.push(ckpt);
     }
+    check(dir.path(), &ckpts);
 }
 
 #[test]
@@ -171,5 +186,5 @@ fn pytorch_state_dict_loads_and_predicts_the_same_in_rust() {
     ]);
     let loaded = mmntp_nn::load_checkpoint_for(&ckpt, &config).unwrap();
     assert_eq!(loaded.params.numel(), config.parameter_count());
-    check(dir.path(), &ckpt);
+    check(dir.path(), &[ckpt]);
 }
