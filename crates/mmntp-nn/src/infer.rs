@@ -202,6 +202,11 @@ pub struct Predictor {
     /// `c[t] = W_in (b_emb + pe[t]) + b_in` `[max_len, 3d]`.
     first_qkv_a: Vec<f32>,
     first_qkv_c: Vec<f32>,
+    /// The first layer's self-attention output projection folded over the values: with
+    /// `v_s = A_v y_s + c_v[s]`, `out = sum_{h,s} a[h,s] Wo_h c_v[s,h] + sum_h Wo_h A_v,h ybar_h
+    /// + b_o`, `ybar_h = sum_s a[h,s] y_s`. Rows: `H * pred_len` of `Wo_h c_v[s,h]`, then
+    /// `2 H` of `Wo_h A_v,h`; `[H * pred_len + 2 H, d]`.
+    first_out: Vec<f32>,
     par: Par,
     threads: usize,
 }
@@ -236,6 +241,10 @@ struct DecoderScratch {
     tmp: Vec<f32>,
     hidden: Vec<f32>,
     scores: Vec<f32>,
+    /// Decoder inputs seen so far, `[rows, pred_len, 2]`.
+    y_cache: Vec<f32>,
+    /// First-layer attention features `[tokens, H * pred_len + 2 H]`.
+    features: Vec<f32>,
     cache_k: Vec<Vec<f32>>,
     cache_v: Vec<Vec<f32>>,
 }
@@ -319,6 +328,7 @@ impl Predictor {
             d,
             Par::Seq,
         );
+        let first_out = Self::fold_first_out(config, first, &first_qkv_a, &first_qkv_c);
         Self {
             config: config.clone(),
             normalisation: normalisation.clone(),
@@ -328,6 +338,7 @@ impl Predictor {
             dec,
             first_qkv_a,
             first_qkv_c,
+            first_out,
             fc1: Lin::load(params, &root.pp("dec_man_fc1")),
             fc2: Lin::load(params, &root.pp("dec_man_fc2")),
             heads: HEAD_NAMES
@@ -342,6 +353,43 @@ impl Predictor {
             },
             threads,
         }
+    }
+
+    fn fold_first_out(c: &ModelConfig, first: &DecLayer, a: &[f32], cq: &[f32]) -> Vec<f32> {
+        let (d, tp, heads, hd) = (c.d_model, c.pred_len, c.heads, c.head_dim());
+        let wo = MatRef::from_row_major_slice(&first.sa.out.w, d, d);
+        let mut table = vec![0.0; (heads * tp + 2 * heads) * d];
+        // c_v [tp, d]: the value part of c at every position; A_v^T [2, d].
+        let cv = MatRef::from_row_major_slice_with_stride(&cq[2 * d..], tp, d, 3 * d);
+        let av_t: Vec<f32> = (0..2)
+            .flat_map(|ch| (0..d).map(move |j| a[(2 * d + j) * 2 + ch]))
+            .collect();
+        let av_t = MatRef::from_row_major_slice(&av_t, 2, d);
+        let (q_rows, p_rows) = table.split_at_mut(heads * tp * d);
+        for h in 0..heads {
+            let wo_h = wo.subcols(h * hd, hd).transpose();
+            let dst =
+                MatMut::from_row_major_slice_mut(&mut q_rows[h * tp * d..(h + 1) * tp * d], tp, d);
+            matmul(
+                dst,
+                Accum::Replace,
+                cv.subcols(h * hd, hd),
+                wo_h,
+                1.0f32,
+                Par::Seq,
+            );
+            let dst =
+                MatMut::from_row_major_slice_mut(&mut p_rows[h * 2 * d..(h + 1) * 2 * d], 2, d);
+            matmul(
+                dst,
+                Accum::Replace,
+                av_t.subcols(h * hd, hd),
+                wo_h,
+                1.0f32,
+                Par::Seq,
+            );
+        }
+        table
     }
 
     /// The architecture.
@@ -608,6 +656,8 @@ impl Predictor {
             tmp: vec![0.0; max_tokens * d],
             hidden: vec![0.0; max_tokens * c.ff],
             scores: vec![0.0; (tp.max(to)).max(max_tokens * c.heads * to)],
+            y_cache: vec![0.0; rows * tp * 2],
+            features: vec![0.0; max_tokens * c.heads * (tp + 2)],
             cache_k: vec![vec![0.0; rows * tp * d]; self.dec.len()],
             cache_v: vec![vec![0.0; rows * tp * d]; self.dec.len()],
         };
@@ -784,6 +834,77 @@ impl Predictor {
         }
     }
 
+    /// Causal self-attention of the first decoder layer through [`Self::first_out`]: the
+    /// attention weights and the weighted inputs `ybar` replace the `d`-wide attended values,
+    /// so the output projection is a `[H * (pred_len + 2), d]` product. Result in `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn first_self_attention(
+        &self,
+        qkv: &[f32],
+        cache_k: &[f32],
+        y_cache: &[f32],
+        features: &mut [f32],
+        out: &mut [f32],
+        rows: usize,
+        tq: usize,
+        t0: usize,
+        par: Par,
+    ) {
+        let c = &self.config;
+        let (d, tp, heads, hd) = (c.d_model, c.pred_len, c.heads, c.head_dim());
+        let width = heads * (tp + 2);
+        let scale = 1.0 / (hd as f32).sqrt();
+        let n_tok = rows * tq;
+        for r in 0..rows {
+            for i in 0..tq {
+                let tok = r * tq + i;
+                let n_keys = t0 + i + 1;
+                let q = &qkv[tok * 3 * d..tok * 3 * d + d];
+                let f = &mut features[tok * width..(tok + 1) * width];
+                f.fill(0.0);
+                for h in 0..heads {
+                    let weights = &mut f[h * tp..h * tp + n_keys];
+                    let mut max = f32::NEG_INFINITY;
+                    for (sk, w) in weights.iter_mut().enumerate() {
+                        let k = &cache_k[(r * tp + sk) * d + h * hd..][..hd];
+                        *w = crate::kernels::dot(&q[h * hd..(h + 1) * hd], k) * scale;
+                        max = max.max(*w);
+                    }
+                    let mut total = 0.0;
+                    for w in weights.iter_mut() {
+                        *w = (*w - max).exp();
+                        total += *w;
+                    }
+                    let mut ybar = [0.0f32; 2];
+                    for (sk, w) in weights.iter_mut().enumerate() {
+                        *w /= total;
+                        ybar[0] += *w * y_cache[(r * tp + sk) * 2];
+                        ybar[1] += *w * y_cache[(r * tp + sk) * 2 + 1];
+                    }
+                    f[heads * tp + 2 * h] = ybar[0];
+                    f[heads * tp + 2 * h + 1] = ybar[1];
+                }
+            }
+        }
+        let lhs = MatRef::from_row_major_slice(&features[..n_tok * width], n_tok, width);
+        let rhs = MatRef::from_row_major_slice(&self.first_out, width, d);
+        let out = &mut out[..n_tok * d];
+        matmul(
+            MatMut::from_row_major_slice_mut(out, n_tok, d),
+            Accum::Replace,
+            lhs,
+            rhs,
+            1.0f32,
+            par,
+        );
+        let bo = &self.dec[0].sa.out.b;
+        for row in out.chunks_exact_mut(d) {
+            for (v, b) in row.iter_mut().zip(bo) {
+                *v += b;
+            }
+        }
+    }
+
     /// Runs every decoder layer on `rows x tq` new tokens at positions `t0..t0+tq`, writing
     /// their keys/values into the cache; the result is left in `s.x`.
     #[allow(clippy::too_many_arguments)]
@@ -806,6 +927,9 @@ impl Predictor {
             for i in 0..tq {
                 let tok = r * tq + i;
                 let (y0, y1) = (input[tok * 2], input[tok * 2 + 1]);
+                let yc = (r * tp + t0 + i) * 2;
+                s.y_cache[yc] = y0;
+                s.y_cache[yc + 1] = y1;
                 let pe = &self.pe[(t0 + i) * d..(t0 + i + 1) * d];
                 for (j, v) in s.x[tok * d..(tok + 1) * d].iter_mut().enumerate() {
                     *v = w_emb[j * 2] * y0 + w_emb[j * 2 + 1] * y1 + b_emb[j] + pe[j];
@@ -847,19 +971,33 @@ impl Predictor {
                 kv_stride: d,
                 kv_len: tp,
             };
-            attention(
-                &mut s.att,
-                &inp,
-                rows,
-                tq,
-                t0,
-                true,
-                |r| r,
-                c.heads,
-                c.head_dim(),
-                &mut s.scores,
-            );
-            layer.sa.out.apply(&mut s.tmp, &s.att, n_tok, par);
+            if l == 0 {
+                self.first_self_attention(
+                    &s.qkv,
+                    &s.cache_k[0],
+                    &s.y_cache,
+                    &mut s.features,
+                    &mut s.tmp,
+                    rows,
+                    tq,
+                    t0,
+                    par,
+                );
+            } else {
+                attention(
+                    &mut s.att,
+                    &inp,
+                    rows,
+                    tq,
+                    t0,
+                    true,
+                    |r| r,
+                    c.heads,
+                    c.head_dim(),
+                    &mut s.scores,
+                );
+                layer.sa.out.apply(&mut s.tmp, &s.att, n_tok, par);
+            }
             add_layer_norm(
                 x,
                 &s.tmp[..n_tok * d],
