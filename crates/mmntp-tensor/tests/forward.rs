@@ -42,6 +42,37 @@ fn batched_matmul_matches_per_item_products() {
 }
 
 #[test]
+fn large_batches_of_small_products_match_per_item_products() {
+    // 64 items of 16x16x16 = 2^18 multiply-adds: the batch is split across threads, in the
+    // forward and in both gradients; the per-item products run one by one.
+    let a = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 21).to_param();
+    let b = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 22).to_param();
+    let w = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 23);
+    let c = a.matmul_t(&b);
+    let g = c.mul(&w).sum_all().backward();
+    let mut items = Vec::new();
+    for i in 0..64 {
+        let ai = a.narrow(0, i, 1).reshape(&[16, 16]);
+        let bi = b.narrow(0, i, 1).reshape(&[16, 16]);
+        items.push(ai.matmul(&bi.t()).unsqueeze(0));
+    }
+    let refs: Vec<&Tensor> = items.iter().collect();
+    let c_ref = Tensor::cat(&refs, 0);
+    close(&c.to_vec(), &c_ref.to_vec(), 1e-5);
+    let g_ref = c_ref.mul(&w).sum_all().backward();
+    close(
+        &g.get(&a).unwrap().to_vec(),
+        &g_ref.get(&a).unwrap().to_vec(),
+        1e-5,
+    );
+    close(
+        &g.get(&b).unwrap().to_vec(),
+        &g_ref.get(&b).unwrap().to_vec(),
+        1e-5,
+    );
+}
+
+#[test]
 fn broadcasting_add_and_mul() {
     // [2,3] + [3] adds the row to each row; [2,3] * [2,1] scales each row.
     let a = Tensor::new(vec![1., 2., 3., 4., 5., 6.], &[2, 3]);
@@ -220,6 +251,9 @@ fn bivariate_nll_is_guarded_at_the_edges() {
     // Tiny and zero sigma stay finite.
     assert!(at(0.0, 1e-30).is_finite());
     assert!(at(0.0, 0.0).is_finite());
+    // NaN is not clamped away: a diverged model must show in the loss.
+    assert!(at(0.0, f32::NAN).is_nan());
+    assert!(at(f32::NAN, 1.0).is_nan());
     // Gradients at the clamps are finite and straight-through (equal past the bound).
     let grad = |rho: f32| {
         let p = Tensor::param(vec![0., 0., 1e-8, 1.0, rho], &[5]);
@@ -267,4 +301,99 @@ fn shape_mismatch_names_op_and_shapes() {
 #[should_panic(expected = "matmul: inner dims differ for [2, 3] x [2, 3]")]
 fn matmul_mismatch_names_shapes() {
     let _ = Tensor::zeros(&[2, 3]).matmul(&Tensor::zeros(&[2, 3]));
+}
+
+#[test]
+fn reused_output_buffers_never_leak_stale_values() {
+    // Large outputs come from a per-thread pool of freed buffers with stale contents: every
+    // path must overwrite them. Fill the pool with non-zero garbage first.
+    let b = Tensor::rand_uniform(&[128, 128], -1.0, 1.0, 31);
+    for seed in 0..4 {
+        drop(Tensor::rand_uniform(&[128, 128], 5.0, 6.0, seed).matmul(&b));
+    }
+    // 0 · B = 0
+    assert!(Tensor::zeros(&[128, 128])
+        .matmul(&b)
+        .data()
+        .iter()
+        .all(|&v| v == 0.0));
+    // Empty inner dimension: the product is all zeros.
+    drop(Tensor::rand_uniform(&[128, 128], 5.0, 6.0, 9).matmul(&b));
+    let empty = Tensor::zeros(&[16384, 0]).matmul(&Tensor::zeros(&[0, 1]));
+    assert!(empty.data().iter().all(|&v| v == 0.0));
+    // Gradients: L = sum(A B)  =>  dA[i][j] = sum_n B[j][n], dB[j][n] = sum_i A[i][j].
+    drop(Tensor::rand_uniform(&[128, 128], 5.0, 6.0, 10).matmul(&b));
+    let a = Tensor::rand_uniform(&[128, 128], -1.0, 1.0, 32).to_param();
+    let bp = b.to_param();
+    let g = a.matmul(&bp).sum_all().backward();
+    let b_row_sums = b.sum(&[1], false).to_vec();
+    let a_col_sums = a.sum(&[0], false).to_vec();
+    let ga = g.get(&a).unwrap().to_vec();
+    let gb = g.get(&bp).unwrap().to_vec();
+    for i in 0..128 {
+        for j in 0..128 {
+            assert_abs_diff_eq!(ga[i * 128 + j], b_row_sums[j], epsilon = 1e-3);
+            assert_abs_diff_eq!(gb[i * 128 + j], a_col_sums[i], epsilon = 1e-3);
+        }
+    }
+}
+
+#[test]
+fn large_elementwise_and_row_ops_match_per_element_math() {
+    // 20000 values: pooled buffer, one thread; 40000: pooled and split across threads.
+    for rows in [200usize, 400] {
+        for seed in 0..3 {
+            drop(Tensor::rand_uniform(&[rows, 100], 7.0, 8.0, seed).exp());
+        }
+        let x = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 40);
+        let y = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 41);
+        let (xd, yd) = (x.data(), y.data());
+        let e = x.exp();
+        let s = x.add(&y);
+        let p = x.mul(&y);
+        for i in 0..xd.len() {
+            assert_eq!(e.data()[i], xd[i].exp());
+            assert_eq!(s.data()[i], xd[i] + yd[i]);
+            assert_eq!(p.data()[i], xd[i] * yd[i]);
+        }
+        for row in x.softmax().data().chunks(100) {
+            assert_abs_diff_eq!(row.iter().sum::<f32>(), 1.0, epsilon = 1e-5);
+        }
+        // Dropout: the mask regenerated in backward is the forward's (scale 1/(1-0.2) = 1.25).
+        let xp = x.to_param();
+        let dropped = xp.dropout(0.2, 77);
+        let g = dropped.sum_all().backward();
+        for (o, gv) in dropped.data().iter().zip(g.get(&xp).unwrap().data()) {
+            assert_eq!(*gv, if *o != 0.0 { 1.25 } else { 0.0 });
+        }
+        let ls = x.log_softmax();
+        let sm = x.softmax();
+        for (a, b) in ls.data().iter().zip(sm.data()) {
+            assert_abs_diff_eq!(*a, b.ln(), epsilon = 1e-4);
+        }
+    }
+}
+
+#[test]
+fn permutes_match_index_arithmetic() {
+    // out[b][h][t][c] = x[b][t][h][c] for the head split, and a full reversal.
+    let (b, t, h, c) = (2usize, 3usize, 4usize, 5usize);
+    let x = Tensor::new(
+        (0..b * t * h * c).map(|v| v as f32).collect(),
+        &[b, t, h, c],
+    );
+    let split = x.permute(&[0, 2, 1, 3]);
+    assert_eq!(split.shape(), &[b, h, t, c]);
+    let rev = x.permute(&[3, 2, 1, 0]);
+    for bi in 0..b {
+        for ti in 0..t {
+            for hi in 0..h {
+                for ci in 0..c {
+                    let src = x.data()[((bi * t + ti) * h + hi) * c + ci];
+                    assert_eq!(split.data()[((bi * h + hi) * t + ti) * c + ci], src);
+                    assert_eq!(rev.data()[((ci * h + hi) * t + ti) * b + bi], src);
+                }
+            }
+        }
+    }
 }
