@@ -1,5 +1,12 @@
 //! The `mmntp` command-line tool.
-use clap::Parser;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod input;
+mod inspect;
+mod prepare;
+mod simulate;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -7,8 +14,33 @@ use clap::Parser;
     version,
     about = "Multimodal manoeuvre and trajectory prediction for highways"
 )]
-struct Cli {}
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
 
-fn main() {
-    let _cli = Cli::parse();
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Write synthetic highway recordings in highD format.
+    Simulate(simulate::SimulateArgs),
+    /// Show what is in recordings: vehicles, frames, lanes and the lane changes found.
+    Inspect(inspect::InspectArgs),
+    /// Turn recordings into a dataset directory of training windows (and optionally an NPZ).
+    Prepare(prepare::PrepareArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Simulate(args) => simulate::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
+        Command::Prepare(args) => prepare::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -1,0 +1,287 @@
+//! Reading any supported dataset format into recordings, shared by `inspect` and `prepare`.
+
+use std::path::{Path, PathBuf};
+
+use clap::ValueEnum;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use mmntp_data::{
+    find_highd_recordings, read_commonroad, read_exid, read_highd, read_ngsim, ExidOptions,
+    NgsimOptions, Recording,
+};
+
+/// The dataset formats the CLI reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum InputFormat {
+    /// highD: a directory of `XX_tracks.csv` + `XX_tracksMeta.csv` + `XX_recordingMeta.csv`,
+    /// or one `XX_tracks.csv` path.
+    Highd,
+    /// NGSIM: one original whitespace text file or a US DOT portal CSV.
+    Ngsim,
+    /// CommonRoad: scenario XML files, or directories of them.
+    Commonroad,
+    /// exiD: a directory of `XX_tracks.csv` recordings, or one `XX_tracks.csv` path.
+    Exid,
+}
+
+impl InputFormat {
+    fn name(self) -> &'static str {
+        match self {
+            InputFormat::Highd => "highD",
+            InputFormat::Ngsim => "NGSIM",
+            InputFormat::Commonroad => "CommonRoad",
+            InputFormat::Exid => "exiD",
+        }
+    }
+}
+
+/// One recording as read, with the ids its dataset gives the vehicles.
+#[derive(Debug)]
+pub struct InputRecording {
+    pub recording: Recording,
+    /// Where it came from (the tracks file or XML), for messages.
+    pub path: PathBuf,
+    /// Per track, the vehicle id as the source file writes it (NGSIM `Vehicle_ID`, exiD
+    /// `trackId`); the model's track ids differ where a reader had to renumber.
+    pub source_ids: Vec<i64>,
+}
+
+impl InputRecording {
+    /// Distinct vehicles as the source counts them (a reused NGSIM id split into several
+    /// tracks is still one vehicle).
+    pub fn vehicles(&self) -> usize {
+        let mut ids = self.source_ids.clone();
+        ids.sort_unstable();
+        ids.dedup();
+        ids.len()
+    }
+}
+
+/// One thing to read: a highD/exiD recording id in a directory, or a file.
+#[derive(Debug, Clone)]
+enum Unit {
+    Recording { dir: PathBuf, id: String },
+    File(PathBuf),
+}
+
+impl Unit {
+    fn label(&self) -> String {
+        match self {
+            Unit::Recording { dir, id } => {
+                dir.join(format!("{id}_tracks.csv")).display().to_string()
+            }
+            Unit::File(path) => path.display().to_string(),
+        }
+    }
+}
+
+/// What the readers need beyond the paths.
+#[derive(Debug, Clone, Default)]
+pub struct ReadOptions {
+    /// NGSIM location (portal CSV with several locations).
+    pub location: Option<String>,
+}
+
+/// Reads every input; a progress bar on stderr counts the recordings when stderr is a
+/// terminal and there are several of them.
+pub fn read_inputs(
+    format: InputFormat,
+    inputs: &[PathBuf],
+    options: &ReadOptions,
+) -> Result<Vec<InputRecording>, String> {
+    let mut units = Vec::new();
+    for input in inputs {
+        units.extend(expand(format, input)?);
+    }
+    let progress = if units.len() > 1 {
+        ProgressBar::with_draw_target(Some(units.len() as u64), ProgressDrawTarget::stderr())
+    } else {
+        ProgressBar::hidden()
+    };
+    progress.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} recordings  {wide_msg}")
+            .map_err(|e| e.to_string())?,
+    );
+    let mut recordings = Vec::new();
+    for unit in &units {
+        progress.set_message(unit.label());
+        recordings.extend(read_unit(format, unit, options)?);
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    if recordings.is_empty() {
+        return Err(format!(
+            "no {} recordings found in the inputs",
+            format.name()
+        ));
+    }
+    make_names_unique(&mut recordings);
+    Ok(recordings)
+}
+
+/// The recordings an input path stands for.
+fn expand(format: InputFormat, input: &Path) -> Result<Vec<Unit>, String> {
+    if !input.exists() {
+        return Err(format!("{}: no such file or directory", input.display()));
+    }
+    match format {
+        InputFormat::Highd | InputFormat::Exid => {
+            if input.is_dir() {
+                let ids = find_highd_recordings(input).map_err(|e| e.to_string())?;
+                if ids.is_empty() {
+                    return Err(format!(
+                        "{}: no {} recordings in this directory (expected XX_tracks.csv with \
+                         XX_tracksMeta.csv and XX_recordingMeta.csv)",
+                        input.display(),
+                        format.name()
+                    ));
+                }
+                Ok(ids
+                    .into_iter()
+                    .map(|id| Unit::Recording {
+                        dir: input.to_path_buf(),
+                        id,
+                    })
+                    .collect())
+            } else {
+                let id = input
+                    .file_name()
+                    .and_then(|n| n.to_str())
+                    .and_then(|n| n.strip_suffix("_tracks.csv"))
+                    .filter(|id| !id.is_empty())
+                    .ok_or_else(|| {
+                        format!(
+                            "{}: not a {} input (expected a directory or an XX_tracks.csv file)",
+                            input.display(),
+                            format.name()
+                        )
+                    })?;
+                let dir = match input.parent() {
+                    Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+                    _ => PathBuf::from("."),
+                };
+                Ok(vec![Unit::Recording {
+                    dir,
+                    id: id.to_string(),
+                }])
+            }
+        }
+        InputFormat::Ngsim => {
+            if input.is_dir() {
+                return Err(format!(
+                    "{}: is a directory; NGSIM input is one text or CSV file",
+                    input.display()
+                ));
+            }
+            Ok(vec![Unit::File(input.to_path_buf())])
+        }
+        InputFormat::Commonroad => {
+            if input.is_dir() {
+                let entries =
+                    std::fs::read_dir(input).map_err(|e| format!("{}: {e}", input.display()))?;
+                let mut files = Vec::new();
+                for entry in entries {
+                    let path = entry
+                        .map_err(|e| format!("{}: {e}", input.display()))?
+                        .path();
+                    if path.is_file()
+                        && path
+                            .extension()
+                            .is_some_and(|e| e.eq_ignore_ascii_case("xml"))
+                    {
+                        files.push(path);
+                    }
+                }
+                if files.is_empty() {
+                    return Err(format!(
+                        "{}: no CommonRoad .xml files in this directory",
+                        input.display()
+                    ));
+                }
+                files.sort();
+                Ok(files.into_iter().map(Unit::File).collect())
+            } else {
+                Ok(vec![Unit::File(input.to_path_buf())])
+            }
+        }
+    }
+}
+
+fn read_unit(
+    format: InputFormat,
+    unit: &Unit,
+    options: &ReadOptions,
+) -> Result<Vec<InputRecording>, String> {
+    let message = |e: mmntp_data::DataError| e.to_string();
+    let path = PathBuf::from(unit.label());
+    match (format, unit) {
+        (InputFormat::Highd, Unit::Recording { dir, id }) => {
+            let recording = read_highd(dir, id).map_err(message)?;
+            let source_ids = recording.tracks.iter().map(|t| i64::from(t.id)).collect();
+            Ok(vec![InputRecording {
+                recording,
+                path,
+                source_ids,
+            }])
+        }
+        (InputFormat::Exid, Unit::Recording { dir, id }) => {
+            let reading = read_exid(dir, id, &ExidOptions::default()).map_err(message)?;
+            Ok(vec![InputRecording {
+                recording: reading.recording,
+                path,
+                source_ids: reading.track_ids,
+            }])
+        }
+        (InputFormat::Ngsim, Unit::File(file)) => {
+            let ngsim_options = NgsimOptions {
+                location: options.location.clone(),
+                ..NgsimOptions::default()
+            };
+            let reading = read_ngsim(file, &ngsim_options).map_err(message)?;
+            Ok(reading
+                .periods
+                .into_iter()
+                .map(|period| InputRecording {
+                    recording: period.recording,
+                    path: path.clone(),
+                    source_ids: period.vehicle_ids.iter().map(|&id| i64::from(id)).collect(),
+                })
+                .collect())
+        }
+        (InputFormat::Commonroad, Unit::File(file)) => {
+            let reading = read_commonroad(file).map_err(message)?;
+            let source_ids = reading
+                .recording
+                .tracks
+                .iter()
+                .map(|t| i64::from(t.id))
+                .collect();
+            Ok(vec![InputRecording {
+                recording: reading.recording,
+                path,
+                source_ids,
+            }])
+        }
+        // `expand` gives recording ids for highD/exiD and files for the others.
+        _ => Err(format!("{}: not a {} input", path.display(), format.name())),
+    }
+}
+
+/// Two inputs may hold recordings of the same name (`01` in two highD folders); the
+/// dataset keys windows by recording name, so clashing names get their file's directory
+/// as a prefix.
+fn make_names_unique(recordings: &mut [InputRecording]) {
+    let names: Vec<String> = recordings
+        .iter()
+        .map(|r| r.recording.name.clone())
+        .collect();
+    for (input, name) in recordings.iter_mut().zip(&names) {
+        if names.iter().filter(|n| *n == name).count() > 1 {
+            let parent = input
+                .path
+                .parent()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default();
+            input.recording.name = format!("{parent}/{name}");
+        }
+    }
+}

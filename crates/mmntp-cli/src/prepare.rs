@@ -1,0 +1,88 @@
+//! `mmntp prepare`: recordings to a dataset directory (and optionally an NPZ for NumPy).
+
+use std::path::PathBuf;
+
+use clap::Args;
+use mmntp_data::{export_npz, prepare, PrepareConfig, SplitConfig, SplitCounts};
+
+use crate::input::{read_inputs, InputFormat, ReadOptions};
+
+/// Reads every input, cuts windows (15 observed + 25 predicted steps at 5 Hz), splits the
+/// tracks 70/10/20, balances train and val, normalises, and writes the dataset directory.
+#[derive(Args, Debug)]
+pub struct PrepareArgs {
+    /// Format of the inputs.
+    #[arg(long, value_enum)]
+    pub format: InputFormat,
+    /// highD/exiD: directories or XX_tracks.csv files; NGSIM: a file; CommonRoad: XML files
+    /// or directories of them.
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+    /// Dataset directory to write (train.bin, val.bin, test.bin, meta.json).
+    #[arg(long, value_name = "DATASET_DIR")]
+    pub out: PathBuf,
+    /// Seed of the track split and of the lane-keep windows kept by balancing.
+    #[arg(long, default_value_t = 0, value_name = "S")]
+    pub seed: u64,
+    /// Also write every split into one NumPy .npz archive.
+    #[arg(long, value_name = "FILE.npz")]
+    pub export_npz: Option<PathBuf>,
+    /// NGSIM location to read from a portal CSV holding several (e.g. us-101, i-80).
+    #[arg(long, value_name = "L")]
+    pub location: Option<String>,
+}
+
+pub fn run(args: &PrepareArgs) -> Result<(), String> {
+    let options = ReadOptions {
+        location: args.location.clone(),
+    };
+    let inputs = read_inputs(args.format, &args.inputs, &options)?;
+    let recordings: Vec<_> = inputs.into_iter().map(|input| input.recording).collect();
+    let config = PrepareConfig {
+        split: SplitConfig {
+            seed: args.seed,
+            ..SplitConfig::default()
+        },
+        ..PrepareConfig::default()
+    };
+    let dataset = prepare(&recordings, &config).map_err(|e| e.to_string())?;
+    dataset.save(&args.out).map_err(|e| e.to_string())?;
+    let rows: usize = recordings.iter().map(|r| r.rows()).sum();
+    println!(
+        "{} recordings, {} rows -> {}",
+        recordings.len(),
+        rows,
+        args.out.display()
+    );
+    println!(
+        "{:<6} {:>8} {:>7}   {:>8} {:>8} {:>8}   {:>9} {:>9} {:>9}",
+        "split", "windows", "tracks", "LK", "RLC", "LLC", "LK steps", "RLC steps", "LLC steps"
+    );
+    for counts in dataset.meta().counts {
+        let SplitCounts {
+            split,
+            windows,
+            tracks,
+            future_steps,
+            windows_by_manoeuvre,
+        } = counts;
+        println!(
+            "{:<6} {:>8} {:>7}   {:>8} {:>8} {:>8}   {:>9} {:>9} {:>9}",
+            split.name(),
+            windows,
+            tracks,
+            windows_by_manoeuvre[0],
+            windows_by_manoeuvre[1],
+            windows_by_manoeuvre[2],
+            future_steps[0],
+            future_steps[1],
+            future_steps[2]
+        );
+    }
+    println!("(windows by their first predicted manoeuvre; steps = predicted steps per label)");
+    if let Some(npz) = &args.export_npz {
+        export_npz(&dataset, npz).map_err(|e| e.to_string())?;
+        println!("wrote {}", npz.display());
+    }
+    Ok(())
+}

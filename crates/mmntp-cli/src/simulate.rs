@@ -1,0 +1,94 @@
+//! `mmntp simulate`: synthetic highway recordings in highD format.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use mmntp_data::synthetic::lane_changes_per_direction;
+use mmntp_data::{write_synthetic, SimulationConfig};
+
+/// Writes N synthetic recordings (`01_tracks.csv`, `01_tracksMeta.csv`,
+/// `01_recordingMeta.csv`, `02_...`) that every highD reader accepts.
+#[derive(Args, Debug)]
+pub struct SimulateArgs {
+    /// Directory for the highD files (created if needed).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Number of recordings, ids 01, 02, ...
+    #[arg(long, default_value_t = 2, value_name = "N")]
+    pub recordings: usize,
+    /// Recorded minutes per recording (after a 60 s warm-up).
+    #[arg(long, default_value_t = 10.0, value_name = "M")]
+    pub minutes: f64,
+    /// Lanes per carriageway (1-5).
+    #[arg(long, default_value_t = 3, value_name = "L")]
+    pub lanes: usize,
+    /// Master seed; recording i gets its own seed derived from it.
+    #[arg(long, default_value_t = 1, value_name = "S")]
+    pub seed: u64,
+    /// Arrivals per hour on each carriageway.
+    #[arg(long, default_value_t = 1500.0, value_name = "VEH_PER_H")]
+    pub flow: f64,
+    /// Standard deviation of Gaussian noise on the written x and y, metres.
+    #[arg(long, default_value_t = 0.0, value_name = "STD")]
+    pub noise: f64,
+}
+
+/// The seed of recording `index` (0-based): SplitMix64 of the master seed and the index, so
+/// neighbouring master seeds do not share recordings (seed S recording 2 is not seed S+1
+/// recording 1).
+pub fn recording_seed(master: u64, index: usize) -> u64 {
+    let mut z = master
+        .wrapping_add((index as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+pub fn run(args: &SimulateArgs) -> Result<(), String> {
+    if args.recordings == 0 || args.recordings > 99 {
+        return Err(format!(
+            "--recordings must be between 1 and 99 (highD ids are two digits), got {}",
+            args.recordings
+        ));
+    }
+    for index in 0..args.recordings {
+        let name = format!("{:02}", index + 1);
+        let config = SimulationConfig {
+            seed: recording_seed(args.seed, index),
+            minutes: args.minutes,
+            lanes_per_direction: args.lanes,
+            flow_per_direction: args.flow,
+            noise_std: args.noise,
+            ..SimulationConfig::default()
+        };
+        let (synthetic, paths) =
+            write_synthetic(&args.out, &name, &config).map_err(|e| e.to_string())?;
+        let recording = &synthetic.recording;
+        let frames = match (
+            recording
+                .tracks
+                .iter()
+                .filter_map(|t| t.frame.first())
+                .min(),
+            recording.tracks.iter().filter_map(|t| t.frame.last()).max(),
+        ) {
+            (Some(first), Some(last)) => last - first + 1,
+            _ => 0,
+        };
+        let [upper, lower] = lane_changes_per_direction(recording);
+        println!(
+            "{}: {} vehicles, {} frames ({:.1} min at {} Hz), lane changes: {} upper \
+             (direction 1), {} lower (direction 2), {} arrivals dropped",
+            paths.tracks.display(),
+            recording.tracks.len(),
+            frames,
+            frames as f64 / recording.frame_rate / 60.0,
+            recording.frame_rate,
+            upper,
+            lower,
+            synthetic.stats.arrivals_dropped.iter().sum::<usize>(),
+        );
+    }
+    Ok(())
+}
