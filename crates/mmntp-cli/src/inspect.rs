@@ -8,6 +8,7 @@ use mmntp_data::{Carriageway, DrivingDirection, Recording};
 use serde::Serialize;
 
 use crate::input::{read_inputs, InputFormat, InputRecording, ReadOptions};
+use crate::output::{emit, outln};
 
 /// Prints vehicles, frames, frame rate and lanes per driving direction, and every lane
 /// change (vehicle, time, from lane, to lane, RLC/LLC as the driver sees it).
@@ -204,10 +205,12 @@ fn direction_name(code: u8) -> &'static str {
     }
 }
 
-fn print_text(summary: &InspectSummary) {
+fn text_report(summary: &InspectSummary) -> String {
+    let mut out = String::new();
     for r in &summary.recordings {
-        println!("{} ({})", r.name, r.path);
-        println!(
+        outln!(out, "{} ({})", r.name, r.path);
+        outln!(
+            out,
             "  {} vehicles ({} tracks, {} rows), {} frames {}..{} at {} Hz ({:.1} s)",
             r.vehicles,
             r.tracks,
@@ -219,7 +222,8 @@ fn print_text(summary: &InspectSummary) {
             r.duration_s
         );
         for d in &r.directions {
-            println!(
+            outln!(
+                out,
                 "  {}: {} vehicles, {} lanes, lane changes {} RLC, {} LLC",
                 direction_name(d.direction),
                 d.vehicles,
@@ -229,13 +233,19 @@ fn print_text(summary: &InspectSummary) {
             );
         }
         if r.lane_changes.is_empty() {
-            println!("  no lane changes");
+            outln!(out, "  no lane changes");
         } else {
-            println!("  lane changes (vehicle, time, lane ids, kind):");
+            outln!(out, "  lane changes (vehicle, time, lane ids, kind):");
             for c in &r.lane_changes {
-                println!(
+                outln!(
+                    out,
                     "    vehicle {:>6}  t = {:>8.2} s (frame {})  lane {} -> {}  {}",
-                    c.vehicle, c.time_s, c.frame, c.from_lane, c.to_lane, c.kind
+                    c.vehicle,
+                    c.time_s,
+                    c.frame,
+                    c.from_lane,
+                    c.to_lane,
+                    c.kind
                 );
             }
         }
@@ -246,7 +256,8 @@ fn print_text(summary: &InspectSummary) {
             .iter()
             .filter(|c| c.kind == "LLC")
             .count();
-        println!(
+        outln!(
+            out,
             "total: {} recordings, {} vehicles ({} distinct ids per file), {} frames, \
              {} lane changes ({} RLC, {} LLC)",
             summary.recordings.len(),
@@ -258,6 +269,7 @@ fn print_text(summary: &InspectSummary) {
             llc
         );
     }
+    out
 }
 
 fn distinct_ids_per_file(inputs: &[InputRecording]) -> usize {
@@ -304,9 +316,8 @@ pub fn run(args: &InspectArgs) -> Result<(), String> {
     };
     if args.json {
         let text = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
-        println!("{text}");
+        emit(&format!("{text}\n"))
     } else {
-        print_text(&summary);
+        emit(&text_report(&summary))
     }
-    Ok(())
 }

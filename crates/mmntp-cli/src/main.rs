@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod input;
 mod inspect;
+mod output;
 mod prepare;
 mod simulate;
 

@@ -3,9 +3,12 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use mmntp_data::{export_npz, prepare, PrepareConfig, SplitConfig, SplitCounts};
+use mmntp_data::{
+    export_npz, prepare, DataError, PrepareConfig, Recording, SplitConfig, SplitCounts,
+};
 
 use crate::input::{read_inputs, InputFormat, ReadOptions};
+use crate::output::{emit, outln};
 
 /// Reads every input, cuts windows (15 observed + 25 predicted steps at 5 Hz), splits the
 /// tracks 70/10/20, balances train and val, normalises, and writes the dataset directory.
@@ -32,6 +35,34 @@ pub struct PrepareArgs {
     pub location: Option<String>,
 }
 
+/// The data crate's error, plus the usual reason a dataset comes out empty: tracks shorter
+/// than one window (CommonRoad scenarios are cut to a few seconds).
+fn explain(error: &DataError, recordings: &[Recording], config: &PrepareConfig) -> String {
+    let windows = &config.windows;
+    let longest = recordings
+        .iter()
+        .flat_map(|r| {
+            r.tracks
+                .iter()
+                .map(move |t| (t.len() as f64 * windows.step_rate / r.frame_rate) as usize)
+        })
+        .max()
+        .unwrap_or(0);
+    if longest < windows.span() {
+        format!(
+            "{error} (the longest track has about {longest} steps of {} s, a window needs {}: \
+             {} observed + {} predicted + {} look-ahead)",
+            windows.step_seconds(),
+            windows.span(),
+            windows.observed,
+            windows.predicted,
+            windows.lookahead
+        )
+    } else {
+        error.to_string()
+    }
+}
+
 pub fn run(args: &PrepareArgs) -> Result<(), String> {
     let options = ReadOptions {
         location: args.location.clone(),
@@ -45,18 +76,29 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         },
         ..PrepareConfig::default()
     };
-    let dataset = prepare(&recordings, &config).map_err(|e| e.to_string())?;
+    let dataset = prepare(&recordings, &config).map_err(|e| explain(&e, &recordings, &config))?;
     dataset.save(&args.out).map_err(|e| e.to_string())?;
+    let mut report = String::new();
     let rows: usize = recordings.iter().map(|r| r.rows()).sum();
-    println!(
+    outln!(
+        report,
         "{} recordings, {} rows -> {}",
         recordings.len(),
         rows,
         args.out.display()
     );
-    println!(
+    outln!(
+        report,
         "{:<6} {:>8} {:>7}   {:>8} {:>8} {:>8}   {:>9} {:>9} {:>9}",
-        "split", "windows", "tracks", "LK", "RLC", "LLC", "LK steps", "RLC steps", "LLC steps"
+        "split",
+        "windows",
+        "tracks",
+        "LK",
+        "RLC",
+        "LLC",
+        "LK steps",
+        "RLC steps",
+        "LLC steps"
     );
     for counts in dataset.meta().counts {
         let SplitCounts {
@@ -66,7 +108,8 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
             future_steps,
             windows_by_manoeuvre,
         } = counts;
-        println!(
+        outln!(
+            report,
             "{:<6} {:>8} {:>7}   {:>8} {:>8} {:>8}   {:>9} {:>9} {:>9}",
             split.name(),
             windows,
@@ -79,10 +122,13 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
             future_steps[2]
         );
     }
-    println!("(windows by their first predicted manoeuvre; steps = predicted steps per label)");
+    outln!(
+        report,
+        "(windows by their first predicted manoeuvre; steps = predicted steps per label)"
+    );
     if let Some(npz) = &args.export_npz {
         export_npz(&dataset, npz).map_err(|e| e.to_string())?;
-        println!("wrote {}", npz.display());
+        outln!(report, "wrote {}", npz.display());
     }
-    Ok(())
+    emit(&report)
 }

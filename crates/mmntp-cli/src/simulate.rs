@@ -6,6 +6,8 @@ use clap::Args;
 use mmntp_data::synthetic::lane_changes_per_direction;
 use mmntp_data::{write_synthetic, SimulationConfig};
 
+use crate::output::emit;
+
 /// Writes N synthetic recordings (`01_tracks.csv`, `01_tracksMeta.csv`,
 /// `01_recordingMeta.csv`, `02_...`) that every highD reader accepts.
 #[derive(Args, Debug)]
@@ -77,9 +79,9 @@ pub fn run(args: &SimulateArgs) -> Result<(), String> {
             _ => 0,
         };
         let [upper, lower] = lane_changes_per_direction(recording);
-        println!(
+        emit(&format!(
             "{}: {} vehicles, {} frames ({:.1} min at {} Hz), lane changes: {} upper \
-             (direction 1), {} lower (direction 2), {} arrivals dropped",
+             (direction 1), {} lower (direction 2), {} arrivals dropped\n",
             paths.tracks.display(),
             recording.tracks.len(),
             frames,
@@ -88,7 +90,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), String> {
             upper,
             lower,
             synthetic.stats.arrivals_dropped.iter().sum::<usize>(),
-        );
+        ))?;
     }
     Ok(())
 }

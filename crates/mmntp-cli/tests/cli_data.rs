@@ -384,3 +384,56 @@ fn simulate_rejects_bad_options_in_one_sentence() {
     let output = mmntp(&["simulate", "--out", path_str(&out), "--recordings", "0"]);
     assert_clean_failure(&output, "--recordings");
 }
+
+#[test]
+fn inspect_exid_fixtures_by_directory_and_by_file() {
+    let fixtures = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../mmntp-data/tests/fixtures/exid"
+    );
+    let output = mmntp(&["inspect", "--format", "exid", fixtures, "--json"]);
+    assert_ok(&output);
+    let json: Value = serde_json::from_str(&stdout(&output)).unwrap();
+    let recordings = json["recordings"].as_array().unwrap();
+    assert_eq!(recordings.len(), 2);
+    // Fixture 01 (make_fixture.py): 4 tracks on both carriageways, frames 0-4 at 25 Hz.
+    assert_eq!(recordings[0]["vehicles"], 4);
+    assert_eq!(recordings[0]["frames"], 5);
+    assert_eq!(recordings[0]["frame_rate"], 25.0);
+    assert_eq!(recordings[0]["directions"].as_array().unwrap().len(), 2);
+
+    // One recording by its tracks file.
+    let one = format!("{fixtures}/02_tracks.csv");
+    let output = mmntp(&["inspect", "--format", "exid", &one, "--json"]);
+    assert_ok(&output);
+    let json: Value = serde_json::from_str(&stdout(&output)).unwrap();
+    assert_eq!(json["recordings"].as_array().unwrap().len(), 1);
+    assert_eq!(json["vehicles"], 2);
+}
+
+#[test]
+fn a_closed_stdout_is_not_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("highd");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mmntp"))
+        .args([
+            "simulate",
+            "--out",
+            path_str(&out),
+            "--recordings",
+            "2",
+            "--minutes",
+            "0.5",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Like `mmntp simulate ... | head -0`: the reader is gone before the first line.
+    drop(child.stdout.take());
+    let output = child.wait_with_output().unwrap();
+    assert!(output.status.success(), "{}", stderr(&output));
+    assert!(!stderr(&output).contains("panicked"));
+    // The work is done all the same.
+    assert!(out.join("02_tracks.csv").is_file());
+}
