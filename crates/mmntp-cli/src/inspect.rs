@@ -239,13 +239,14 @@ fn text_report(summary: &InspectSummary) -> String {
             for c in &r.lane_changes {
                 outln!(
                     out,
-                    "    vehicle {:>6}  t = {:>8.2} s (frame {})  lane {} -> {}  {}",
+                    "    vehicle {:>6}  t = {:>8.2} s (frame {})  lane {} -> {}  {} ({})",
                     c.vehicle,
                     c.time_s,
                     c.frame,
                     c.from_lane,
                     c.to_lane,
-                    c.kind
+                    c.kind,
+                    if c.kind == "LLC" { "left" } else { "right" }
                 );
             }
         }

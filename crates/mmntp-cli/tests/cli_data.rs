@@ -163,6 +163,13 @@ fn simulate_inspect_prepare_a_tiny_highway() {
     assert_eq!(counted, changes.len() as u64);
     assert_eq!(directions.len(), 2);
     assert!(directions.iter().all(|d| d["lanes"] == 2));
+    // Synthetic vehicles never leave the marked lanes, so every laneId change is a lane
+    // change: the data crate's own count per direction must agree.
+    let recording = mmntp_data::read_highd(&highd, "01").unwrap();
+    let [upper, lower] = mmntp_data::synthetic::lane_changes_per_direction(&recording);
+    let listed_in = |code: u64| changes.iter().filter(|c| c["direction"] == code).count();
+    assert_eq!((listed_in(1), listed_in(2)), (upper, lower));
+    assert_eq!(json["vehicles"], recording.tracks.len());
 
     // The text form names the same lane changes.
     let output = mmntp(&[
@@ -180,7 +187,11 @@ fn simulate_inspect_prepare_a_tiny_highway() {
     assert_eq!(listed.len(), changes.len(), "{text}");
     for (line, change) in listed.iter().zip(changes) {
         let kind = change["kind"].as_str().unwrap();
-        assert!(line.ends_with(kind), "{line} vs {change}");
+        let side = if kind == "LLC" { "left" } else { "right" };
+        assert!(
+            line.ends_with(&format!("{kind} ({side})")),
+            "{line} vs {change}"
+        );
         assert!(
             line.contains(&format!(
                 "vehicle {:>6}",
