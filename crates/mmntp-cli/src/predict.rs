@@ -1,4 +1,5 @@
-//! `mmntp predict`: run a checkpoint on observation windows given as JSON.
+//! `mmntp predict`: run a checkpoint on a recording at one frame, or on observation windows
+//! given as JSON.
 
 use std::path::{Path, PathBuf};
 
@@ -8,13 +9,38 @@ use mmntp_nn::{load_checkpoint, Normalisation, Predictor};
 use serde::{Deserialize, Serialize};
 
 #[derive(Args, Debug)]
+#[command(after_help = "\
+Recording mode (--format FORMAT INPUT): every vehicle with 3 s of history at --frame (default: \
+the frame between 25 % and 75 % of the recording at which the most vehicles qualify, nearest \
+the middle on ties) is predicted. The JSON holds, per vehicle, its modes sorted by \
+probability with manoeuvre vectors, per-step manoeuvres, positions and position covariances \
+(steps treated as independent) both in the target's road frame (lat, long relative to its \
+last observed centre) and in the recording's own image coordinates (box centre x, y in \
+metres, as in the input files).
+
+Windows mode (--windows IN.json): the features and last displacements are given directly; \
+--raw means they are already normalised (outputs stay normalised too).")]
 pub struct PredictArgs {
     /// Model checkpoint (`.safetensors`).
     #[arg(long)]
     checkpoint: PathBuf,
-    /// Input JSON: `{"windows": [[[features] x obs_len], ...], "last_displacements": [[d_lat, d_long], ...]}`.
+    /// Recording format of INPUT.
+    #[arg(long, value_enum, requires = "input", conflicts_with = "windows")]
+    format: Option<crate::recordings::Format>,
+    /// Recording: a highD/exiD directory or `XX_tracks.csv`, an NGSIM file, a CommonRoad XML.
+    input: Option<PathBuf>,
+    /// Recording id in a highD/exiD directory (default: the first), or NGSIM period (1-based).
     #[arg(long)]
-    windows: PathBuf,
+    recording: Option<String>,
+    /// Frame to predict from (recording's own numbering).
+    #[arg(long)]
+    frame: Option<i64>,
+    /// Only this vehicle (track id).
+    #[arg(long)]
+    vehicle: Option<u32>,
+    /// Input JSON: `{"windows": [[[features] x obs_len], ...], "last_displacements": [[d_lat, d_long], ...]}`.
+    #[arg(long, required_unless_present = "format")]
+    windows: Option<PathBuf>,
     /// Inputs are already normalised model inputs and outputs stay normalised; without it,
     /// inputs are in physical units and normalised with the checkpoint's statistics.
     #[arg(long)]
@@ -40,15 +66,51 @@ struct OutputFile {
 
 pub fn run(args: &PredictArgs) -> Result<(), String> {
     let checkpoint = load_checkpoint(&args.checkpoint).map_err(|e| e.to_string())?;
+    match (&args.format, &args.input, &args.windows) {
+        (Some(format), Some(input), None) => {
+            crate::recordings::predict_recording(args, &checkpoint, *format, input)
+        }
+        (None, None, Some(windows)) => predict_windows_file(args, &checkpoint, windows),
+        _ => Err("give either --format FORMAT INPUT or --windows FILE".into()),
+    }
+}
+
+/// Options the recording mode reads.
+impl PredictArgs {
+    pub fn recording(&self) -> Option<&str> {
+        self.recording.as_deref()
+    }
+    pub fn frame(&self) -> Option<i64> {
+        self.frame
+    }
+    pub fn vehicle(&self) -> Option<u32> {
+        self.vehicle
+    }
+    pub fn out(&self) -> &Path {
+        &self.out
+    }
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+    pub fn checkpoint_path(&self) -> &Path {
+        &self.checkpoint
+    }
+}
+
+fn predict_windows_file(
+    args: &PredictArgs,
+    checkpoint: &mmntp_nn::Checkpoint,
+    windows: &Path,
+) -> Result<(), String> {
     let config = &checkpoint.config;
-    let text = std::fs::read_to_string(&args.windows)
-        .map_err(|e| format!("{}: {e}", args.windows.display()))?;
+    let text =
+        std::fs::read_to_string(windows).map_err(|e| format!("{}: {e}", windows.display()))?;
     let input: WindowsFile = serde_json::from_str(&text)
-        .map_err(|e| format!("{}: not a windows file: {e}", args.windows.display()))?;
+        .map_err(|e| format!("{}: not a windows file: {e}", windows.display()))?;
     if input.windows.len() != input.last_displacements.len() {
         return Err(format!(
             "{}: {} windows but {} last displacements",
-            args.windows.display(),
+            windows.display(),
             input.windows.len(),
             input.last_displacements.len()
         ));
@@ -58,7 +120,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
         if window.len() != config.obs_len {
             return Err(format!(
                 "{}: window {i} has {} steps, the model observes {}",
-                args.windows.display(),
+                windows.display(),
                 window.len(),
                 config.obs_len
             ));
@@ -67,7 +129,7 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
             if step.len() != config.features {
                 return Err(format!(
                     "{}: window {i} step {s} has {} features, the model takes {}",
-                    args.windows.display(),
+                    windows.display(),
                     step.len(),
                     config.features
                 ));
@@ -84,10 +146,10 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
             &mut last,
         );
     }
-    let predictor = Predictor::new(&checkpoint, args.threads);
+    let predictor = Predictor::new(checkpoint, args.threads);
     let predictions = predictor
         .predict(&flat, &last)
-        .map_err(|e| format!("{}: {e}", args.windows.display()))?;
+        .map_err(|e| format!("{}: {e}", windows.display()))?;
     let out = OutputFile {
         predictions: predictions
             .iter()
@@ -97,7 +159,12 @@ pub fn run(args: &PredictArgs) -> Result<(), String> {
     write_json(&args.out, &out)
 }
 
-fn normalise(norm: &Normalisation, features: usize, windows: &mut [f32], last: &mut [[f32; 2]]) {
+pub fn normalise(
+    norm: &Normalisation,
+    features: usize,
+    windows: &mut [f32],
+    last: &mut [[f32; 2]],
+) {
     for (i, v) in windows.iter_mut().enumerate() {
         let f = i % features;
         let range = norm.input_max[f] - norm.input_min[f];
@@ -119,7 +186,7 @@ fn normalise(norm: &Normalisation, features: usize, windows: &mut [f32], last: &
     }
 }
 
-fn write_json(path: &Path, value: &impl Serialize) -> Result<(), String> {
+pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), String> {
     let bytes = serde_json::to_vec(value).map_err(|e| e.to_string())?;
     mmntp_nn::checkpoint::write_atomically(path, &bytes).map_err(|e| e.to_string())
 }

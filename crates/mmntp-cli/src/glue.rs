@@ -1,0 +1,229 @@
+//! Conversions between the three library crates, which do not know each other: a prepared
+//! dataset's windows become the trainer's samples and the metrics' ground truths, and the
+//! predictor's output becomes the metrics' predictions.
+//!
+//! Frames: the data crate, the model and the metrics all use `[lat, long]` in metres in the
+//! target vehicle's common frame (`long` along travel, `lat` to the driver's left), relative to
+//! the last observed position. The data crate stores per-step displacements; the model
+//! predicts per-step displacement Gaussians whose cumulative sum is a position; the metrics
+//! take positions. So the only conversions are (de)normalisation and cumulative sums.
+
+use mmntp_data::{Statistics, WindowSet, FEATURES};
+use mmntp_metrics::{
+    constant_velocity_from_displacement, Covariance, GroundTruth, LateralBounds, Manoeuvre, Mode,
+    Position, Prediction, RoadBounds, StepGaussian, TimeGrid, VehicleBox, VehicleSize,
+};
+use mmntp_nn::{ModelConfig, Normalisation, TrainingSample};
+
+/// Seconds per step after decimation to 5 Hz (SPEC 1.2).
+pub const STEP_S: f64 = 0.2;
+
+/// The checkpoint's normalisation from the training split's statistics.
+pub fn normalisation(stats: &Statistics) -> Normalisation {
+    Normalisation {
+        input_min: stats.input_min.to_vec(),
+        input_max: stats.input_max.to_vec(),
+        target_min: stats.target_min,
+        target_max: stats.target_max,
+    }
+}
+
+/// Checks that a model can consume the dataset's windows.
+pub fn check_layout(config: &ModelConfig, windows: &WindowSet) -> Result<(), String> {
+    if config.features != FEATURES
+        || config.obs_len != windows.observed
+        || config.pred_len != windows.predicted
+        || config.change_periods != windows.change_periods
+    {
+        return Err(format!(
+            "the model takes {} x {} inputs and predicts {} steps with {} change periods, \
+             the dataset has {} x {} and {} steps with {} change periods",
+            config.obs_len,
+            config.features,
+            config.pred_len,
+            config.change_periods,
+            windows.observed,
+            FEATURES,
+            windows.predicted,
+            windows.change_periods
+        ));
+    }
+    Ok(())
+}
+
+/// Normalises one `[d_lat, d_long]` pair as the data crate does (constant channel -> 0).
+fn normalise_pair(stats: &Statistics, pair: [f32; 2]) -> [f32; 2] {
+    let v = stats.normalise_targets(&pair);
+    [v[0], v[1]]
+}
+
+/// The last observed displacement of window `w` in metres: the decoder's first input and the
+/// constant-velocity baseline's velocity.
+pub fn last_displacement(windows: &WindowSet, w: usize) -> [f32; 2] {
+    let h = windows.history(w);
+    [h[h.len() - 2], h[h.len() - 1]]
+}
+
+/// The trainer's sample of window `w`.
+pub fn training_sample(windows: &WindowSet, stats: &Statistics, w: usize) -> TrainingSample {
+    TrainingSample {
+        inputs: windows.input_normalised(w).to_vec(),
+        history_last: normalise_pair(stats, last_displacement(windows, w)),
+        targets: stats.normalise_targets(windows.target(w)),
+        labels: windows.future_labels(w).to_vec(),
+        man_types: windows.man_types[w * (windows.change_periods + 1)..]
+            [..windows.change_periods + 1]
+            .to_vec(),
+        man_times: windows.man_times[w * windows.change_periods..][..windows.change_periods]
+            .to_vec(),
+    }
+}
+
+/// Every window of a split as trainer samples, at most `limit` of them (evenly spaced, so a
+/// limited set still covers every part of the split).
+pub fn training_samples(
+    windows: &WindowSet,
+    stats: &Statistics,
+    limit: Option<usize>,
+) -> Vec<TrainingSample> {
+    subset(windows.len(), limit)
+        .into_iter()
+        .map(|w| training_sample(windows, stats, w))
+        .collect()
+}
+
+/// `n` indices, or `limit` evenly spaced ones.
+pub fn subset(n: usize, limit: Option<usize>) -> Vec<usize> {
+    match limit {
+        Some(k) if k < n => (0..k).map(|i| i * n / k).collect(),
+        _ => (0..n).collect(),
+    }
+}
+
+/// The normalised model inputs and last displacements of windows `indices`, as
+/// [`mmntp_nn::Predictor::predict`] takes them.
+pub fn model_inputs(
+    windows: &WindowSet,
+    stats: &Statistics,
+    indices: &[usize],
+) -> (Vec<f32>, Vec<[f32; 2]>) {
+    let mut flat = Vec::with_capacity(indices.len() * windows.observed * FEATURES);
+    let mut last = Vec::with_capacity(indices.len());
+    for &w in indices {
+        flat.extend_from_slice(windows.input_normalised(w));
+        last.push(normalise_pair(stats, last_displacement(windows, w)));
+    }
+    (flat, last)
+}
+
+fn manoeuvre(label: u8) -> Result<Manoeuvre, String> {
+    Manoeuvre::from_label(label as i64).map_err(|e| e.to_string())
+}
+
+/// What happened after window `w`: positions (cumulative target displacements), per-step
+/// labels, the TV's size, the SVs present at each step and the road's outer markings.
+pub fn ground_truth(windows: &WindowSet, w: usize) -> Result<GroundTruth, String> {
+    let mut positions = Vec::with_capacity(windows.predicted);
+    let (mut lat, mut long) = (0.0f64, 0.0f64);
+    for d in windows.target(w).chunks_exact(2) {
+        lat += d[0] as f64;
+        long += d[1] as f64;
+        positions.push(Position::new(lat, long));
+    }
+    let labels = windows
+        .future_labels(w)
+        .iter()
+        .map(|&l| manoeuvre(l))
+        .collect::<Result<Vec<_>, _>>()?;
+    // An absent or departed SV is stored as NaN: it is simply not in that step's list.
+    let surrounding = (0..windows.predicted)
+        .map(|t| {
+            (0..windows.sv_ids(w).len())
+                .filter_map(|slot| windows.sv_box(w, t, slot))
+                .filter(|b| b.iter().all(|v| v.is_finite()))
+                .map(|b| {
+                    VehicleBox::new(
+                        Position::new(b[0] as f64, b[1] as f64),
+                        VehicleSize::new(b[2] as f64, b[3] as f64),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let [right, left] = windows.road_bounds(w);
+    Ok(GroundTruth::new(positions)
+        .with_manoeuvres(labels)
+        .with_surrounding(
+            VehicleSize::new(windows.tv_length[w] as f64, windows.tv_width[w] as f64),
+            surrounding,
+        )
+        .with_road(RoadBounds::Constant(LateralBounds::new(
+            right as f64,
+            left as f64,
+        ))))
+}
+
+/// The metrics' time axis for a window set.
+pub fn time_grid(windows: &WindowSet) -> TimeGrid {
+    TimeGrid {
+        step_s: STEP_S,
+        steps: windows.predicted,
+    }
+}
+
+/// The constant-velocity baseline of window `w`.
+pub fn constant_velocity(windows: &WindowSet, w: usize) -> Prediction {
+    let [lat, long] = last_displacement(windows, w);
+    constant_velocity_from_displacement(
+        Position::new(lat as f64, long as f64),
+        STEP_S,
+        &time_grid(windows),
+    )
+}
+
+/// A model prediction in metres for the metrics: per-step displacement Gaussians (means and
+/// sigmas de-normalised, correlation unchanged by the per-axis scaling) summed into position
+/// Gaussians, with the per-step manoeuvres. Probabilities are renormalised in f64 so the f32
+/// softmax's rounding cannot trip the metrics' sum check.
+pub fn metrics_prediction(
+    p: &mmntp_nn::Prediction,
+    norm: &Normalisation,
+) -> Result<Prediction, String> {
+    let total: f64 = p.modes.iter().map(|m| m.probability as f64).sum();
+    let modes = p
+        .modes
+        .iter()
+        .map(|m| {
+            let steps: Vec<StepGaussian> = m
+                .gaussians
+                .iter()
+                .zip(&m.sigmas_m)
+                .map(|(g, s)| StepGaussian {
+                    mean: Position::new(
+                        norm.denormalise_target(0, g[0]) as f64,
+                        norm.denormalise_target(1, g[1]) as f64,
+                    ),
+                    covariance: Covariance::new(s[0] as f64, s[1] as f64, g[4] as f64),
+                })
+                .collect();
+            let labels = m
+                .step_manoeuvres
+                .iter()
+                .map(|&l| manoeuvre(l))
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok(
+                Mode::from_displacement_gaussians(m.probability as f64 / total, &steps)
+                    .with_manoeuvres(labels),
+            )
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    Ok(Prediction::new(modes))
+}
+
+/// The model's name in tables: `MMnTP-N6`, `MMnTP-MTP-N3`, ...
+pub fn model_name(config: &ModelConfig) -> String {
+    match config.variant {
+        mmntp_nn::Variant::Mmntp => format!("MMnTP-N{}", config.modes),
+        mmntp_nn::Variant::Mtp => format!("MMnTP-MTP-N{}", config.modes),
+    }
+}

@@ -1,0 +1,2 @@
+pub mod glue;
+pub mod svg;

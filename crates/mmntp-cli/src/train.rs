@@ -1,0 +1,452 @@
+//! `mmntp train`: fit a model on a prepared dataset directory.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use mmntp_data::Dataset;
+use mmntp_nn::train::FitReport;
+use mmntp_nn::{ModelConfig, TrainConfig, TrainEvent, Trainer, Variant};
+use serde::{Deserialize, Serialize};
+
+use mmntp_cli::glue;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Preset {
+    /// d 512, 8 heads, ff 128, N 6 (the paper's highD model, 5.4 M parameters).
+    Paper,
+    /// d 64, 4 heads, ff 128, N 6 (350 k parameters, for CPUs).
+    Small,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Loss {
+    /// Multimodal manoeuvre prediction (MMnTP).
+    Mmp,
+    /// Multiple-trajectory prediction (the ablation without manoeuvres, N <= 3).
+    Mtp,
+}
+
+#[derive(Args, Debug)]
+#[command(after_help = "\
+Writes into RUN_DIR: best.safetensors (best validation minRMSE-1 at 5 s), last.safetensors \
+(after the last epoch), last.train.safetensors (weights + Adam state, for --resume), \
+metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.json \
+(name, model and training configuration).
+
+--config FILE.toml overrides the preset; keys (all optional):
+  [model]    d_model, heads, ff, layers, modes, man_hidden, dropout, variant (\"mmntp\"|\"mtp\")
+  [training] epochs, batch_size, lr, warmup_steps, patience, seed, threads,
+             max_train_samples, max_val_samples, max_minutes
+Command-line options override the file.")]
+pub struct TrainArgs {
+    /// Prepared dataset directory (`mmntp prepare`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Run directory for checkpoints and metrics.csv.
+    #[arg(long)]
+    out: PathBuf,
+    /// Model size to start from.
+    #[arg(long, value_enum, default_value = "small")]
+    preset: Preset,
+    /// TOML file overriding model and training settings.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Number of modes N.
+    #[arg(long)]
+    modes: Option<usize>,
+    /// Training loss (MMP for MMnTP, MTP for the ablation).
+    #[arg(long, value_enum)]
+    loss: Option<Loss>,
+    /// Maximum epochs.
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seed of initialisation, shuffling and dropout.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Continue the run in RUN_DIR from last.train.safetensors.
+    #[arg(long)]
+    resume: bool,
+    /// Name of the model in tables (default from the configuration, e.g. MMnTP-N6).
+    #[arg(long)]
+    name: Option<String>,
+    /// Stop after this many epochs without a better validation minRMSE-1 at 5 s.
+    #[arg(long)]
+    patience: Option<usize>,
+    /// Stop after the epoch during which this many minutes have passed.
+    #[arg(long)]
+    max_minutes: Option<f64>,
+    /// Threads (1: single; 2 or more: each batch split over two threads).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// `[model]` of the config file; every key optional.
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct ModelSection {
+    d_model: Option<usize>,
+    heads: Option<usize>,
+    ff: Option<usize>,
+    layers: Option<usize>,
+    modes: Option<usize>,
+    man_hidden: Option<usize>,
+    dropout: Option<f32>,
+    variant: Option<String>,
+}
+
+/// `[training]` of the config file.
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct TrainingSection {
+    epochs: Option<usize>,
+    batch_size: Option<usize>,
+    lr: Option<f32>,
+    warmup_steps: Option<u64>,
+    patience: Option<usize>,
+    seed: Option<u64>,
+    threads: Option<usize>,
+    max_train_samples: Option<usize>,
+    max_val_samples: Option<usize>,
+    max_minutes: Option<f64>,
+}
+
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct ConfigFile {
+    #[serde(default)]
+    model: ModelSection,
+    #[serde(default)]
+    training: TrainingSection,
+}
+
+/// What `run.json` records about a run; `evaluate` takes the model's name from it.
+#[derive(Serialize, Deserialize, Debug)]
+pub struct RunInfo {
+    pub name: String,
+    pub model: ModelConfig,
+    pub training: TrainConfig,
+    pub data: PathBuf,
+    pub max_train_samples: Option<usize>,
+    pub max_val_samples: Option<usize>,
+}
+
+/// The run name stored beside a checkpoint, if its directory holds a `run.json`.
+pub fn run_name(checkpoint: &Path) -> Option<String> {
+    let dir = checkpoint.parent()?;
+    let text = std::fs::read_to_string(dir.join("run.json")).ok()?;
+    let info: RunInfo = serde_json::from_str(&text).ok()?;
+    Some(info.name)
+}
+
+struct Settings {
+    model: ModelConfig,
+    training: TrainConfig,
+    max_train_samples: Option<usize>,
+    max_val_samples: Option<usize>,
+    max_minutes: Option<f64>,
+}
+
+fn positive(file: &Path, key: &str, value: Option<usize>) -> Result<(), String> {
+    match value {
+        Some(0) => Err(format!("{}: `{key}` must be positive", file.display())),
+        _ => Ok(()),
+    }
+}
+
+fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let file: ConfigFile = toml::from_str(&text).map_err(|e| {
+        // toml's message spans several lines (it quotes the source); keep one sentence.
+        let first = e.message().lines().next().unwrap_or("").to_string();
+        format!("{}: {first}", path.display())
+    })?;
+    let m = &file.model;
+    for (key, v) in [
+        ("model.d_model", m.d_model),
+        ("model.heads", m.heads),
+        ("model.ff", m.ff),
+        ("model.layers", m.layers),
+        ("model.modes", m.modes),
+        ("model.man_hidden", m.man_hidden),
+        ("training.epochs", file.training.epochs),
+        ("training.batch_size", file.training.batch_size),
+        ("training.threads", file.training.threads),
+        (
+            "training.max_train_samples",
+            file.training.max_train_samples,
+        ),
+        ("training.max_val_samples", file.training.max_val_samples),
+    ] {
+        positive(path, key, v)?;
+    }
+    let c = &mut s.model;
+    c.d_model = m.d_model.unwrap_or(c.d_model);
+    c.heads = m.heads.unwrap_or(c.heads);
+    if c.d_model % c.heads != 0 {
+        return Err(format!(
+            "{}: `model.d_model` {} is not divisible by `model.heads` {}",
+            path.display(),
+            c.d_model,
+            c.heads
+        ));
+    }
+    c.ff = m.ff.unwrap_or(c.ff);
+    c.layers = m.layers.unwrap_or(c.layers);
+    c.modes = m.modes.unwrap_or(c.modes);
+    c.man_hidden = m.man_hidden.unwrap_or(c.man_hidden);
+    if let Some(p) = m.dropout {
+        if !(0.0..1.0).contains(&p) {
+            return Err(format!(
+                "{}: `model.dropout` {p} must be in [0, 1)",
+                path.display()
+            ));
+        }
+        c.dropout = p;
+    }
+    if let Some(v) = &m.variant {
+        c.variant = match v.as_str() {
+            "mmntp" | "mmp" => Variant::Mmntp,
+            "mtp" => Variant::Mtp,
+            other => {
+                return Err(format!(
+                    "{}: `model.variant` is `{other}`, expected `mmntp` or `mtp`",
+                    path.display()
+                ))
+            }
+        };
+    }
+    let t = &file.training;
+    let tc = &mut s.training;
+    tc.epochs = t.epochs.unwrap_or(tc.epochs);
+    tc.batch_size = t.batch_size.unwrap_or(tc.batch_size);
+    if let Some(lr) = t.lr {
+        if !(lr.is_finite() && lr > 0.0) {
+            return Err(format!(
+                "{}: `training.lr` {lr} must be positive",
+                path.display()
+            ));
+        }
+        tc.lr = lr;
+    }
+    tc.warmup_steps = t.warmup_steps.unwrap_or(tc.warmup_steps);
+    tc.patience = t.patience.unwrap_or(tc.patience);
+    tc.seed = t.seed.unwrap_or(tc.seed);
+    tc.threads = t.threads.unwrap_or(tc.threads);
+    s.max_train_samples = t.max_train_samples.or(s.max_train_samples);
+    s.max_val_samples = t.max_val_samples.or(s.max_val_samples);
+    if let Some(m) = t.max_minutes {
+        if !(m.is_finite() && m > 0.0) {
+            return Err(format!(
+                "{}: `training.max_minutes` {m} must be positive",
+                path.display()
+            ));
+        }
+        s.max_minutes = Some(m);
+    }
+    Ok(())
+}
+
+fn settings(args: &TrainArgs, dataset: &Dataset) -> Result<Settings, String> {
+    let mut model = match args.preset {
+        Preset::Paper => ModelConfig::paper(),
+        Preset::Small => ModelConfig::small(),
+    };
+    // The window layout is the dataset's, not a setting.
+    model.features = mmntp_data::FEATURES;
+    model.obs_len = dataset.train.observed;
+    model.pred_len = dataset.train.predicted;
+    model.change_periods = dataset.train.change_periods;
+    let mut s = Settings {
+        model,
+        training: TrainConfig::default(),
+        max_train_samples: None,
+        max_val_samples: None,
+        max_minutes: None,
+    };
+    if let Some(path) = &args.config {
+        apply_file(path, &mut s)?;
+    }
+    if let Some(n) = args.modes {
+        if n == 0 {
+            return Err("--modes must be positive".into());
+        }
+        s.model.modes = n;
+    }
+    match args.loss {
+        Some(Loss::Mmp) => s.model.variant = Variant::Mmntp,
+        Some(Loss::Mtp) => s.model.variant = Variant::Mtp,
+        None => {}
+    }
+    if let Some(e) = args.epochs {
+        s.training.epochs = e;
+    }
+    if let Some(seed) = args.seed {
+        s.training.seed = seed;
+    }
+    if let Some(p) = args.patience {
+        s.training.patience = p;
+    }
+    if let Some(t) = args.threads {
+        if t == 0 {
+            return Err("--threads must be positive".into());
+        }
+        s.training.threads = t;
+    }
+    if let Some(m) = args.max_minutes {
+        if !(m.is_finite() && m > 0.0) {
+            return Err(format!("--max-minutes {m} must be positive"));
+        }
+        s.max_minutes = Some(m);
+    }
+    s.model.validate().map_err(|e| e.to_string())?;
+    s.training.out_dir = Some(args.out.clone());
+    Ok(s)
+}
+
+const METRICS_HEADER: &str = "epoch,step,train_loss,val_min_rmse_1_5s_m,lr,seconds\n";
+
+pub fn run(args: &TrainArgs) -> Result<(), String> {
+    let started = Instant::now();
+    let dataset = Dataset::load(&args.data).map_err(|e| e.to_string())?;
+    let s = settings(args, &dataset)?;
+    if dataset.train.is_empty() {
+        return Err(format!(
+            "{}: the training split holds no windows",
+            args.data.display()
+        ));
+    }
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
+    let stats = &dataset.statistics;
+    let train = glue::training_samples(&dataset.train, stats, s.max_train_samples);
+    let val = glue::training_samples(&dataset.val, stats, s.max_val_samples);
+    let resume_file = args.out.join("last.train.safetensors");
+    let metrics_path = args.out.join("metrics.csv");
+    let (mut trainer, mut csv_text) = if args.resume {
+        let mut trainer = Trainer::resume(&resume_file).map_err(|e| e.to_string())?;
+        glue::check_layout(&trainer.model.config, &dataset.train)?;
+        // Options given now extend or shorten the resumed run; the model stays as it was.
+        if let Some(e) = args.epochs {
+            trainer.train_config.epochs = e;
+        }
+        if let Some(p) = args.patience {
+            trainer.train_config.patience = p;
+        }
+        trainer.train_config.out_dir = Some(args.out.clone());
+        let text =
+            std::fs::read_to_string(&metrics_path).unwrap_or_else(|_| METRICS_HEADER.to_string());
+        (trainer, text)
+    } else {
+        let trainer = Trainer::new(&s.model, glue::normalisation(stats), s.training.clone())
+            .map_err(|e| e.to_string())?;
+        (trainer, METRICS_HEADER.to_string())
+    };
+    let name = args
+        .name
+        .clone()
+        .unwrap_or_else(|| glue::model_name(&trainer.model.config));
+    let info = RunInfo {
+        name: name.clone(),
+        model: trainer.model.config.clone(),
+        training: trainer.train_config.clone(),
+        data: args.data.clone(),
+        max_train_samples: s.max_train_samples,
+        max_val_samples: s.max_val_samples,
+    };
+    write_atomic(
+        &args.out.join("run.json"),
+        serde_json::to_string_pretty(&info)
+            .map_err(|e| e.to_string())?
+            .as_bytes(),
+    )?;
+    let epochs = trainer.train_config.epochs;
+    let batches = train.len().div_ceil(trainer.train_config.batch_size) as u64;
+    eprintln!(
+        "training {name}: {} parameters, {} training and {} validation windows, {batches} batches per epoch",
+        trainer.model.config.parameter_count(),
+        train.len(),
+        val.len()
+    );
+    let style =
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} loss {msg} ETA {eta}")
+            .map_err(|e| e.to_string())?
+            .progress_chars("=> ");
+    let mut last_report: Option<FitReport> = None;
+    // One `fit` call per epoch keeps the trainer's own checkpointing and early stopping and
+    // lets the CLI stop on the clock between epochs.
+    while trainer.state.epoch < epochs {
+        let epoch = trainer.state.epoch;
+        if let Some(m) = s.max_minutes {
+            if started.elapsed().as_secs_f64() / 60.0 >= m {
+                eprintln!("stopping: --max-minutes {m} reached after {epoch} epochs");
+                break;
+            }
+        }
+        trainer.train_config.epochs = epoch + 1;
+        let bar = ProgressBar::new(batches.saturating_sub(trainer.state.batch_in_epoch as u64));
+        bar.set_style(style.clone());
+        bar.set_prefix(format!("epoch {}/{epochs}", epoch + 1));
+        let mut epoch_line = None;
+        let mut last_step = 0;
+        let report = trainer
+            .fit(&train, &val, &mut |event| match event {
+                TrainEvent::Step { step, loss, .. } => {
+                    last_step = step;
+                    bar.set_message(format!("{loss:.3}"));
+                    bar.inc(1);
+                }
+                TrainEvent::Epoch {
+                    epoch,
+                    train_loss,
+                    val_min_rmse_5s,
+                } => epoch_line = Some((epoch, train_loss, val_min_rmse_5s)),
+            })
+            .map_err(|e| e.to_string())?;
+        bar.finish_and_clear();
+        let stopped = report.stopped_early;
+        last_report = Some(report);
+        if stopped {
+            eprintln!(
+                "stopping early: no better validation for {} epochs",
+                trainer.train_config.patience
+            );
+            break;
+        }
+        if let Some((epoch, loss, val_rmse)) = epoch_line {
+            let lr = trainer.schedule().lr(last_step);
+            let seconds = started.elapsed().as_secs_f64();
+            eprintln!(
+                "epoch {}/{epochs}: train loss {loss:.4}, val minRMSE-1 @5s {val_rmse:.3} m, lr {lr:.2e}, {seconds:.0} s",
+                epoch + 1
+            );
+            csv_text.push_str(&format!(
+                "{},{last_step},{loss},{val_rmse},{lr},{seconds:.3}\n",
+                epoch + 1
+            ));
+            write_atomic(&metrics_path, csv_text.as_bytes())?;
+        }
+    }
+    trainer.train_config.epochs = epochs;
+    let best = trainer
+        .state
+        .best_val
+        .zip(trainer.state.best_epoch)
+        .or(last_report.and_then(|r| r.best));
+    match best {
+        Some((v, e)) => eprintln!(
+            "done in {:.1} s: best val minRMSE-1 @5s {v:.3} m at epoch {}; checkpoints in {}",
+            started.elapsed().as_secs_f64(),
+            e + 1,
+            args.out.display()
+        ),
+        None => eprintln!("done: no validation windows, only last.safetensors is written"),
+    }
+    Ok(())
+}
+
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    mmntp_nn::checkpoint::write_atomically(path, bytes).map_err(|e| e.to_string())
+}
