@@ -49,3 +49,11 @@ fn main() {
         std::process::exit(1);
     }
 }
+
+/// Prints to stdout; a closed pipe (`mmntp info x | head`) is not an error worth a panic.
+pub fn print_stdout(text: &str) {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    let _ = stdout.write_all(text.as_bytes());
+    let _ = stdout.flush();
+}
