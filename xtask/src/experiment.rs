@@ -13,7 +13,9 @@ use std::time::Instant;
 struct Options {
     out: PathBuf,
     data: Option<(String, String)>,
+    dataset: Option<String>,
     preset: String,
+    minutes: String,
     epochs: Option<String>,
     seed: String,
 }
@@ -22,7 +24,9 @@ fn parse(args: &[String]) -> Result<Options, String> {
     let mut o = Options {
         out: project_root().join("out").join("train-and-evaluate"),
         data: None,
+        dataset: None,
         preset: "small".into(),
+        minutes: "2".into(),
         epochs: None,
         seed: "1".into(),
     };
@@ -42,6 +46,8 @@ fn parse(args: &[String]) -> Result<Options, String> {
                     .ok_or_else(|| format!("--data takes FORMAT:PATH, got `{v}`"))?;
                 o.data = Some((format.to_string(), path.to_string()));
             }
+            "--dataset" => o.dataset = Some(value()?),
+            "--minutes" => o.minutes = value()?,
             "--preset" => o.preset = value()?,
             "--epochs" => o.epochs = Some(value()?),
             "--seed" => o.seed = value()?,
@@ -56,13 +62,25 @@ fn parse(args: &[String]) -> Result<Options, String> {
 }
 
 const HELP: &str = "\
-usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH] [--preset small|paper]
-                                      [--epochs E] [--seed S]
+usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH | --dataset DIR]
+                                      [--preset small|paper] [--epochs E] [--minutes M] [--seed S]
 
 With no argument: simulate the embedded synthetic highway, prepare it, train the `small`
 preset with N = 1, 3, 6 and the MTP variant, evaluate them beside the constant-velocity
 baseline and write tables, curves and scene plots to out/train-and-evaluate/.
---data highd:DIR (or ngsim:, commonroad:, exid:) runs the same protocol on real recordings.";
+--data highd:DIR (or ngsim:, commonroad:, exid:) runs the same protocol on real recordings;
+--dataset DIR skips simulate and prepare and uses a prepared dataset directory.
+Each model trains for at most --minutes M (default 2) wall-clock minutes (and --epochs E,
+default 50, with the trainer's early stopping), so the default run takes about 10 minutes
+on 2 cores.";
+
+/// Settings for the short CPU runs: the default 1000 warm-up steps would use up most of a
+/// two-minute budget before the learning rate peaks.
+const SHORT_RUN_CONFIG: &str = "\
+[training]
+warmup_steps = 300
+patience = 4
+";
 
 /// The models of the experiment: (run name, extra `mmntp train` arguments).
 const MODELS: [(&str, &[&str]); 4] = [
@@ -88,29 +106,53 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
     };
     let out = |p: &str| o.out.join(p).display().to_string();
 
-    let (format, input) = match &o.data {
-        Some((format, path)) => (format.clone(), path.clone()),
+    let dataset = match &o.dataset {
+        Some(dir) => dir.clone(),
         None => {
-            mmntp(&["simulate", "--out", &out("recordings"), "--seed", &o.seed])?;
-            ("highd".to_string(), out("recordings"))
+            let (format, input) = match &o.data {
+                Some((format, path)) => (format.clone(), path.clone()),
+                None => {
+                    mmntp(&["simulate", "--out", &out("recordings"), "--seed", &o.seed])?;
+                    ("highd".to_string(), out("recordings"))
+                }
+            };
+            let dataset = out("dataset");
+            mmntp(&[
+                "prepare", "--format", &format, &input, "--out", &dataset, "--seed", &o.seed,
+            ])?;
+            dataset
         }
     };
-    let dataset = out("dataset");
-    mmntp(&[
-        "prepare", "--format", &format, &input, "--out", &dataset, "--seed", &o.seed,
-    ])?;
+    let config_file = out("short-run.toml");
+    let tmp = format!("{config_file}.tmp");
+    std::fs::write(&tmp, SHORT_RUN_CONFIG)
+        .and_then(|()| std::fs::rename(&tmp, &config_file))
+        .map_err(|e| format!("cannot write {config_file}: {e}"))?;
+    let epochs = o.epochs.clone().unwrap_or_else(|| "50".into());
 
     let mut checkpoints = Vec::new();
     for (name, extra) in MODELS {
         let run_dir = out(&format!("runs/{name}"));
         let mut args = vec![
-            "train", "--data", &dataset, "--out", &run_dir, "--preset", &o.preset, "--seed",
-            &o.seed, "--name", name,
+            "train",
+            "--data",
+            &dataset,
+            "--out",
+            &run_dir,
+            "--preset",
+            &o.preset,
+            "--config",
+            &config_file,
+            "--seed",
+            &o.seed,
+            "--name",
+            name,
+            "--epochs",
+            &epochs,
+            "--max-minutes",
+            &o.minutes,
         ];
         args.extend_from_slice(extra);
-        if let Some(e) = &o.epochs {
-            args.extend_from_slice(&["--epochs", e]);
-        }
         mmntp(&args)?;
         mmntp(&[
             "plot",
@@ -159,7 +201,8 @@ fn report(out: &Path, seconds: f64) {
         "tables.md",
         "results.json",
         "scenes/",
-        "runs/",
+        "runs/<model>/training.svg",
+        "runs/<model>/best.safetensors",
     ] {
         println!("  {}", out.join(f).display());
     }
