@@ -41,19 +41,37 @@ pub fn run(args: &InfoArgs) -> Result<(), String> {
         outln!(out, "run name     {name}");
     }
     outln!(out, "model        {}", glue::model_name(c));
-    outln!(out, 
+    outln!(
+        out,
         "file size    {bytes} bytes ({:.2} MiB)",
         bytes as f64 / (1 << 20) as f64
     );
     outln!(out, "parameters   {}", c.parameter_count());
     outln!(out, "tensors      {}", ckpt.params.iter().count());
-    outln!(out, 
+    outln!(
+        out,
         "config       d_model {}, heads {}, ff {}, layers {}, modes {}, variant {:?}",
-        c.d_model, c.heads, c.ff, c.layers, c.modes, c.variant
+        c.d_model,
+        c.heads,
+        c.ff,
+        c.layers,
+        c.modes,
+        c.variant
     );
-    outln!(out, 
-        "             features {}, obs_len {}, pred_len {}, change_periods {}, man_hidden {}, dropout {}, layer_norm_eps {}",
-        c.features, c.obs_len, c.pred_len, c.change_periods, c.man_hidden, c.dropout, c.layer_norm_eps
+    outln!(
+        out,
+        "             features {}, obs_len {}, pred_len {}, change_periods {}",
+        c.features,
+        c.obs_len,
+        c.pred_len,
+        c.change_periods
+    );
+    outln!(
+        out,
+        "             man_hidden {}, dropout {}, layer_norm_eps {}",
+        c.man_hidden,
+        c.dropout,
+        c.layer_norm_eps
     );
     outln!(out, "normalisation (min-max of the training split)");
     let names = mmntp_data::FEATURE_NAMES;
@@ -62,9 +80,11 @@ pub fn run(args: &InfoArgs) -> Result<(), String> {
         outln!(out, "  {f:>2} {name:<28} [{lo:>10.4}, {hi:>10.4}]");
     }
     for (c, name) in ["target d_lat (m)", "target d_long (m)"].iter().enumerate() {
-        outln!(out, 
+        outln!(
+            out,
             "     {name:<28} [{:>10.4}, {:>10.4}]",
-            n.target_min[c], n.target_max[c]
+            n.target_min[c],
+            n.target_max[c]
         );
     }
     crate::print_stdout(&out);

@@ -9,11 +9,35 @@
 
 use crate::fused;
 use crate::matmul::{batched_gemm, Operand};
-use crate::ops::{broadcast_zip, dropout_keep, permute_data, Reduction};
+use crate::ops::{broadcast_zip, dropout_keep, permute_data, Reduction, PAR_MIN_ELEMS};
 use crate::shape::{broadcast_to, sum_to_shape, Shape, MAX_RANK};
 use crate::tensor::{Tensor, TensorId};
+use rayon::prelude::*;
 use std::collections::{HashMap, HashSet};
+use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::Arc;
+
+/// Ids are distinct counters: one multiply spreads them well enough, and SipHash would be a
+/// visible share of a small graph's backward pass.
+#[derive(Default)]
+pub(crate) struct IdHasher(u64);
+
+impl Hasher for IdHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (v ^ (v >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+type IdMap<V> = HashMap<TensorId, V, BuildHasherDefault<IdHasher>>;
+type IdSet = HashSet<TensorId, BuildHasherDefault<IdHasher>>;
 
 /// Shapes of one (batched) matrix product, recorded for its backward pass.
 #[derive(Clone, Copy, Debug)]
@@ -215,9 +239,9 @@ impl Op {
 }
 
 /// Gradients of the leaves (parameters) of one backward pass, keyed by tensor id.
-#[derive(Default)]
+#[derive(Default, Clone)]
 pub struct GradStore {
-    grads: HashMap<TensorId, Tensor>,
+    grads: IdMap<Tensor>,
 }
 
 impl std::fmt::Debug for GradStore {
@@ -283,10 +307,10 @@ impl GradStore {
                         mine.shape(),
                         g.shape()
                     );
-                    let mut data = mine.to_vec();
-                    data.iter_mut().zip(g.data()).for_each(|(a, b)| *a += b);
-                    let shape = *g.shp();
-                    self.grads.insert(id, Tensor::make(data, shape, None));
+                    let mut mine = mine;
+                    // In place when this store holds the only reference (the usual case).
+                    mine.update_data(|d| d.iter_mut().zip(g.data()).for_each(|(a, b)| *a += b));
+                    self.grads.insert(id, mine);
                 }
                 None => {
                     self.grads.insert(id, g);
@@ -305,7 +329,7 @@ impl GradStore {
 
 /// Every tensor reachable from `root` through recorded ops that needs a gradient.
 pub(crate) fn reachable(root: &Tensor) -> Vec<Tensor> {
-    let mut seen: HashSet<TensorId> = HashSet::new();
+    let mut seen = IdSet::default();
     let mut out = Vec::new();
     let mut stack = vec![root.clone()];
     seen.insert(root.id());
@@ -353,16 +377,22 @@ impl Tensor {
         }
         let mut nodes = reachable(self);
         nodes.sort_unstable_by_key(|t| std::cmp::Reverse(t.id()));
-        let mut pending: HashMap<TensorId, Vec<f32>> = HashMap::new();
+        let mut pending: IdMap<Vec<f32>> = IdMap::default();
+        #[cfg(test)]
+        PEAK_PENDING.with(|p| p.set(0));
         pending.insert(self.id(), seed.to_vec());
         for node in nodes {
             let Some(grad) = pending.remove(&node.id()) else {
                 continue;
             };
             match &node.0.op {
-                Some(op) => backward_step(op, &node, grad, &mut |t: &Tensor, g: Vec<f32>| {
-                    accumulate(&mut pending, t, g)
-                }),
+                Some(op) => {
+                    backward_step(op, &node, grad, &mut |t: &Tensor, g: Vec<f32>| {
+                        accumulate(&mut pending, t, g)
+                    });
+                    #[cfg(test)]
+                    PEAK_PENDING.with(|p| p.set(p.get().max(pending.len())));
+                }
                 None => {
                     let shape = *node.shp();
                     store
@@ -375,7 +405,13 @@ impl Tensor {
     }
 }
 
-fn accumulate(pending: &mut HashMap<TensorId, Vec<f32>>, t: &Tensor, g: Vec<f32>) {
+#[cfg(test)]
+thread_local! {
+    /// Most gradients held at once by the last backward pass on this thread.
+    pub(crate) static PEAK_PENDING: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+fn accumulate(pending: &mut IdMap<Vec<f32>>, t: &Tensor, g: Vec<f32>) {
     debug_assert_eq!(g.len(), t.numel(), "gradient size for {:?}", t.shape());
     match pending.get_mut(&t.id()) {
         Some(acc) => acc.iter_mut().zip(&g).for_each(|(a, b)| *a += b),
@@ -389,12 +425,22 @@ fn accumulate(pending: &mut HashMap<TensorId, Vec<f32>>, t: &Tensor, g: Vec<f32>
 fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tensor, Vec<f32>)) {
     let so = *out.shp();
     let y = out.data();
-    let unary =
-        |x: &Tensor, push: &mut dyn FnMut(&Tensor, Vec<f32>), f: &dyn Fn(usize, f32) -> f32| {
-            if x.requires_grad() {
-                push(x, g.iter().enumerate().map(|(i, &gv)| f(i, gv)).collect());
-            }
-        };
+    let unary = |x: &Tensor,
+                 push: &mut dyn FnMut(&Tensor, Vec<f32>),
+                 f: &(dyn Fn(usize, f32) -> f32 + Sync)| {
+        if x.requires_grad() {
+            let gi = if g.len() >= PAR_MIN_ELEMS {
+                g.par_iter()
+                    .enumerate()
+                    .with_min_len(4096)
+                    .map(|(i, &gv)| f(i, gv))
+                    .collect()
+            } else {
+                g.iter().enumerate().map(|(i, &gv)| f(i, gv)).collect()
+            };
+            push(x, gi);
+        }
+    };
     match op {
         Op::Add(a, b) => match (a.requires_grad(), b.requires_grad()) {
             (true, true) => {
@@ -586,8 +632,9 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
         }
         Op::Dropout { input, p, seed } => {
             let scale = 1.0 / (1.0 - p);
+            let stream = crate::rng::Stream::new(*seed);
             unary(input, push, &|i, gv| {
-                if dropout_keep(*seed, i, *p) {
+                if dropout_keep(stream, i, *p) {
                     gv * scale
                 } else {
                     0.0
@@ -695,7 +742,7 @@ fn matmul_backward(
         batched: d.b_batched,
     };
     if a.requires_grad() {
-        let mut ga = vec![0.0f32; a.numel()];
+        let mut ga = crate::pool::take(a.numel());
         if !d.trans_a {
             // dA = dC · op(B)^T
             batched_gemm(
@@ -720,7 +767,7 @@ fn matmul_backward(
         push(a, ga);
     }
     if b.requires_grad() {
-        let mut gb = vec![0.0f32; b.numel()];
+        let mut gb = crate::pool::take(b.numel());
         if !d.trans_b {
             // dB = op(A)^T · dC
             batched_gemm(
@@ -743,5 +790,29 @@ fn matmul_backward(
             );
         }
         push(b, gb);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PEAK_PENDING;
+    use crate::Tensor;
+
+    #[test]
+    fn intermediate_gradients_are_freed_once_consumed() {
+        // A chain of 1000 ops holds at most one pending gradient at a time.
+        let x = Tensor::param(vec![1.0, 2.0], &[2]);
+        let mut y = x.clone();
+        for _ in 0..1000 {
+            y = y.tanh().mul_scalar(1.5);
+        }
+        let g = y.sum_all().backward();
+        assert_eq!(g.len(), 1);
+        assert!(PEAK_PENDING.with(|p| p.get()) <= 1);
+        // Two branches joined at the end: at most both branches at once.
+        let a = x.exp().mul_scalar(2.0).tanh();
+        let b = x.sqrt().mul_scalar(3.0).tanh();
+        a.add(&b).sum_all().backward();
+        assert!(PEAK_PENDING.with(|p| p.get()) <= 2);
     }
 }

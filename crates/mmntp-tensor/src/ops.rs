@@ -16,24 +16,38 @@ pub(crate) const PAR_MIN_ELEMS: usize = 1 << 15;
 
 #[inline]
 pub(crate) fn map(x: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) -> Vec<f32> {
-    if x.len() >= PAR_MIN_ELEMS {
-        x.par_iter().with_min_len(4096).map(|&v| f(v)).collect()
-    } else {
-        x.iter().map(|&v| f(v)).collect()
+    if x.len() < crate::pool::MIN_POOLED {
+        return x.iter().map(|&v| f(v)).collect();
     }
+    let mut out = crate::pool::take(x.len());
+    if x.len() >= PAR_MIN_ELEMS {
+        out.par_iter_mut()
+            .zip(x.par_iter())
+            .with_min_len(4096)
+            .for_each(|(o, &v)| *o = f(v));
+    } else {
+        out.iter_mut().zip(x).for_each(|(o, &v)| *o = f(v));
+    }
+    out
 }
 
 #[inline]
 pub(crate) fn zip_map(x: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f32 + Sync + Send) -> Vec<f32> {
-    if x.len() >= PAR_MIN_ELEMS {
-        x.par_iter()
-            .zip(y.par_iter())
-            .with_min_len(4096)
-            .map(|(&a, &b)| f(a, b))
-            .collect()
-    } else {
-        x.iter().zip(y).map(|(&a, &b)| f(a, b)).collect()
+    if x.len() < crate::pool::MIN_POOLED {
+        return x.iter().zip(y).map(|(&a, &b)| f(a, b)).collect();
     }
+    let mut out = crate::pool::take(x.len());
+    if x.len() >= PAR_MIN_ELEMS {
+        out.par_iter_mut()
+            .zip(x.par_iter().zip(y.par_iter()))
+            .with_min_len(4096)
+            .for_each(|(o, (&a, &b))| *o = f(a, b));
+    } else {
+        out.iter_mut()
+            .zip(x.iter().zip(y))
+            .for_each(|(o, (&a, &b))| *o = f(a, b));
+    }
+    out
 }
 
 /// `f(x, y)` with NumPy broadcasting; fast paths for equal shapes, scalars and trailing-row
@@ -86,7 +100,8 @@ pub(crate) fn broadcast_zip(
     (v, out)
 }
 
-/// Reduction over selected axes.
+/// The input shape with the reduced `axes` set to 1.
+#[track_caller]
 fn keep_shape(name: &str, s: &Shape, axes: &[usize]) -> Shape {
     let mut k = *s;
     for &a in axes {
@@ -411,7 +426,8 @@ impl Tensor {
         out_dims[batch_dims.len()] = m;
         out_dims[batch_dims.len() + 1] = n;
         let out_shape = Shape::of(&out_dims[..batch_dims.len() + 2]);
-        let mut out = vec![0.0f32; batch * m * n];
+        // Every value is overwritten by the product (Accum::Replace).
+        let mut out = crate::pool::take(batch * m * n);
         let dims = MatmulDims {
             batch,
             a_rows,
@@ -738,18 +754,26 @@ impl Tensor {
             return self.clone();
         }
         let scale = 1.0 / (1.0 - p);
-        let v: Vec<f32> = self
-            .data()
-            .iter()
-            .enumerate()
-            .map(|(i, &x)| {
-                if dropout_keep(seed, i, p) {
-                    x * scale
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let stream = crate::rng::Stream::new(seed);
+        let x = self.data();
+        let keep = |i: usize, v: f32| {
+            if dropout_keep(stream, i, p) {
+                v * scale
+            } else {
+                0.0
+            }
+        };
+        let v: Vec<f32> = if x.len() >= PAR_MIN_ELEMS {
+            let mut out = crate::pool::take(x.len());
+            out.par_iter_mut()
+                .zip(x.par_iter())
+                .enumerate()
+                .with_min_len(4096)
+                .for_each(|(i, (o, &v))| *o = keep(i, v));
+            out
+        } else {
+            x.iter().enumerate().map(|(i, &v)| keep(i, v)).collect()
+        };
         Tensor::from_op(v, *self.shp(), self.requires_grad(), || Op::Dropout {
             input: self.clone(),
             p,
@@ -779,9 +803,10 @@ impl Tensor {
     }
 }
 
+/// Whether dropout keeps value `i`; the forward pass uses the same rule on the same stream.
 #[inline]
-pub(crate) fn dropout_keep(seed: u64, i: usize, p: f32) -> bool {
-    crate::rng::uniform01(seed, i as u64) >= p
+pub(crate) fn dropout_keep(stream: crate::rng::Stream, i: usize, p: f32) -> bool {
+    stream.uniform01(i as u64) >= p
 }
 
 pub(crate) fn permute_shape(s: &Shape, p: &[usize; MAX_RANK]) -> Shape {
@@ -801,8 +826,20 @@ pub(crate) fn permute_data(x: &[f32], s: &Shape, p: &[usize; MAX_RANK]) -> Vec<f
     for i in 0..r {
         ps[i] = st[p[i]];
     }
-    let mut v = vec![0.0f32; x.len()];
-    for_each1(&out, &ps, |o, i| v[o] = x[i]);
+    if x.is_empty() {
+        return Vec::new();
+    }
+    let mut v = crate::pool::take(x.len());
+    if r >= 2 && p[r - 1] == r - 1 {
+        // The last dim stays last (attention head splits): copy whole contiguous rows.
+        let inner = s[r - 1];
+        let rows = Shape::of(&out[..r - 1]);
+        for_each1(&rows, &ps, |o, i| {
+            v[o * inner..(o + 1) * inner].copy_from_slice(&x[i..i + inner])
+        });
+    } else {
+        for_each1(&out, &ps, |o, i| v[o] = x[i]);
+    }
     v
 }
 
