@@ -1,0 +1,601 @@
+//! The experiment commands end to end through the `mmntp` binary, on a 2-minute synthetic
+//! recording and a tiny model (d 16, 2 heads, one epoch on 64 windows), plus the glue's frame
+//! conventions checked against the recording itself.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use mmntp_cli::glue;
+use mmntp_data::{prepare, write_synthetic, Dataset, PrepareConfig, SimulationConfig};
+
+const TINY_CONFIG: &str = "\
+[model]
+d_model = 16
+heads = 2
+ff = 32
+man_hidden = 32
+modes = 3
+
+[training]
+epochs = 1
+batch_size = 16
+warmup_steps = 10
+threads = 1
+max_train_samples = 64
+max_val_samples = 32
+";
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    recordings: PathBuf,
+    dataset: PathBuf,
+    run: PathBuf,
+}
+
+fn mmntp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mmntp"))
+        .args(args)
+        .output()
+        .expect("the mmntp binary starts")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+fn ok(out: &Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+/// Builds the dataset with the data crate (not the CLI's data commands) and trains the tiny
+/// model once for all tests.
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let recordings = root.join("recordings");
+        let config = SimulationConfig {
+            seed: 5,
+            minutes: 2.0,
+            ..SimulationConfig::default()
+        };
+        let (synthetic, _) = write_synthetic(&recordings, "01", &config).unwrap();
+        let dataset = prepare(&[synthetic.recording], &PrepareConfig::default()).unwrap();
+        assert!(!dataset.train.is_empty() && !dataset.val.is_empty() && !dataset.test.is_empty());
+        let dataset_dir = root.join("dataset");
+        dataset.save(&dataset_dir).unwrap();
+        let config_file = root.join("tiny.toml");
+        std::fs::write(&config_file, TINY_CONFIG).unwrap();
+        let run = root.join("run");
+        let out = mmntp(&[
+            "train",
+            "--data",
+            s(&dataset_dir),
+            "--out",
+            s(&run),
+            "--config",
+            s(&config_file),
+            "--name",
+            "Tiny-N3",
+            "--seed",
+            "3",
+        ]);
+        ok(&out, "train");
+        Fixture {
+            _dir: dir,
+            root,
+            recordings,
+            dataset: dataset_dir,
+            run,
+        }
+    })
+}
+
+#[test]
+fn train_writes_checkpoints_and_the_training_curve() {
+    let f = fixture();
+    for file in [
+        "best.safetensors",
+        "last.safetensors",
+        "last.train.safetensors",
+        "metrics.csv",
+        "run.json",
+    ] {
+        assert!(f.run.join(file).is_file(), "{file} missing");
+    }
+    let csv = std::fs::read_to_string(f.run.join("metrics.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(
+        lines[0],
+        "epoch,step,train_loss,val_min_rmse_1_5s_m,lr,seconds"
+    );
+    assert_eq!(lines.len(), 2, "one epoch, one row: {csv}");
+    let cells: Vec<f64> = lines[1].split(',').map(|c| c.parse().unwrap()).collect();
+    // 64 windows in batches of 16: 4 optimiser steps in epoch 1.
+    assert_eq!((cells[0], cells[1]), (1.0, 4.0));
+    assert!(cells[2].is_finite() && cells[3] > 0.0 && cells[4] > 0.0);
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(f.run.join("run.json")).unwrap()).unwrap();
+    assert_eq!(info["name"], "Tiny-N3");
+    assert_eq!(info["model"]["d_model"], 16);
+    assert_eq!(info["model"]["heads"], 2);
+}
+
+#[test]
+fn evaluate_prints_and_writes_every_table_with_every_model() {
+    let f = fixture();
+    let out_dir = f.root.join("eval");
+    let out = mmntp(&[
+        "evaluate",
+        "--data",
+        s(&f.dataset),
+        "--checkpoint",
+        s(&f.run.join("best.safetensors")),
+        "--out",
+        s(&out_dir),
+        "--max-samples",
+        "150",
+        "--threads",
+        "1",
+    ]);
+    ok(&out, "evaluate");
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    let text = std::fs::read_to_string(out_dir.join("tables.txt")).unwrap();
+    let md = std::fs::read_to_string(out_dir.join("tables.md")).unwrap();
+    assert_eq!(stdout, text, "the printed tables are the saved ones");
+    for table in [
+        "Table I",
+        "Table II",
+        "Table III",
+        "Table IV",
+        "by manoeuvre class",
+    ] {
+        assert!(text.contains(table), "{table} missing from tables.txt");
+        assert!(md.contains(table), "{table} missing from tables.md");
+    }
+    // Table I: CV has K = 1 only, the model K = 1..3, in both conventions.
+    let table_i_rows = |convention_heading: &str| {
+        let block = text.split(convention_heading).nth(1).unwrap();
+        let block = block.split("\n\n").next().unwrap();
+        block
+            .lines()
+            .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
+            .map(|l| l.split_whitespace().take(2).collect::<Vec<_>>().join(" "))
+            .collect::<Vec<_>>()
+    };
+    let expected = ["1 CV", "1 Tiny-N3", "2 Tiny-N3", "3 Tiny-N3"];
+    assert_eq!(table_i_rows("cumulative:"), expected);
+    assert_eq!(table_i_rows("at horizon:"), expected);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
+            .unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert!(!rows.is_empty());
+    for row in rows {
+        for key in ["table", "model", "horizon_s", "value"] {
+            assert!(row.get(key).is_some(), "row without `{key}`: {row}");
+        }
+        assert!(["CV", "Tiny-N3"].contains(&row["model"].as_str().unwrap()));
+        if row["table"] == "minRMSE" {
+            assert!(["cumulative", "at_horizon"].contains(&row["convention"].as_str().unwrap()));
+            assert!(row["K"].as_u64().is_some());
+            assert_eq!(row["horizon_s"].as_array().unwrap().len(), 5);
+        }
+    }
+    let has = |table: &str, model: &str| {
+        rows.iter()
+            .any(|r| r["table"] == table && r["model"] == model)
+    };
+    for table in [
+        "minRMSE",
+        "meanNLL",
+        "maxACC",
+        "div",
+        "CollisionRate",
+        "OffroadRate",
+    ] {
+        assert!(has(table, "Tiny-N3"), "no {table} row for the model");
+    }
+    assert!(has("minRMSE", "CV") && has("CollisionRate", "CV"));
+    assert!(
+        !has("meanNLL", "CV"),
+        "CV has no covariances, so no meanNLL"
+    );
+}
+
+#[test]
+fn predict_on_a_recording_gives_modes_in_image_coordinates() {
+    let f = fixture();
+    let out_file = f.root.join("pred.json");
+    let out = mmntp(&[
+        "predict",
+        "--checkpoint",
+        s(&f.run.join("best.safetensors")),
+        "--format",
+        "highd",
+        s(&f.recordings.join("01_tracks.csv")),
+        "--out",
+        s(&out_file),
+        "--threads",
+        "1",
+    ]);
+    ok(&out, "predict");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out_file).unwrap()).unwrap();
+    let frame = json["frame"].as_i64().unwrap();
+    assert_eq!(frame % 5, 0, "a 5 Hz step frame of a 25 Hz recording");
+    let vehicles = json["vehicles"].as_array().unwrap();
+    assert!(vehicles.len() >= 3, "{} vehicles", vehicles.len());
+    for v in vehicles {
+        let origin = v["origin_image_m"].as_array().unwrap();
+        let (ox, oy) = (origin[0].as_f64().unwrap(), origin[1].as_f64().unwrap());
+        assert_eq!(v["history_image_m"].as_array().unwrap().len(), 15);
+        // Direction 1 drives towards -x: x = ox - long, y = oy + lat; direction 2 the mirror.
+        let sign = if v["direction"] == 1 { 1.0 } else { -1.0 };
+        let modes = v["modes"].as_array().unwrap();
+        assert_eq!(modes.len(), 3);
+        let probs: Vec<f64> = modes
+            .iter()
+            .map(|m| m["probability"].as_f64().unwrap())
+            .collect();
+        assert!(probs.windows(2).all(|p| p[0] >= p[1]), "sorted: {probs:?}");
+        assert!((probs.iter().sum::<f64>() - 1.0).abs() < 1e-6);
+        for m in modes {
+            for key in ["manoeuvre_types", "change_times", "step_manoeuvres"] {
+                assert!(m[key].is_array(), "mode without `{key}`");
+            }
+            let road = m["positions_road_m"].as_array().unwrap();
+            let image = m["positions_image_m"].as_array().unwrap();
+            let covs = m["covariances_image_m2"].as_array().unwrap();
+            assert_eq!((road.len(), image.len(), covs.len()), (25, 25, 25));
+            for (r, i) in road.iter().zip(image) {
+                let (lat, long) = (r[0].as_f64().unwrap(), r[1].as_f64().unwrap());
+                let (x, y) = (i[0].as_f64().unwrap(), i[1].as_f64().unwrap());
+                assert!((x - (ox - sign * long)).abs() < 1e-6);
+                assert!((y - (oy + sign * lat)).abs() < 1e-6);
+            }
+            for c in covs {
+                let (vxx, vxy, vyy) = (
+                    c[0][0].as_f64().unwrap(),
+                    c[0][1].as_f64().unwrap(),
+                    c[1][1].as_f64().unwrap(),
+                );
+                assert!(
+                    vxx > 0.0 && vyy > 0.0 && vxy * vxy < vxx * vyy,
+                    "positive definite"
+                );
+                assert_eq!(c[1][0], c[0][1]);
+            }
+        }
+    }
+    // --vehicle keeps one vehicle.
+    let first = vehicles[0]["vehicle"].as_u64().unwrap().to_string();
+    let one = f.root.join("pred_one.json");
+    let out = mmntp(&[
+        "predict",
+        "--checkpoint",
+        s(&f.run.join("best.safetensors")),
+        "--format",
+        "highd",
+        s(&f.recordings),
+        "--out",
+        s(&one),
+        "--vehicle",
+        &first,
+        "--frame",
+        &frame.to_string(),
+    ]);
+    ok(&out, "predict --vehicle");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&one).unwrap()).unwrap();
+    assert_eq!(json["vehicles"].as_array().unwrap().len(), 1);
+}
+
+fn parse_svg(path: &Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap();
+    let doc = roxmltree::Document::parse(&text).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    assert_eq!(doc.root_element().tag_name().name(), "svg");
+    text
+}
+
+#[test]
+fn plots_are_svg_files() {
+    let f = fixture();
+    let curve = f.root.join("curve.svg");
+    ok(
+        &mmntp(&["plot", "training", s(&f.run), "--out", s(&curve)]),
+        "plot training",
+    );
+    // One epoch: one marker per panel (loss, validation), no line yet.
+    assert_eq!(parse_svg(&curve).matches("<circle").count(), 2);
+    let scenes = f.root.join("scenes");
+    ok(
+        &mmntp(&[
+            "plot",
+            "scene",
+            "--data",
+            s(&f.dataset),
+            "--checkpoint",
+            s(&f.run.join("best.safetensors")),
+            "--count",
+            "2",
+            "--out",
+            s(&scenes),
+        ]),
+        "plot scene --count",
+    );
+    let files: Vec<_> = std::fs::read_dir(&scenes).unwrap().collect();
+    assert_eq!(files.len(), 2);
+    for file in files {
+        let text = parse_svg(&file.unwrap().path());
+        // Three modes with ellipses at 1..5 s, the TV box and the probabilities.
+        assert_eq!(text.matches("<ellipse").count(), 15);
+        assert!(text.contains('%'));
+    }
+    let one = f.root.join("one.svg");
+    ok(
+        &mmntp(&[
+            "plot",
+            "scene",
+            "--data",
+            s(&f.dataset),
+            "--checkpoint",
+            s(&f.run.join("best.safetensors")),
+            "--index",
+            "0",
+            "--out",
+            s(&one),
+        ]),
+        "plot scene --index",
+    );
+    parse_svg(&one);
+}
+
+#[test]
+fn info_prints_the_parameter_count() {
+    let f = fixture();
+    let out = mmntp(&["info", s(&f.run.join("best.safetensors"))]);
+    ok(&out, "info");
+    let text = String::from_utf8(out.stdout).unwrap();
+    let config = mmntp_nn::ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ff: 32,
+        man_hidden: 32,
+        modes: 3,
+        ..mmntp_nn::ModelConfig::small()
+    };
+    let line = text.lines().find(|l| l.starts_with("parameters")).unwrap();
+    assert_eq!(
+        line.split_whitespace().nth(1).unwrap(),
+        config.parameter_count().to_string()
+    );
+    assert!(
+        text.contains("lane_width"),
+        "normalisation statistics listed"
+    );
+}
+
+/// A failing command: exit 1, one line on stderr starting `error:`, no panic.
+fn clean_error(out: &Output, what: &str) -> String {
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(1), "{what}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{what}: {stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{what}: {stderr}");
+    assert!(stderr.starts_with("error: "), "{what}: {stderr}");
+    stderr
+}
+
+#[test]
+fn bad_inputs_give_one_line_errors() {
+    let f = fixture();
+    let best = f.run.join("best.safetensors");
+    let dataset = s(&f.dataset);
+    let missing = f.root.join("nothing-here");
+    let train_with = |config: &str, name: &str| {
+        let path = f.root.join(name);
+        std::fs::write(&path, config).unwrap();
+        mmntp(&[
+            "train",
+            "--data",
+            dataset,
+            "--out",
+            s(&f.root.join("bad-run")),
+            "--config",
+            s(&path),
+        ])
+    };
+    let e = clean_error(
+        &train_with("[model]\nheds = 2\n", "typo.toml"),
+        "unknown key",
+    );
+    assert!(e.contains("heds"), "{e}");
+    let e = clean_error(
+        &train_with("[model]\nheads = 0\n", "zero.toml"),
+        "zero heads",
+    );
+    assert!(e.contains("model.heads"), "{e}");
+    let e = clean_error(
+        &train_with("[model]\nd_model = 18\nheads = 4\n", "indivisible.toml"),
+        "d not divisible by heads",
+    );
+    assert!(
+        e.contains("model.d_model") && e.contains("model.heads"),
+        "{e}"
+    );
+    let e = clean_error(
+        &train_with("[training]\nepochs = \"x\"\n", "type.toml"),
+        "wrong type",
+    );
+    assert!(e.contains("type.toml"), "{e}");
+
+    clean_error(
+        &mmntp(&[
+            "train",
+            "--data",
+            s(&missing),
+            "--out",
+            s(&f.root.join("r")),
+        ]),
+        "missing dataset",
+    );
+    clean_error(
+        &mmntp(&["evaluate", "--data", dataset, "--checkpoint", s(&missing)]),
+        "missing checkpoint",
+    );
+    clean_error(&mmntp(&["info", s(&missing)]), "info on a missing file");
+
+    // A truncated checkpoint.
+    let bytes = std::fs::read(&best).unwrap();
+    let truncated = f.root.join("truncated.safetensors");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    clean_error(&mmntp(&["info", s(&truncated)]), "truncated checkpoint");
+    clean_error(
+        &mmntp(&["evaluate", "--data", dataset, "--checkpoint", s(&truncated)]),
+        "evaluate a truncated checkpoint",
+    );
+    // Not a checkpoint at all.
+    let garbage = f.root.join("garbage.safetensors");
+    std::fs::write(&garbage, b"definitely not safetensors").unwrap();
+    clean_error(&mmntp(&["info", s(&garbage)]), "garbage checkpoint");
+
+    // A valid checkpoint of a model with another input layout.
+    let other = mmntp_nn::ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ff: 16,
+        man_hidden: 16,
+        features: 10,
+        ..mmntp_nn::ModelConfig::small()
+    };
+    let wrong = f.root.join("wrong-shape.safetensors");
+    mmntp_nn::save_checkpoint(
+        &wrong,
+        &other,
+        &mmntp_nn::Normalisation::identity(10),
+        &mmntp_nn::ParamStore::init(&other, 1),
+    )
+    .unwrap();
+    let e = clean_error(
+        &mmntp(&["evaluate", "--data", dataset, "--checkpoint", s(&wrong)]),
+        "checkpoint of another shape",
+    );
+    assert!(e.contains("features") || e.contains("inputs"), "{e}");
+
+    // A dataset of another format version.
+    let old = f.root.join("old-dataset");
+    std::fs::create_dir_all(&old).unwrap();
+    for entry in std::fs::read_dir(&f.dataset).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, old.join(p.file_name().unwrap())).unwrap();
+    }
+    let meta = std::fs::read_to_string(old.join("meta.json")).unwrap();
+    let mut value: serde_json::Value = serde_json::from_str(&meta).unwrap();
+    value["format_version"] = serde_json::json!(mmntp_data::FORMAT_VERSION + 7);
+    std::fs::write(old.join("meta.json"), value.to_string()).unwrap();
+    let e = clean_error(
+        &mmntp(&["evaluate", "--data", s(&old), "--checkpoint", s(&best)]),
+        "dataset of another version",
+    );
+    assert!(e.contains("version"), "{e}");
+
+    // A recording in the wrong format, and a missing one.
+    clean_error(
+        &mmntp(&[
+            "predict",
+            "--checkpoint",
+            s(&best),
+            "--format",
+            "ngsim",
+            s(&f.recordings.join("01_tracks.csv")),
+            "--out",
+            s(&f.root.join("p.json")),
+        ]),
+        "highD file read as NGSIM",
+    );
+    clean_error(
+        &mmntp(&[
+            "predict",
+            "--checkpoint",
+            s(&best),
+            "--format",
+            "highd",
+            s(&missing),
+            "--out",
+            s(&f.root.join("p.json")),
+        ]),
+        "missing recording",
+    );
+    // Usage errors stay clap's (exit 2).
+    assert_eq!(mmntp(&["train", "--bogus"]).status.code(), Some(2));
+    for cmd in ["train", "evaluate", "predict", "plot", "info"] {
+        ok(&mmntp(&[cmd, "--help"]), &format!("{cmd} --help"));
+    }
+}
+
+/// The glue's frame conventions, checked against the recording itself: the ground truth
+/// (cumulative target displacements) mapped back with `to_image` lands on the TV's recorded
+/// box centre at every future step, and CV continues the last observed displacement.
+#[test]
+fn ground_truth_positions_are_the_recorded_future_positions() {
+    let config = SimulationConfig {
+        seed: 9,
+        minutes: 1.5,
+        ..SimulationConfig::default()
+    };
+    let synthetic = mmntp_data::simulate(&config, "01").unwrap();
+    let recording = synthetic.recording;
+    let dataset: Dataset =
+        prepare(std::slice::from_ref(&recording), &PrepareConfig::default()).unwrap();
+    let windows = &dataset.test;
+    let mut checked = 0;
+    for w in glue::subset(windows.len(), Some(20)) {
+        let truth = glue::ground_truth(windows, w).unwrap();
+        let track = recording
+            .tracks
+            .iter()
+            .find(|t| t.id == windows.track_id[w])
+            .unwrap();
+        for (t, p) in truth.positions.iter().enumerate() {
+            // 25 Hz recording, 5 Hz steps: step t is (t + 1) * 5 frames after the last
+            // observed one.
+            let frame = windows.last_observed_frame[w] + 5 * (t as i64 + 1);
+            let (x, y) = track.centre(track.row_of(frame).unwrap());
+            let (px, py) = windows.to_image(w, p.lat, p.long);
+            assert!(
+                (px - x).abs() < 1e-3 && (py - y).abs() < 1e-3,
+                "window {w} step {t}"
+            );
+        }
+        // Travel is +long in the common frame: a highway vehicle moves forward 5 s ahead.
+        assert!(truth.positions[24].long > 20.0);
+        let cv = glue::constant_velocity(windows, w);
+        let d = glue::last_displacement(windows, w);
+        let first = cv.modes[0].positions[0];
+        assert!((first.lat - d[0] as f64).abs() < 1e-6 && (first.long - d[1] as f64).abs() < 1e-6);
+        checked += 1;
+    }
+    assert!(checked > 0);
+    // The trainer's sample holds the same targets, normalised with the dataset's statistics.
+    let stats = &dataset.statistics;
+    let sample = glue::training_sample(&dataset.train, stats, 0);
+    let norm = glue::normalisation(stats);
+    for (k, (&n, &m)) in sample
+        .targets
+        .iter()
+        .zip(dataset.train.target(0))
+        .enumerate()
+    {
+        assert!((norm.denormalise_target(k % 2, n) - m).abs() < 1e-4);
+    }
+    assert_eq!(sample.labels, dataset.train.future_labels(0));
+    assert_eq!(sample.inputs, dataset.train.input_normalised(0));
+}
