@@ -374,6 +374,13 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} loss {msg} ETA {eta}")
             .map_err(|e| e.to_string())?
             .progress_chars("=> ");
+    // A resumed run continues the clock of the earlier ones in metrics.csv.
+    let seconds_before: f64 = csv_text
+        .lines()
+        .last()
+        .and_then(|l| l.rsplit(',').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
     let mut last_report: Option<FitReport> = None;
     // One `fit` call per epoch keeps the trainer's own checkpointing and early stopping and
     // lets the CLI stop on the clock between epochs.
@@ -417,7 +424,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         }
         if let Some((epoch, loss, val_rmse)) = epoch_line {
             let lr = trainer.schedule().lr(last_step);
-            let seconds = started.elapsed().as_secs_f64();
+            let seconds = seconds_before + started.elapsed().as_secs_f64();
             eprintln!(
                 "epoch {}/{epochs}: train loss {loss:.4}, val minRMSE-1 @5s {val_rmse:.3} m, lr {lr:.2e}, {seconds:.0} s",
                 epoch + 1
