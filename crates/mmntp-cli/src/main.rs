@@ -1,14 +1,20 @@
-//! The `mmntp` command-line tool.
+//! The `mmntp` command-line tool. Each subcommand lives in its own module; errors become one
+//! sentence on stderr and exit code 1 (clap's usage errors keep exit code 2).
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod evaluate;
+mod info;
 mod input;
 mod inspect;
 mod output;
+mod plot;
 mod predict;
 mod prepare;
+mod recordings;
 mod simulate;
+mod train;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -29,8 +35,16 @@ enum Command {
     Inspect(inspect::InspectArgs),
     /// Turn recordings into a dataset directory of training windows (and optionally an NPZ).
     Prepare(prepare::PrepareArgs),
-    /// Predict trajectories for observation windows with a trained checkpoint.
+    /// Train a model on a prepared dataset directory.
+    Train(train::TrainArgs),
+    /// Score checkpoints and the constant-velocity baseline on the test split (paper tables).
+    Evaluate(evaluate::EvaluateArgs),
+    /// Predict trajectories with a checkpoint, from a recording or from windows in JSON.
     Predict(predict::PredictArgs),
+    /// Plot training curves or scenes as SVG.
+    Plot(plot::PlotArgs),
+    /// Show a checkpoint's configuration, parameter count and normalisation.
+    Info(info::InfoArgs),
 }
 
 fn main() -> ExitCode {
@@ -39,13 +53,26 @@ fn main() -> ExitCode {
         Command::Simulate(args) => simulate::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Prepare(args) => prepare::run(&args),
+        Command::Train(args) => train::run(&args),
+        Command::Evaluate(args) => evaluate::run(&args),
         Command::Predict(args) => predict::run(&args),
+        Command::Plot(args) => plot::run(&args),
+        Command::Info(args) => info::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
-            eprintln!("error: {message}");
+            // One line: multi-line causes are joined so scripts can grep the message.
+            eprintln!("error: {}", message.replace('\n', " "));
             ExitCode::FAILURE
         }
     }
+}
+
+/// Prints to stdout; a closed pipe (`mmntp info x | head`) is not an error worth a panic.
+pub fn print_stdout(text: &str) {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    let _ = stdout.write_all(text.as_bytes());
+    let _ = stdout.flush();
 }
