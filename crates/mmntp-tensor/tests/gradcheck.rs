@@ -6,9 +6,14 @@ use common::{away_from_zero, check_grad, check_grad_tol, tensor, values, Input};
 use mmntp_tensor::{Reduction, Tensor};
 use proptest::prelude::*;
 
+/// 24 cases per op, or `PROPTEST_CASES` for a longer hunt (`PROPTEST_CASES=2000 cargo test
+/// -p mmntp-tensor --test gradcheck`).
 fn cfg() -> ProptestConfig {
     ProptestConfig {
-        cases: 24,
+        cases: std::env::var("PROPTEST_CASES")
+            .ok()
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(24),
         ..ProptestConfig::default()
     }
 }
@@ -257,16 +262,29 @@ proptest! {
 
     #[test]
     fn bivariate_nll_params(n in 1usize..6, seed in any::<u64>()) {
-        let mu = Tensor::rand_uniform(&[n, 2], -1.0, 1.0, seed).to_vec();
-        let sig = Tensor::rand_uniform(&[n, 2], 0.4, 2.0, seed ^ 1).to_vec();
-        let rho = Tensor::rand_uniform(&[n, 1], -0.8, 0.8, seed ^ 2).to_vec();
-        let mut p = Vec::with_capacity(n * 5);
-        for i in 0..n {
-            p.extend_from_slice(&mu[2 * i..2 * i + 2]);
-            p.extend_from_slice(&sig[2 * i..2 * i + 2]);
-            p.push(rho[i]);
-        }
-        let targets = Tensor::rand_uniform(&[n, 2], -1.5, 1.5, seed ^ 3);
-        check_grad(&[(p, vec![n, 5])], |x| x[0].bivariate_nll(&targets))?;
+        check_bivariate_nll(n, seed)?;
     }
+}
+
+/// Gradient of the bivariate NLL w.r.t. its five parameters per row: mu in [-1, 1], sigma in
+/// [0.4, 2], rho in [-0.8, 0.8], targets in [-1.5, 1.5] (all from `seed`).
+fn check_bivariate_nll(n: usize, seed: u64) -> Result<(), TestCaseError> {
+    let mu = Tensor::rand_uniform(&[n, 2], -1.0, 1.0, seed).to_vec();
+    let sig = Tensor::rand_uniform(&[n, 2], 0.4, 2.0, seed ^ 1).to_vec();
+    let rho = Tensor::rand_uniform(&[n, 1], -0.8, 0.8, seed ^ 2).to_vec();
+    let mut p = Vec::with_capacity(n * 5);
+    for i in 0..n {
+        p.extend_from_slice(&mu[2 * i..2 * i + 2]);
+        p.extend_from_slice(&sig[2 * i..2 * i + 2]);
+        p.push(rho[i]);
+    }
+    let targets = Tensor::rand_uniform(&[n, 2], -1.5, 1.5, seed ^ 3);
+    check_grad(&[(p, vec![n, 5])], |x| x[0].bivariate_nll(&targets))
+}
+
+/// CI found this case: rho = 0.78 with small sigmas, where a plain central difference is off by
+/// 5 % (its O(h^2) truncation error); the Richardson-extrapolated difference is not.
+#[test]
+fn bivariate_nll_strong_curvature_regression() {
+    check_bivariate_nll(3, 12847906049960496033).unwrap();
 }

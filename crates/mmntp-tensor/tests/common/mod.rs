@@ -52,27 +52,34 @@ pub fn check_grad_tol(
             .map(|g| g.to_vec())
             .unwrap_or_else(|| vec![0.0; data.len()]);
         prop_assert_eq!(analytic.len(), data.len());
-        for j in 0..data.len() {
-            let h = EPS * data[j].abs().max(1.0);
+        let with = |d: Vec<f32>| -> Vec<Tensor> {
+            params
+                .iter()
+                .enumerate()
+                .map(|(k, p)| {
+                    if k == i {
+                        Tensor::new(d.clone(), shape)
+                    } else {
+                        p.clone()
+                    }
+                })
+                .collect()
+        };
+        // Central difference with the step `h` actually taken after f32 rounding.
+        let central = |j: usize, h: f32| -> f64 {
             let mut plus = data.clone();
             plus[j] += h;
             let mut minus = data.clone();
             minus[j] -= h;
             let step = plus[j] as f64 - minus[j] as f64;
-            let with = |d: Vec<f32>| -> Vec<Tensor> {
-                params
-                    .iter()
-                    .enumerate()
-                    .map(|(k, p)| {
-                        if k == i {
-                            Tensor::new(d.clone(), shape)
-                        } else {
-                            p.clone()
-                        }
-                    })
-                    .collect()
-            };
-            let numeric = (loss(&with(plus)) - loss(&with(minus))) / step;
+            (loss(&with(plus)) - loss(&with(minus))) / step
+        };
+        for j in 0..data.len() {
+            let h = EPS * data[j].abs().max(1.0);
+            // Richardson extrapolation of two central differences cancels the O(h^2) term,
+            // so strongly curved functions (the NLL near |rho| = 0.8 with small sigmas) are
+            // checked to O(h^4) without a step so small that f32 rounding dominates.
+            let numeric = (4.0 * central(j, h / 2.0) - central(j, h)) / 3.0;
             let a = analytic[j] as f64;
             prop_assert!(
                 (a - numeric).abs() <= abs_tol + rel_tol * numeric.abs(),
