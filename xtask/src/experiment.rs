@@ -72,14 +72,49 @@ baseline and write tables, curves and scene plots to out/train-and-evaluate/.
 --dataset DIR skips simulate and prepare and uses a prepared dataset directory.
 Each model trains for at most --minutes M (default 2) wall-clock minutes (and --epochs E,
 default 50, with the trainer's early stopping), so the default run takes about 10 minutes
-on 2 cores.";
+on 2 cores.
 
-/// Settings for the short CPU runs: the default 1000 warm-up steps would use up most of a
-/// two-minute budget before the learning rate peaks.
+Short-run protocol (written to short-run.toml and passed to every `mmntp train`; the SPEC's
+defaults are for the paper's long GPU runs, these are for a few thousand CPU steps):
+  dropout 0        the runs under-fit, they do not over-fit; at d = 64, dropout on the
+                   decoder's input embedding blurs the last displacement that the decoder
+                   must reproduce to centimetres, and autoregressive decoding compounds
+                   the blur over 25 steps into metres at 5 s.
+  warm-up 30       the learning rate peaks at once and decays as 1/sqrt(step) (about 1e-4
+                   after 3000 steps): a high late learning rate leaves a small per-step
+                   bias in the displacements that decoding also compounds.
+  1000 val windows validation on a fixed, evenly spaced subset: cheap enough to run each
+                   epoch, the same windows every time.
+  patience 6       the clock, not the patience, ends these runs.
+The simulated default is prepared with `mmntp prepare --no-balance`: the synthetic highway
+changes lanes so often that the lane-change windows alone hold as many LK steps as LC steps,
+so the SPEC's balancing (item 1.2.10) would keep no pure lane-keep window and the model would
+predict a lane change for nearly every vehicle of the (unbalanced) test split. Real data
+(--data) keeps the SPEC's balancing.";
+
+/// Settings for the short CPU runs; the reasons are in [`HELP`] and in the file itself, which
+/// sits beside the results.
 const SHORT_RUN_CONFIG: &str = "\
+# `cargo xtask train-and-evaluate`'s protocol for short CPU runs (a few thousand optimiser
+# steps per model; the SPEC's defaults are for the paper's long GPU runs). Measured on the
+# default synthetic highway with MMnTP-N1, d 64, about 2400 steps (see the xtask's --help).
+
+[model]
+# The runs under-fit rather than over-fit. At d = 64, dropout on the decoder's input embedding
+# blurs the last displacement the decoder must reproduce: teacher-forced one-step
+# longitudinal error 0.08 m with dropout 0.1, 0.025 m with 0 (copying the previous step:
+# 0.014 m); autoregressive decoding compounds it over 25 steps.
+dropout = 0.0
+
 [training]
-warmup_steps = 300
-patience = 4
+# Peak at once, then 1/sqrt(step) (about 1e-4 after 3000 steps). With the default 1000-step
+# warm-up the rate stays near its peak for the whole run and validation minRMSE-1 at 5 s
+# jumps between 1.5 and 5.6 m from one epoch to the next.
+warmup_steps = 30
+# The clock (--max-minutes), not the patience, ends these runs.
+patience = 6
+# A fixed, evenly spaced validation subset: cheap enough for every epoch, same windows each time.
+max_val_samples = 1000
 ";
 
 /// The models of the experiment: (run name, extra `mmntp train` arguments).
@@ -117,9 +152,14 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
                 }
             };
             let dataset = out("dataset");
-            mmntp(&[
+            let mut prepare = vec![
                 "prepare", "--format", &format, &input, "--out", &dataset, "--seed", &o.seed,
-            ])?;
+            ];
+            // See HELP: balancing keeps no lane-keep window of the synthetic highway.
+            if o.data.is_none() {
+                prepare.push("--no-balance");
+            }
+            mmntp(&prepare)?;
             dataset
         }
     };

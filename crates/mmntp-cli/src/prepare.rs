@@ -33,6 +33,12 @@ pub struct PrepareArgs {
     /// NGSIM location to read from a portal CSV holding several (e.g. us-101, i-80).
     #[arg(long, value_name = "L")]
     pub location: Option<String>,
+    /// Keep every train and val window instead of balancing them by manoeuvre (SPEC 1.2
+    /// item 10). Where lane changes are frequent, as on the synthetic highway, the lane-change
+    /// windows alone already hold as many LK steps as LC steps, so balancing keeps no pure
+    /// lane-keep window at all and the model never sees a vehicle keep its lane for 5 s.
+    #[arg(long)]
+    pub no_balance: bool,
 }
 
 /// The data crate's error, plus the usual reason a dataset comes out empty: tracks shorter
@@ -72,6 +78,7 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
     let config = PrepareConfig {
         split: SplitConfig {
             seed: args.seed,
+            balance: !args.no_balance,
             ..SplitConfig::default()
         },
         ..PrepareConfig::default()

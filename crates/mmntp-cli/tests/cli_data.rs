@@ -235,6 +235,36 @@ fn simulate_inspect_prepare_a_tiny_highway() {
     }
     let npz_bytes = std::fs::read(&npz).expect("the NPZ is written");
     assert_eq!(&npz_bytes[..4], b"PK\x03\x04", "an NPZ is a zip archive");
+
+    // --no-balance keeps every train and val window, pure lane-keep ones included; the test
+    // split is never balanced, so it is the same either way.
+    let unbalanced_dir = tmp.path().join("unbalanced");
+    assert_ok(&mmntp(&[
+        "prepare",
+        "--format",
+        "highd",
+        path_str(&highd),
+        "--out",
+        path_str(&unbalanced_dir),
+        "--seed",
+        "3",
+        "--no-balance",
+    ]));
+    let unbalanced = Dataset::load(&unbalanced_dir).expect("the dataset directory loads");
+    assert!(dataset.config.split.balance && !unbalanced.config.split.balance);
+    assert!(
+        unbalanced.train.len() > dataset.train.len(),
+        "{} unbalanced vs {} balanced training windows",
+        unbalanced.train.len(),
+        dataset.train.len()
+    );
+    let lane_keep = |split: &mmntp_data::WindowSet| {
+        (0..split.len())
+            .filter(|&w| split.future_labels(w).iter().all(|&l| l == mmntp_data::LK))
+            .count()
+    };
+    assert!(lane_keep(&unbalanced.train) > lane_keep(&dataset.train));
+    assert_eq!(unbalanced.test.len(), dataset.test.len());
 }
 
 #[test]
