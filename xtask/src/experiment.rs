@@ -82,7 +82,8 @@ defaults are for the paper's long GPU runs, these are for a few thousand CPU ste
                    the blur over 25 steps into metres at 5 s.
   warm-up 30       the learning rate peaks at once and decays as 1/sqrt(step) (about 1e-4
                    after 3000 steps): a high late learning rate leaves a small per-step
-                   bias in the displacements that decoding also compounds.
+                   bias in the displacements that decoding also compounds (with a 300-step
+                   warm-up, validation jumped between 1.5 and 5.6 m from epoch to epoch).
   1000 val windows validation on a fixed, evenly spaced subset: cheap enough to run each
                    epoch, the same windows every time.
   patience 6       the clock, not the patience, ends these runs.
@@ -107,9 +108,10 @@ const SHORT_RUN_CONFIG: &str = "\
 dropout = 0.0
 
 [training]
-# Peak at once, then 1/sqrt(step) (about 1e-4 after 3000 steps). With the default 1000-step
-# warm-up the rate stays near its peak for the whole run and validation minRMSE-1 at 5 s
-# jumps between 1.5 and 5.6 m from one epoch to the next.
+# Peak after 30 steps, then 1/sqrt(step): 2e-4 after 600 steps, 1e-4 after 3000. With a
+# 300-step warm-up (4e-4 after 1800 steps) validation minRMSE-1 at 5 s jumped between 1.5 and
+# 5.6 m from one epoch to the next: a high late rate leaves a per-step displacement bias
+# (0.035 m measured) that decoding compounds into metres.
 warmup_steps = 30
 # The clock (--max-minutes), not the patience, ends these runs.
 patience = 6
