@@ -11,7 +11,6 @@ use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
 
 use mmntp_cli::glue;
 
-use crate::print_stdout;
 use crate::train::{run_name, write_atomic};
 
 #[derive(Args, Debug)]
@@ -144,7 +143,7 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         balanced.per_class,
         report.render_text()
     );
-    print_stdout(&text);
+    crate::output::emit(&text)?;
     let json = report.results().to_json().map_err(|e| e.to_string())?;
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir)

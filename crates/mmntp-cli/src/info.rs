@@ -87,6 +87,6 @@ pub fn run(args: &InfoArgs) -> Result<(), String> {
             n.target_max[c]
         );
     }
-    crate::print_stdout(&out);
+    crate::output::emit(&out)?;
     Ok(())
 }

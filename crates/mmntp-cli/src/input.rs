@@ -4,9 +4,10 @@ use std::path::{Path, PathBuf};
 
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use mmntp_data::highd::{read_highd_with, FrameRepair, FrameRepairs, HighdReadOptions};
 use mmntp_data::{
-    find_highd_recordings, read_commonroad, read_exid, read_highd, read_ngsim, ExidOptions,
-    NgsimOptions, Recording,
+    find_highd_recordings, read_commonroad, read_exid, read_ngsim, ExidOptions, NgsimOptions,
+    Recording,
 };
 
 /// The dataset formats the CLI reads.
@@ -43,6 +44,8 @@ pub struct InputRecording {
     /// Per track, the vehicle id as the source file writes it (NGSIM `Vehicle_ID`, exiD
     /// `trackId`); the model's track ids differ where a reader had to renumber.
     pub source_ids: Vec<i64>,
+    /// What `--repair` changed (highD only; `None` when repair was not asked for).
+    pub repairs: Option<FrameRepairs>,
 }
 
 impl InputRecording {
@@ -79,6 +82,27 @@ impl Unit {
 pub struct ReadOptions {
     /// NGSIM location (portal CSV with several locations).
     pub location: Option<String>,
+    /// Sort unsorted rows, drop repeated frames and interpolate short gaps instead of
+    /// rejecting the file (highD only: the other readers have no repair).
+    pub repair: bool,
+}
+
+/// One line per repaired recording for stderr, so a user sees what `--repair` changed.
+pub fn repair_report(recordings: &[InputRecording]) -> String {
+    let mut text = String::new();
+    for input in recordings {
+        if let Some(r) = input.repairs {
+            text.push_str(&format!(
+                "{}: repaired {} tracks ({} rows out of order, {} duplicate rows dropped, {} frames interpolated)\n",
+                input.path.display(),
+                r.tracks_repaired,
+                r.rows_out_of_order,
+                r.duplicate_rows_dropped,
+                r.frames_interpolated
+            ));
+        }
+    }
+    text
 }
 
 /// Reads every input; a progress bar on stderr counts the recordings when stderr is a
@@ -88,6 +112,12 @@ pub fn read_inputs(
     inputs: &[PathBuf],
     options: &ReadOptions,
 ) -> Result<Vec<InputRecording>, String> {
+    if options.repair && format != InputFormat::Highd {
+        return Err(format!(
+            "--repair: only the highD reader repairs frames; the {} reader rejects bad rows",
+            format.name()
+        ));
+    }
     let mut units = Vec::new();
     for input in inputs {
         units.extend(expand(format, input)?);
@@ -215,12 +245,20 @@ fn read_unit(
     let path = PathBuf::from(unit.label());
     match (format, unit) {
         (InputFormat::Highd, Unit::Recording { dir, id }) => {
-            let recording = read_highd(dir, id).map_err(message)?;
+            let frame_repair = if options.repair {
+                FrameRepair::SortAndFill
+            } else {
+                FrameRepair::Reject
+            };
+            let read =
+                read_highd_with(dir, id, HighdReadOptions { frame_repair }).map_err(message)?;
+            let recording = read.recording;
             let source_ids = recording.tracks.iter().map(|t| i64::from(t.id)).collect();
             Ok(vec![InputRecording {
                 recording,
                 path,
                 source_ids,
+                repairs: options.repair.then_some(read.repairs),
             }])
         }
         (InputFormat::Exid, Unit::Recording { dir, id }) => {
@@ -229,6 +267,7 @@ fn read_unit(
                 recording: reading.recording,
                 path,
                 source_ids: reading.track_ids,
+                repairs: None,
             }])
         }
         (InputFormat::Ngsim, Unit::File(file)) => {
@@ -244,6 +283,7 @@ fn read_unit(
                     recording: period.recording,
                     path: path.clone(),
                     source_ids: period.vehicle_ids.iter().map(|&id| i64::from(id)).collect(),
+                    repairs: None,
                 })
                 .collect())
         }
@@ -259,6 +299,7 @@ fn read_unit(
                 recording: reading.recording,
                 path,
                 source_ids,
+                repairs: None,
             }])
         }
         // `expand` gives recording ids for highD/exiD and files for the others.
@@ -284,4 +325,43 @@ fn make_names_unique(recordings: &mut [InputRecording]) {
             input.recording.name = format!("{parent}/{name}");
         }
     }
+}
+
+/// Reads the one recording `mmntp predict` works on: in a highD/exiD directory the one
+/// named `recording` (default: the first), in an NGSIM file the 1-based period `recording`
+/// (default: the first); any other input is one recording already.
+pub fn read_one(
+    format: InputFormat,
+    input: &Path,
+    recording: Option<&str>,
+) -> Result<Recording, String> {
+    let options = ReadOptions::default();
+    let input = match format {
+        InputFormat::Highd | InputFormat::Exid if input.is_dir() => {
+            let id = match recording {
+                Some(id) => id.to_string(),
+                None => find_highd_recordings(input)
+                    .map_err(|e| e.to_string())?
+                    .into_iter()
+                    .next()
+                    .ok_or_else(|| {
+                        format!("{}: no `XX_tracks.csv` recording found", input.display())
+                    })?,
+            };
+            input.join(format!("{id}_tracks.csv"))
+        }
+        _ => input.to_path_buf(),
+    };
+    let mut recordings = read_inputs(format, std::slice::from_ref(&input), &options)?;
+    let k = match (format, recording) {
+        (InputFormat::Ngsim, Some(p)) => {
+            let n = recordings.len();
+            p.parse::<usize>()
+                .ok()
+                .filter(|&k| (1..=n).contains(&k))
+                .ok_or_else(|| format!("--recording {p}: the file has periods 1 to {n}"))?
+        }
+        _ => 1,
+    };
+    Ok(recordings.swap_remove(k - 1).recording)
 }

@@ -27,6 +27,10 @@ pub struct InspectArgs {
     /// NGSIM location to read from a portal CSV holding several (e.g. us-101, i-80).
     #[arg(long, value_name = "L")]
     pub location: Option<String>,
+    /// highD: sort rows that are out of frame order, drop repeated frames and interpolate
+    /// gaps of up to 5 s instead of rejecting the file; what was repaired goes to stderr.
+    #[arg(long)]
+    pub repair: bool,
 }
 
 /// A lane change: the model's lane id changed between two consecutive rows of a track.
@@ -291,8 +295,10 @@ fn distinct_ids_per_file(inputs: &[InputRecording]) -> usize {
 pub fn run(args: &InspectArgs) -> Result<(), String> {
     let options = ReadOptions {
         location: args.location.clone(),
+        repair: args.repair,
     };
     let inputs = read_inputs(args.format, &args.inputs, &options)?;
+    eprint!("{}", crate::input::repair_report(&inputs));
     let recordings = inputs
         .iter()
         .map(summarise)

@@ -12,7 +12,6 @@ mod output;
 mod plot;
 mod predict;
 mod prepare;
-mod recordings;
 mod simulate;
 mod train;
 
@@ -67,12 +66,4 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-/// Prints to stdout; a closed pipe (`mmntp info x | head`) is not an error worth a panic.
-pub fn print_stdout(text: &str) {
-    use std::io::Write;
-    let mut stdout = std::io::stdout().lock();
-    let _ = stdout.write_all(text.as_bytes());
-    let _ = stdout.flush();
 }

@@ -33,6 +33,10 @@ pub struct PrepareArgs {
     /// NGSIM location to read from a portal CSV holding several (e.g. us-101, i-80).
     #[arg(long, value_name = "L")]
     pub location: Option<String>,
+    /// highD: sort rows that are out of frame order, drop repeated frames and interpolate
+    /// gaps of up to 5 s instead of rejecting the file; what was repaired goes to stderr.
+    #[arg(long)]
+    pub repair: bool,
 }
 
 /// The data crate's error, plus the usual reason a dataset comes out empty: tracks shorter
@@ -66,8 +70,10 @@ fn explain(error: &DataError, recordings: &[Recording], config: &PrepareConfig) 
 pub fn run(args: &PrepareArgs) -> Result<(), String> {
     let options = ReadOptions {
         location: args.location.clone(),
+        repair: args.repair,
     };
     let inputs = read_inputs(args.format, &args.inputs, &options)?;
+    eprint!("{}", crate::input::repair_report(&inputs));
     let recordings: Vec<_> = inputs.into_iter().map(|input| input.recording).collect();
     let config = PrepareConfig {
         split: SplitConfig {

@@ -386,7 +386,9 @@ mod property {
                     t.y_velocity.push(m[3]);
                     t.x_acceleration.push(m[4]);
                     t.y_acceleration.push(m[5]);
-                    t.lane_id.push(lane);
+                    // The reader rejects lane ids outside the track's carriageway: with the
+                    // markings below the upper lanes are 2 and 3, the only lower lane is 5.
+                    t.lane_id.push(if upper { 2 + lane % 2 } else { 5 });
                     t.neighbours.push(n);
                 }
                 t

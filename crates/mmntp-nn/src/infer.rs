@@ -439,6 +439,10 @@ impl Predictor {
                 reason: "input holds a non-finite value".into(),
             });
         }
+        // No targets, no predictions: the batched kernels below index the first row.
+        if b == 0 {
+            return Ok(Vec::new());
+        }
         let (memory, manoeuvre_raw) = self.encode(windows, b);
         let n = c.modes;
         let lay_len = c.manoeuvre_outputs();

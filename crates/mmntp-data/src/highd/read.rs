@@ -33,7 +33,8 @@ pub fn read_highd_with(
     let paths = HighdPaths::new(dir, id);
     let recording_meta = read_recording_meta(&paths.recording_meta)?;
     let metas = read_tracks_meta(&paths.tracks_meta)?;
-    let (tracks, repairs) = read_tracks(&paths, metas, options.frame_repair)?;
+    let lanes = LaneIds::new(&recording_meta.upper, &recording_meta.lower);
+    let (tracks, repairs) = read_tracks(&paths, metas, options.frame_repair, &lanes)?;
     Ok(HighdRead {
         recording: Recording {
             name: id.to_string(),
@@ -817,10 +818,51 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     Ok((columns, cols, parsed))
 }
 
+/// The `laneId` values each carriageway's markings allow (DATA-FORMATS.md 2.3: ids count the
+/// markings of both carriageways from the top, so the upper lanes are `2..=n_upper` and the
+/// lower ones follow after the median). A carriageway with fewer than two markings allows
+/// none; the pipeline reports that recording-wide (`LaneMarkings`), so rows are not checked.
+struct LaneIds {
+    upper: Option<std::ops::RangeInclusive<i32>>,
+    lower: Option<std::ops::RangeInclusive<i32>>,
+}
+
+impl LaneIds {
+    fn new(upper: &[f64], lower: &[f64]) -> Self {
+        let range = |first: i32, markings: usize| {
+            let lanes = i32::try_from(markings).ok()?.checked_sub(1)?;
+            (lanes >= 1).then(|| first..=first + lanes - 1)
+        };
+        let upper_first = 2;
+        let lower_first = i32::try_from(upper.len()).unwrap_or(i32::MAX - 2) + 2;
+        LaneIds {
+            upper: range(upper_first, upper.len()),
+            lower: range(lower_first, lower.len()),
+        }
+    }
+
+    /// Why `lane` cannot be a lane of `direction`, if it cannot.
+    fn check(&self, direction: DrivingDirection, lane: i32) -> Option<String> {
+        let (range, side) = match direction {
+            DrivingDirection::Upper => (self.upper.as_ref()?, "upper"),
+            DrivingDirection::Lower => (self.lower.as_ref()?, "lower"),
+        };
+        (!range.contains(&lane)).then(|| {
+            format!(
+                "lane {lane} is outside the {side} carriageway's lanes {} to {} \
+                 (from the recording's lane markings)",
+                range.start(),
+                range.end()
+            )
+        })
+    }
+}
+
 fn read_tracks(
     paths: &HighdPaths,
     metas: Vec<(Track, TrackMeta)>,
     repair: FrameRepair,
+    lanes: &LaneIds,
 ) -> Result<(Vec<Track>, FrameRepairs)> {
     let path = &paths.tracks;
     let (columns, cols, chunks) = parse_tracks_file(path)?;
@@ -908,6 +950,14 @@ fn read_tracks(
             previous_frame[t] = Some(frame);
 
             let track = &mut tracks[t];
+            if let Some(message) = lanes.check(track.direction, rows.lane_id[k]) {
+                return Err(DataError::InvalidValue {
+                    path: path.clone(),
+                    row,
+                    column: columns.column_name(cols.lane_id),
+                    message,
+                });
+            }
             let [x, y, vx, vy, ax, ay] = rows.motion[k];
             track.frame.push(frame);
             track.x.push(x);
