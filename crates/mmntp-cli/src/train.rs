@@ -329,7 +329,13 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         let mut trainer = Trainer::resume(&resume_file).map_err(|e| e.to_string())?;
         glue::check_layout(&trainer.model.config, &dataset.train)?;
         // Options given now extend or shorten the resumed run; the model stays as it was.
-        if let Some(e) = args.epochs {
+        // The stored state's `epochs` is the one-epoch limit of the `fit` call that wrote it
+        // (see the loop below), so the run's own total comes from its run.json.
+        let planned = std::fs::read_to_string(args.out.join("run.json"))
+            .ok()
+            .and_then(|text| serde_json::from_str::<RunInfo>(&text).ok())
+            .map(|info| info.training.epochs);
+        if let Some(e) = args.epochs.or(planned) {
             trainer.train_config.epochs = e;
         }
         if let Some(p) = args.patience {
@@ -338,6 +344,22 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         trainer.train_config.out_dir = Some(args.out.clone());
         let text =
             std::fs::read_to_string(&metrics_path).unwrap_or_else(|_| METRICS_HEADER.to_string());
+        // A run killed after metrics.csv but before the resume state of the same epoch
+        // repeats that epoch: keep only the lines of epochs the state has finished.
+        let done = trainer.state.epoch;
+        let text: String = text
+            .lines()
+            .enumerate()
+            .filter(|(i, line)| {
+                *i == 0
+                    || line
+                        .split(',')
+                        .next()
+                        .and_then(|e| e.parse::<usize>().ok())
+                        .is_some_and(|e| e <= done)
+            })
+            .map(|(_, line)| format!("{line}\n"))
+            .collect();
         (trainer, text)
     } else {
         let trainer = Trainer::new(&s.model, glue::normalisation(stats), s.training.clone())
@@ -396,8 +418,13 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         let bar = ProgressBar::new(batches.saturating_sub(trainer.state.batch_in_epoch as u64));
         bar.set_style(style.clone());
         bar.set_prefix(format!("epoch {}/{epochs}", epoch + 1));
-        let mut epoch_line = None;
         let mut last_step = 0;
+        let mut written: Result<(), String> = Ok(());
+        let schedule = trainer.schedule();
+        // metrics.csv gets the epoch's line as soon as the epoch is validated, before the
+        // trainer writes that epoch's checkpoints: a run killed in between repeats the epoch
+        // on --resume, and the resume drops lines of epochs past its state, so every line
+        // stays once (killing it after the checkpoints but before the line would lose it).
         let report = trainer
             .fit(&train, &val, &mut |event| match event {
                 TrainEvent::Step { step, loss, .. } => {
@@ -407,11 +434,28 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
                 }
                 TrainEvent::Epoch {
                     epoch,
-                    train_loss,
-                    val_min_rmse_5s,
-                } => epoch_line = Some((epoch, train_loss, val_min_rmse_5s)),
+                    train_loss: loss,
+                    val_min_rmse_5s: val_rmse,
+                } => {
+                    let lr = schedule.lr(last_step);
+                    let seconds = seconds_before + started.elapsed().as_secs_f64();
+                    bar.suspend(|| {
+                        eprintln!(
+                            "epoch {}/{epochs}: train loss {loss:.4}, val minRMSE-1 @5s {val_rmse:.3} m, lr {lr:.2e}, {seconds:.0} s",
+                            epoch + 1
+                        )
+                    });
+                    csv_text.push_str(&format!(
+                        "{},{last_step},{loss},{val_rmse},{lr},{seconds:.3}\n",
+                        epoch + 1
+                    ));
+                    if written.is_ok() {
+                        written = write_atomic(&metrics_path, csv_text.as_bytes());
+                    }
+                }
             })
             .map_err(|e| e.to_string())?;
+        written?;
         bar.finish_and_clear();
         let stopped = report.stopped_early;
         last_report = Some(report);
@@ -421,19 +465,6 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
                 trainer.train_config.patience
             );
             break;
-        }
-        if let Some((epoch, loss, val_rmse)) = epoch_line {
-            let lr = trainer.schedule().lr(last_step);
-            let seconds = seconds_before + started.elapsed().as_secs_f64();
-            eprintln!(
-                "epoch {}/{epochs}: train loss {loss:.4}, val minRMSE-1 @5s {val_rmse:.3} m, lr {lr:.2e}, {seconds:.0} s",
-                epoch + 1
-            );
-            csv_text.push_str(&format!(
-                "{},{last_step},{loss},{val_rmse},{lr},{seconds:.3}\n",
-                epoch + 1
-            ));
-            write_atomic(&metrics_path, csv_text.as_bytes())?;
         }
     }
     trainer.train_config.epochs = epochs;
