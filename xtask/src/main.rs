@@ -5,6 +5,7 @@
 mod bench;
 mod experiment;
 mod flat_json;
+mod fuzz;
 
 use std::env;
 use std::path::PathBuf;
@@ -21,6 +22,7 @@ fn main() -> ExitCode {
         "test" => test(),
         "bench" => bench::run(rest),
         "train-and-evaluate" => experiment::run_experiment(rest),
+        "fuzz" => fuzz::run_fuzz(rest),
         "-h" | "--help" | "help" => {
             println!("{HELP}");
             Ok(())
@@ -43,6 +45,8 @@ tasks:
   ci                      rustfmt check, clippy with -D warnings, then the whole test suite
   test                    the whole test suite only (what `ci` runs last)
   train-and-evaluate      the paper's experiment on the synthetic highway (see --help)
+  fuzz [--seconds S] [TARGET]
+                          random-mutation fuzzing of every reader and loader (see --help)
   bench [WHAT] [ARGS]     benchmarks, JSON on stdout; WHAT is one of
                             tensor          matmul GFLOP/s against direct faer, per-op overhead
                             data            simulation, reading and preparation throughput
