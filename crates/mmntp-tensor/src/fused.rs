@@ -59,12 +59,21 @@ fn softmax_row(r: &mut [f32]) {
 /// `log(sum(exp(row)))`, stable.
 #[inline]
 fn logsumexp(r: &[f32]) -> f32 {
+    let (max, ln_sum) = shifted_logsumexp(r);
+    max + ln_sum
+}
+
+/// `(max, ln sum exp(r - max))`: `x - max - ln_sum` keeps the precision of `x - max` where
+/// `x - logsumexp` would round `logsumexp` to f32 first (an error of half an ulp of the
+/// logits, 5e-4 at 1e4).
+#[inline]
+fn shifted_logsumexp(r: &[f32]) -> (f32, f32) {
     let max = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     if max == f32::NEG_INFINITY {
-        return max;
+        return (max, 0.0);
     }
     let s: f32 = r.iter().map(|&v| (v - max).exp()).sum();
-    max + s.ln()
+    (max, s.ln())
 }
 
 impl Tensor {
@@ -109,8 +118,13 @@ impl Tensor {
         let c = last_dim("log_softmax", self.shp());
         let mut v = crate::pool::copy_of(self.data());
         for_rows(&mut v, c, |_, r| {
-            let lse = logsumexp(r);
-            r.iter_mut().for_each(|x| *x -= lse);
+            let (max, ln_sum) = shifted_logsumexp(r);
+            if max == f32::NEG_INFINITY {
+                // All -inf: log-probabilities -inf - (-inf) are NaN, as the unfused form.
+                r.iter_mut().for_each(|x| *x = f32::NAN);
+            } else {
+                r.iter_mut().for_each(|x| *x = (*x - max) - ln_sum);
+            }
         });
         Tensor::from_op(v, *self.shp(), self.requires_grad(), || {
             Op::LogSoftmax(self.clone())
@@ -151,7 +165,8 @@ impl Tensor {
         let lse: Vec<f32> = x.chunks_exact(c.max(1)).map(logsumexp).collect();
         let per_row: Vec<f32> = (0..rows)
             .map(|i| {
-                let l = lse[i] - x[i * c + targets[i]];
+                let (max, ln_sum) = shifted_logsumexp(&x[i * c..(i + 1) * c]);
+                let l = ln_sum - (x[i * c + targets[i]] - max);
                 weights.map_or(l, |w| l * w[i])
             })
             .collect();
