@@ -375,13 +375,13 @@ fn bad_ngsim_exid_and_commonroad_files_are_one_line_errors() {
     let no_lanelets = dir.join("no_lanelets.xml");
     std::fs::write(
         &no_lanelets,
-        "<commonRoad commonRoadVersion='2020a' benchmarkID='X'></commonRoad>",
+        "<commonRoad commonRoadVersion='2020a' benchmarkID='X' timeStepSize='0.1'></commonRoad>",
     )
     .unwrap();
     fails_naming(
         &mmntp(&["inspect", "--format", "commonroad", s(&no_lanelets)]),
         "CommonRoad without lanelets",
-        &["no_lanelets.xml", "lanelet"],
+        &["no_lanelets.xml", "the scenario has no lanelets"],
     );
 }
 

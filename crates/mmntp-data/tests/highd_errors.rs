@@ -550,3 +550,26 @@ fn extreme_frame_numbers_are_errors_not_overflows() {
         "too long to fill: {err:?}"
     );
 }
+
+#[test]
+fn lane_ids_outside_the_track_carriageway_name_row_and_column() {
+    // The fixture's markings: 3 upper (lanes 2, 3) and 3 lower (lanes 5, 6, after the
+    // median id 4). Track 1 (line 2) drives on the lower carriageway.
+    for lane in ["99", "0", "-3", "2"] {
+        let dir = fixture_copy();
+        set_cell(&dir, "tracks", 2, "laneId", lane);
+        match read_err(&dir) {
+            DataError::InvalidValue {
+                path,
+                row,
+                column,
+                message,
+            } => {
+                assert_eq!(path, file(&dir, "tracks"));
+                assert_eq!((row, column.as_str()), (2, "laneId"));
+                assert!(message.contains(&format!("lane {lane} ")), "{message}");
+            }
+            other => panic!("lane {lane}: {other:?}"),
+        }
+    }
+}
