@@ -13,8 +13,9 @@ use std::time::{Duration, Instant};
 
 use mmntp_data::{prepare, write_synthetic, PrepareConfig, SimulationConfig};
 
-/// Six epochs of up to 15 batches: the kill comes right after epoch 1's checkpoint, so five epochs
-/// of slack lie between it and the end of the run.
+/// Twenty epochs of up to 15 batches (about 45 ms each on the idle CI machine): the kill comes
+/// right after epoch 1's checkpoint, so nineteen epochs (close to a second) of slack lie between
+/// it and the end of the run, enough for a poller starved by a loaded machine. No early stop.
 const CONFIG: &str = "\
 [model]
 d_model = 16
@@ -25,7 +26,8 @@ modes = 2
 man_hidden = 8
 dropout = 0.1
 [training]
-epochs = 6
+epochs = 20
+patience = 100
 batch_size = 8
 max_train_samples = 120
 max_val_samples = 16
@@ -137,7 +139,7 @@ fn a_run_killed_mid_epoch_resumes_to_the_same_weights() {
     let f = fixture();
     let whole = f.root.join("whole");
     train(&whole, 1, false);
-    assert_eq!(metrics(&whole).len(), 7, "header + 6 epochs");
+    assert_eq!(metrics(&whole).len(), 21, "header + 20 epochs");
 
     let killed = f.root.join("killed");
     let mut child = train_command(&killed, 1, false)
@@ -170,7 +172,7 @@ fn a_run_killed_mid_epoch_resumes_to_the_same_weights() {
 
     let out = train(&killed, 1, true);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("epoch 6/6"), "{stderr}");
+    assert!(stderr.contains("epoch 20/20"), "{stderr}");
     for file in ["last.safetensors", "best.safetensors"] {
         let (a, meta_a) = tensors(&whole.join(file));
         let (b, meta_b) = tensors(&killed.join(file));
