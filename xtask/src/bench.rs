@@ -17,13 +17,15 @@ pub fn run(args: &[String]) -> Result<(), String> {
         "tensor" => bench_target("mmntp-tensor", "tensor", rest).map(drop),
         "data" => {
             bench_target("mmntp-data", "simulate_read", rest)?;
-            bench_target("mmntp-data", "prepare", rest).map(drop)
+            bench_target("mmntp-data", "prepare", rest)?;
+            bench_target("mmntp-data", "end_to_end", rest).map(drop)
         }
         "model" => model(rest),
         "all" => {
             bench_target("mmntp-tensor", "tensor", &[])?;
             bench_target("mmntp-data", "simulate_read", &[])?;
             bench_target("mmntp-data", "prepare", &[])?;
+            bench_target("mmntp-data", "end_to_end", &[])?;
             model(&["--preset".into(), "small".into()])?;
             model(&["--preset".into(), "paper".into()])
         }
