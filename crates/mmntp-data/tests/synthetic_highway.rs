@@ -346,7 +346,9 @@ fn expected_neighbours(rec: &Recording, me: usize, r: usize) -> [u32; 8] {
             continue;
         }
         let offset = along(o, q) - along(t, r);
-        let overlap = offset.abs() < (o.length + t.length) / 2.0;
+        // Boxes that only touch count as alongside: "alongside requires longitudinal
+        // overlap" (DATA-FORMATS 2.3) read with closed intervals, as `fill_neighbours` does.
+        let overlap = offset.abs() <= (o.length + t.length) / 2.0;
         let l = o.lane_id[q];
         if l == lane {
             if offset > 0.0 {

@@ -10,8 +10,9 @@
 //! with their own desired speed, time gap, accelerations and politeness, and move sideways
 //! along a minimum-jerk (quintic) profile lasting a few seconds. The road is simulated a
 //! little beyond the recorded section at both ends, the way a drone sees a piece of a longer
-//! motorway. Lane ids and the eight neighbour ids are computed per frame from the boxes
-//! with highD's definitions. The model and its parameters are described in the crate
+//! motorway. Lane ids are computed per frame from the box centres and the eight neighbour
+//! ids by [`crate::fill_neighbours`] (highD's definitions, shared with the other readers).
+//! The model and its parameters are described in the crate
 //! README.
 //!
 //! ```

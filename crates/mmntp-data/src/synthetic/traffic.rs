@@ -11,8 +11,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Exp1, StandardNormal};
 
-use super::labels::{label_frame, lane_id, Occupant};
+use super::labels::lane_id;
 use super::{DriverPopulation, SimulationConfig, SimulationStats};
+use crate::neighbours::fill_neighbours;
 use crate::recording::{DrivingDirection, Recording, SourceFormat, Track, VehicleClass};
 
 /// Largest lateral offset of a driver's line from the lane centre, m.
@@ -165,6 +166,9 @@ pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, Simulati
             sim.record(frame, t + DT);
         }
     }
+    // Neighbours from the noise-free boxes, as highD's come from its smoothed tracks, with the
+    // one neighbour finder the other readers use.
+    fill_neighbours(&mut sim.tracks);
     if config.noise_std > 0.0 {
         // A separate stream, so the traffic is the same with and without noise.
         let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
@@ -570,7 +574,6 @@ impl Simulation<'_> {
 
     fn record(&mut self, frame: i64, t: f64) {
         let length = self.config.section_length;
-        let mut occupants = Vec::new();
         for i in 0..self.vehicles.len() {
             let v = &self.vehicles[i];
             let centre = v.s - v.length / 2.0;
@@ -604,16 +607,8 @@ impl Simulation<'_> {
             track.y_acceleration.push(y_acceleration);
             let lane = lane_id(&self.all_markings, centre_y);
             track.lane_id.push(lane);
+            // Filled for the whole recording once it is complete.
             track.neighbours.push([0; 8]);
-            occupants.push(Occupant {
-                track: t_index,
-                row: track.len() - 1,
-                direction,
-                lane,
-                along: centre,
-                half_length: v.length / 2.0,
-            });
         }
-        label_frame(&mut occupants, &mut self.tracks);
     }
 }
