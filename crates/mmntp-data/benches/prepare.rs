@@ -36,10 +36,17 @@ fn main() {
     }
     let dataset = dataset.expect("at least one run");
     let t = Instant::now();
-    let encoded: usize = [&dataset.train, &dataset.val, &dataset.test]
+    let encoded: usize = mmntp_data::Split::ALL
         .iter()
-        .map(|s| mmntp_data::dataset::encode_split(s).expect("encode").len())
-        .sum();
+        .map(|&s| {
+            mmntp_data::dataset::encode_split(&dataset, s)
+                .expect("encode")
+                .len()
+        })
+        .sum::<usize>()
+        + mmntp_data::dataset::encode_surroundings(&dataset)
+            .expect("encode")
+            .len();
     let encode = t.elapsed().as_secs_f64();
     let dir = tempfile::tempdir().expect("temp dir");
     let t = Instant::now();

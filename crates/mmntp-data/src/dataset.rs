@@ -1,11 +1,14 @@
 //! From recordings to a prepared dataset, and the dataset directory on disk.
 //!
-//! The directory holds `train.bin`, `val.bin`, `test.bin` and `meta.json`. A split file is
-//! one [`WindowSet`]: 8 magic bytes `MMNTPDS\0`, the format version (`u32`), the payload's
-//! length (`u64`) and checksum (`u64`, see [`checksum`]), all little-endian, then the payload:
-//! the set in bincode 2's standard configuration through serde. The checksum catches flipped
-//! bytes that would still decode. `meta.json` holds the format version, the configuration,
-//! the recording names, the statistics and the counts. Every file is written atomically.
+//! The directory holds `surroundings.bin`, `train.bin`, `val.bin`, `test.bin` and
+//! `meta.json`. Each `.bin` file is 8 magic bytes `MMNTPDS\0`, the format version (`u32`),
+//! the payload's length (`u64`) and checksum (`u64`, see [`checksum`]), all little-endian,
+//! then the payload in bincode 2's standard configuration through serde: the surrounding
+//! vehicles' centres ([`SvTracks`]) in `surroundings.bin`, one compacted [`WindowSet`] per
+//! split file (see [`crate::store`]: the SV boxes and the steps consecutive windows share are
+//! rebuilt on load, bit for bit). The checksum catches flipped bytes that would still decode.
+//! `meta.json` holds the format version, the configuration, the recording names, the
+//! statistics and the counts. Every file is written atomically, `meta.json` last.
 
 use std::fs;
 use std::io::Write;
@@ -19,15 +22,19 @@ use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::{LK, MANOEUVRES};
 use crate::recording::Recording;
 use crate::split::{balance_by, split_tracks, Split, SplitConfig, Statistics};
+use crate::store::{StoredSplit, SvTracks};
 use crate::windows::{
     track_labels, track_samples, track_windows, windows_from_samples, WindowConfig, WindowSet,
 };
 
 /// Version of the dataset directory's files; bump on any change of their content.
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: SV boxes rebuilt from `surroundings.bin`, shared steps of consecutive windows stored
+/// once, normalised inputs recomputed.
+pub const FORMAT_VERSION: u32 = 2;
 const MAGIC: [u8; 8] = *b"MMNTPDS\0";
 const HEADER: usize = 8 + 4 + 8 + 8;
 pub const META_FILE: &str = "meta.json";
+pub const SURROUNDINGS_FILE: &str = "surroundings.bin";
 
 /// Everything that decides a prepared dataset.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -107,6 +114,9 @@ pub struct Dataset {
     pub train: WindowSet,
     pub val: WindowSet,
     pub test: WindowSet,
+    /// The surrounding vehicles' box centres the splits' `sv_boxes` were computed from: what
+    /// the directory stores instead of the boxes.
+    pub surroundings: SvTracks,
 }
 
 /// Seeds the balancing of one split from the dataset seed, so that train and val draw
@@ -256,6 +266,7 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
     for set in &mut sets {
         statistics.normalise_inputs(set);
     }
+    let surroundings = SvTracks::of(&indexes, &[&sets[0], &sets[1], &sets[2]]);
     let [train, val, test] = sets;
     Ok(Dataset {
         config: config.clone(),
@@ -264,6 +275,7 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
         train,
         val,
         test,
+        surroundings,
     })
 }
 
@@ -401,59 +413,44 @@ fn header(sum: &Checksum) -> [u8; HEADER] {
 }
 
 /// Encodes the payload into `out`, returning its checksum state.
-fn encode_payload<W: Write>(windows: &WindowSet, out: W) -> Result<Checksum, std::io::Error> {
+fn encode_payload<W: Write>(value: &impl Serialize, out: W) -> Result<Checksum, std::io::Error> {
     let mut writer = Checksummed {
         inner: out,
         sum: Checksum::default(),
     };
-    bincode::serde::encode_into_std_write(windows, &mut writer, bincode_config()).map_err(|e| {
-        match e {
+    bincode::serde::encode_into_std_write(value, &mut writer, bincode_config()).map_err(
+        |e| match e {
             bincode::error::EncodeError::Io { inner, .. } => inner,
             other => std::io::Error::other(other.to_string()),
-        }
-    })?;
+        },
+    )?;
     Ok(writer.sum)
 }
 
-/// One split file's bytes, in memory (what [`Dataset::save`] streams to disk).
-pub fn encode_split(windows: &WindowSet) -> Result<Vec<u8>, String> {
+/// One `.bin` file's bytes: header, then `value`'s payload.
+fn encode_file(value: &impl Serialize) -> Result<Vec<u8>, std::io::Error> {
     let mut bytes = vec![0u8; HEADER];
-    let sum = encode_payload(windows, &mut bytes).map_err(|e| e.to_string())?;
+    let sum = encode_payload(value, &mut bytes)?;
     bytes[..HEADER].copy_from_slice(&header(&sum));
     Ok(bytes)
 }
 
-/// Streams one split file to `path`: payload through a buffer into a temporary file in the
-/// same directory, header written last, then a rename (no second copy of the data in
-/// memory).
-fn write_split(path: &Path, windows: &WindowSet) -> Result<(), DataError> {
-    use std::io::{Seek, SeekFrom};
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let io = io_error(path);
-    let result = (|| -> std::io::Result<tempfile::NamedTempFile> {
-        let file = tempfile::NamedTempFile::new_in(dir)?;
-        let mut buffered = std::io::BufWriter::with_capacity(1 << 20, file);
-        buffered.write_all(&[0u8; HEADER])?;
-        let sum = encode_payload(windows, &mut buffered)?;
-        let mut file = buffered.into_inner().map_err(|e| e.into_error())?;
-        file.as_file_mut().seek(SeekFrom::Start(0))?;
-        file.as_file_mut().write_all(&header(&sum))?;
-        file.as_file().sync_all()?;
-        Ok(file)
-    })();
-    let file = result.map_err(io)?;
-    file.persist(path).map_err(|e| DataError::Io {
-        path: path.to_owned(),
-        source: e.error,
-    })?;
-    Ok(())
+/// One split file's bytes, as [`Dataset::save`] writes them.
+pub fn encode_split(dataset: &Dataset, split: Split) -> Result<Vec<u8>, String> {
+    let windows = dataset.split(split);
+    windows.check_layout()?;
+    let stored = StoredSplit::encode(windows, &dataset.surroundings, &dataset.statistics);
+    encode_file(&stored).map_err(|e| e.to_string())
 }
 
-/// Decodes one split file's bytes; `path` only names the file in errors.
-pub fn decode_split(path: &Path, bytes: &[u8]) -> Result<WindowSet, DataError> {
+/// The bytes of `surroundings.bin`.
+pub fn encode_surroundings(dataset: &Dataset) -> Result<Vec<u8>, String> {
+    encode_file(&dataset.surroundings).map_err(|e| e.to_string())
+}
+
+/// Checks a `.bin` file's header and checksum and returns its payload; `path` only names
+/// the file in errors.
+fn checked_payload<'a>(path: &Path, bytes: &'a [u8]) -> Result<&'a [u8], DataError> {
     if bytes.len() < MAGIC.len() || bytes[..MAGIC.len()] != MAGIC {
         return Err(DataError::NotADataset {
             path: path.to_owned(),
@@ -493,15 +490,55 @@ pub fn decode_split(path: &Path, bytes: &[u8]) -> Result<WindowSet, DataError> {
     if word(20) != checksum(payload) {
         return Err(corrupt("checksum mismatch".to_owned()));
     }
-    let (windows, used): (WindowSet, usize) =
-        bincode::serde::decode_from_slice(payload, bincode_config())
-            .map_err(|e| corrupt(e.to_string()))?;
+    Ok(payload)
+}
+
+/// Decodes a checked payload, all of it.
+fn decode_payload<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    payload: &[u8],
+) -> Result<T, DataError> {
+    let corrupt = |reason: String| DataError::CorruptDataset {
+        path: path.to_owned(),
+        reason,
+    };
+    let (value, used): (T, usize) = bincode::serde::decode_from_slice(payload, bincode_config())
+        .map_err(|e| corrupt(e.to_string()))?;
     if used != payload.len() {
         return Err(corrupt(format!(
             "{} bytes after the end of the data",
             payload.len() - used
         )));
     }
+    Ok(value)
+}
+
+/// Decodes `surroundings.bin`; `path` only names the file in errors.
+pub fn decode_surroundings(path: &Path, bytes: &[u8]) -> Result<SvTracks, DataError> {
+    let payload = checked_payload(path, bytes)?;
+    let mut svs: SvTracks = decode_payload(path, payload)?;
+    svs.finish().map_err(|reason| DataError::CorruptDataset {
+        path: path.to_owned(),
+        reason,
+    })?;
+    Ok(svs)
+}
+
+/// Decodes one split file's bytes, rebuilding what is not stored from `surroundings` and
+/// `statistics`; `path` only names the file in errors.
+pub fn decode_split(
+    path: &Path,
+    bytes: &[u8],
+    surroundings: &SvTracks,
+    statistics: &Statistics,
+) -> Result<WindowSet, DataError> {
+    let payload = checked_payload(path, bytes)?;
+    let stored: StoredSplit = decode_payload(path, payload)?;
+    let corrupt = |reason: String| DataError::CorruptDataset {
+        path: path.to_owned(),
+        reason,
+    };
+    let windows = stored.decode(surroundings, statistics).map_err(corrupt)?;
     windows.check_layout().map_err(corrupt)?;
     Ok(windows)
 }
@@ -535,12 +572,26 @@ impl Dataset {
     }
 
     /// Writes the dataset directory (created if needed), each file atomically and
-    /// `meta.json` last.
+    /// `meta.json` last. The `.bin` files are encoded and written in parallel.
     pub fn save(&self, dir: &Path) -> Result<(), DataError> {
         fs::create_dir_all(dir).map_err(io_error(dir))?;
-        for split in Split::ALL {
-            write_split(&Self::split_path(dir, split), self.split(split))?;
-        }
+        let mut files: Vec<(PathBuf, Option<Split>)> = vec![(dir.join(SURROUNDINGS_FILE), None)];
+        files.extend(
+            Split::ALL
+                .iter()
+                .map(|&s| (Self::split_path(dir, s), Some(s))),
+        );
+        files.par_iter().try_for_each(|(path, split)| {
+            let bytes = match split {
+                Some(split) => encode_split(self, *split),
+                None => encode_surroundings(self),
+            }
+            .map_err(|reason| DataError::CorruptDataset {
+                path: path.clone(),
+                reason: format!("cannot be written: {reason}"),
+            })?;
+            write_atomic(path, &bytes)
+        })?;
         let path = dir.join(META_FILE);
         let json = serde_json::to_vec_pretty(&self.meta()).map_err(|source| DataError::Json {
             path: path.clone(),
@@ -583,10 +634,14 @@ impl Dataset {
     /// Reads a dataset directory written by [`Dataset::save`], bit-exactly.
     pub fn load(dir: &Path) -> Result<Dataset, DataError> {
         let meta = Self::load_meta(dir)?;
+        let path = dir.join(SURROUNDINGS_FILE);
+        let bytes = fs::read(&path).map_err(io_error(&path))?;
+        let surroundings = decode_surroundings(&path, &bytes)?;
+        drop(bytes);
         let read = |split: Split| -> Result<WindowSet, DataError> {
             let path = Self::split_path(dir, split);
             let bytes = fs::read(&path).map_err(io_error(&path))?;
-            let set = decode_split(&path, &bytes)?;
+            let set = decode_split(&path, &bytes, &surroundings, &meta.statistics)?;
             let w = &meta.config.windows;
             let layout_matches = set.observed == w.observed
                 && set.predicted == w.predicted
@@ -610,6 +665,7 @@ impl Dataset {
             config: meta.config,
             recordings: meta.recordings,
             statistics: meta.statistics,
+            surroundings,
         })
     }
 }

@@ -18,6 +18,7 @@ pub mod ngsim;
 pub mod npz;
 pub mod recording;
 pub mod split;
+pub mod store;
 pub mod synthetic;
 pub mod windows;
 

@@ -195,11 +195,16 @@ impl Statistics {
 
     /// Fills `inputs_normalised` from `inputs`.
     pub fn normalise_inputs(&self, windows: &mut WindowSet) {
+        windows.inputs_normalised = self.normalised(&windows.inputs);
+    }
+
+    /// Normalised copies of raw inputs (`18` features per step).
+    pub fn normalised(&self, inputs: &[f32]) -> Vec<f32> {
         use rayon::prelude::*;
-        let mut normalised = vec![0.0f32; windows.inputs.len()];
+        let mut normalised = vec![0.0f32; inputs.len()];
         normalised
             .par_chunks_mut(FEATURES * 1024)
-            .zip(windows.inputs.par_chunks(FEATURES * 1024))
+            .zip(inputs.par_chunks(FEATURES * 1024))
             .for_each(|(dst, src)| {
                 for (d, s) in dst
                     .chunks_exact_mut(FEATURES)
@@ -210,7 +215,7 @@ impl Statistics {
                     }
                 }
             });
-        windows.inputs_normalised = normalised;
+        normalised
     }
 
     /// Normalised `[d_lat, d_long]` pairs, for training on targets in normalised units.

@@ -571,7 +571,7 @@ pub fn windows_from_samples(
 
 /// Big arrays as one byte string each instead of element by element: bincode then copies them
 /// in one go (several times faster on a dataset of gigabytes). Floats are little-endian.
-mod bulk {
+pub(crate) mod bulk {
     use serde::de::{Error, SeqAccess, Visitor};
     use serde::{Deserializer, Serializer};
 
@@ -635,6 +635,31 @@ mod bulk {
             Ok(bytes
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect())
+        }
+    }
+    pub mod f64s {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+            let mut bytes = Vec::with_capacity(v.len() * 8);
+            for x in v {
+                bytes.extend_from_slice(&x.to_le_bytes());
+            }
+            s.serialize_bytes(&bytes)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+            let bytes = d.deserialize_byte_buf(Bytes)?;
+            if bytes.len() % 8 != 0 {
+                return Err(D::Error::custom(format!(
+                    "{} bytes is not a whole number of f64 values",
+                    bytes.len()
+                )));
+            }
+            Ok(bytes
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
                 .collect())
         }
     }

@@ -21,7 +21,7 @@ fn dataset() -> Dataset {
 fn split_bytes(data: &Dataset) -> Vec<Vec<u8>> {
     Split::ALL
         .iter()
-        .map(|&s| encode_split(data.split(s)).unwrap())
+        .map(|&s| encode_split(data, s).unwrap())
         .collect()
 }
 
@@ -38,14 +38,20 @@ fn dataset_directory_round_trips_bit_exactly() {
         .collect();
     names.sort();
     // Nothing but the four files: the temporary files were renamed into place.
-    assert_eq!(names, ["meta.json", "test.bin", "train.bin", "val.bin"]);
+    assert_eq!(
+        names,
+        [
+            "meta.json",
+            "surroundings.bin",
+            "test.bin",
+            "train.bin",
+            "val.bin"
+        ]
+    );
     // The streamed file is byte for byte the in-memory encoding.
     for split in Split::ALL {
         let file = fs::read(Dataset::split_path(&path, split)).unwrap();
-        assert!(
-            file == encode_split(data.split(split)).unwrap(),
-            "{split:?}"
-        );
+        assert!(file == encode_split(&data, split).unwrap(), "{split:?}");
     }
     let back = Dataset::load(&path).unwrap();
     assert!(
@@ -55,7 +61,6 @@ fn dataset_directory_round_trips_bit_exactly() {
     // NaN boxes make `==` on the sets useless; compare bit patterns of the floats.
     for split in Split::ALL {
         let (a, b) = (data.split(split), back.split(split));
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&a.sv_boxes), bits(&b.sv_boxes));
         assert_eq!(bits(&a.inputs_normalised), bits(&b.inputs_normalised));
         assert_eq!(a.origin_x, b.origin_x);
@@ -69,6 +74,86 @@ fn dataset_directory_round_trips_bit_exactly() {
     assert_eq!(meta.counts[0].windows, data.train.len());
     let steps: usize = meta.counts[0].future_steps.iter().sum();
     assert_eq!(steps, data.train.len() * 25);
+}
+
+/// Bytes of all files in a directory.
+fn directory_bytes(dir: &Path) -> u64 {
+    fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().metadata().unwrap().len())
+        .sum()
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn boxes_and_shared_steps_are_not_stored_per_window() {
+    let data = dataset();
+    let dir = tempfile::tempdir().unwrap();
+    data.save(dir.path()).unwrap();
+    // The boxes alone, as floats, outweigh the whole directory: they are rebuilt on load
+    // from `surroundings.bin` (each SV's centres once), and so are the shared steps.
+    let boxes: usize = Split::ALL
+        .iter()
+        .map(|&s| data.split(s).sv_boxes.len() * 4)
+        .sum();
+    let on_disk = directory_bytes(dir.path());
+    assert!(
+        (on_disk as usize) < boxes,
+        "{on_disk} bytes on disk, {boxes} bytes of boxes"
+    );
+    assert!(!data.surroundings.is_empty());
+}
+
+#[test]
+fn edited_windows_still_round_trip_bit_exactly() {
+    // Values the compact form cannot derive (a moved box, a normalised input that is not the
+    // statistics' value, a step that breaks the overlap with the previous window) are
+    // stored as they are.
+    let mut data = dataset();
+    let train = &mut data.train;
+    assert!(train.len() > 3);
+    let per_window = train.predicted * 8 * 4;
+    let slot = (0..train.sv_boxes.len())
+        .find(|&i| !train.sv_boxes[i].is_nan())
+        .unwrap();
+    train.sv_boxes[slot] += 0.5;
+    train.sv_boxes[per_window + 3] = 7.0;
+    train.inputs_normalised[5] = -3.0;
+    let step = train.observed * 18 + 4;
+    train.inputs[step] += 1.0;
+    train.targets[2 * train.predicted + 1] = 123.0;
+    train.labels[2 * 40 + 39] = 2;
+    let dir = tempfile::tempdir().unwrap();
+    data.save(dir.path()).unwrap();
+    let back = Dataset::load(dir.path()).unwrap();
+    for split in Split::ALL {
+        let (a, b) = (data.split(split), back.split(split));
+        assert_eq!(bits(&a.sv_boxes), bits(&b.sv_boxes), "{split:?}");
+        assert_eq!(bits(&a.inputs), bits(&b.inputs), "{split:?}");
+        assert_eq!(bits(&a.inputs_normalised), bits(&b.inputs_normalised));
+        assert_eq!(bits(&a.history), bits(&b.history), "{split:?}");
+        assert_eq!(bits(&a.targets), bits(&b.targets), "{split:?}");
+        assert_eq!(a.labels, b.labels, "{split:?}");
+        assert_eq!(a.sv_ids, b.sv_ids, "{split:?}");
+    }
+    assert_eq!(back.surroundings, data.surroundings);
+}
+
+#[test]
+fn another_format_version_of_the_surroundings_file_is_named() {
+    let (dir, _) = saved();
+    let path = dir.path().join("surroundings.bin");
+    let mut bytes = fs::read(&path).unwrap();
+    bytes[8..12].copy_from_slice(&1u32.to_le_bytes());
+    fs::write(&path, &bytes).unwrap();
+    let err = Dataset::load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DataError::FormatVersion { path: p, found: 1, .. } if p == &path),
+        "{err}"
+    );
 }
 
 fn saved() -> (tempfile::TempDir, Dataset) {

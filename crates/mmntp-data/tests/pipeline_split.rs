@@ -176,7 +176,7 @@ fn statistics_cover_the_whole_training_split_and_normalise_it_to_unit_range() {
 fn split_bytes(data: &Dataset) -> Vec<Vec<u8>> {
     Split::ALL
         .iter()
-        .map(|&s| encode_split(data.split(s)).unwrap())
+        .map(|&s| encode_split(data, s).unwrap())
         .collect()
 }
 

@@ -1,0 +1,496 @@
+//! The compact on-disk form of a [`WindowSet`] (dataset format version 2).
+//!
+//! In memory a window holds everything the model and the metrics read directly, which repeats
+//! a lot: with stride 1 consecutive windows of a track share 14 of 15 feature rows and 39 of
+//! 40 steps, and the 25 x 8 surrounding-vehicle boxes (more than half of a window's bytes)
+//! are positions of other tracks that many windows see. On disk therefore:
+//!
+//! - [`SvTracks`]: the box centres of every surrounding vehicle at the steps some window needs,
+//!   once per track (the dataset's `surroundings.bin`). The boxes are rebuilt from it with the
+//!   arithmetic `prepare` used, so bit for bit.
+//! - per window, a `shift`: `d > 0` when the window repeats the previous one moved on by `d`
+//!   steps (same track; checked bit for bit), so that only the `d` new steps are stored;
+//!   `0` when everything is stored.
+//! - the normalised inputs are recomputed from the statistics when that reproduces them.
+//!
+//! Every saving is verified while encoding and falls back to storing the values, so any
+//! `WindowSet` (also one edited by hand) round-trips exactly.
+
+use std::collections::BTreeMap;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::features::{to_common, RecordingIndex, FEATURES, SV_SLOTS};
+use crate::split::Statistics;
+use crate::windows::{bulk, WindowSet, BOX_FIELDS};
+
+/// Box centres of surrounding vehicles at steps, per `(recording, track id)`: what
+/// [`WindowSet::sv_boxes`] is computed from.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SvTracks {
+    /// Frames per step, per recording (indexed like [`WindowSet::recording`]).
+    decimation: Vec<i64>,
+    /// `(recording, track id)`, sorted.
+    key: Vec<(u32, u32)>,
+    /// The step frame of each track's first stored centre.
+    first_frame: Vec<i64>,
+    /// Stored centres per track (at consecutive steps).
+    steps: Vec<u32>,
+    #[serde(with = "bulk::f32s")]
+    length: Vec<f32>,
+    #[serde(with = "bulk::f32s")]
+    width: Vec<f32>,
+    /// Image-axes box centres, all tracks one after the other.
+    #[serde(with = "bulk::f64s")]
+    centre_x: Vec<f64>,
+    #[serde(with = "bulk::f64s")]
+    centre_y: Vec<f64>,
+    /// Where each track's centres start (derived, `steps.len() + 1` entries).
+    #[serde(skip)]
+    offsets: Vec<usize>,
+}
+
+impl SvTracks {
+    /// The centres the SV boxes of `sets` need, taken from the recordings.
+    pub(crate) fn of(indexes: &[RecordingIndex<'_>], sets: &[&WindowSet]) -> SvTracks {
+        // Needed step frames per SV, as an inclusive range clipped to the track.
+        let mut ranges: BTreeMap<(u32, u32), (i64, i64)> = BTreeMap::new();
+        for set in sets {
+            let p = set.predicted as i64;
+            for w in 0..set.len() {
+                let r = set.recording[w];
+                let Some(index) = indexes.get(r as usize) else {
+                    continue;
+                };
+                let dec = index.decimation;
+                let last = set.last_observed_frame[w];
+                for &id in set.sv_ids(w) {
+                    let Some(track) = index.track(id) else {
+                        continue;
+                    };
+                    let (Some(&f0), Some(&f1)) = (track.frame.first(), track.frame.last()) else {
+                        continue;
+                    };
+                    // Step frames are the multiples of `dec`; the window's are `last + k dec`.
+                    let first_step = f0 + (dec - f0.rem_euclid(dec)) % dec;
+                    let last_step = f1 - f1.rem_euclid(dec);
+                    let lo = (last + dec).max(first_step);
+                    let hi = (last + p * dec).min(last_step);
+                    if lo > hi {
+                        continue;
+                    }
+                    let range = ranges.entry((r, id)).or_insert((lo, hi));
+                    range.0 = range.0.min(lo);
+                    range.1 = range.1.max(hi);
+                }
+            }
+        }
+        let mut out = SvTracks {
+            decimation: indexes.iter().map(|i| i.decimation).collect(),
+            ..SvTracks::default()
+        };
+        for ((r, id), (lo, hi)) in ranges {
+            let index = &indexes[r as usize];
+            let track = index.track(id).expect("ranges hold located tracks only");
+            let dec = index.decimation;
+            out.key.push((r, id));
+            out.first_frame.push(lo);
+            out.steps.push(((hi - lo) / dec + 1) as u32);
+            out.length.push(track.length as f32);
+            out.width.push(track.width as f32);
+            let mut frame = lo;
+            while frame <= hi {
+                let row = track.row_of(frame).expect("tracks have consecutive frames");
+                let (x, y) = track.centre(row);
+                out.centre_x.push(x);
+                out.centre_y.push(y);
+                frame += dec;
+            }
+        }
+        out.finish().expect("built consistently");
+        out
+    }
+
+    /// Checks a decoded table and derives the offsets. Returns what is wrong.
+    pub(crate) fn finish(&mut self) -> Result<(), String> {
+        let n = self.key.len();
+        if [
+            self.first_frame.len(),
+            self.steps.len(),
+            self.length.len(),
+            self.width.len(),
+        ]
+        .iter()
+        .any(|&len| len != n)
+        {
+            return Err("surrounding-vehicle arrays of different lengths".to_owned());
+        }
+        if self.key.windows(2).any(|k| k[0] >= k[1]) {
+            return Err("surrounding vehicles not sorted".to_owned());
+        }
+        if self.decimation.iter().any(|&d| d <= 0) {
+            return Err("a decimation factor is not positive".to_owned());
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut total = 0usize;
+        offsets.push(0);
+        for &s in &self.steps {
+            total += s as usize;
+            offsets.push(total);
+        }
+        if total != self.centre_x.len() || total != self.centre_y.len() {
+            return Err(format!(
+                "{total} centres announced, {} x and {} y stored",
+                self.centre_x.len(),
+                self.centre_y.len()
+            ));
+        }
+        self.offsets = offsets;
+        Ok(())
+    }
+
+    /// Tracks stored.
+    pub fn len(&self) -> usize {
+        self.key.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.key.is_empty()
+    }
+
+    /// Writes window `w`'s SV boxes (`predicted * 8 * 4` values, [`WindowSet::sv_boxes`]
+    /// layout) into `out`, exactly as the pipeline computes them from the recording.
+    fn rebuild_boxes(&self, set: &WindowSet, w: usize, out: &mut [f32]) {
+        out.fill(f32::NAN);
+        let r = set.recording[w];
+        let Some(&dec) = self.decimation.get(r as usize) else {
+            return;
+        };
+        let direction = set.driving_direction(w);
+        let (origin_lat, origin_long) = to_common(direction, set.origin_x[w], set.origin_y[w]);
+        let last = set.last_observed_frame[w];
+        for (slot, &id) in set.sv_ids(w).iter().enumerate() {
+            if id == 0 {
+                continue;
+            }
+            let Ok(t) = self.key.binary_search(&(r, id)) else {
+                continue;
+            };
+            let (first, steps, offset) =
+                (self.first_frame[t], self.steps[t] as i64, self.offsets[t]);
+            for step in 0..set.predicted {
+                // Saturating: a corrupt file must not overflow.
+                let delta = last
+                    .saturating_add((step as i64 + 1).saturating_mul(dec))
+                    .saturating_sub(first);
+                if delta < 0 || delta % dec != 0 || delta / dec >= steps {
+                    continue;
+                }
+                let k = offset + (delta / dec) as usize;
+                let (lat, long) = to_common(direction, self.centre_x[k], self.centre_y[k]);
+                let at = (step * SV_SLOTS + slot) * BOX_FIELDS;
+                out[at..at + BOX_FIELDS].copy_from_slice(&[
+                    (lat - origin_lat) as f32,
+                    (long - origin_long) as f32,
+                    self.length[t],
+                    self.width[t],
+                ]);
+            }
+        }
+    }
+}
+
+/// What a split file's payload holds (see the module documentation).
+#[derive(Debug, Default, Serialize, Deserialize)]
+pub(crate) struct StoredSplit {
+    observed: usize,
+    predicted: usize,
+    change_periods: usize,
+    recording: Vec<u32>,
+    track_id: Vec<u32>,
+    #[serde(with = "bulk::u8s")]
+    direction: Vec<u8>,
+    last_observed_frame: Vec<i64>,
+    #[serde(with = "bulk::f64s")]
+    origin_x: Vec<f64>,
+    #[serde(with = "bulk::f64s")]
+    origin_y: Vec<f64>,
+    #[serde(with = "bulk::f32s")]
+    tv_length: Vec<f32>,
+    #[serde(with = "bulk::f32s")]
+    tv_width: Vec<f32>,
+    #[serde(with = "bulk::u8s")]
+    man_types: Vec<u8>,
+    #[serde(with = "bulk::f32s")]
+    man_times: Vec<f32>,
+    sv_ids: Vec<u32>,
+    #[serde(with = "bulk::f32s")]
+    road_bounds: Vec<f32>,
+    /// Per window: steps moved on from the previous window, 0 = stored in full.
+    shift: Vec<u32>,
+    /// The stored feature rows (`18` values each).
+    #[serde(with = "bulk::f32s")]
+    features: Vec<f32>,
+    /// The stored steps' `[d_lat, d_long]` (history, then targets).
+    #[serde(with = "bulk::f32s")]
+    displacements: Vec<f32>,
+    #[serde(with = "bulk::u8s")]
+    labels: Vec<u8>,
+    /// 0: no normalised inputs; 1: recomputed from the statistics; 2: stored.
+    normalised: u8,
+    #[serde(with = "bulk::f32s")]
+    normalised_inputs: Vec<f32>,
+    /// Per window: 1 when its boxes are stored, 0 when rebuilt from [`SvTracks`].
+    #[serde(with = "bulk::u8s")]
+    boxes_stored: Vec<u8>,
+    #[serde(with = "bulk::f32s")]
+    sv_boxes: Vec<f32>,
+}
+
+fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+/// Window `w`'s steps `[d_lat, d_long]`: history then targets.
+fn displacement(set: &WindowSet, w: usize, k: usize) -> [f32; 2] {
+    let o = set.observed;
+    let v = if k < o {
+        &set.history[(w * o + k) * 2..]
+    } else {
+        &set.targets[(w * set.predicted + k - o) * 2..]
+    };
+    [v[0], v[1]]
+}
+
+/// Whether window `w` repeats window `w - 1` moved on by `d` steps.
+fn is_shift(set: &WindowSet, w: usize, d: usize) -> bool {
+    let (o, n) = (set.observed, set.observed + set.predicted);
+    if d == 0 || d >= n {
+        return false;
+    }
+    if d < o {
+        let (now, before) = (set.input(w), set.input(w - 1));
+        if !same_bits(&now[..(o - d) * FEATURES], &before[d * FEATURES..]) {
+            return false;
+        }
+    }
+    let (now, before) = (set.labels(w), set.labels(w - 1));
+    if now[..n - d] != before[d..] {
+        return false;
+    }
+    (0..n - d).all(|k| {
+        let (a, b) = (displacement(set, w, k), displacement(set, w - 1, k + d));
+        a[0].to_bits() == b[0].to_bits() && a[1].to_bits() == b[1].to_bits()
+    })
+}
+
+impl StoredSplit {
+    pub(crate) fn encode(set: &WindowSet, svs: &SvTracks, statistics: &Statistics) -> Self {
+        let (o, p) = (set.observed, set.predicted);
+        let n_steps = o + p;
+        let mut out = StoredSplit {
+            observed: o,
+            predicted: p,
+            change_periods: set.change_periods,
+            recording: set.recording.clone(),
+            track_id: set.track_id.clone(),
+            direction: set.direction.clone(),
+            last_observed_frame: set.last_observed_frame.clone(),
+            origin_x: set.origin_x.clone(),
+            origin_y: set.origin_y.clone(),
+            tv_length: set.tv_length.clone(),
+            tv_width: set.tv_width.clone(),
+            man_types: set.man_types.clone(),
+            man_times: set.man_times.clone(),
+            sv_ids: set.sv_ids.clone(),
+            road_bounds: set.road_bounds.clone(),
+            ..StoredSplit::default()
+        };
+        for w in 0..set.len() {
+            let d = (w > 0
+                && set.recording[w] == set.recording[w - 1]
+                && set.track_id[w] == set.track_id[w - 1])
+                .then(|| {
+                    let dec = *svs.decimation.get(set.recording[w] as usize)?;
+                    let frames = set.last_observed_frame[w] - set.last_observed_frame[w - 1];
+                    (frames > 0 && frames % dec == 0).then(|| (frames / dec) as usize)
+                })
+                .flatten()
+                .filter(|&d| is_shift(set, w, d))
+                .unwrap_or(0);
+            out.shift.push(d as u32);
+            let new_from = if d == 0 { 0 } else { n_steps - d };
+            let new_rows_from = if d == 0 { 0 } else { o.saturating_sub(d) };
+            out.features
+                .extend_from_slice(&set.input(w)[new_rows_from * FEATURES..]);
+            for k in new_from..n_steps {
+                out.displacements
+                    .extend_from_slice(&displacement(set, w, k));
+            }
+            out.labels.extend_from_slice(&set.labels(w)[new_from..]);
+        }
+        out.normalised = if set.inputs_normalised.is_empty() {
+            0
+        } else {
+            if same_bits(&statistics.normalised(&set.inputs), &set.inputs_normalised) {
+                1
+            } else {
+                out.normalised_inputs = set.inputs_normalised.clone();
+                2
+            }
+        };
+        let per_window = p * SV_SLOTS * BOX_FIELDS;
+        let rebuilt: Vec<bool> = (0..set.len())
+            .into_par_iter()
+            .map_init(
+                || vec![0f32; per_window],
+                |buffer, w| {
+                    svs.rebuild_boxes(set, w, buffer);
+                    same_bits(buffer, &set.sv_boxes[w * per_window..(w + 1) * per_window])
+                },
+            )
+            .collect();
+        for (w, &ok) in rebuilt.iter().enumerate() {
+            out.boxes_stored.push(u8::from(!ok));
+            if !ok {
+                out.sv_boxes
+                    .extend_from_slice(&set.sv_boxes[w * per_window..(w + 1) * per_window]);
+            }
+        }
+        out
+    }
+
+    /// The window set back; an error says what is inconsistent.
+    pub(crate) fn decode(
+        self,
+        svs: &SvTracks,
+        statistics: &Statistics,
+    ) -> Result<WindowSet, String> {
+        let (o, p) = (self.observed, self.predicted);
+        let n = self.track_id.len();
+        let n_steps = o + p;
+        if o == 0 || p == 0 {
+            return Err(format!("{o} observed and {p} predicted steps"));
+        }
+        if self.shift.len() != n || self.boxes_stored.len() != n || self.recording.len() != n {
+            return Err("per-window arrays of different lengths".to_owned());
+        }
+        let mut set = WindowSet {
+            observed: o,
+            predicted: p,
+            change_periods: self.change_periods,
+            recording: self.recording,
+            track_id: self.track_id,
+            direction: self.direction,
+            last_observed_frame: self.last_observed_frame,
+            origin_x: self.origin_x,
+            origin_y: self.origin_y,
+            tv_length: self.tv_length,
+            tv_width: self.tv_width,
+            inputs: Vec::with_capacity(n * o * FEATURES),
+            inputs_normalised: Vec::new(),
+            history: Vec::with_capacity(n * o * 2),
+            targets: Vec::with_capacity(n * p * 2),
+            labels: Vec::with_capacity(n * n_steps),
+            man_types: self.man_types,
+            man_times: self.man_times,
+            sv_ids: self.sv_ids,
+            sv_boxes: Vec::new(),
+            road_bounds: self.road_bounds,
+        };
+        let short = || "stored steps end early".to_owned();
+        let (mut feature_at, mut step_at) = (0usize, 0usize);
+        // This window's displacements, and the previous one's.
+        let mut steps: Vec<[f32; 2]> = Vec::with_capacity(n_steps);
+        let mut previous: Vec<[f32; 2]> = Vec::with_capacity(n_steps);
+        for w in 0..n {
+            let d = self.shift[w] as usize;
+            if d > 0 && (w == 0 || d >= n_steps) {
+                return Err(format!("window {w} moves on by {d} steps"));
+            }
+            let (new_rows, new_steps) = if d == 0 { (o, n_steps) } else { (d.min(o), d) };
+            if d > 0 && d < o {
+                let start = (w - 1) * o * FEATURES + d * FEATURES;
+                set.inputs
+                    .extend_from_within(start..start + (o - d) * FEATURES);
+            }
+            let rows = self
+                .features
+                .get(feature_at..feature_at + new_rows * FEATURES)
+                .ok_or_else(short)?;
+            set.inputs.extend_from_slice(rows);
+            feature_at += new_rows * FEATURES;
+
+            std::mem::swap(&mut steps, &mut previous);
+            steps.clear();
+            if d > 0 {
+                steps.extend_from_slice(&previous[d..]);
+                let start = (w - 1) * n_steps + d;
+                set.labels.extend_from_within(start..start + n_steps - d);
+            }
+            let pairs = self
+                .displacements
+                .get(step_at * 2..(step_at + new_steps) * 2)
+                .ok_or_else(short)?;
+            steps.extend(pairs.chunks_exact(2).map(|c| [c[0], c[1]]));
+            let labels = self
+                .labels
+                .get(step_at..step_at + new_steps)
+                .ok_or_else(short)?;
+            set.labels.extend_from_slice(labels);
+            step_at += new_steps;
+            for s in &steps[..o] {
+                set.history.extend_from_slice(s);
+            }
+            for s in &steps[o..] {
+                set.targets.extend_from_slice(s);
+            }
+        }
+        if feature_at != self.features.len() || step_at * 2 != self.displacements.len() {
+            return Err("stored steps left over".to_owned());
+        }
+        match self.normalised {
+            0 => {}
+            1 => statistics.normalise_inputs(&mut set),
+            2 => set.inputs_normalised = self.normalised_inputs,
+            other => return Err(format!("unknown normalisation tag {other}")),
+        }
+        if set.sv_ids.len() != n * SV_SLOTS
+            || set.origin_x.len() != n
+            || set.origin_y.len() != n
+            || set.direction.len() != n
+            || set.last_observed_frame.len() != n
+        {
+            return Err("per-window arrays of different lengths".to_owned());
+        }
+        let per_window = p * SV_SLOTS * BOX_FIELDS;
+        let stored = self.boxes_stored.iter().filter(|&&s| s != 0).count();
+        if self.sv_boxes.len() != stored * per_window {
+            return Err(format!(
+                "{} stored box values for {stored} windows",
+                self.sv_boxes.len()
+            ));
+        }
+        // Where each window's stored boxes start, for the windows that have them.
+        let mut stored_at = Vec::with_capacity(n);
+        let mut next = 0usize;
+        for &s in &self.boxes_stored {
+            stored_at.push((s != 0).then_some(next));
+            next += usize::from(s != 0);
+        }
+        let mut boxes = vec![0f32; n * per_window];
+        let raw = &self.sv_boxes;
+        let view = &set;
+        boxes
+            .par_chunks_mut(per_window.max(1))
+            .zip(stored_at.par_iter())
+            .enumerate()
+            .for_each(|(w, (out, at))| match at {
+                Some(k) => out.copy_from_slice(&raw[k * per_window..(k + 1) * per_window]),
+                None => svs.rebuild_boxes(view, w, out),
+            });
+        set.sv_boxes = boxes;
+        Ok(set)
+    }
+}
