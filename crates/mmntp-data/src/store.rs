@@ -179,15 +179,19 @@ impl SvTracks {
             };
             let (first, steps, offset) =
                 (self.first_frame[t], self.steps[t] as i64, self.offsets[t]);
+            // Stored index of the first predicted step; the others follow one by one.
+            // Saturating: a corrupt file must not overflow.
+            let delta = last.saturating_add(dec).saturating_sub(first);
+            if delta % dec != 0 {
+                continue;
+            }
+            let k0 = delta / dec;
             for step in 0..set.predicted {
-                // Saturating: a corrupt file must not overflow.
-                let delta = last
-                    .saturating_add((step as i64 + 1).saturating_mul(dec))
-                    .saturating_sub(first);
-                if delta < 0 || delta % dec != 0 || delta / dec >= steps {
+                let k = k0.saturating_add(step as i64);
+                if !(0..steps).contains(&k) {
                     continue;
                 }
-                let k = offset + (delta / dec) as usize;
+                let k = offset + k as usize;
                 let (lat, long) = to_common(direction, self.centre_x[k], self.centre_y[k]);
                 let at = (step * SV_SLOTS + slot) * BOX_FIELDS;
                 out[at..at + BOX_FIELDS].copy_from_slice(&[

@@ -466,6 +466,22 @@ fn chunked_and_single_piece_parsing_agree() {
 }
 
 #[test]
+fn a_quoted_cell_deep_in_a_large_file_is_read_by_the_csv_parser() {
+    // The chunk holding the quote finds it on its own thread; the whole file then goes
+    // through the csv crate, which strips the quotes: the same recording either way.
+    let (dir, rows) = large_recording();
+    let chunked = read_highd(dir.path(), "01").unwrap();
+    edit(&dir, "tracks", |lines| {
+        let line = rows - 10;
+        let (frame, rest) = lines[line].split_once(',').unwrap();
+        lines[line] = format!("\"{frame}\",{rest}");
+    });
+    let text = fs::read_to_string(file(&dir, "tracks")).unwrap();
+    assert_eq!(text.matches('"').count(), 2);
+    assert_eq!(read_highd(dir.path(), "01").unwrap(), chunked);
+}
+
+#[test]
 fn errors_deep_in_a_large_file_name_the_right_line_in_both_parsers() {
     for quoted in [false, true] {
         let (dir, rows) = large_recording();

@@ -655,10 +655,8 @@ fn parse_rows(
     }
 }
 
-/// The same as [`parse_rows`] for data with no quote and no lone carriage return, where a
-/// record is a line and a field is what lies between commas. Splitting by hand is several
-/// times faster than the general CSV state machine. `first_line` is the line number of
-/// `data`'s first byte.
+/// [`parse_plain_chunk`] without the line count.
+#[cfg(test)]
 fn parse_plain_rows(
     data: &[u8],
     columns: &Columns,
@@ -666,6 +664,21 @@ fn parse_plain_rows(
     first_line: usize,
     capacity: usize,
 ) -> ChunkRows {
+    parse_plain_chunk(data, columns, cols, first_line, capacity).0
+}
+
+/// The same as [`parse_rows`] for data with no quote and no lone carriage return, where a
+/// record is a line and a field is what lies between commas. Splitting by hand is several
+/// times faster than the general CSV state machine. `first_line` is the line number of
+/// `data`'s first byte. Also returns the number of lines read (all of them when there is
+/// no error).
+fn parse_plain_chunk(
+    data: &[u8],
+    columns: &Columns,
+    cols: &TrackColumns,
+    first_line: usize,
+    capacity: usize,
+) -> (ChunkRows, usize) {
     let mut rows = with_capacity(capacity);
     let n_fields = columns.headers.len();
     let mut bounds: Vec<(usize, usize)> = Vec::with_capacity(n_fields + 1);
@@ -707,22 +720,37 @@ fn parse_plain_rows(
                 found: bounds.len(),
                 positional: false,
             };
-            return (rows, Some(error));
+            return ((rows, Some(error)), row - first_line);
         }
         let cell = |c: usize| {
             let (a, b) = bounds[c];
             &data[a..b]
         };
         if let Err(e) = parse_row(columns, cols, this_row, cell, &mut rows) {
-            return (rows, Some(e));
+            return ((rows, Some(e)), row - first_line);
         }
     }
-    (rows, None)
+    ((rows, None), row - first_line)
+}
+
+/// Whether a piece of data needs the general CSV parser: it has a quote (a quoted field may
+/// hold commas and line breaks) or a carriage return that does not end a line.
+fn needs_csv_parser(data: &[u8]) -> bool {
+    // `contains` on bytes is a memchr; the pairwise scan only runs for CR files.
+    data.contains(&b'"')
+        || (data.contains(&b'\r')
+            && data
+                .iter()
+                .enumerate()
+                .any(|(i, &b)| b == b'\r' && data.get(i + 1) != Some(&b'\n')))
 }
 
 /// Parses the whole of `XX_tracks.csv`: the header first, then the data rows, split at
-/// line ends into one chunk per thread when the file is large and has no quoted fields
-/// (a quoted field may hold a line break, so such a file is parsed in one piece).
+/// line ends into one chunk per thread when the file is large. Each chunk checks on its own
+/// thread that it needs no general CSV parsing (no quote, no lone carriage return) and
+/// parses with line numbers relative to its start, so that nothing scans the whole file
+/// on one thread; the numbers are made absolute afterwards from the chunks' line counts.
+/// A file that needs the general parser anywhere is parsed in one piece by the csv crate.
 fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRows>)> {
     let bytes = read_file(path)?;
     let builder = || {
@@ -730,12 +758,13 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
         b.flexible(true);
         b
     };
-    let quoted = bytes.contains(&b'"');
     let header_end = bytes
         .iter()
         .position(|&b| b == b'\n')
         .map_or(bytes.len(), |i| i + 1);
-    let mut header_reader = builder().has_headers(true).from_reader(if quoted {
+    // A quoted header may span lines: then the csv crate reads the whole file.
+    let quoted_header = bytes[..header_end].contains(&b'"');
+    let mut header_reader = builder().has_headers(true).from_reader(if quoted_header {
         &bytes[..]
     } else {
         &bytes[..header_end]
@@ -756,28 +785,15 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     let cols = TrackColumns::find(&columns)?;
     // A highD row is about 110 bytes; reserving from that avoids most regrowth.
     let estimate = |n: usize| n / 96 + 16;
-    // `contains` on bytes is a memchr; the pairwise scan only runs for CR files.
-    let lone_carriage_return = bytes.contains(&b'\r')
-        && bytes
-            .iter()
-            .enumerate()
-            .any(|(i, &b)| b == b'\r' && bytes.get(i + 1) != Some(&b'\n'));
-    if quoted || lone_carriage_return {
-        let capacity = estimate(bytes.len());
-        let parsed = if quoted {
-            parse_rows(
-                header_reader,
-                &bytes,
-                LineCounter::new(1),
-                &columns,
-                &cols,
-                capacity,
-            )
-        } else {
-            let data = &bytes[header_end..];
-            let reader = builder().has_headers(false).from_reader(data);
-            parse_rows(reader, data, LineCounter::new(2), &columns, &cols, capacity)
-        };
+    if quoted_header {
+        let parsed = parse_rows(
+            header_reader,
+            &bytes,
+            LineCounter::new(1),
+            &columns,
+            &cols,
+            estimate(bytes.len()),
+        );
         return Ok((columns, cols, vec![parsed]));
     }
     let data = &bytes[header_end..];
@@ -797,24 +813,46 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     }
     bounds.push(data.len());
     bounds.dedup();
-    // Line of each chunk's first byte: the header is line 1.
-    let mut first_lines = vec![2usize];
-    for w in bounds.windows(2).take(bounds.len().saturating_sub(2)) {
-        let newlines = data[w[0]..w[1]].iter().filter(|&&b| b == b'\n').count();
-        first_lines.push(first_lines.last().unwrap_or(&2) + newlines);
-    }
-    let chunks: Vec<(&[u8], usize)> = bounds
-        .windows(2)
-        .map(|w| &data[w[0]..w[1]])
-        .zip(first_lines)
-        .collect();
-    let parsed = chunks
+    let chunks: Vec<&[u8]> = bounds.windows(2).map(|w| &data[w[0]..w[1]]).collect();
+    let parsed: Vec<Option<(ChunkRows, usize)>> = chunks
         .par_iter()
-        .map(|&(chunk, first_line)| {
-            parse_plain_rows(chunk, &columns, &cols, first_line, estimate(chunk.len()))
+        .map(|&chunk| {
+            (!needs_csv_parser(chunk))
+                .then(|| parse_plain_chunk(chunk, &columns, &cols, 0, estimate(chunk.len())))
         })
         .collect();
-    Ok((columns, cols, parsed))
+    if parsed.iter().any(Option::is_none) {
+        let reader = builder().has_headers(false).from_reader(data);
+        let parsed = parse_rows(
+            reader,
+            data,
+            LineCounter::new(2),
+            &columns,
+            &cols,
+            estimate(data.len()),
+        );
+        return Ok((columns, cols, vec![parsed]));
+    }
+    // Data starts on line 2, after the header.
+    let mut first_line = 2;
+    let mut out = Vec::with_capacity(chunks.len());
+    for (chunk, parsed) in chunks.iter().zip(parsed.into_iter().flatten()) {
+        let ((mut rows, error), lines) = parsed;
+        if error.is_some() {
+            // Rows after an error are never used; parse this chunk again with true line
+            // numbers so that the error (and the rows before it) name the right lines.
+            let (again, _) =
+                parse_plain_chunk(chunk, &columns, &cols, first_line, estimate(chunk.len()));
+            out.push(again);
+            break;
+        }
+        for line in &mut rows.line {
+            *line += first_line;
+        }
+        first_line += lines;
+        out.push((rows, None));
+    }
+    Ok((columns, cols, out))
 }
 
 fn read_tracks(
