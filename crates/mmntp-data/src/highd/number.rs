@@ -12,6 +12,13 @@ const POW10: [f64; 23] = [
 ];
 
 fn trim(bytes: &[u8]) -> &[u8] {
+    // Cells almost never carry spaces: check the two ends before searching.
+    match (bytes.first(), bytes.last()) {
+        (Some(a), Some(b)) if !a.is_ascii_whitespace() && !b.is_ascii_whitespace() => {
+            return bytes;
+        }
+        _ => {}
+    }
     let start = bytes
         .iter()
         .position(|b| !b.is_ascii_whitespace())

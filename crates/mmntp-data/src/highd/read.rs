@@ -249,9 +249,17 @@ impl Columns {
     }
 
     fn int_cell(&self, cell: &[u8], column: usize, row: usize) -> Result<i64> {
-        // Most neighbour cells are a lone `0`.
-        if let [digit @ b'0'..=b'9'] = cell {
-            return Ok(i64::from(digit - b'0'));
+        // Nearly every integer cell (ids, frames, lanes) is plain digits: one pass, no trim.
+        if (1..=18).contains(&cell.len()) {
+            let mut value = 0i64;
+            let plain = cell.iter().all(|&b| {
+                let digit = b.wrapping_sub(b'0');
+                value = value * 10 + i64::from(digit);
+                digit <= 9
+            });
+            if plain {
+                return Ok(value);
+            }
         }
         match parse_i64(cell) {
             Some(v) => Ok(v),
