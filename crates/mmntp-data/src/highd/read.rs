@@ -1134,8 +1134,17 @@ mod tests {
             format!("{}\n{}\n", row(1), row(2).replace("30", "NaN")),
             String::new(),
         ];
-        for data in cases {
-            let [general, plain] = both(&data);
+        // Delimiters at every offset of the line, for the hand splitter's field bounds.
+        let shifted: Vec<String> = (0..9)
+            .map(|pad| {
+                let x = format!("1.5{}", "0".repeat(pad));
+                let line = |frame: i64| format!("{frame},3,{x},2.5,30,0,0.1,0,0,0,0,0,0,0,0,0,2");
+                let tail = if pad % 2 == 0 { "\n" } else { "" };
+                format!("{}\r\n{}\n1,{x}\n{}{tail}", line(1), line(2), line(3))
+            })
+            .collect();
+        for data in cases.iter().chain(&shifted) {
+            let [general, plain] = both(data);
             assert_eq!(general, plain, "{data:?}");
         }
         // Data starts on line 2: a blank line 3 puts the second row on line 4.
