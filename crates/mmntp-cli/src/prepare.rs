@@ -21,7 +21,7 @@ pub struct PrepareArgs {
     /// or directories of them.
     #[arg(required = true, value_name = "INPUT")]
     pub inputs: Vec<PathBuf>,
-    /// Dataset directory to write (train.bin, val.bin, test.bin, meta.json).
+    /// Dataset directory to write (train.bin, val.bin, test.bin, surroundings.bin, meta.json).
     #[arg(long, value_name = "DATASET_DIR")]
     pub out: PathBuf,
     /// Seed of the track split and of the lane-keep windows kept by balancing.

@@ -89,7 +89,7 @@ pub fn export_npz(dataset: &Dataset, path: &Path) -> Result<(), DataError> {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let file = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
+    let file = crate::dataset::temp_file_in(dir).map_err(io)?;
     let mut npz = Npz {
         zip: zip::ZipWriter::new(std::io::BufWriter::new(file)),
     };

@@ -352,3 +352,31 @@ fn streaming_checksum_equals_the_one_shot_checksum() {
     // Length matters even when the extra bytes are zeros (the zero-padded tail).
     assert_ne!(checksum(&[1, 2, 3]), checksum(&[1, 2, 3, 0]));
 }
+
+/// The atomic writes go through a temporary file; the renamed result must carry the mode
+/// `File::create` would give (0666 less the umask), not tempfile's private 0600.
+#[cfg(unix)]
+#[test]
+fn saved_files_have_the_usual_permissions() {
+    use std::os::unix::fs::PermissionsExt;
+    let (dir, data) = saved();
+    let reference = dir.path().join("reference");
+    fs::write(&reference, b"x").unwrap();
+    let expected = fs::metadata(&reference).unwrap().permissions().mode() & 0o777;
+    let npz = dir.path().join("export.npz");
+    export_npz(&data, &npz).unwrap();
+    let mut checked = 0;
+    for entry in fs::read_dir(dir.path()).unwrap() {
+        let path = entry.unwrap().path();
+        if path == reference {
+            continue;
+        }
+        checked += 1;
+        let mode = fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, expected, "{}", path.display());
+    }
+    assert!(
+        checked >= 5,
+        "meta, three splits, surroundings and the npz: {checked}"
+    );
+}

@@ -199,11 +199,7 @@ fn write_atomically(
         source,
     };
     let dir = path.parent().unwrap_or(Path::new("."));
-    let temp = tempfile::Builder::new()
-        .prefix(".highd-")
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(io)?;
+    let temp = crate::dataset::temp_file_in(dir).map_err(io)?;
     {
         let mut out = BufWriter::with_capacity(1 << 20, temp.as_file());
         contents(&mut out).map_err(io)?;
