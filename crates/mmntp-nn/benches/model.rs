@@ -2,7 +2,8 @@
 //! `/work/shared/bench/torch_mmntp.py` (same shapes, batch 32, N modes).
 //!
 //! `cargo bench -p mmntp-nn --bench model -- --preset paper [--d 64 --heads 4 --ff 64]
-//! [--layers L] [--modes N] [--train-steps S] [--infer-reps R] [--json]`
+//! [--layers L] [--modes N] [--train-steps S] [--infer-reps R] [--only train|infer|infer1] [--json]`
+//! (`--only` skips the rest, e.g. to profile one part under callgrind; `infer1` is one target).
 //! The last line printed is one JSON object.
 
 use std::time::Instant;
@@ -70,6 +71,10 @@ fn main() {
     let train_steps = num("--train-steps").unwrap_or(if c.d_model >= 256 { 6 } else { 20 });
     let infer_reps = num("--infer-reps").unwrap_or(20);
     let batch = 32;
+    let only = get("--only");
+    let run_train = only.as_deref() != Some("infer");
+    let run_infer = only.as_deref() != Some("train");
+    let run_64 = run_infer && only.as_deref() != Some("infer1");
 
     let samples: Vec<TrainingSample> = (0..batch).map(|k| sample(&c, k)).collect();
     let refs: Vec<&TrainingSample> = samples.iter().collect();
@@ -81,13 +86,17 @@ fn main() {
     };
     let mut trainer =
         Trainer::new(&c, Normalisation::identity(c.features), tc).expect("valid config");
-    let step_ms = time_ms(train_steps, || {
-        trainer.train_step(&refs).expect("finite loss");
-    });
+    let step_ms = if run_train {
+        time_ms(train_steps, || {
+            trainer.train_step(&refs).expect("finite loss");
+        })
+    } else {
+        f64::NAN
+    };
     let store = ParamStore::init(&c, 0);
     let norm = Normalisation::identity(c.features);
     let mut infer = Vec::new();
-    for threads in [1, 2] {
+    for threads in [1, 2].into_iter().filter(|_| run_infer) {
         let predictor = Predictor::from_parts(&c, &norm, &store, threads);
         let one: Vec<f32> = samples[0].inputs.clone();
         let one_ms = time_ms(infer_reps, || {
@@ -97,13 +106,24 @@ fn main() {
         });
         let w64: Vec<f32> = (0..64).flat_map(|k| sample(&c, k).inputs).collect();
         let l64: Vec<[f32; 2]> = (0..64).map(|k| [value(k), value(k + 1)]).collect();
-        let b64_ms = time_ms((infer_reps / 4).max(3), || {
-            predictor.predict(&w64, &l64).expect("valid input");
-        });
+        let b64_ms = if run_64 {
+            time_ms((infer_reps / 4).max(3), || {
+                predictor.predict(&w64, &l64).expect("valid input");
+            })
+        } else {
+            f64::NAN
+        };
         infer.push((threads, one_ms, b64_ms));
     }
-    let best_one = infer.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
-    let best_64 = infer.iter().min_by(|a, b| a.2.total_cmp(&b.2)).unwrap();
+    let none = (0, f64::NAN, f64::NAN);
+    let best_one = infer
+        .iter()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or(&none);
+    let best_64 = infer
+        .iter()
+        .min_by(|a, b| a.2.total_cmp(&b.2))
+        .unwrap_or(&none);
     let json = serde_json::json!({
         "impl": "mmntp-nn",
         "preset": preset,

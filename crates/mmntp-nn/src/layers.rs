@@ -7,7 +7,7 @@
 
 use std::cell::Cell;
 
-use mmntp_tensor::Tensor;
+use mmntp_tensor::{AttentionSpec, Tensor};
 
 use crate::params::{ParamStore, Prefix};
 
@@ -48,12 +48,21 @@ impl ForwardCtx {
 
     /// `x` with dropout applied in training mode.
     pub fn dropout(&self, x: &Tensor) -> Tensor {
+        match self.next_dropout() {
+            Some((p, seed)) => x.dropout(p, seed),
+            None => x.clone(),
+        }
+    }
+
+    /// `(p, seed)` of the next dropout site in training mode (the seed [`Self::dropout`]
+    /// would use there), `None` in eval mode; for ops that apply dropout internally.
+    pub fn next_dropout(&self) -> Option<(f32, u64)> {
         if !self.train || self.p == 0.0 {
-            return x.clone();
+            return None;
         }
         let k = self.counter.get();
         self.counter.set(k + 1);
-        x.dropout(self.p, splitmix(self.seed ^ splitmix(k)))
+        Some((self.p, splitmix(self.seed ^ splitmix(k))))
     }
 }
 
@@ -177,14 +186,12 @@ impl MultiheadAttention {
         }
     }
 
-    fn split_heads(&self, x: &Tensor) -> Tensor {
-        let (b, t, d) = (x.dim(0), x.dim(1), self.config.d_model);
-        let h = self.config.heads;
-        x.reshape(&[b, t, h, d / h]).permute(&[0, 2, 1, 3])
-    }
-
     /// Self-attention when `memory` is `None`, else cross-attention over `memory [B, S, d]`.
     /// `mask` is additive `[T, S]` (`-inf` hides a key). Dropout acts on the attention weights.
+    ///
+    /// One fused attention op reads q, k and v in place from the packed projection (self) or
+    /// from the query and the packed key/value projections (cross, which multiplies by row
+    /// blocks of `in_proj_weight` without copying them).
     pub fn forward(
         &self,
         x: &Tensor,
@@ -193,38 +200,28 @@ impl MultiheadAttention {
         ctx: &ForwardCtx,
     ) -> Tensor {
         let d = self.config.d_model;
-        let (q, k, v) = match memory {
+        let spec = AttentionSpec {
+            d,
+            heads: self.config.heads,
+            mask,
+            dropout: ctx.next_dropout(),
+        };
+        let attended = match memory {
             None => {
                 let qkv = x.matmul_t(&self.in_proj_weight).add(&self.in_proj_bias);
-                (
-                    qkv.narrow(2, 0, d),
-                    qkv.narrow(2, d, d),
-                    qkv.narrow(2, 2 * d, d),
-                )
+                Tensor::attention((&qkv, 0), (&qkv, d), (&qkv, 2 * d), &spec)
             }
             Some(mem) => {
                 let q = x
-                    .matmul_t(&self.in_proj_weight.narrow(0, 0, d))
+                    .matmul_t_rows(&self.in_proj_weight, 0, d)
                     .add(&self.in_proj_bias.narrow(0, 0, d));
                 let kv = mem
-                    .matmul_t(&self.in_proj_weight.narrow(0, d, 2 * d))
+                    .matmul_t_rows(&self.in_proj_weight, d, 2 * d)
                     .add(&self.in_proj_bias.narrow(0, d, 2 * d));
-                (q, kv.narrow(2, 0, d), kv.narrow(2, d, d))
+                Tensor::attention((&q, 0), (&kv, 0), (&kv, d), &spec)
             }
         };
-        let (b, t) = (x.dim(0), x.dim(1));
-        let scale = 1.0 / ((d / self.config.heads) as f32).sqrt();
-        let scores = self
-            .split_heads(&q)
-            .matmul_t(&self.split_heads(&k))
-            .mul_scalar(scale);
-        let weights = match mask {
-            Some(m) => scores.softmax_masked(m),
-            None => scores.softmax(),
-        };
-        let attended = ctx.dropout(&weights).matmul(&self.split_heads(&v));
-        self.out_proj
-            .forward(&attended.permute(&[0, 2, 1, 3]).reshape(&[b, t, d]))
+        self.out_proj.forward(&attended)
     }
 
     /// Reports the four tensors under `prefix`.

@@ -53,6 +53,8 @@ pub(crate) struct MatmulDims {
     pub trans_b: bool,
     pub a_batched: bool,
     pub b_batched: bool,
+    /// First row of `b`'s storage used (`b_rows` rows from there): a row block of a weight.
+    pub b_start: usize,
 }
 
 /// Every differentiable op with the inputs (and only the saved values) its backward needs.
@@ -140,6 +142,14 @@ pub(crate) enum Op {
         params: Tensor,
         targets: Tensor,
     },
+    /// Fused multi-head attention; `weights` are the softmax outputs `[B, H, T, S]`.
+    Attention {
+        q: Tensor,
+        k: Tensor,
+        v: Tensor,
+        dims: crate::attention::AttnDims,
+        weights: Arc<[f32]>,
+    },
 }
 
 impl Op {
@@ -184,6 +194,11 @@ impl Op {
                 f(beta);
             }
             Op::BivariateNll { params, .. } => f(params),
+            Op::Attention { q, k, v, .. } => {
+                f(q);
+                f(k);
+                f(v);
+            }
         }
     }
 
@@ -233,6 +248,11 @@ impl Op {
             Op::BivariateNll { params, targets } => {
                 out.push(params);
                 out.push(targets);
+            }
+            Op::Attention { q, k, v, .. } => {
+                out.push(q);
+                out.push(k);
+                out.push(v);
             }
         }
     }
@@ -708,6 +728,23 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 push(params, gp);
             }
         }
+        Op::Attention {
+            q,
+            k,
+            v,
+            dims,
+            weights,
+        } => {
+            let inputs = [q, k, v];
+            let grads = crate::attention::attention_backward(inputs, dims, weights, &g);
+            for (t, gi) in inputs.into_iter().zip(grads) {
+                if let Some(gi) = gi {
+                    if t.requires_grad() {
+                        push(t, gi);
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -734,8 +771,14 @@ fn matmul_backward(
         trans,
         batched: d.a_batched,
     };
+    // Only a shared 2-D weight can be used by a row block; a batched `b` is used whole.
+    let b_block = if d.b_batched {
+        0..b.numel()
+    } else {
+        d.b_start * d.b_cols..(d.b_start + d.b_rows) * d.b_cols
+    };
     let b_op = |trans: bool| Operand {
-        data: b.data(),
+        data: &b.data()[b_block.clone()],
         rows: d.b_rows,
         cols: d.b_cols,
         trans,
@@ -767,11 +810,17 @@ fn matmul_backward(
         push(a, ga);
     }
     if b.requires_grad() {
-        let mut gb = crate::pool::take(b.numel());
+        let whole = b_block.len() == b.numel();
+        let mut gb_full = if whole {
+            crate::pool::take(b.numel())
+        } else {
+            vec![0.0f32; b.numel()]
+        };
+        let gb = &mut gb_full[b_block.clone()];
         if !d.trans_b {
             // dB = op(A)^T · dC
             batched_gemm(
-                &mut gb,
+                gb,
                 d.b_batched,
                 false,
                 d.batch,
@@ -780,16 +829,9 @@ fn matmul_backward(
             );
         } else {
             // B stored as op(B)^T: dB = dC^T · op(A)
-            batched_gemm(
-                &mut gb,
-                d.b_batched,
-                false,
-                d.batch,
-                grad(true),
-                a_op(d.trans_a),
-            );
+            batched_gemm(gb, d.b_batched, false, d.batch, grad(true), a_op(d.trans_a));
         }
-        push(b, gb);
+        push(b, gb_full);
     }
 }
 

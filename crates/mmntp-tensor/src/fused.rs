@@ -41,7 +41,7 @@ fn for_rows(data: &mut [f32], row: usize, f: impl Fn(usize, &mut [f32]) + Sync +
 /// Softmax of one row in place. A row that is entirely `-inf` (fully masked) becomes zeros
 /// rather than NaN.
 #[inline]
-fn softmax_row(r: &mut [f32]) {
+pub(crate) fn softmax_row(r: &mut [f32]) {
     let max = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     if max == f32::NEG_INFINITY {
         r.fill(0.0);

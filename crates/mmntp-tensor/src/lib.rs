@@ -14,6 +14,7 @@
 // Kernels walk several parallel buffers by one index; iterator chains would hide that.
 #![allow(clippy::needless_range_loop)]
 
+mod attention;
 mod backprop;
 mod error;
 mod fused;
@@ -24,6 +25,7 @@ mod rng;
 mod shape;
 mod tensor;
 
+pub use attention::AttentionSpec;
 pub use backprop::GradStore;
 pub use error::TensorError;
 pub use fused::{NLL_RHO_MAX, NLL_SIGMA_MIN};

@@ -388,6 +388,31 @@ impl Tensor {
     /// `op(self) · op(rhs)` where `op` transposes the last two dims when its flag is set.
     #[track_caller]
     pub fn matmul_ex(&self, rhs: &Tensor, trans_a: bool, trans_b: bool) -> Tensor {
+        self.matmul_impl(rhs, trans_a, trans_b, None)
+    }
+
+    /// `self · W[start..start + len]^T` for a matrix `W` `[rows, k]`: a product with a row
+    /// block of a weight (one of the q/k/v parts of a packed attention projection) that reads
+    /// the block in place; the gradient of `W` is zero outside the block.
+    #[track_caller]
+    pub fn matmul_t_rows(&self, w: &Tensor, start: usize, len: usize) -> Tensor {
+        assert!(
+            w.rank() == 2 && start + len <= w.dim(0),
+            "matmul_t_rows: rows {start}..{} of {:?}",
+            start + len,
+            w.shape()
+        );
+        self.matmul_impl(w, false, true, Some((start, len)))
+    }
+
+    #[track_caller]
+    fn matmul_impl(
+        &self,
+        rhs: &Tensor,
+        trans_a: bool,
+        trans_b: bool,
+        rhs_rows: Option<(usize, usize)>,
+    ) -> Tensor {
         let (sa, sb) = (self.shp(), rhs.shp());
         let (ra, rb) = (sa.rank(), sb.rank());
         assert!(
@@ -395,7 +420,8 @@ impl Tensor {
             "matmul: operands need rank >= 2, got {sa} and {sb}"
         );
         let (a_rows, a_cols) = (sa[ra - 2], sa[ra - 1]);
-        let (b_rows, b_cols) = (sb[rb - 2], sb[rb - 1]);
+        let (b_start, b_rows) = rhs_rows.unwrap_or((0, sb[rb - 2]));
+        let b_cols = sb[rb - 1];
         let (m, k) = if trans_a {
             (a_cols, a_rows)
         } else {
@@ -440,6 +466,11 @@ impl Tensor {
             trans_b,
             a_batched,
             b_batched,
+            b_start,
+        };
+        let b_data = match rhs_rows {
+            Some(_) => &rhs.data()[b_start * b_cols..(b_start + b_rows) * b_cols],
+            None => rhs.data(),
         };
         batched_gemm(
             &mut out,
@@ -454,7 +485,7 @@ impl Tensor {
                 batched: a_batched,
             },
             Operand {
-                data: rhs.data(),
+                data: b_data,
                 rows: b_rows,
                 cols: b_cols,
                 trans: trans_b,

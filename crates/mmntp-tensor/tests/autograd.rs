@@ -4,7 +4,7 @@ mod common;
 
 use approx::assert_abs_diff_eq;
 use common::check_grad;
-use mmntp_tensor::{no_grad, NoGradGuard, Reduction, Tensor};
+use mmntp_tensor::{no_grad, AttentionSpec, NoGradGuard, Reduction, Tensor};
 use proptest::prelude::*;
 
 #[test]
@@ -114,4 +114,91 @@ fn update_data_keeps_identity() {
     assert_eq!(snapshot.to_vec(), vec![1.0, 2.0]);
     let g = w.mul(&w).sum_all().backward();
     assert_eq!(g.get(&snapshot).unwrap().to_vec(), vec![1.0, 3.0]);
+}
+
+/// The fused attention op against the same computation composed from primitives (as
+/// `nn.MultiheadAttention` is usually written): values and gradients agree to rounding, with
+/// the same dropout mask on the weights.
+#[test]
+fn fused_attention_equals_composed_primitives() {
+    let (b, t, heads, hd) = (2, 5, 2, 3);
+    let d = heads * hd;
+    let qkv = Tensor::param(
+        Tensor::rand_uniform(&[b, t, 3 * d], -1.0, 1.0, 11).to_vec(),
+        &[b, t, 3 * d],
+    );
+    let causal: Vec<f32> = (0..t * t)
+        .map(|i| {
+            if i % t > i / t {
+                f32::NEG_INFINITY
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mask = Tensor::new(causal, &[t, t]);
+    let (p, seed) = (0.25, 99);
+    let split = |x: &Tensor| x.reshape(&[b, t, heads, hd]).permute(&[0, 2, 1, 3]);
+    let composed = {
+        let (q, k, v) = (
+            qkv.narrow(2, 0, d),
+            qkv.narrow(2, d, d),
+            qkv.narrow(2, 2 * d, d),
+        );
+        let scores = split(&q)
+            .matmul_t(&split(&k))
+            .mul_scalar(1.0 / (hd as f32).sqrt());
+        scores
+            .softmax_masked(&mask)
+            .dropout(p, seed)
+            .matmul(&split(&v))
+            .permute(&[0, 2, 1, 3])
+            .reshape(&[b, t, d])
+    };
+    let spec = AttentionSpec {
+        d,
+        heads,
+        mask: Some(&mask),
+        dropout: Some((p, seed)),
+    };
+    let fused = Tensor::attention((&qkv, 0), (&qkv, d), (&qkv, 2 * d), &spec);
+    assert_eq!(fused.shape(), composed.shape());
+    for (a, c) in fused.data().iter().zip(composed.data()) {
+        assert!((a - c).abs() <= 1e-6, "forward {a} vs {c}");
+    }
+    let w = Tensor::rand_uniform(&[b, t, d], -1.0, 1.0, 5);
+    let gf = fused.mul(&w).sum_all().backward();
+    let gc = composed.mul(&w).sum_all().backward();
+    let (gf, gc) = (gf.get(&qkv).unwrap(), gc.get(&qkv).unwrap());
+    for (a, c) in gf.data().iter().zip(gc.data()) {
+        assert!((a - c).abs() <= 1e-5, "gradient {a} vs {c}");
+    }
+    // One graph node instead of a dozen.
+    assert_eq!(fused.graph_len(), 1);
+}
+
+/// A product with a row block of a weight equals the product with the copied block, and
+/// its weight gradient is the copied block's gradient placed back at those rows.
+#[test]
+fn matmul_t_rows_equals_narrowed_weight() {
+    let x = Tensor::param(
+        Tensor::rand_uniform(&[2, 3, 4], -1.0, 1.0, 1).to_vec(),
+        &[2, 3, 4],
+    );
+    let w = Tensor::param(
+        Tensor::rand_uniform(&[6, 4], -1.0, 1.0, 2).to_vec(),
+        &[6, 4],
+    );
+    let fused = x.matmul_t_rows(&w, 2, 3);
+    let copied = x.matmul_t(&w.narrow(0, 2, 3));
+    assert_eq!(fused.shape(), &[2, 3, 3]);
+    assert_eq!(fused.to_vec(), copied.to_vec());
+    let r = Tensor::rand_uniform(&[2, 3, 3], -1.0, 1.0, 3);
+    let gf = fused.mul(&r).sum_all().backward();
+    let gc = copied.mul(&r).sum_all().backward();
+    assert_eq!(gf.get(&w).unwrap().to_vec(), gc.get(&w).unwrap().to_vec());
+    assert_eq!(gf.get(&x).unwrap().to_vec(), gc.get(&x).unwrap().to_vec());
+    // Rows outside the block get exactly zero.
+    assert!(gf.get(&w).unwrap().data()[..8].iter().all(|&v| v == 0.0));
+    assert!(gf.get(&w).unwrap().data()[20..].iter().all(|&v| v == 0.0));
 }

@@ -3,7 +3,7 @@
 mod common;
 
 use common::{away_from_zero, check_grad, check_grad_tol, tensor, values, Input};
-use mmntp_tensor::{Reduction, Tensor};
+use mmntp_tensor::{AttentionSpec, Reduction, Tensor};
 use proptest::prelude::*;
 
 /// 24 cases per op, or `PROPTEST_CASES` for a longer hunt (`PROPTEST_CASES=2000 cargo test
@@ -263,6 +263,39 @@ proptest! {
     #[test]
     fn bivariate_nll_params(n in 1usize..6, seed in any::<u64>()) {
         check_bivariate_nll(n, seed)?;
+    }
+
+    #[test]
+    fn attention_self_packed_causal(b in 1usize..3, t in 1usize..5, heads in 1usize..3, hd in 1usize..3, seed in any::<u64>(), drop in any::<bool>()) {
+        // One packed [B, T, 3d] input passed as q, k and v: the three gradients share a buffer.
+        let d = heads * hd;
+        let qkv = (Tensor::rand_uniform(&[b, t, 3 * d], -1.5, 1.5, seed).to_vec(), vec![b, t, 3 * d]);
+        let causal: Vec<f32> = (0..t * t)
+            .map(|i| if i % t > i / t { f32::NEG_INFINITY } else { 0.0 })
+            .collect();
+        let mask = Tensor::new(causal, &[t, t]);
+        let spec = AttentionSpec { d, heads, mask: Some(&mask), dropout: drop.then_some((0.3, seed ^ 7)) };
+        check_grad(&[qkv], |x| Tensor::attention((&x[0], 0), (&x[0], d), (&x[0], 2 * d), &spec))?;
+    }
+
+    #[test]
+    fn matmul_t_rows_block(b in 1usize..3, m in 1usize..4, k in 1usize..4, rows in 1usize..5, start_pick in 0usize..5, len_pick in 1usize..5, seed in any::<u64>()) {
+        let start = start_pick % rows;
+        let len = 1 + (len_pick - 1) % (rows - start);
+        let x = (Tensor::rand_uniform(&[b, m, k], -2.0, 2.0, seed).to_vec(), vec![b, m, k]);
+        let w = (Tensor::rand_uniform(&[rows, k], -2.0, 2.0, seed ^ 1).to_vec(), vec![rows, k]);
+        check_grad(&[x, w], |t| t[0].matmul_t_rows(&t[1], start, len))?;
+    }
+
+    #[test]
+    fn attention_cross_separate(b in 1usize..3, t in 1usize..4, s in 1usize..5, heads in 1usize..3, hd in 1usize..3, seed in any::<u64>()) {
+        // q on its own, k and v packed side by side in one [B, S, 2d + 1] input (a spare
+        // column first, so the offsets are not multiples of d).
+        let d = heads * hd;
+        let q = (Tensor::rand_uniform(&[b, t, d], -1.5, 1.5, seed).to_vec(), vec![b, t, d]);
+        let kv = (Tensor::rand_uniform(&[b, s, 2 * d + 1], -1.5, 1.5, seed ^ 1).to_vec(), vec![b, s, 2 * d + 1]);
+        let spec = AttentionSpec { d, heads, mask: None, dropout: None };
+        check_grad(&[q, kv], |x| Tensor::attention((&x[0], 0), (&x[1], 1), (&x[1], 1 + d), &spec))?;
     }
 }
 
