@@ -72,7 +72,7 @@ fn main() {
     let infer_reps = num("--infer-reps").unwrap_or(20);
     let batch = 32;
     let only = get("--only");
-    let run_train = only.as_deref() != Some("infer");
+    let run_train = matches!(only.as_deref(), None | Some("train"));
     let run_infer = only.as_deref() != Some("train");
     let run_64 = run_infer && only.as_deref() != Some("infer1");
 

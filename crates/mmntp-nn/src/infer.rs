@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::Checkpoint;
 use crate::config::{ModelConfig, Variant, HEAD_OUTPUTS};
 use crate::kernels::{
-    add_layer_norm, attention, linear, positional_encoding, relu, AttentionInputs,
+    add_layer_norm, attention, linear, linear_pretransposed, positional_encoding, relu,
+    AttentionInputs,
 };
 use crate::manoeuvre::{decode_modes, ManoeuvreVector};
 use crate::params::{ParamStore, Prefix, HEAD_NAMES};
@@ -107,26 +108,50 @@ pub enum Decoding {
 
 struct Lin {
     w: Vec<f32>,
+    /// `w` transposed, `[n_in, n_out]` row-major: faer runs products with a few rows (the
+    /// decoder's per-step tokens) 2-3x faster on this layout than on the transposed view.
+    wt: Vec<f32>,
     b: Vec<f32>,
     n_out: usize,
     n_in: usize,
 }
+
+/// Products with at most this many rows use the pre-transposed weight (measured on the
+/// paper's shapes: 3-6 rows gain 2-3x, 15 rows are faster on the transposed view).
+const FEW_ROWS: usize = 8;
 
 impl Lin {
     fn load(p: &ParamStore, pre: &Prefix) -> Self {
         let w = p
             .get(&pre.name("weight"))
             .expect("weight present in a validated store");
+        let (n_out, n_in) = (w.shape[0], w.shape[1]);
         Self {
             w: w.data.clone(),
+            wt: transposed(&w.data, n_out, n_in),
             b: p.values(&pre.name("bias")).to_vec(),
-            n_out: w.shape[0],
-            n_in: w.shape[1],
+            n_out,
+            n_in,
         }
     }
     fn apply(&self, out: &mut [f32], x: &[f32], rows: usize, par: Par) {
-        linear(out, x, rows, &self.w, &self.b, self.n_out, self.n_in, par);
+        if rows <= FEW_ROWS {
+            linear_pretransposed(out, x, rows, &self.wt, &self.b, self.n_out, self.n_in, par);
+        } else {
+            linear(out, x, rows, &self.w, &self.b, self.n_out, self.n_in, par);
+        }
     }
+}
+
+/// `m [rows, cols]` row-major, transposed to `[cols, rows]` row-major.
+fn transposed(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0; m.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = m[r * cols + c];
+        }
+    }
+    t
 }
 
 struct Norm {
@@ -204,8 +229,9 @@ pub struct Predictor {
     first_qkv_c: Vec<f32>,
     /// The first layer's self-attention output projection folded over the values: with
     /// `v_s = A_v y_s + c_v[s]`, `out = sum_{h,s} a[h,s] Wo_h c_v[s,h] + sum_h Wo_h A_v,h ybar_h
-    /// + b_o`, `ybar_h = sum_s a[h,s] y_s`. Rows: `H * pred_len` of `Wo_h c_v[s,h]`, then
-    /// `2 H` of `Wo_h A_v,h`; `[H * pred_len + 2 H, d]`.
+    /// + b_o`, `ybar_h = sum_s a[h,s] y_s`. Rows: `2 H` of `Wo_h A_v,h` (row `2 h + channel`),
+    /// then `H * pred_len` of `Wo_h c_v[s,h]` (row `2 H + s H + h`, position-major, so that
+    /// the first `t` steps only need the first `2 H + t H` rows); `[2 H + H * pred_len, d]`.
     first_out: Vec<f32>,
     par: Par,
     threads: usize,
@@ -215,8 +241,9 @@ pub struct Predictor {
 /// `score[h, s] = x . G[h, s] + g0[h, s]` with `G[h, s] = Wq_h^T K[s, h]`, and the attended
 /// output projected `sum_{h,s} a[h, s] U[h, s] + b_o` with `U[h, s] = Wo_h V[s, h]`.
 struct CrossTables {
-    /// `[B, H * S, d]`.
-    g: Vec<f32>,
+    /// `G` transposed per target, `[B, d, H * S]` (the layout the per-step product with a
+    /// few query rows runs fastest on).
+    gt: Vec<f32>,
     /// `[B, H * S]`.
     g0: Vec<f32>,
     /// `[B, H * S, d]`.
@@ -365,19 +392,24 @@ impl Predictor {
             .flat_map(|ch| (0..d).map(move |j| a[(2 * d + j) * 2 + ch]))
             .collect();
         let av_t = MatRef::from_row_major_slice(&av_t, 2, d);
-        let (q_rows, p_rows) = table.split_at_mut(heads * tp * d);
+        let (p_rows, q_rows) = table.split_at_mut(2 * heads * d);
         for h in 0..heads {
             let wo_h = wo.subcols(h * hd, hd).transpose();
-            let dst =
-                MatMut::from_row_major_slice_mut(&mut q_rows[h * tp * d..(h + 1) * tp * d], tp, d);
+            // Head h's rows 2H + s H + h for every s, computed contiguously and then spread
+            // out (faer 0.24 wrote past the end of a strided destination view here).
+            let mut head_rows = vec![0.0f32; tp * d];
             matmul(
-                dst,
+                MatMut::from_row_major_slice_mut(&mut head_rows, tp, d),
                 Accum::Replace,
                 cv.subcols(h * hd, hd),
                 wo_h,
                 1.0f32,
                 Par::Seq,
             );
+            for (s_pos, row) in head_rows.chunks_exact(d).enumerate() {
+                let dst = (s_pos * heads + h) * d;
+                q_rows[dst..dst + d].copy_from_slice(row);
+            }
             let dst =
                 MatMut::from_row_major_slice_mut(&mut p_rows[h * 2 * d..(h + 1) * 2 * d], 2, d);
             matmul(
@@ -751,8 +783,12 @@ impl Predictor {
                 }
             }
         }
+        let gt = g
+            .chunks_exact(hs * d)
+            .flat_map(|gb| transposed(gb, hs, d))
+            .collect();
         CrossTables {
-            g,
+            gt,
             g0,
             u,
             bo: layer.ca.out.b.clone(),
@@ -787,13 +823,13 @@ impl Predictor {
             }
             let n = (r1 - r0) * tq;
             let xs = MatRef::from_row_major_slice(&x[r0 * tq * d..r1 * tq * d], n, d);
-            let g = MatRef::from_row_major_slice(&tables.g[t * hs * d..(t + 1) * hs * d], hs, d);
+            let gt = MatRef::from_row_major_slice(&tables.gt[t * hs * d..(t + 1) * hs * d], d, hs);
             let sc = &mut scores[..n * hs];
             matmul(
                 MatMut::from_row_major_slice_mut(sc, n, hs),
                 Accum::Replace,
                 xs,
-                g.transpose(),
+                gt,
                 1.0f32,
                 par,
             );
@@ -855,39 +891,47 @@ impl Predictor {
         let width = heads * (tp + 2);
         let scale = 1.0 / (hd as f32).sqrt();
         let n_tok = rows * tq;
+        // No token of this call sees a key past position t0 + tq - 1: the feature columns from
+        // `used` on are zero for all of them, so the product skips them and their table rows.
+        let used = 2 * heads + (t0 + tq) * heads;
         for r in 0..rows {
             for i in 0..tq {
                 let tok = r * tq + i;
                 let n_keys = t0 + i + 1;
                 let q = &qkv[tok * 3 * d..tok * 3 * d + d];
-                let f = &mut features[tok * width..(tok + 1) * width];
+                let f = &mut features[tok * width..tok * width + used];
                 f.fill(0.0);
+                let (ybar_cols, weight_cols) = f.split_at_mut(2 * heads);
                 for h in 0..heads {
-                    let weights = &mut f[h * tp..h * tp + n_keys];
+                    // Head h's weight of key sk sits at column sk H + h.
                     let mut max = f32::NEG_INFINITY;
-                    for (sk, w) in weights.iter_mut().enumerate() {
+                    for sk in 0..n_keys {
                         let k = &cache_k[(r * tp + sk) * d + h * hd..][..hd];
-                        *w = crate::kernels::dot(&q[h * hd..(h + 1) * hd], k) * scale;
-                        max = max.max(*w);
+                        let w = crate::kernels::dot(&q[h * hd..(h + 1) * hd], k) * scale;
+                        weight_cols[sk * heads + h] = w;
+                        max = max.max(w);
                     }
                     let mut total = 0.0;
-                    for w in weights.iter_mut() {
+                    for sk in 0..n_keys {
+                        let w = &mut weight_cols[sk * heads + h];
                         *w = (*w - max).exp();
                         total += *w;
                     }
                     let mut ybar = [0.0f32; 2];
-                    for (sk, w) in weights.iter_mut().enumerate() {
+                    for sk in 0..n_keys {
+                        let w = &mut weight_cols[sk * heads + h];
                         *w /= total;
                         ybar[0] += *w * y_cache[(r * tp + sk) * 2];
                         ybar[1] += *w * y_cache[(r * tp + sk) * 2 + 1];
                     }
-                    f[heads * tp + 2 * h] = ybar[0];
-                    f[heads * tp + 2 * h + 1] = ybar[1];
+                    ybar_cols[2 * h] = ybar[0];
+                    ybar_cols[2 * h + 1] = ybar[1];
                 }
             }
         }
-        let lhs = MatRef::from_row_major_slice(&features[..n_tok * width], n_tok, width);
-        let rhs = MatRef::from_row_major_slice(&self.first_out, width, d);
+        let lhs =
+            MatRef::from_row_major_slice(&features[..n_tok * width], n_tok, width).subcols(0, used);
+        let rhs = MatRef::from_row_major_slice(&self.first_out[..used * d], used, d);
         let out = &mut out[..n_tok * d];
         matmul(
             MatMut::from_row_major_slice_mut(out, n_tok, d),

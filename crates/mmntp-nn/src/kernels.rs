@@ -36,6 +36,34 @@ pub(crate) fn linear(
     }
 }
 
+/// [`linear`] with the weight given transposed, `wt [n_in, n_out]` row-major.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linear_pretransposed(
+    out: &mut [f32],
+    x: &[f32],
+    rows: usize,
+    wt: &[f32],
+    b: &[f32],
+    n_out: usize,
+    n_in: usize,
+    par: Par,
+) {
+    let out = &mut out[..rows * n_out];
+    matmul(
+        MatMut::from_row_major_slice_mut(out, rows, n_out),
+        Accum::Replace,
+        MatRef::from_row_major_slice(&x[..rows * n_in], rows, n_in),
+        MatRef::from_row_major_slice(wt, n_in, n_out),
+        1.0f32,
+        par,
+    );
+    for row in out.chunks_exact_mut(n_out) {
+        for (o, bias) in row.iter_mut().zip(b) {
+            *o += bias;
+        }
+    }
+}
+
 /// In-place ReLU.
 pub(crate) fn relu(x: &mut [f32]) {
     for v in x {
@@ -181,6 +209,21 @@ mod tests {
             Par::Seq,
         );
         assert_eq!(out, [-0.5, -1.0, -1.0]);
+    }
+
+    #[test]
+    fn pretransposed_linear_equals_linear() {
+        // Same w as above given as w^T = [[1, 3, 5], [2, 4, 6]], two rows of x.
+        let x = [1.0, -1.0, 0.5, 2.0];
+        let b = [0.5, 0.0, 0.0];
+        let (mut plain, mut pre) = ([0.0; 6], [0.0; 6]);
+        let w = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        linear(&mut plain, &x, 2, &w, &b, 3, 2, Par::Seq);
+        let wt = [1.0, 3.0, 5.0, 2.0, 4.0, 6.0];
+        linear_pretransposed(&mut pre, &x, 2, &wt, &b, 3, 2, Par::Seq);
+        // Row 2: [0.5 + 4 + 0.5, 1.5 + 8, 2.5 + 12] = [5, 9.5, 14.5].
+        assert_eq!(plain, [-0.5, -1.0, -1.0, 5.0, 9.5, 14.5]);
+        assert_eq!(pre, plain);
     }
 
     #[test]
