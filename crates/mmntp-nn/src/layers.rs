@@ -101,7 +101,7 @@ impl Linear {
 
     /// `x [.., in] -> [.., out]`.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.matmul_t(&self.weight).add(&self.bias)
+        x.linear(&self.weight, &self.bias)
     }
 
     /// Reports `weight` and `bias`.
@@ -191,7 +191,7 @@ impl MultiheadAttention {
     ///
     /// One fused attention op reads q, k and v in place from the packed projection (self) or
     /// from the query and the packed key/value projections (cross, which multiplies by row
-    /// blocks of `in_proj_weight` without copying them).
+    /// blocks of `in_proj_weight` and `in_proj_bias` without copying them).
     pub fn forward(
         &self,
         x: &Tensor,
@@ -208,16 +208,13 @@ impl MultiheadAttention {
         };
         let attended = match memory {
             None => {
-                let qkv = x.matmul_t(&self.in_proj_weight).add(&self.in_proj_bias);
+                let qkv = x.linear(&self.in_proj_weight, &self.in_proj_bias);
                 Tensor::attention((&qkv, 0), (&qkv, d), (&qkv, 2 * d), &spec)
             }
             Some(mem) => {
-                let q = x
-                    .matmul_t_rows(&self.in_proj_weight, 0, d)
-                    .add(&self.in_proj_bias.narrow(0, 0, d));
-                let kv = mem
-                    .matmul_t_rows(&self.in_proj_weight, d, 2 * d)
-                    .add(&self.in_proj_bias.narrow(0, d, 2 * d));
+                let (w, b) = (&self.in_proj_weight, &self.in_proj_bias);
+                let q = x.linear_rows(w, b, 0, d);
+                let kv = mem.linear_rows(w, b, d, 2 * d);
                 Tensor::attention((&q, 0), (&kv, 0), (&kv, d), &spec)
             }
         };

@@ -221,7 +221,7 @@ impl MmntpModel {
         // The three heads as one [15, d] projection.
         let w: Vec<&Tensor> = self.heads.iter().map(|h| &h.weight).collect();
         let bias: Vec<&Tensor> = self.heads.iter().map(|h| &h.bias).collect();
-        let raw = x.matmul_t(&Tensor::cat(&w, 0)).add(&Tensor::cat(&bias, 0));
+        let raw = x.linear(&Tensor::cat(&w, 0), &Tensor::cat(&bias, 0));
         raw.reshape(&[b, t, MANOEUVRE_CLASSES, HEAD_OUTPUTS])
     }
 }

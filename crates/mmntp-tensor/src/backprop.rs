@@ -82,10 +82,13 @@ pub(crate) enum Op {
         keep: Shape,
         scale: f32,
     },
+    /// `op(a) op(b)`, plus `bias` (the same row block as `b`'s) broadcast over rows when
+    /// present (a fused linear layer).
     Matmul {
         a: Tensor,
         b: Tensor,
         dims: MatmulDims,
+        bias: Option<Tensor>,
     },
     Reshape(Tensor),
     Permute {
@@ -160,9 +163,12 @@ impl Op {
                 f(a);
                 f(b);
             }
-            Op::Matmul { a, b, .. } => {
+            Op::Matmul { a, b, bias, .. } => {
                 f(a);
                 f(b);
+                if let Some(c) = bias {
+                    f(c);
+                }
             }
             Op::AddScalar(x)
             | Op::MulScalar(x, _)
@@ -209,9 +215,10 @@ impl Op {
                 out.push(a);
                 out.push(b);
             }
-            Op::Matmul { a, b, .. } => {
+            Op::Matmul { a, b, bias, .. } => {
                 out.push(a);
                 out.push(b);
+                out.extend(bias);
             }
             Op::AddScalar(x)
             | Op::MulScalar(x, _)
@@ -538,7 +545,23 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 push(input, gi);
             }
         }
-        Op::Matmul { a, b, dims: d } => matmul_backward(a, b, d, &g, push),
+        Op::Matmul {
+            a,
+            b,
+            dims: d,
+            bias,
+        } => {
+            if let Some(c) = bias.as_ref().filter(|c| c.requires_grad()) {
+                // Column sums of the output gradient, placed at the block's rows.
+                let mut gc = vec![0.0f32; c.numel()];
+                let block = &mut gc[d.b_start..d.b_start + d.n];
+                for row in g.chunks_exact(d.n.max(1)) {
+                    block.iter_mut().zip(row).for_each(|(s, v)| *s += v);
+                }
+                push(c, gc);
+            }
+            matmul_backward(a, b, d, &g, push)
+        }
         Op::Reshape(x) => {
             if x.requires_grad() {
                 push(x, g);

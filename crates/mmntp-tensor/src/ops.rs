@@ -388,7 +388,36 @@ impl Tensor {
     /// `op(self) · op(rhs)` where `op` transposes the last two dims when its flag is set.
     #[track_caller]
     pub fn matmul_ex(&self, rhs: &Tensor, trans_a: bool, trans_b: bool) -> Tensor {
-        self.matmul_impl(rhs, trans_a, trans_b, None)
+        self.matmul_impl(rhs, trans_a, trans_b, None, None)
+    }
+
+    /// A linear layer `self · W^T + bias` (`W [out, in]`, `bias [out]`) as one op: the bias is
+    /// the product's starting value, so there is no separate broadcast add and no gradient
+    /// copy for it.
+    #[track_caller]
+    pub fn linear(&self, weight: &Tensor, bias: &Tensor) -> Tensor {
+        assert!(
+            weight.rank() == 2 && bias.shape() == [weight.dim(0)],
+            "linear: weight {:?} and bias {:?} (expected [out, in] and [out])",
+            weight.shape(),
+            bias.shape()
+        );
+        self.matmul_impl(weight, false, true, None, Some(bias))
+    }
+
+    /// [`Tensor::linear`] with rows `start..start + len` of `weight` and of `bias`, read in
+    /// place (one of the q/k/v parts of a packed attention projection); their gradients are
+    /// zero outside the block.
+    #[track_caller]
+    pub fn linear_rows(&self, weight: &Tensor, bias: &Tensor, start: usize, len: usize) -> Tensor {
+        assert!(
+            weight.rank() == 2 && bias.shape() == [weight.dim(0)] && start + len <= weight.dim(0),
+            "linear_rows: rows {start}..{} of weight {:?} and bias {:?}",
+            start + len,
+            weight.shape(),
+            bias.shape()
+        );
+        self.matmul_impl(weight, false, true, Some((start, len)), Some(bias))
     }
 
     /// `self · W[start..start + len]^T` for a matrix `W` `[rows, k]`: a product with a row
@@ -402,7 +431,7 @@ impl Tensor {
             start + len,
             w.shape()
         );
-        self.matmul_impl(w, false, true, Some((start, len)))
+        self.matmul_impl(w, false, true, Some((start, len)), None)
     }
 
     #[track_caller]
@@ -412,6 +441,7 @@ impl Tensor {
         trans_a: bool,
         trans_b: bool,
         rhs_rows: Option<(usize, usize)>,
+        bias: Option<&Tensor>,
     ) -> Tensor {
         let (sa, sb) = (self.shp(), rhs.shp());
         let (ra, rb) = (sa.rank(), sb.rank());
@@ -452,8 +482,15 @@ impl Tensor {
         out_dims[batch_dims.len()] = m;
         out_dims[batch_dims.len() + 1] = n;
         let out_shape = Shape::of(&out_dims[..batch_dims.len() + 2]);
-        // Every value is overwritten by the product (Accum::Replace).
+        // Every value is overwritten: by the product (Accum::Replace), or by the bias rows
+        // the product is then added to.
         let mut out = crate::pool::take(batch * m * n);
+        if let Some(c) = bias {
+            let block = &c.data()[b_start..b_start + n];
+            for row in out.chunks_exact_mut(n.max(1)) {
+                row.copy_from_slice(block);
+            }
+        }
         let dims = MatmulDims {
             batch,
             a_rows,
@@ -475,7 +512,7 @@ impl Tensor {
         batched_gemm(
             &mut out,
             true,
-            false,
+            bias.is_some(),
             batch,
             Operand {
                 data: self.data(),
@@ -492,16 +529,14 @@ impl Tensor {
                 batched: b_batched,
             },
         );
-        Tensor::from_op(
-            out,
-            out_shape,
-            self.requires_grad() || rhs.requires_grad(),
-            || Op::Matmul {
-                a: self.clone(),
-                b: rhs.clone(),
-                dims,
-            },
-        )
+        let needs =
+            self.requires_grad() || rhs.requires_grad() || bias.is_some_and(|c| c.requires_grad());
+        Tensor::from_op(out, out_shape, needs, || Op::Matmul {
+            a: self.clone(),
+            b: rhs.clone(),
+            dims,
+            bias: bias.cloned(),
+        })
     }
 
     // ---------------------------------------------------------------- shape ops

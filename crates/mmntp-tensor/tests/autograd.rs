@@ -202,3 +202,37 @@ fn matmul_t_rows_equals_narrowed_weight() {
     assert!(gf.get(&w).unwrap().data()[..8].iter().all(|&v| v == 0.0));
     assert!(gf.get(&w).unwrap().data()[20..].iter().all(|&v| v == 0.0));
 }
+
+/// The fused linear op equals `matmul_t` + bias add, values and all three gradients; the row
+/// block form equals the same on narrowed weight and bias.
+#[test]
+fn linear_equals_matmul_plus_bias() {
+    let x = Tensor::param(
+        Tensor::rand_uniform(&[2, 3, 4], -1.0, 1.0, 1).to_vec(),
+        &[2, 3, 4],
+    );
+    let w = Tensor::param(
+        Tensor::rand_uniform(&[6, 4], -1.0, 1.0, 2).to_vec(),
+        &[6, 4],
+    );
+    let c = Tensor::param(Tensor::rand_uniform(&[6], -1.0, 1.0, 3).to_vec(), &[6]);
+    let cases = [
+        (x.linear(&w, &c), x.matmul_t(&w).add(&c)),
+        (
+            x.linear_rows(&w, &c, 1, 4),
+            x.matmul_t(&w.narrow(0, 1, 4)).add(&c.narrow(0, 1, 4)),
+        ),
+    ];
+    for (fused, composed) in cases {
+        assert_eq!(fused.to_vec(), composed.to_vec());
+        let r = Tensor::rand_uniform(fused.shape(), -1.0, 1.0, 4);
+        let gf = fused.mul(&r).sum_all().backward();
+        let gc = composed.mul(&r).sum_all().backward();
+        for p in [&x, &w, &c] {
+            let (a, b) = (gf.get(p).unwrap().to_vec(), gc.get(p).unwrap().to_vec());
+            for (u, v) in a.iter().zip(&b) {
+                assert!((u - v).abs() <= 1e-6, "{u} vs {v}");
+            }
+        }
+    }
+}

@@ -288,6 +288,17 @@ proptest! {
     }
 
     #[test]
+    fn linear_and_linear_rows(b in 1usize..3, m in 1usize..4, k in 1usize..4, rows in 1usize..5, start_pick in 0usize..5, len_pick in 1usize..5, seed in any::<u64>()) {
+        let start = start_pick % rows;
+        let len = 1 + (len_pick - 1) % (rows - start);
+        let x = (Tensor::rand_uniform(&[b, m, k], -2.0, 2.0, seed).to_vec(), vec![b, m, k]);
+        let w = (Tensor::rand_uniform(&[rows, k], -2.0, 2.0, seed ^ 1).to_vec(), vec![rows, k]);
+        let c = (Tensor::rand_uniform(&[rows], -2.0, 2.0, seed ^ 2).to_vec(), vec![rows]);
+        check_grad(&[x.clone(), w.clone(), c.clone()], |t| t[0].linear(&t[1], &t[2]))?;
+        check_grad(&[x, w, c], |t| t[0].linear_rows(&t[1], &t[2], start, len))?;
+    }
+
+    #[test]
     fn attention_cross_separate(b in 1usize..3, t in 1usize..4, s in 1usize..5, heads in 1usize..3, hd in 1usize..3, seed in any::<u64>()) {
         // q on its own, k and v packed side by side in one [B, S, 2d + 1] input (a spare
         // column first, so the offsets are not multiples of d).
