@@ -2,7 +2,7 @@
 //! `/work/shared/bench/torch_mmntp.py` (same shapes, batch 32, N modes).
 //!
 //! `cargo bench -p mmntp-nn --bench model -- --preset paper [--d 64 --heads 4 --ff 64]
-//! [--layers L] [--modes N] [--train-steps S] [--infer-reps R] [--only train|infer|infer1] [--json]`
+//! [--layers L] [--modes N] [--train-steps S] [--infer-reps R] [--only train|infer|infer1] [--train-threads T] [--json]`
 //! (`--only` skips the rest, e.g. to profile one part under callgrind; `infer1` is one target).
 //! The last line printed is one JSON object.
 
@@ -71,6 +71,7 @@ fn main() {
     let train_steps = num("--train-steps").unwrap_or(if c.d_model >= 256 { 6 } else { 20 });
     let infer_reps = num("--infer-reps").unwrap_or(20);
     let batch = 32;
+    let train_threads = num("--train-threads").unwrap_or(2);
     let only = get("--only");
     let run_train = matches!(only.as_deref(), None | Some("train"));
     let run_infer = only.as_deref() != Some("train");
@@ -80,7 +81,7 @@ fn main() {
     let refs: Vec<&TrainingSample> = samples.iter().collect();
     let tc = TrainConfig {
         batch_size: batch,
-        threads: 2,
+        threads: train_threads,
         lr: 1e-4,
         ..TrainConfig::default()
     };
@@ -130,7 +131,7 @@ fn main() {
         "d": c.d_model, "heads": c.heads, "ff": c.ff, "layers": c.layers, "modes": c.modes,
         "params": c.parameter_count(),
         "train_batch": batch,
-        "train_threads": 2,
+        "train_threads": train_threads,
         "train_step_ms": (step_ms * 1000.0).round() / 1000.0,
         "train_samples_per_s": (batch as f64 / step_ms * 1e4).round() / 10.0,
         "infer_one_ms": (best_one.1 * 1000.0).round() / 1000.0,
@@ -144,7 +145,7 @@ fn main() {
             "MMnTP {preset}: d {} heads {} ff {} layers {} N {}",
             c.d_model, c.heads, c.ff, c.layers, c.modes
         );
-        println!("train step (batch {batch}, 2 threads): {step_ms:.1} ms");
+        println!("train step (batch {batch}, {train_threads} threads): {step_ms:.1} ms");
         for (t, a, b) in &infer {
             println!("inference, {t} thread(s): one target {a:.3} ms, 64 targets {b:.2} ms");
         }
