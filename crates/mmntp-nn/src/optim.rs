@@ -76,10 +76,26 @@ impl Adam {
         let bias2_sqrt = (1.0 - beta2.powi(t)).sqrt();
         let step_size = lr / bias1;
         let (m, v) = (&mut self.m[i], &mut self.v[i]);
-        for j in 0..p.len() {
-            m[j] = beta1 * m[j] + (1.0 - beta1) * g[j];
-            v[j] = beta2 * v[j] + (1.0 - beta2) * g[j] * g[j];
-            p[j] -= step_size * m[j] / (v[j].sqrt() / bias2_sqrt + eps);
+        // Zipped slices (no bounds checks) so the loop vectorises; large tensors are split
+        // across rayon threads. Each element's arithmetic is unchanged, so the result does
+        // not depend on the split.
+        let update = |p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| {
+            for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                *m = beta1 * *m + (1.0 - beta1) * g;
+                *v = beta2 * *v + (1.0 - beta2) * g * g;
+                *p -= step_size * *m / (v.sqrt() / bias2_sqrt + eps);
+            }
+        };
+        const CHUNK: usize = 1 << 16;
+        if p.len() >= 2 * CHUNK {
+            use rayon::prelude::*;
+            p.par_chunks_mut(CHUNK)
+                .zip(m.par_chunks_mut(CHUNK))
+                .zip(v.par_chunks_mut(CHUNK))
+                .zip(g.par_chunks(CHUNK))
+                .for_each(|(((p, m), v), g)| update(p, m, v, g));
+        } else {
+            update(p, &mut m[..], &mut v[..], g);
         }
     }
 }
