@@ -53,6 +53,8 @@ pub(crate) struct MatmulDims {
     pub trans_b: bool,
     pub a_batched: bool,
     pub b_batched: bool,
+    /// First row of `b`'s storage used (`b_rows` rows from there): a row block of a weight.
+    pub b_start: usize,
 }
 
 /// Every differentiable op with the inputs (and only the saved values) its backward needs.
@@ -80,10 +82,13 @@ pub(crate) enum Op {
         keep: Shape,
         scale: f32,
     },
+    /// `op(a) op(b)`, plus `bias` (the same row block as `b`'s) broadcast over rows when
+    /// present (a fused linear layer).
     Matmul {
         a: Tensor,
         b: Tensor,
         dims: MatmulDims,
+        bias: Option<Tensor>,
     },
     Reshape(Tensor),
     Permute {
@@ -140,6 +145,14 @@ pub(crate) enum Op {
         params: Tensor,
         targets: Tensor,
     },
+    /// Fused multi-head attention; `weights` are the softmax outputs `[B, H, T, S]`.
+    Attention {
+        q: Tensor,
+        k: Tensor,
+        v: Tensor,
+        dims: crate::attention::AttnDims,
+        weights: Arc<[f32]>,
+    },
 }
 
 impl Op {
@@ -150,9 +163,12 @@ impl Op {
                 f(a);
                 f(b);
             }
-            Op::Matmul { a, b, .. } => {
+            Op::Matmul { a, b, bias, .. } => {
                 f(a);
                 f(b);
+                if let Some(c) = bias {
+                    f(c);
+                }
             }
             Op::AddScalar(x)
             | Op::MulScalar(x, _)
@@ -184,6 +200,11 @@ impl Op {
                 f(beta);
             }
             Op::BivariateNll { params, .. } => f(params),
+            Op::Attention { q, k, v, .. } => {
+                f(q);
+                f(k);
+                f(v);
+            }
         }
     }
 
@@ -194,9 +215,10 @@ impl Op {
                 out.push(a);
                 out.push(b);
             }
-            Op::Matmul { a, b, .. } => {
+            Op::Matmul { a, b, bias, .. } => {
                 out.push(a);
                 out.push(b);
+                out.extend(bias);
             }
             Op::AddScalar(x)
             | Op::MulScalar(x, _)
@@ -233,6 +255,11 @@ impl Op {
             Op::BivariateNll { params, targets } => {
                 out.push(params);
                 out.push(targets);
+            }
+            Op::Attention { q, k, v, .. } => {
+                out.push(q);
+                out.push(k);
+                out.push(v);
             }
         }
     }
@@ -518,7 +545,23 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 push(input, gi);
             }
         }
-        Op::Matmul { a, b, dims: d } => matmul_backward(a, b, d, &g, push),
+        Op::Matmul {
+            a,
+            b,
+            dims: d,
+            bias,
+        } => {
+            if let Some(c) = bias.as_ref().filter(|c| c.requires_grad()) {
+                // Column sums of the output gradient, placed at the block's rows.
+                let mut gc = vec![0.0f32; c.numel()];
+                let block = &mut gc[d.b_start..d.b_start + d.n];
+                for row in g.chunks_exact(d.n.max(1)) {
+                    block.iter_mut().zip(row).for_each(|(s, v)| *s += v);
+                }
+                push(c, gc);
+            }
+            matmul_backward(a, b, d, &g, push)
+        }
         Op::Reshape(x) => {
             if x.requires_grad() {
                 push(x, g);
@@ -708,6 +751,23 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 push(params, gp);
             }
         }
+        Op::Attention {
+            q,
+            k,
+            v,
+            dims,
+            weights,
+        } => {
+            let inputs = [q, k, v];
+            let grads = crate::attention::attention_backward(inputs, dims, weights, &g);
+            for (t, gi) in inputs.into_iter().zip(grads) {
+                if let Some(gi) = gi {
+                    if t.requires_grad() {
+                        push(t, gi);
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -734,8 +794,14 @@ fn matmul_backward(
         trans,
         batched: d.a_batched,
     };
+    // Only a shared 2-D weight can be used by a row block; a batched `b` is used whole.
+    let b_block = if d.b_batched {
+        0..b.numel()
+    } else {
+        d.b_start * d.b_cols..(d.b_start + d.b_rows) * d.b_cols
+    };
     let b_op = |trans: bool| Operand {
-        data: b.data(),
+        data: &b.data()[b_block.clone()],
         rows: d.b_rows,
         cols: d.b_cols,
         trans,
@@ -767,11 +833,17 @@ fn matmul_backward(
         push(a, ga);
     }
     if b.requires_grad() {
-        let mut gb = crate::pool::take(b.numel());
+        let whole = b_block.len() == b.numel();
+        let mut gb_full = if whole {
+            crate::pool::take(b.numel())
+        } else {
+            vec![0.0f32; b.numel()]
+        };
+        let gb = &mut gb_full[b_block.clone()];
         if !d.trans_b {
             // dB = op(A)^T · dC
             batched_gemm(
-                &mut gb,
+                gb,
                 d.b_batched,
                 false,
                 d.batch,
@@ -780,16 +852,9 @@ fn matmul_backward(
             );
         } else {
             // B stored as op(B)^T: dB = dC^T · op(A)
-            batched_gemm(
-                &mut gb,
-                d.b_batched,
-                false,
-                d.batch,
-                grad(true),
-                a_op(d.trans_a),
-            );
+            batched_gemm(gb, d.b_batched, false, d.batch, grad(true), a_op(d.trans_a));
         }
-        push(b, gb);
+        push(b, gb_full);
     }
 }
 

@@ -388,6 +388,61 @@ impl Tensor {
     /// `op(self) · op(rhs)` where `op` transposes the last two dims when its flag is set.
     #[track_caller]
     pub fn matmul_ex(&self, rhs: &Tensor, trans_a: bool, trans_b: bool) -> Tensor {
+        self.matmul_impl(rhs, trans_a, trans_b, None, None)
+    }
+
+    /// A linear layer `self · W^T + bias` (`W [out, in]`, `bias [out]`) as one op: the bias is
+    /// the product's starting value, so there is no separate broadcast add and no gradient
+    /// copy for it.
+    #[track_caller]
+    pub fn linear(&self, weight: &Tensor, bias: &Tensor) -> Tensor {
+        assert!(
+            weight.rank() == 2 && bias.shape() == [weight.dim(0)],
+            "linear: weight {:?} and bias {:?} (expected [out, in] and [out])",
+            weight.shape(),
+            bias.shape()
+        );
+        self.matmul_impl(weight, false, true, None, Some(bias))
+    }
+
+    /// [`Tensor::linear`] with rows `start..start + len` of `weight` and of `bias`, read in
+    /// place (one of the q/k/v parts of a packed attention projection); their gradients are
+    /// zero outside the block.
+    #[track_caller]
+    pub fn linear_rows(&self, weight: &Tensor, bias: &Tensor, start: usize, len: usize) -> Tensor {
+        assert!(
+            weight.rank() == 2 && bias.shape() == [weight.dim(0)] && start + len <= weight.dim(0),
+            "linear_rows: rows {start}..{} of weight {:?} and bias {:?}",
+            start + len,
+            weight.shape(),
+            bias.shape()
+        );
+        self.matmul_impl(weight, false, true, Some((start, len)), Some(bias))
+    }
+
+    /// `self · W[start..start + len]^T` for a matrix `W` `[rows, k]`: a product with a row
+    /// block of a weight (one of the q/k/v parts of a packed attention projection) that reads
+    /// the block in place; the gradient of `W` is zero outside the block.
+    #[track_caller]
+    pub fn matmul_t_rows(&self, w: &Tensor, start: usize, len: usize) -> Tensor {
+        assert!(
+            w.rank() == 2 && start + len <= w.dim(0),
+            "matmul_t_rows: rows {start}..{} of {:?}",
+            start + len,
+            w.shape()
+        );
+        self.matmul_impl(w, false, true, Some((start, len)), None)
+    }
+
+    #[track_caller]
+    fn matmul_impl(
+        &self,
+        rhs: &Tensor,
+        trans_a: bool,
+        trans_b: bool,
+        rhs_rows: Option<(usize, usize)>,
+        bias: Option<&Tensor>,
+    ) -> Tensor {
         let (sa, sb) = (self.shp(), rhs.shp());
         let (ra, rb) = (sa.rank(), sb.rank());
         assert!(
@@ -395,7 +450,8 @@ impl Tensor {
             "matmul: operands need rank >= 2, got {sa} and {sb}"
         );
         let (a_rows, a_cols) = (sa[ra - 2], sa[ra - 1]);
-        let (b_rows, b_cols) = (sb[rb - 2], sb[rb - 1]);
+        let (b_start, b_rows) = rhs_rows.unwrap_or((0, sb[rb - 2]));
+        let b_cols = sb[rb - 1];
         let (m, k) = if trans_a {
             (a_cols, a_rows)
         } else {
@@ -426,8 +482,15 @@ impl Tensor {
         out_dims[batch_dims.len()] = m;
         out_dims[batch_dims.len() + 1] = n;
         let out_shape = Shape::of(&out_dims[..batch_dims.len() + 2]);
-        // Every value is overwritten by the product (Accum::Replace).
+        // Every value is overwritten: by the product (Accum::Replace), or by the bias rows
+        // the product is then added to.
         let mut out = crate::pool::take(batch * m * n);
+        if let Some(c) = bias {
+            let block = &c.data()[b_start..b_start + n];
+            for row in out.chunks_exact_mut(n.max(1)) {
+                row.copy_from_slice(block);
+            }
+        }
         let dims = MatmulDims {
             batch,
             a_rows,
@@ -440,11 +503,16 @@ impl Tensor {
             trans_b,
             a_batched,
             b_batched,
+            b_start,
+        };
+        let b_data = match rhs_rows {
+            Some(_) => &rhs.data()[b_start * b_cols..(b_start + b_rows) * b_cols],
+            None => rhs.data(),
         };
         batched_gemm(
             &mut out,
             true,
-            false,
+            bias.is_some(),
             batch,
             Operand {
                 data: self.data(),
@@ -454,23 +522,21 @@ impl Tensor {
                 batched: a_batched,
             },
             Operand {
-                data: rhs.data(),
+                data: b_data,
                 rows: b_rows,
                 cols: b_cols,
                 trans: trans_b,
                 batched: b_batched,
             },
         );
-        Tensor::from_op(
-            out,
-            out_shape,
-            self.requires_grad() || rhs.requires_grad(),
-            || Op::Matmul {
-                a: self.clone(),
-                b: rhs.clone(),
-                dims,
-            },
-        )
+        let needs =
+            self.requires_grad() || rhs.requires_grad() || bias.is_some_and(|c| c.requires_grad());
+        Tensor::from_op(out, out_shape, needs, || Op::Matmul {
+            a: self.clone(),
+            b: rhs.clone(),
+            dims,
+            bias: bias.cloned(),
+        })
     }
 
     // ---------------------------------------------------------------- shape ops
