@@ -15,7 +15,7 @@ struct Options {
     data: Option<(String, String)>,
     dataset: Option<String>,
     preset: String,
-    minutes: String,
+    minutes: Option<String>,
     epochs: Option<String>,
     seed: String,
 }
@@ -26,7 +26,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
         data: None,
         dataset: None,
         preset: "small".into(),
-        minutes: "2".into(),
+        minutes: None,
         epochs: None,
         seed: "1".into(),
     };
@@ -47,7 +47,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
                 o.data = Some((format.to_string(), path.to_string()));
             }
             "--dataset" => o.dataset = Some(value()?),
-            "--minutes" => o.minutes = value()?,
+            "--minutes" => o.minutes = Some(value()?),
             "--preset" => o.preset = value()?,
             "--epochs" => o.epochs = Some(value()?),
             "--seed" => o.seed = value()?,
@@ -70,12 +70,13 @@ preset with N = 1, 3, 6 and the MTP variant, evaluate them beside the constant-v
 baseline and write tables, curves and scene plots to out/train-and-evaluate/.
 --data highd:DIR (or ngsim:, commonroad:, exid:) runs the same protocol on real recordings;
 --dataset DIR skips simulate and prepare and uses a prepared dataset directory.
-Each model trains for at most --minutes M (default 2) wall-clock minutes (and --epochs E,
-default 50, with the trainer's early stopping), so the default run takes about 10 minutes
-on 2 cores.
+Each model trains for at most --minutes M wall-clock minutes (default 2 with the small
+preset, no limit with --preset paper) and --epochs E (default 50), with the trainer's early
+stopping, so the default run takes about 10 minutes on 2 cores.
 
-Short-run protocol (written to short-run.toml and passed to every `mmntp train`; the SPEC's
-defaults are for the paper's long GPU runs, these are for a few thousand CPU steps):
+Short-run protocol of the small preset (written to short-run.toml and passed to every
+`mmntp train`; --preset paper trains with the SPEC's settings instead, the paper's protocol;
+the SPEC's defaults are for long runs, these are for a few thousand CPU steps):
   dropout 0        the runs under-fit, they do not over-fit; at d = 64, dropout on the
                    decoder's input embedding blurs the last displacement that the decoder
                    must reproduce to centimetres, and autoregressive decoding compounds
@@ -165,35 +166,35 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
             dataset
         }
     };
+    // The short-run protocol belongs to the CPU preset; `--preset paper` trains with the
+    // SPEC's settings and, unless --minutes is given, without a clock.
+    let short_run = o.preset == "small";
     let config_file = out("short-run.toml");
-    let tmp = format!("{config_file}.tmp");
-    std::fs::write(&tmp, SHORT_RUN_CONFIG)
-        .and_then(|()| std::fs::rename(&tmp, &config_file))
-        .map_err(|e| format!("cannot write {config_file}: {e}"))?;
+    if short_run {
+        let tmp = format!("{config_file}.tmp");
+        std::fs::write(&tmp, SHORT_RUN_CONFIG)
+            .and_then(|()| std::fs::rename(&tmp, &config_file))
+            .map_err(|e| format!("cannot write {config_file}: {e}"))?;
+    }
+    let minutes = o
+        .minutes
+        .clone()
+        .or_else(|| short_run.then(|| "2".to_string()));
     let epochs = o.epochs.clone().unwrap_or_else(|| "50".into());
 
     let mut checkpoints = Vec::new();
     for (name, extra) in MODELS {
         let run_dir = out(&format!("runs/{name}"));
         let mut args = vec![
-            "train",
-            "--data",
-            &dataset,
-            "--out",
-            &run_dir,
-            "--preset",
-            &o.preset,
-            "--config",
-            &config_file,
-            "--seed",
-            &o.seed,
-            "--name",
-            name,
-            "--epochs",
-            &epochs,
-            "--max-minutes",
-            &o.minutes,
+            "train", "--data", &dataset, "--out", &run_dir, "--preset", &o.preset, "--seed",
+            &o.seed, "--name", name, "--epochs", &epochs,
         ];
+        if short_run {
+            args.extend_from_slice(&["--config", &config_file]);
+        }
+        if let Some(m) = &minutes {
+            args.extend_from_slice(&["--max-minutes", m]);
+        }
         args.extend_from_slice(extra);
         mmntp(&args)?;
         mmntp(&[
