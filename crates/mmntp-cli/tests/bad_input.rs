@@ -3,21 +3,13 @@
 //! never with a panic. The library-level twins live in the data and nn crates' `tests/`.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
 use mmntp_data::{prepare, write_synthetic, PrepareConfig, SimulationConfig};
 
-fn mmntp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mmntp"))
-        .args(args)
-        .output()
-        .expect("the mmntp binary runs")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
+mod common;
+use common::{mmntp, s};
 
 const TINY_CONFIG: &str = "\
 [model]

@@ -6,12 +6,8 @@ use std::process::{Command, Output};
 use mmntp_data::Dataset;
 use serde_json::Value;
 
-fn mmntp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mmntp"))
-        .args(args)
-        .output()
-        .expect("the mmntp binary runs")
-}
+mod common;
+use common::{mmntp, s};
 
 fn stdout(output: &Output) -> String {
     String::from_utf8_lossy(&output.stdout).into_owned()
@@ -19,10 +15,6 @@ fn stdout(output: &Output) -> String {
 
 fn stderr(output: &Output) -> String {
     String::from_utf8_lossy(&output.stderr).into_owned()
-}
-
-fn path_str(path: &Path) -> &str {
-    path.to_str().expect("temp paths are UTF-8")
 }
 
 fn assert_ok(output: &Output) {
@@ -68,7 +60,7 @@ fn simulate_tiny(dir: &Path) -> Output {
     mmntp(&[
         "simulate",
         "--out",
-        path_str(dir),
+        s(dir),
         "--recordings",
         "1",
         "--minutes",
@@ -107,7 +99,7 @@ fn simulate_inspect_prepare_a_tiny_highway() {
         std::fs::read(again.join("01_tracks.csv")).unwrap()
     );
 
-    let output = mmntp(&["inspect", "--format", "highd", path_str(&highd), "--json"]);
+    let output = mmntp(&["inspect", "--format", "highd", s(&highd), "--json"]);
     assert_ok(&output);
     let json: Value = serde_json::from_str(&stdout(&output)).expect("inspect --json is JSON");
     for key in [
@@ -176,7 +168,7 @@ fn simulate_inspect_prepare_a_tiny_highway() {
         "inspect",
         "--format",
         "highd",
-        path_str(&highd.join("01_tracks.csv")),
+        s(&highd.join("01_tracks.csv")),
     ]);
     assert_ok(&output);
     let text = stdout(&output);
@@ -207,13 +199,13 @@ fn simulate_inspect_prepare_a_tiny_highway() {
         "prepare",
         "--format",
         "highd",
-        path_str(&highd),
+        s(&highd),
         "--out",
-        path_str(&dataset_dir),
+        s(&dataset_dir),
         "--seed",
         "3",
         "--export-npz",
-        path_str(&npz),
+        s(&npz),
     ]);
     assert_ok(&output);
     let dataset = Dataset::load(&dataset_dir).expect("the dataset directory loads");
@@ -243,9 +235,9 @@ fn simulate_inspect_prepare_a_tiny_highway() {
         "prepare",
         "--format",
         "highd",
-        path_str(&highd),
+        s(&highd),
         "--out",
-        path_str(&unbalanced_dir),
+        s(&unbalanced_dir),
         "--seed",
         "3",
         "--no-balance",
@@ -271,13 +263,7 @@ fn simulate_inspect_prepare_a_tiny_highway() {
 fn inspect_real_commonroad_us101() {
     let Some(real) = real_data() else { return };
     let xml = real.join("commonroad_ngsim_us101/USA_US101-3_4_T-1.xml");
-    let output = mmntp(&[
-        "inspect",
-        "--format",
-        "commonroad",
-        path_str(&xml),
-        "--json",
-    ]);
+    let output = mmntp(&["inspect", "--format", "commonroad", s(&xml), "--json"]);
     assert_ok(&output);
     let json: Value = serde_json::from_str(&stdout(&output)).unwrap();
     // Data README: 34 vehicles, time steps 0-80 at 0.1 s, lane changes 394 left, 397 right.
@@ -294,13 +280,7 @@ fn inspect_real_commonroad_us101() {
 
     // A directory of scenarios: all four, each summarised.
     let dir = real.join("commonroad_ngsim_us101");
-    let output = mmntp(&[
-        "inspect",
-        "--format",
-        "commonroad",
-        path_str(&dir),
-        "--json",
-    ]);
+    let output = mmntp(&["inspect", "--format", "commonroad", s(&dir), "--json"]);
     assert_ok(&output);
     let json: Value = serde_json::from_str(&stdout(&output)).unwrap();
     assert_eq!(json["recordings"].as_array().unwrap().len(), 4);
@@ -312,7 +292,7 @@ fn inspect_real_commonroad_us101() {
 fn inspect_real_ngsim_peachtree() {
     let Some(real) = real_data() else { return };
     let csv = real.join("ngsim_portal_export_sample/ngsim_peachtree_portal_export_first5000.csv");
-    let output = mmntp(&["inspect", "--format", "ngsim", path_str(&csv), "--json"]);
+    let output = mmntp(&["inspect", "--format", "ngsim", s(&csv), "--json"]);
     assert_ok(&output);
     let json: Value = serde_json::from_str(&stdout(&output)).unwrap();
     assert_eq!(json["rows"], 5000);
@@ -331,7 +311,7 @@ fn inspect_real_ngsim_peachtree() {
     for recording in recordings {
         assert_eq!(recording["frame_rate"], 10.0);
     }
-    let output = mmntp(&["inspect", "--format", "ngsim", path_str(&csv)]);
+    let output = mmntp(&["inspect", "--format", "ngsim", s(&csv)]);
     assert_ok(&output);
     assert!(stdout(&output).contains("vehicles"));
 }
@@ -340,11 +320,11 @@ fn inspect_real_ngsim_peachtree() {
 fn bad_inputs_fail_with_one_line_naming_the_file() {
     let tmp = tempfile::tempdir().unwrap();
     let missing = tmp.path().join("nothing_here");
-    let output = mmntp(&["inspect", "--format", "highd", path_str(&missing)]);
+    let output = mmntp(&["inspect", "--format", "highd", s(&missing)]);
     assert_clean_failure(&output, "nothing_here");
 
     let missing_xml = tmp.path().join("absent.xml");
-    let output = mmntp(&["inspect", "--format", "commonroad", path_str(&missing_xml)]);
+    let output = mmntp(&["inspect", "--format", "commonroad", s(&missing_xml)]);
     assert_clean_failure(&output, "absent.xml");
 
     // A truncated tracks.csv: the last row cut in the middle.
@@ -354,35 +334,35 @@ fn bad_inputs_fail_with_one_line_naming_the_file() {
     let text = std::fs::read_to_string(&tracks).unwrap();
     let cut = text.trim_end().rfind(',').unwrap();
     std::fs::write(&tracks, &text[..cut]).unwrap();
-    let output = mmntp(&["inspect", "--format", "highd", path_str(&highd)]);
+    let output = mmntp(&["inspect", "--format", "highd", s(&highd)]);
     assert_clean_failure(&output, "01_tracks.csv");
     let dataset = tmp.path().join("dataset");
     let output = mmntp(&[
         "prepare",
         "--format",
         "highd",
-        path_str(&tracks),
+        s(&tracks),
         "--out",
-        path_str(&dataset),
+        s(&dataset),
     ]);
     assert_clean_failure(&output, "01_tracks.csv");
     assert!(!dataset.exists(), "no dataset from a broken input");
 
     // Unknown format name: a clap usage error (exit 2), no panic.
-    let output = mmntp(&["inspect", "--format", "waymo", path_str(&highd)]);
+    let output = mmntp(&["inspect", "--format", "waymo", s(&highd)]);
     assert_eq!(output.status.code(), Some(2));
     assert!(stderr(&output).contains("waymo"));
     assert!(!stderr(&output).contains("panicked"));
 
     if let Some(real) = real_data() {
         let xml = real.join("commonroad_ngsim_us101/USA_US101-3_4_T-1.xml");
-        let output = mmntp(&["inspect", "--format", "highd", path_str(&xml)]);
+        let output = mmntp(&["inspect", "--format", "highd", s(&xml)]);
         assert_clean_failure(&output, "USA_US101-3_4_T-1.xml");
         let csv =
             real.join("ngsim_portal_export_sample/ngsim_peachtree_portal_export_first5000.csv");
-        let output = mmntp(&["inspect", "--format", "commonroad", path_str(&csv)]);
+        let output = mmntp(&["inspect", "--format", "commonroad", s(&csv)]);
         assert_clean_failure(&output, "ngsim_peachtree_portal_export_first5000.csv");
-        let output = mmntp(&["inspect", "--format", "ngsim", path_str(&xml)]);
+        let output = mmntp(&["inspect", "--format", "ngsim", s(&xml)]);
         assert_clean_failure(&output, "USA_US101-3_4_T-1.xml");
     }
 }
@@ -420,9 +400,9 @@ fn every_command_has_help() {
 fn simulate_rejects_bad_options_in_one_sentence() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("x");
-    let output = mmntp(&["simulate", "--out", path_str(&out), "--lanes", "9"]);
+    let output = mmntp(&["simulate", "--out", s(&out), "--lanes", "9"]);
     assert_clean_failure(&output, "lanes");
-    let output = mmntp(&["simulate", "--out", path_str(&out), "--recordings", "0"]);
+    let output = mmntp(&["simulate", "--out", s(&out), "--recordings", "0"]);
     assert_clean_failure(&output, "--recordings");
 }
 
@@ -460,7 +440,7 @@ fn a_closed_stdout_is_not_a_panic() {
         .args([
             "simulate",
             "--out",
-            path_str(&out),
+            s(&out),
             "--recordings",
             "2",
             "--minutes",

@@ -3,11 +3,14 @@
 //! conventions checked against the recording itself.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
 use mmntp_cli::glue;
 use mmntp_data::{prepare, write_synthetic, Dataset, PrepareConfig, SimulationConfig};
+
+mod common;
+use common::{mmntp, s};
 
 const TINY_CONFIG: &str = "\
 [model]
@@ -32,17 +35,6 @@ struct Fixture {
     recordings: PathBuf,
     dataset: PathBuf,
     run: PathBuf,
-}
-
-fn mmntp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mmntp"))
-        .args(args)
-        .output()
-        .expect("the mmntp binary starts")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
 }
 
 fn ok(out: &Output, what: &str) {
