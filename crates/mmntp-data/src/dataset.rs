@@ -22,7 +22,7 @@ use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::{LK, MANOEUVRES};
 use crate::recording::Recording;
 use crate::split::{balance_by, split_tracks, Split, SplitConfig, Statistics};
-use crate::store::{StoredSplit, SvTracks};
+use crate::store::{NormalisedInputs, StoredSplit, SvTracks};
 use crate::windows::{
     track_labels, track_samples, track_windows, windows_from_samples, WindowConfig, WindowSet,
 };
@@ -30,7 +30,9 @@ use crate::windows::{
 /// Version of the dataset directory's files; bump on any change of their content.
 /// 2: SV boxes rebuilt from `surroundings.bin`, shared steps of consecutive windows stored
 /// once, normalised inputs recomputed.
-pub const FORMAT_VERSION: u32 = 2;
+/// 3: every `.bin` payload is a sequence of chunks, one per recording, so that preparation
+/// writes a recording's windows as soon as they are built.
+pub const FORMAT_VERSION: u32 = 3;
 const MAGIC: [u8; 8] = *b"MMNTPDS\0";
 const HEADER: usize = 8 + 4 + 8 + 8;
 pub const META_FILE: &str = "meta.json";
@@ -121,7 +123,7 @@ pub struct Dataset {
 
 /// Seeds the balancing of one split from the dataset seed, so that train and val draw
 /// different lane-keep windows.
-fn balance_seed(seed: u64, split: Split) -> u64 {
+pub(crate) fn balance_seed(seed: u64, split: Split) -> u64 {
     let salt = match split {
         Split::Train => 0x7472_6169_6e00_0000,
         Split::Val => 0x7661_6c00_0000_0000,
@@ -400,7 +402,8 @@ pub fn checksum(bytes: &[u8]) -> u64 {
 }
 
 /// Passes writes through and checksums them.
-struct Checksummed<W> {
+#[derive(Debug)]
+pub(crate) struct Checksummed<W> {
     inner: W,
     sum: Checksum,
 }
@@ -426,40 +429,129 @@ fn header(sum: &Checksum) -> [u8; HEADER] {
     header
 }
 
-/// Encodes the payload into `out`, returning its checksum state.
-fn encode_payload<W: Write>(value: &impl Serialize, out: W) -> Result<Checksum, std::io::Error> {
-    let mut writer = Checksummed {
-        inner: out,
-        sum: Checksum::default(),
-    };
-    bincode::serde::encode_into_std_write(value, &mut writer, bincode_config()).map_err(
+/// Encodes one chunk of a payload into `writer`.
+fn encode_chunk<W: Write>(
+    value: &impl Serialize,
+    writer: &mut Checksummed<W>,
+) -> Result<(), std::io::Error> {
+    bincode::serde::encode_into_std_write(value, writer, bincode_config()).map_err(
         |e| match e {
             bincode::error::EncodeError::Io { inner, .. } => inner,
             other => std::io::Error::other(other.to_string()),
         },
     )?;
-    Ok(writer.sum)
+    Ok(())
 }
 
-/// One `.bin` file's bytes: header, then `value`'s payload.
-fn encode_file(value: &impl Serialize) -> Result<Vec<u8>, std::io::Error> {
-    let mut bytes = vec![0u8; HEADER];
-    let sum = encode_payload(value, &mut bytes)?;
-    bytes[..HEADER].copy_from_slice(&header(&sum));
+/// One `.bin` file's bytes: header, then the chunks one after the other.
+fn encode_file<T: Serialize>(
+    chunks: impl IntoIterator<Item = T>,
+) -> Result<Vec<u8>, std::io::Error> {
+    let mut writer = Checksummed {
+        inner: vec![0u8; HEADER],
+        sum: Checksum::default(),
+    };
+    for chunk in chunks {
+        encode_chunk(&chunk, &mut writer)?;
+    }
+    let mut bytes = writer.inner;
+    bytes[..HEADER].copy_from_slice(&header(&writer.sum));
     Ok(bytes)
 }
 
-/// One split file's bytes, as [`Dataset::save`] writes them.
+/// The runs of consecutive windows of one recording: a split file's chunks.
+fn recording_runs(windows: &WindowSet) -> Vec<std::ops::Range<usize>> {
+    let mut runs = Vec::new();
+    let mut start = 0;
+    for w in 1..=windows.len() {
+        if w == windows.len() || windows.recording[w] != windows.recording[start] {
+            runs.push(start..w);
+            start = w;
+        }
+    }
+    runs
+}
+
+/// One split file's bytes, as [`Dataset::save`] writes them: one chunk per run of windows of
+/// the same recording, as streaming preparation writes them one recording at a time.
 pub fn encode_split(dataset: &Dataset, split: Split) -> Result<Vec<u8>, String> {
     let windows = dataset.split(split);
     windows.check_layout()?;
-    let stored = StoredSplit::encode(windows, &dataset.surroundings, &dataset.statistics);
-    encode_file(&stored).map_err(|e| e.to_string())
+    let runs = recording_runs(windows);
+    let chunks: Vec<StoredSplit> = runs
+        .into_par_iter()
+        .map(|run| {
+            let part;
+            let set = if run.len() == windows.len() {
+                windows
+            } else {
+                part = windows.select(&run.collect::<Vec<_>>());
+                &part
+            };
+            StoredSplit::encode(
+                set,
+                &dataset.surroundings,
+                NormalisedInputs::Check(&dataset.statistics),
+            )
+        })
+        .collect();
+    encode_file(chunks).map_err(|e| e.to_string())
 }
 
-/// The bytes of `surroundings.bin`.
+/// The bytes of `surroundings.bin`: one chunk per recording.
 pub fn encode_surroundings(dataset: &Dataset) -> Result<Vec<u8>, String> {
-    encode_file(&dataset.surroundings).map_err(|e| e.to_string())
+    encode_file(dataset.surroundings.per_recording()).map_err(|e| e.to_string())
+}
+
+/// A `.bin` file written chunk by chunk: a temporary file in the target's directory whose
+/// header is filled in (seek back) once the payload's length and checksum are known, then
+/// renamed onto the target. Dropped unfinished, the temporary file is deleted.
+#[derive(Debug)]
+pub(crate) struct ChunkFile {
+    path: PathBuf,
+    writer: Checksummed<std::io::BufWriter<tempfile::NamedTempFile>>,
+}
+
+impl ChunkFile {
+    pub(crate) fn create(path: &Path) -> Result<ChunkFile, DataError> {
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let file = temp_file_in(dir).map_err(io_error(path))?;
+        let mut inner = std::io::BufWriter::with_capacity(1 << 20, file);
+        inner.write_all(&[0u8; HEADER]).map_err(io_error(path))?;
+        Ok(ChunkFile {
+            path: path.to_owned(),
+            writer: Checksummed {
+                inner,
+                sum: Checksum::default(),
+            },
+        })
+    }
+
+    pub(crate) fn push(&mut self, chunk: &impl Serialize) -> Result<(), DataError> {
+        encode_chunk(chunk, &mut self.writer).map_err(io_error(&self.path))
+    }
+
+    pub(crate) fn finish(self) -> Result<(), DataError> {
+        use std::io::{Seek, SeekFrom};
+        let ChunkFile { path, writer } = self;
+        let header = header(&writer.sum);
+        let mut file = writer
+            .inner
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .map_err(io_error(&path))?;
+        file.seek(SeekFrom::Start(0)).map_err(io_error(&path))?;
+        file.write_all(&header).map_err(io_error(&path))?;
+        file.as_file().sync_all().map_err(io_error(&path))?;
+        file.persist(&path).map_err(|e| DataError::Io {
+            path: path.clone(),
+            source: e.error,
+        })?;
+        Ok(())
+    }
 }
 
 /// Checks a `.bin` file's header and checksum and returns its payload; `path` only names
@@ -507,54 +599,80 @@ fn checked_payload<'a>(path: &Path, bytes: &'a [u8]) -> Result<&'a [u8], DataErr
     Ok(payload)
 }
 
-/// Decodes a checked payload, all of it.
-fn decode_payload<T: serde::de::DeserializeOwned>(
+/// Decodes a checked payload, all of it, chunk by chunk.
+fn decode_chunks<T: serde::de::DeserializeOwned>(
     path: &Path,
-    payload: &[u8],
-) -> Result<T, DataError> {
+    mut payload: &[u8],
+) -> Result<Vec<T>, DataError> {
     let corrupt = |reason: String| DataError::CorruptDataset {
         path: path.to_owned(),
         reason,
     };
-    let (value, used): (T, usize) = bincode::serde::decode_from_slice(payload, bincode_config())
-        .map_err(|e| corrupt(e.to_string()))?;
-    if used != payload.len() {
-        return Err(corrupt(format!(
-            "{} bytes after the end of the data",
-            payload.len() - used
-        )));
+    let mut chunks = Vec::new();
+    while !payload.is_empty() {
+        let (value, used): (T, usize) =
+            bincode::serde::decode_from_slice(payload, bincode_config())
+                .map_err(|e| corrupt(format!("chunk {}: {e}", chunks.len() + 1)))?;
+        chunks.push(value);
+        payload = &payload[used..];
     }
-    Ok(value)
+    Ok(chunks)
 }
 
 /// Decodes `surroundings.bin`; `path` only names the file in errors.
 pub fn decode_surroundings(path: &Path, bytes: &[u8]) -> Result<SvTracks, DataError> {
     let payload = checked_payload(path, bytes)?;
-    let mut svs: SvTracks = decode_payload(path, payload)?;
-    svs.finish().map_err(|reason| DataError::CorruptDataset {
+    let corrupt = |reason: String| DataError::CorruptDataset {
         path: path.to_owned(),
         reason,
-    })?;
+    };
+    let mut svs = SvTracks::default();
+    for part in decode_chunks::<SvTracks>(path, payload)? {
+        svs.append(part).map_err(corrupt)?;
+    }
+    svs.finish().map_err(corrupt)?;
     Ok(svs)
 }
 
 /// Decodes one split file's bytes, rebuilding what is not stored from `surroundings` and
-/// `statistics`; `path` only names the file in errors.
+/// `statistics`; `path` only names the file in errors, `layout` gives an empty split its
+/// window layout.
 pub fn decode_split(
     path: &Path,
     bytes: &[u8],
     surroundings: &SvTracks,
     statistics: &Statistics,
+    layout: &WindowConfig,
 ) -> Result<WindowSet, DataError> {
     let payload = checked_payload(path, bytes)?;
-    let stored: StoredSplit = decode_payload(path, payload)?;
+    let chunks: Vec<StoredSplit> = decode_chunks(path, payload)?;
     let corrupt = |reason: String| DataError::CorruptDataset {
         path: path.to_owned(),
         reason,
     };
-    let windows = stored.decode(surroundings, statistics).map_err(corrupt)?;
-    windows.check_layout().map_err(corrupt)?;
-    Ok(windows)
+    let parts = chunks
+        .into_par_iter()
+        .enumerate()
+        .map(|(k, stored)| {
+            let windows = stored
+                .decode(surroundings, statistics)
+                .map_err(|e| format!("chunk {}: {e}", k + 1))?;
+            windows
+                .check_layout()
+                .map_err(|e| format!("chunk {}: {e}", k + 1))?;
+            if (windows.observed, windows.predicted, windows.change_periods)
+                != (layout.observed, layout.predicted, layout.change_periods)
+            {
+                return Err(format!(
+                    "chunk {}: window layout differs from meta.json",
+                    k + 1
+                ));
+            }
+            Ok(windows)
+        })
+        .collect::<Result<Vec<_>, String>>()
+        .map_err(corrupt)?;
+    Ok(WindowSet::concat(layout, parts))
 }
 
 impl Dataset {
@@ -655,7 +773,13 @@ impl Dataset {
         let read = |split: Split| -> Result<WindowSet, DataError> {
             let path = Self::split_path(dir, split);
             let bytes = fs::read(&path).map_err(io_error(&path))?;
-            let set = decode_split(&path, &bytes, &surroundings, &meta.statistics)?;
+            let set = decode_split(
+                &path,
+                &bytes,
+                &surroundings,
+                &meta.statistics,
+                &meta.config.windows,
+            )?;
             let w = &meta.config.windows;
             let layout_matches = set.observed == w.observed
                 && set.predicted == w.predicted

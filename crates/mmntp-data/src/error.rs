@@ -208,6 +208,11 @@ pub enum DataError {
     NoTrainingWindows,
     #[error("invalid configuration: {reason}")]
     InvalidConfig { reason: String },
+    #[error(
+        "recording {recording} differs from the one surveyed before (was its file changed \
+         during preparation?): {reason}"
+    )]
+    RecordingChanged { recording: String, reason: String },
 }
 
 pub type Result<T, E = DataError> = std::result::Result<T, E>;

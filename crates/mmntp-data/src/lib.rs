@@ -19,6 +19,7 @@ pub mod npz;
 pub mod recording;
 pub mod split;
 pub mod store;
+pub mod stream;
 pub mod synthetic;
 pub mod windows;
 
@@ -38,5 +39,6 @@ pub use ngsim::{
 pub use npz::export_npz;
 pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
 pub use split::{Split, SplitConfig, Statistics};
+pub use stream::{prepare_into, DatasetBuilder, DatasetPlan, DatasetWriter};
 pub use synthetic::{simulate, write_synthetic, SimulationConfig};
 pub use windows::{WindowConfig, WindowSet};

@@ -29,7 +29,11 @@ use crate::windows::{bulk, WindowSet, BOX_FIELDS};
 /// [`WindowSet::sv_boxes`] is computed from.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SvTracks {
-    /// Frames per step, per recording (indexed like [`WindowSet::recording`]).
+    /// The recording `decimation[0]` belongs to: 0 for a whole dataset, the recording's
+    /// index for the part of one recording (a chunk of `surroundings.bin`).
+    first_recording: u32,
+    /// Frames per step, per recording from `first_recording` on (indexed like
+    /// [`WindowSet::recording`] less `first_recording`).
     decimation: Vec<i64>,
     /// `(recording, track id)`, sorted.
     key: Vec<(u32, u32)>,
@@ -54,13 +58,23 @@ pub struct SvTracks {
 impl SvTracks {
     /// The centres the SV boxes of `sets` need, taken from the recordings.
     pub(crate) fn of(indexes: &[RecordingIndex<'_>], sets: &[&WindowSet]) -> SvTracks {
+        Self::of_recordings(0, indexes, sets)
+    }
+
+    /// [`SvTracks::of`] where `indexes[k]` is recording `first + k`: windows of other
+    /// recordings are skipped, so one recording's part can be built on its own.
+    pub(crate) fn of_recordings(
+        first: u32,
+        indexes: &[RecordingIndex<'_>],
+        sets: &[&WindowSet],
+    ) -> SvTracks {
         // Needed step frames per SV, as an inclusive range clipped to the track.
         let mut ranges: BTreeMap<(u32, u32), (i64, i64)> = BTreeMap::new();
         for set in sets {
             let p = set.predicted as i64;
             for w in 0..set.len() {
                 let r = set.recording[w];
-                let Some(index) = indexes.get(r as usize) else {
+                let Some(index) = r.checked_sub(first).and_then(|k| indexes.get(k as usize)) else {
                     continue;
                 };
                 let dec = index.decimation;
@@ -87,11 +101,12 @@ impl SvTracks {
             }
         }
         let mut out = SvTracks {
+            first_recording: first,
             decimation: indexes.iter().map(|i| i.decimation).collect(),
             ..SvTracks::default()
         };
         for ((r, id), (lo, hi)) in ranges {
-            let index = &indexes[r as usize];
+            let index = &indexes[(r - first) as usize];
             let track = index.track(id).expect("ranges hold located tracks only");
             let dec = index.decimation;
             out.key.push((r, id));
@@ -132,6 +147,11 @@ impl SvTracks {
         if self.decimation.iter().any(|&d| d <= 0) {
             return Err("a decimation factor is not positive".to_owned());
         }
+        let covered =
+            self.first_recording as usize..self.first_recording as usize + self.decimation.len();
+        if self.key.iter().any(|k| !covered.contains(&(k.0 as usize))) {
+            return Err("a surrounding vehicle of a recording the table does not cover".to_owned());
+        }
         let mut offsets = Vec::with_capacity(n + 1);
         let mut total = 0usize;
         offsets.push(0);
@@ -150,6 +170,64 @@ impl SvTracks {
         Ok(())
     }
 
+    /// Frames per step of recording `r`, if this table covers it.
+    fn decimation_of(&self, r: u32) -> Option<i64> {
+        let k = r.checked_sub(self.first_recording)?;
+        self.decimation.get(k as usize).copied()
+    }
+
+    /// Recordings covered.
+    pub fn recordings(&self) -> usize {
+        self.decimation.len()
+    }
+
+    /// One table per recording covered, in order: what `surroundings.bin` stores, so that
+    /// preparation can write each recording's part as soon as it is done.
+    pub(crate) fn per_recording(&self) -> Vec<SvTracks> {
+        let mut start = 0usize;
+        (0..self.decimation.len())
+            .map(|k| {
+                let r = self.first_recording + k as u32;
+                let end = start + self.key[start..].partition_point(|key| key.0 == r);
+                let (c0, c1) = (self.offsets[start], self.offsets[end]);
+                let part = SvTracks {
+                    first_recording: r,
+                    decimation: vec![self.decimation[k]],
+                    key: self.key[start..end].to_vec(),
+                    first_frame: self.first_frame[start..end].to_vec(),
+                    steps: self.steps[start..end].to_vec(),
+                    length: self.length[start..end].to_vec(),
+                    width: self.width[start..end].to_vec(),
+                    centre_x: self.centre_x[c0..c1].to_vec(),
+                    centre_y: self.centre_y[c0..c1].to_vec(),
+                    offsets: Vec::new(),
+                };
+                start = end;
+                part
+            })
+            .collect()
+    }
+
+    /// Appends the next recordings' table (decoded, not yet [`SvTracks::finish`]ed).
+    pub(crate) fn append(&mut self, part: SvTracks) -> Result<(), String> {
+        let expected = self.first_recording as usize + self.decimation.len();
+        if part.first_recording as usize != expected {
+            return Err(format!(
+                "surroundings of recording {} where recording {expected} was due",
+                part.first_recording
+            ));
+        }
+        self.decimation.extend(part.decimation);
+        self.key.extend(part.key);
+        self.first_frame.extend(part.first_frame);
+        self.steps.extend(part.steps);
+        self.length.extend(part.length);
+        self.width.extend(part.width);
+        self.centre_x.extend(part.centre_x);
+        self.centre_y.extend(part.centre_y);
+        Ok(())
+    }
+
     /// Tracks stored.
     pub fn len(&self) -> usize {
         self.key.len()
@@ -164,7 +242,7 @@ impl SvTracks {
     fn rebuild_boxes(&self, set: &WindowSet, w: usize, out: &mut [f32]) {
         out.fill(f32::NAN);
         let r = set.recording[w];
-        let Some(&dec) = self.decimation.get(r as usize) else {
+        let Some(dec) = self.decimation_of(r) else {
             return;
         };
         let direction = set.driving_direction(w);
@@ -289,8 +367,19 @@ fn is_shift(set: &WindowSet, w: usize, d: usize) -> bool {
     })
 }
 
+/// How a split's normalised inputs reach the file.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum NormalisedInputs<'a> {
+    /// Recomputed on load when these statistics reproduce them bit for bit, else stored.
+    Check(&'a Statistics),
+    /// Recomputed on load from the dataset's statistics: for windows written before the
+    /// statistics are known (streaming preparation), whose normalised inputs are by
+    /// construction those statistics applied to the raw ones.
+    FromFinalStatistics,
+}
+
 impl StoredSplit {
-    pub(crate) fn encode(set: &WindowSet, svs: &SvTracks, statistics: &Statistics) -> Self {
+    pub(crate) fn encode(set: &WindowSet, svs: &SvTracks, normalised: NormalisedInputs) -> Self {
         let (o, p) = (set.observed, set.predicted);
         let n_steps = o + p;
         let mut out = StoredSplit {
@@ -316,7 +405,7 @@ impl StoredSplit {
                 && set.recording[w] == set.recording[w - 1]
                 && set.track_id[w] == set.track_id[w - 1])
                 .then(|| {
-                    let dec = *svs.decimation.get(set.recording[w] as usize)?;
+                    let dec = svs.decimation_of(set.recording[w])?;
                     let frames = set.last_observed_frame[w] - set.last_observed_frame[w - 1];
                     (frames > 0 && frames % dec == 0).then(|| (frames / dec) as usize)
                 })
@@ -334,14 +423,16 @@ impl StoredSplit {
             }
             out.labels.extend_from_slice(&set.labels(w)[new_from..]);
         }
-        out.normalised = if set.inputs_normalised.is_empty() {
-            0
-        } else {
-            if same_bits(&statistics.normalised(&set.inputs), &set.inputs_normalised) {
-                1
-            } else {
-                out.normalised_inputs = set.inputs_normalised.clone();
-                2
+        out.normalised = match normalised {
+            NormalisedInputs::FromFinalStatistics => 1,
+            NormalisedInputs::Check(_) if set.inputs_normalised.is_empty() => 0,
+            NormalisedInputs::Check(statistics) => {
+                if same_bits(&statistics.normalised(&set.inputs), &set.inputs_normalised) {
+                    1
+                } else {
+                    out.normalised_inputs = set.inputs_normalised.clone();
+                    2
+                }
             }
         };
         let per_window = p * SV_SLOTS * BOX_FIELDS;
