@@ -251,6 +251,10 @@ impl DatasetBuilder {
                 }
             }
         }
+        // Known now, so that nothing is written for a dataset that cannot be made.
+        if (0..vehicles.len()).all(|v| assignment[v] != Split::Train || kept[v].is_empty()) {
+            return Err(DataError::NoTrainingWindows);
+        }
         let mut kept = kept.into_iter().zip(assignment);
         let recordings = self
             .recordings
@@ -332,8 +336,10 @@ impl DatasetPlan {
     }
 
     /// Starts writing the dataset directory `dir` (created if needed). Nothing in it is
-    /// replaced before [`DatasetWriter::finish`]: the files grow as temporary files.
+    /// replaced before [`DatasetWriter::finish`]: the files grow as temporary files, deleted
+    /// (with the directory, if this created it) when the writer is dropped unfinished.
     pub fn write_to(self, dir: &Path) -> Result<DatasetWriter, DataError> {
+        let created = !dir.exists();
         fs::create_dir_all(dir).map_err(|source| DataError::Io {
             path: dir.to_owned(),
             source,
@@ -343,8 +349,9 @@ impl DatasetPlan {
         let [train, val, test] = files;
         Ok(DatasetWriter {
             dir: dir.to_owned(),
-            splits: [train?, val?, test?],
-            surroundings: ChunkFile::create(&dir.join(SURROUNDINGS_FILE))?,
+            created,
+            splits: vec![train?, val?, test?],
+            surroundings: Some(ChunkFile::create(&dir.join(SURROUNDINGS_FILE))?),
             statistics: None,
             counts: Split::ALL.map(|split| SplitCounts {
                 split,
@@ -363,9 +370,12 @@ impl DatasetPlan {
 #[derive(Debug)]
 pub struct DatasetWriter {
     dir: PathBuf,
+    /// Whether [`DatasetPlan::write_to`] created `dir` (removed again if unfinished).
+    created: bool,
     plan: DatasetPlan,
-    splits: [ChunkFile; 3],
-    surroundings: ChunkFile,
+    /// Train, val, test; empty once finished.
+    splits: Vec<ChunkFile>,
+    surroundings: Option<ChunkFile>,
     statistics: Option<Statistics>,
     counts: [SplitCounts; 3],
     /// The recording `add` expects next.
@@ -463,7 +473,9 @@ impl DatasetWriter {
                 all.windows_by_manoeuvre[m] += part.windows_by_manoeuvre[m];
             }
         }
-        self.surroundings.push(&surroundings)?;
+        if let Some(file) = &mut self.surroundings {
+            file.push(&surroundings)?;
+        }
         self.next += 1;
         Ok(())
     }
@@ -475,7 +487,7 @@ impl DatasetWriter {
 
     /// Moves the files into place and writes `meta.json` last. Fails, writing nothing, when
     /// recordings are missing or the training split is empty.
-    pub fn finish(self) -> Result<DatasetMeta, DataError> {
+    pub fn finish(mut self) -> Result<DatasetMeta, DataError> {
         if self.next != self.plan.recordings.len() {
             return Err(DataError::InvalidConfig {
                 reason: format!(
@@ -487,18 +499,28 @@ impl DatasetWriter {
         }
         let statistics = self
             .statistics
+            .clone()
             .filter(|_| self.counts[0].windows > 0)
             .ok_or(DataError::NoTrainingWindows)?;
         let meta = DatasetMeta {
             format_version: FORMAT_VERSION,
-            config: self.plan.config,
-            recordings: self.plan.recordings.into_iter().map(|r| r.name).collect(),
+            config: self.plan.config.clone(),
+            recordings: self
+                .plan
+                .recordings
+                .iter()
+                .map(|r| r.name.clone())
+                .collect(),
             feature_names: FEATURE_NAMES.iter().map(|s| (*s).to_owned()).collect(),
             statistics,
             counts: self.counts.to_vec(),
         };
-        self.surroundings.finish()?;
-        for file in self.splits {
+        // From here on the directory holds (some of) the new files: keep it.
+        self.created = false;
+        if let Some(file) = self.surroundings.take() {
+            file.finish()?;
+        }
+        for file in std::mem::take(&mut self.splits) {
             file.finish()?;
         }
         let path = self.dir.join(META_FILE);
@@ -508,6 +530,18 @@ impl DatasetWriter {
         })?;
         write_atomic(&path, &json)?;
         Ok(meta)
+    }
+}
+
+impl Drop for DatasetWriter {
+    fn drop(&mut self) {
+        // The temporary files go first, so that a directory this writer made is empty.
+        self.splits.clear();
+        self.surroundings = None;
+        if self.created {
+            // Fails harmlessly if something else was put there meanwhile.
+            let _ = fs::remove_dir(&self.dir);
+        }
     }
 }
 

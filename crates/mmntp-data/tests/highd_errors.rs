@@ -589,3 +589,125 @@ fn lane_ids_outside_the_track_carriageway_name_row_and_column() {
         }
     }
 }
+
+fn read_repaired(dir: &TempDir) -> Result<mmntp_data::highd::HighdRead, DataError> {
+    let options = HighdReadOptions {
+        frame_repair: FrameRepair::SortAndFill,
+    };
+    read_highd_with(dir.path(), "01", options)
+}
+
+#[test]
+fn missing_values_in_used_columns_are_dropped_and_interpolated_with_repair() {
+    // Track 1's frame 3 is line 10; each kind of missing value in a few of the columns the
+    // reader uses (a real, an integer, the id itself).
+    for (column, value) in [
+        ("x", "NaN"),
+        ("yVelocity", "inf"),
+        ("xAcceleration", ""),
+        ("laneId", "nan"),
+        ("precedingId", " "),
+        ("frame", "-inf"),
+        ("id", ""),
+    ] {
+        let dir = fixture_copy();
+        set_cell(&dir, "tracks", 10, column, value);
+        let err = read_err(&dir);
+        assert!(
+            matches!(
+                &err,
+                DataError::NonFinite { row: 10, column: c, .. }
+                | DataError::InvalidNumber { row: 10, column: c, .. } if c == column
+            ),
+            "{column}={value:?}: {err:?}"
+        );
+        let repaired = read_repaired(&dir).unwrap_or_else(|e| panic!("{column}: {e}"));
+        let r = repaired.repairs;
+        assert_eq!(
+            (
+                r.rows_with_missing_values,
+                r.frames_interpolated,
+                r.tracks_repaired
+            ),
+            (1, 1, 1),
+            "{column}"
+        );
+        let t = repaired
+            .recording
+            .tracks
+            .iter()
+            .find(|t| t.id == 1)
+            .unwrap();
+        assert_eq!(t.frame, vec![1, 2, 3, 4], "{column}");
+        // Midpoint of frames 2 (x 101.20) and 4 (x 103.60): 102.40, the dropped row's value.
+        assert!((t.x[2] - 102.4).abs() < 1e-9, "{column}: {}", t.x[2]);
+        // The lane is carried from frame 2, not taken from the dropped row.
+        assert_eq!(t.lane_id[2], 6, "{column}");
+        // Every other track is untouched.
+        let clean = read_highd(fixture_copy().path(), "01").unwrap();
+        for (a, b) in repaired.recording.tracks.iter().zip(&clean.tracks) {
+            if a.id != 1 {
+                assert_eq!(a, b, "{column}");
+            }
+        }
+    }
+}
+
+#[test]
+fn missing_values_at_a_tracks_ends_shorten_it() {
+    let dir = fixture_copy();
+    // Track 1's first frame (line 2) and last frame (line 14).
+    set_cell(&dir, "tracks", 2, "y", "NaN");
+    set_cell(&dir, "tracks", 14, "x", "");
+    let repaired = read_repaired(&dir).unwrap();
+    let t = repaired
+        .recording
+        .tracks
+        .iter()
+        .find(|t| t.id == 1)
+        .unwrap();
+    assert_eq!(t.frame, vec![2, 3]);
+    assert_eq!(repaired.repairs.rows_with_missing_values, 2);
+    assert_eq!(repaired.repairs.frames_interpolated, 0);
+}
+
+#[test]
+fn repair_leaves_non_numbers_and_metadata_errors_alone() {
+    let dir = fixture_copy();
+    set_cell(&dir, "tracks", 10, "x", "abc");
+    assert!(matches!(
+        read_repaired(&dir),
+        Err(DataError::InvalidNumber { row: 10, .. })
+    ));
+    let dir = fixture_copy();
+    set_cell(&dir, "tracksMeta", 2, "height", "nan");
+    assert!(matches!(
+        read_repaired(&dir),
+        Err(DataError::NonFinite { row: 2, .. })
+    ));
+    // Every row of track 1 missing: nothing is left to keep.
+    let dir = fixture_copy();
+    for line in [2, 6, 10, 14] {
+        set_cell(&dir, "tracks", line, "x", "NaN");
+    }
+    assert!(matches!(
+        read_repaired(&dir),
+        Err(DataError::InvalidValue { ref column, .. }) if column == "id"
+    ));
+}
+
+#[test]
+fn columns_the_reader_does_not_use_may_hold_anything() {
+    // thw, ttc and dhw are derived values the pipeline recomputes; highD itself writes
+    // placeholders there, so NaN or text in them is no reason to reject a recording.
+    let dir = fixture_copy();
+    set_cell(&dir, "tracks", 10, "thw", "NaN");
+    set_cell(&dir, "tracks", 6, "ttc", "n/a");
+    set_cell(&dir, "tracks", 14, "dhw", "");
+    let read = read_highd_with(dir.path(), "01", HighdReadOptions::default()).unwrap();
+    assert_eq!(
+        read.recording,
+        read_highd(fixture_copy().path(), "01").unwrap()
+    );
+    assert_eq!(read.repairs, mmntp_data::highd::FrameRepairs::default());
+}

@@ -152,7 +152,10 @@ fn a_recording_changed_between_the_passes_is_an_error_and_nothing_is_written() {
         DataError::RecordingChanged { recording, .. } => assert_eq!(recording, "02"),
         other => panic!("{other}"),
     }
-    assert!(files(&out).is_empty(), "{:?}", files(&out));
+    assert!(
+        !out.exists(),
+        "the directory made for the dataset is removed again"
+    );
 }
 
 #[test]
@@ -173,6 +176,7 @@ fn every_surveyed_recording_must_be_added_and_names_must_differ() {
     ));
     let err = writer.finish().unwrap_err();
     assert!(err.to_string().contains("1 of 3"), "{err}");
+    // The directory existed before: it stays, without a trace of the attempt.
     assert!(files(dir.path()).is_empty());
 
     let mut builder = DatasetBuilder::new(&PrepareConfig::default()).unwrap();

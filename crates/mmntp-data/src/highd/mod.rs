@@ -72,10 +72,13 @@ pub enum FrameRepair {
     /// highD files never need repair, so needing it means the file is not what it claims).
     #[default]
     Reject,
-    /// Sort each track's rows by frame, drop repeated frames (the first row in the file
-    /// wins), and fill skipped frames by linear interpolation of positions, velocities and
-    /// accelerations (lane and neighbours carried from the earlier row). What was done is
-    /// counted in [`FrameRepairs`].
+    /// Drop rows of `XX_tracks.csv` with a missing value (NaN, an infinity or an empty
+    /// cell) in a column the reader uses, sort each track's rows by frame, drop repeated
+    /// frames (the first row in the file wins), and fill skipped frames of up to 5 s by
+    /// linear interpolation of positions, velocities and accelerations (lane and neighbours
+    /// carried from the earlier row); rows dropped at a track's start or end shorten it.
+    /// What was done is counted in [`FrameRepairs`]. Missing values in the metadata files
+    /// and text that is no number at all stay errors.
     SortAndFill,
 }
 
@@ -96,6 +99,9 @@ pub struct FrameRepairs {
     pub duplicate_rows_dropped: usize,
     /// Rows added by interpolation to close gaps.
     pub frames_interpolated: usize,
+    /// Rows dropped because a column the reader uses held NaN, an infinity or nothing; the
+    /// gap inside the track is then interpolated like any other (ends are cut off).
+    pub rows_with_missing_values: usize,
 }
 
 /// Everything [`read_highd_with`] returns.

@@ -76,6 +76,19 @@ pub fn find_highd_recordings(dir: impl AsRef<Path>) -> Result<Vec<String>> {
 struct Columns {
     path: PathBuf,
     headers: ByteRecord,
+    /// Rows of `XX_tracks.csv` with a missing value (see [`is_missing_value`]) are kept as
+    /// placeholders marked in [`ParsedRows::missing`] instead of failing the read.
+    drop_missing: bool,
+}
+
+/// Whether a cell parse failed on a missing value: an empty cell, NaN or an infinity (what
+/// exporters write for "no measurement"), as opposed to text that is no number at all.
+fn is_missing_value(error: &DataError) -> bool {
+    match error {
+        DataError::NonFinite { .. } => true,
+        DataError::InvalidNumber { value, .. } => value.trim().is_empty(),
+        _ => false,
+    }
 }
 
 /// A CSV file with a header, read record by record without per-cell allocation.
@@ -126,6 +139,7 @@ impl Table {
             columns: Columns {
                 path: path.to_path_buf(),
                 headers,
+                drop_missing: false,
             },
             reader,
             lines: LineCounter::new(1),
@@ -583,6 +597,9 @@ struct ParsedRows {
     motion: Vec<[f64; 6]>,
     lane_id: Vec<i32>,
     neighbours: Vec<[u32; 8]>,
+    /// Positions (ascending) of placeholder rows for rows with a missing value: their `id`
+    /// is 0 when the id itself is missing, the other values are meaningless.
+    missing: Vec<usize>,
 }
 
 /// A chunk's rows up to its first bad cell, and that error.
@@ -599,11 +616,38 @@ fn with_capacity(capacity: usize) -> ParsedRows {
         motion: Vec::with_capacity(capacity),
         lane_id: Vec::with_capacity(capacity),
         neighbours: Vec::with_capacity(capacity),
+        missing: Vec::new(),
     }
 }
 
-/// Parses one data row whose cells `cell(column)` returns.
+/// Parses one data row whose cells `cell(column)` returns; with `drop_missing`, a row with a
+/// missing value becomes a placeholder listed in `rows.missing`.
 fn parse_row<'a>(
+    columns: &Columns,
+    cols: &TrackColumns,
+    row: usize,
+    cell: impl Fn(usize) -> &'a [u8] + Copy,
+    rows: &mut ParsedRows,
+) -> Result<()> {
+    match parse_values(columns, cols, row, cell, rows) {
+        Err(e) if columns.drop_missing && is_missing_value(&e) => {
+            let id = columns
+                .int_cell_as(cell(cols.id), cols.id, row, "track id")
+                .unwrap_or(0);
+            rows.missing.push(rows.id.len());
+            rows.line.push(row);
+            rows.id.push(id);
+            rows.frame.push(0);
+            rows.motion.push([0.0; 6]);
+            rows.lane_id.push(0);
+            rows.neighbours.push([0; 8]);
+            Ok(())
+        }
+        other => other,
+    }
+}
+
+fn parse_values<'a>(
     columns: &Columns,
     cols: &TrackColumns,
     row: usize,
@@ -760,7 +804,10 @@ fn needs_csv_parser(data: &[u8]) -> bool {
 /// parses with line numbers relative to its start, so that nothing scans the whole file
 /// on one thread; the numbers are made absolute afterwards from the chunks' line counts.
 /// A file that needs the general parser anywhere is parsed in one piece by the csv crate.
-fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRows>)> {
+fn parse_tracks_file(
+    path: &Path,
+    drop_missing: bool,
+) -> Result<(Columns, TrackColumns, Vec<ChunkRows>)> {
     let bytes = read_file(path)?;
     let builder = || {
         let mut b = ReaderBuilder::new();
@@ -790,6 +837,7 @@ fn parse_tracks_file(path: &Path) -> Result<(Columns, TrackColumns, Vec<ChunkRow
     let columns = Columns {
         path: path.to_path_buf(),
         headers,
+        drop_missing,
     };
     let cols = TrackColumns::find(&columns)?;
     // A highD row is about 110 bytes; reserving from that avoids most regrowth.
@@ -911,7 +959,8 @@ fn read_tracks(
     lanes: &LaneIds,
 ) -> Result<(Vec<Track>, FrameRepairs)> {
     let path = &paths.tracks;
-    let (columns, cols, chunks) = parse_tracks_file(path)?;
+    let drop_missing = repair == FrameRepair::SortAndFill;
+    let (columns, cols, chunks) = parse_tracks_file(path, drop_missing)?;
     let (mut tracks, metas): (Vec<Track>, Vec<TrackMeta>) = metas.into_iter().unzip();
     for (track, meta) in tracks.iter_mut().zip(&metas) {
         // The metadata says how long each track is; trust it only as far as is sane.
@@ -935,6 +984,10 @@ fn read_tracks(
     let index: HashMap<u32, usize> = tracks.iter().enumerate().map(|(i, t)| (t.id, i)).collect();
     let mut previous_frame: Vec<Option<i64>> = vec![None; tracks.len()];
     let mut needs_repair = vec![false; tracks.len()];
+    // Tracks that lost rows with missing values, which may now start late or end early;
+    // `lost_unknown` when a row's id itself was missing (any track may have lost it).
+    let mut lost_rows = vec![false; tracks.len()];
+    let mut lost_unknown = false;
     // Line numbers are only needed to report a gap too long to repair.
     let mut lines: Vec<Vec<usize>> = match repair {
         FrameRepair::Reject => Vec::new(),
@@ -946,9 +999,19 @@ fn read_tracks(
     let mut n_rows = 0usize;
 
     for (rows, error) in chunks {
+        let mut missing = rows.missing.iter().copied().peekable();
         for k in 0..rows.id.len() {
             let (row, id, frame) = (rows.line[k], rows.id[k], rows.frame[k]);
             n_rows += 1;
+            if missing.next_if_eq(&k).is_some() {
+                // Dropped: the gap it leaves is found and filled like any other.
+                repairs.rows_with_missing_values += 1;
+                match index.get(&id) {
+                    Some(&t) => lost_rows[t] = true,
+                    None => lost_unknown = true,
+                }
+                continue;
+            }
             let t = match last {
                 Some((last_id, t)) if last_id == id => t,
                 _ => {
@@ -1029,10 +1092,14 @@ fn read_tracks(
     for (t, track) in tracks.iter_mut().enumerate() {
         if needs_repair[t] {
             repair_track(track, &lines[t], path, &mut repairs)?;
+        }
+        if needs_repair[t] || lost_rows[t] {
             repairs.tracks_repaired += 1;
         }
     }
-    for (track, meta) in tracks.iter().zip(&metas) {
+    for (t, (track, meta)) in tracks.iter().zip(&metas).enumerate() {
+        // Rows dropped at a track's ends cannot be interpolated: the track is shorter.
+        let shortened = lost_rows[t] || lost_unknown;
         let inconsistent = |column: &str, message: String| DataError::InvalidValue {
             path: paths.tracks_meta.clone(),
             row: meta.row,
@@ -1045,7 +1112,7 @@ fn read_tracks(
                 format!("track {} has no rows in {}", track.id, path.display()),
             ));
         };
-        if first != meta.initial_frame {
+        if first != meta.initial_frame && !(shortened && first > meta.initial_frame) {
             return Err(inconsistent(
                 "initialFrame",
                 format!(
@@ -1054,7 +1121,7 @@ fn read_tracks(
                 ),
             ));
         }
-        if last != meta.final_frame {
+        if last != meta.final_frame && !(shortened && last < meta.final_frame) {
             return Err(inconsistent(
                 "finalFrame",
                 format!(
