@@ -61,13 +61,13 @@ impl InputRecording {
 
 /// One thing to read: a highD/exiD recording id in a directory, or a file.
 #[derive(Debug, Clone)]
-enum Unit {
+pub enum Unit {
     Recording { dir: PathBuf, id: String },
     File(PathBuf),
 }
 
 impl Unit {
-    fn label(&self) -> String {
+    pub fn label(&self) -> String {
         match self {
             Unit::Recording { dir, id } => {
                 dir.join(format!("{id}_tracks.csv")).display().to_string()
@@ -92,10 +92,18 @@ pub fn repair_report(recordings: &[InputRecording]) -> String {
     let mut text = String::new();
     for input in recordings {
         if let Some(r) = input.repairs {
+            if r.rows_with_missing_values > 0 {
+                text.push_str(&format!(
+                    "repaired: {} NaN frames in {} (rows with NaN, inf or empty cells dropped, gaps of up to 5 s interpolated)\n",
+                    r.rows_with_missing_values,
+                    input.path.display(),
+                ));
+            }
             text.push_str(&format!(
-                "{}: repaired {} tracks ({} rows out of order, {} duplicate rows dropped, {} frames interpolated)\n",
+                "{}: repaired {} tracks ({} rows with missing values dropped, {} rows out of order, {} duplicate rows dropped, {} frames interpolated)\n",
                 input.path.display(),
                 r.tracks_repaired,
+                r.rows_with_missing_values,
                 r.rows_out_of_order,
                 r.duplicate_rows_dropped,
                 r.frames_interpolated
@@ -105,13 +113,12 @@ pub fn repair_report(recordings: &[InputRecording]) -> String {
     text
 }
 
-/// Reads every input; a progress bar on stderr counts the recordings when stderr is a
-/// terminal and there are several of them.
-pub fn read_inputs(
+/// The recordings (or files of recordings) the inputs stand for, in reading order.
+pub fn units(
     format: InputFormat,
     inputs: &[PathBuf],
     options: &ReadOptions,
-) -> Result<Vec<InputRecording>, String> {
+) -> Result<Vec<Unit>, String> {
     if options.repair && format != InputFormat::Highd {
         return Err(format!(
             "--repair: only the highD reader repairs frames; the {} reader rejects bad rows",
@@ -122,15 +129,37 @@ pub fn read_inputs(
     for input in inputs {
         units.extend(expand(format, input)?);
     }
-    let progress = if units.len() > 1 {
-        ProgressBar::with_draw_target(Some(units.len() as u64), ProgressDrawTarget::stderr())
+    Ok(units)
+}
+
+/// A progress bar on stderr counting recordings (drawn only when stderr is a terminal).
+pub fn recording_bar(units: usize, what: &str) -> Result<ProgressBar, String> {
+    let progress = if units > 1 {
+        ProgressBar::with_draw_target(Some(units as u64), ProgressDrawTarget::stderr())
     } else {
         ProgressBar::hidden()
     };
     progress.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} recordings  {wide_msg}")
+        ProgressStyle::with_template(&format!("{{bar:30}} {{pos}}/{{len}} {what}  {{wide_msg}}"))
             .map_err(|e| e.to_string())?,
     );
+    Ok(progress)
+}
+
+/// The error for inputs that hold no recording.
+pub fn no_recordings(format: InputFormat) -> String {
+    format!("no {} recordings found in the inputs", format.name())
+}
+
+/// Reads every input; a progress bar on stderr counts the recordings when stderr is a
+/// terminal and there are several of them.
+pub fn read_inputs(
+    format: InputFormat,
+    inputs: &[PathBuf],
+    options: &ReadOptions,
+) -> Result<Vec<InputRecording>, String> {
+    let units = units(format, inputs, options)?;
+    let progress = recording_bar(units.len(), "recordings")?;
     let mut recordings = Vec::new();
     for unit in &units {
         progress.set_message(unit.label());
@@ -139,12 +168,17 @@ pub fn read_inputs(
     }
     progress.finish_and_clear();
     if recordings.is_empty() {
-        return Err(format!(
-            "no {} recordings found in the inputs",
-            format.name()
-        ));
+        return Err(no_recordings(format));
     }
-    make_names_unique(&mut recordings);
+    let names: Vec<String> = recordings
+        .iter()
+        .map(|r| r.recording.name.clone())
+        .collect();
+    let paths: Vec<&Path> = recordings.iter().map(|r| r.path.as_path()).collect();
+    let unique = unique_names(&names, &paths);
+    for (input, name) in recordings.iter_mut().zip(unique) {
+        input.recording.name = name;
+    }
     Ok(recordings)
 }
 
@@ -236,7 +270,33 @@ fn expand(format: InputFormat, input: &Path) -> Result<Vec<Unit>, String> {
     }
 }
 
-fn read_unit(
+/// A highD read error, pointing at `--repair` where it would have helped: a missing value
+/// (NaN, inf, empty) in the tracks file.
+fn with_repair_hint(error: mmntp_data::DataError, repairing: bool) -> String {
+    use mmntp_data::DataError as E;
+    let repairable = match &error {
+        E::NonFinite { path, .. } => is_tracks_file(path),
+        E::InvalidNumber { path, value, .. } => value.trim().is_empty() && is_tracks_file(path),
+        _ => false,
+    };
+    if repairable && !repairing {
+        format!(
+            "{error} (with --repair, rows with NaN, inf or empty cells are dropped and the \
+             gaps of up to 5 s interpolated)"
+        )
+    } else {
+        error.to_string()
+    }
+}
+
+fn is_tracks_file(path: &Path) -> bool {
+    path.file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.ends_with("_tracks.csv"))
+}
+
+/// Reads one unit: one recording, or several for an NGSIM file of several periods.
+pub fn read_unit(
     format: InputFormat,
     unit: &Unit,
     options: &ReadOptions,
@@ -250,8 +310,8 @@ fn read_unit(
             } else {
                 FrameRepair::Reject
             };
-            let read =
-                read_highd_with(dir, id, HighdReadOptions { frame_repair }).map_err(message)?;
+            let read = read_highd_with(dir, id, HighdReadOptions { frame_repair })
+                .map_err(|e| with_repair_hint(e, options.repair))?;
             let recording = read.recording;
             let source_ids = recording.tracks.iter().map(|t| i64::from(t.id)).collect();
             Ok(vec![InputRecording {
@@ -309,22 +369,23 @@ fn read_unit(
 
 /// Two inputs may hold recordings of the same name (`01` in two highD folders); the
 /// dataset keys windows by recording name, so clashing names get their file's directory
-/// as a prefix.
-fn make_names_unique(recordings: &mut [InputRecording]) {
-    let names: Vec<String> = recordings
+/// as a prefix. `paths[k]` is the file recording `names[k]` came from.
+pub fn unique_names(names: &[String], paths: &[&Path]) -> Vec<String> {
+    names
         .iter()
-        .map(|r| r.recording.name.clone())
-        .collect();
-    for (input, name) in recordings.iter_mut().zip(&names) {
-        if names.iter().filter(|n| *n == name).count() > 1 {
-            let parent = input
-                .path
-                .parent()
-                .map(|p| p.display().to_string())
-                .unwrap_or_default();
-            input.recording.name = format!("{parent}/{name}");
-        }
-    }
+        .zip(paths)
+        .map(|(name, path)| {
+            if names.iter().filter(|n| *n == name).count() > 1 {
+                let parent = path
+                    .parent()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default();
+                format!("{parent}/{name}")
+            } else {
+                name.clone()
+            }
+        })
+        .collect()
 }
 
 /// Reads the one recording `mmntp predict` works on: in a highD/exiD directory the one

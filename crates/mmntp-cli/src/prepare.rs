@@ -1,13 +1,16 @@
 //! `mmntp prepare`: recordings to a dataset directory (and optionally an NPZ for NumPy).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 use mmntp_data::{
-    export_npz, prepare, DataError, PrepareConfig, Recording, SplitConfig, SplitCounts,
+    export_npz, DataError, Dataset, DatasetBuilder, PrepareConfig, SplitConfig, SplitCounts,
 };
 
-use crate::input::{read_inputs, InputFormat, ReadOptions};
+use crate::input::{
+    no_recordings, read_unit, recording_bar, repair_report, unique_names, units, InputFormat,
+    ReadOptions,
+};
 use crate::output::{emit, outln};
 
 /// Reads every input, cuts windows (15 observed + 25 predicted steps at 5 Hz), splits the
@@ -46,19 +49,11 @@ pub struct PrepareArgs {
 }
 
 /// The data crate's error, plus the usual reason a dataset comes out empty: tracks shorter
-/// than one window (CommonRoad scenarios are cut to a few seconds).
-fn explain(error: &DataError, recordings: &[Recording], config: &PrepareConfig) -> String {
+/// than one window (CommonRoad scenarios are cut to a few seconds). `longest` is the longest
+/// track in steps.
+fn explain(error: &DataError, longest: usize, config: &PrepareConfig) -> String {
     let windows = &config.windows;
-    let longest = recordings
-        .iter()
-        .flat_map(|r| {
-            r.tracks
-                .iter()
-                .map(move |t| (t.len() as f64 * windows.step_rate / r.frame_rate) as usize)
-        })
-        .max()
-        .unwrap_or(0);
-    if longest < windows.span() {
+    if matches!(error, DataError::NoTrainingWindows) && longest < windows.span() {
         format!(
             "{error} (the longest track has about {longest} steps of {} s, a window needs {}: \
              {} observed + {} predicted + {} look-ahead)",
@@ -73,14 +68,15 @@ fn explain(error: &DataError, recordings: &[Recording], config: &PrepareConfig) 
     }
 }
 
+/// Prepares in two passes over the inputs (see `mmntp_data::stream`): the first labels every
+/// recording and keeps a byte per window, the second reads each recording again and appends
+/// its kept windows to the dataset files, so memory is bounded by the largest recording
+/// instead of growing with their number. The price is reading every input twice.
 pub fn run(args: &PrepareArgs) -> Result<(), String> {
     let options = ReadOptions {
         location: args.location.clone(),
         repair: args.repair,
     };
-    let inputs = read_inputs(args.format, &args.inputs, &options)?;
-    eprint!("{}", crate::input::repair_report(&inputs));
-    let recordings: Vec<_> = inputs.into_iter().map(|input| input.recording).collect();
     let config = PrepareConfig {
         split: SplitConfig {
             seed: args.seed,
@@ -89,14 +85,55 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         },
         ..PrepareConfig::default()
     };
-    let dataset = prepare(&recordings, &config).map_err(|e| explain(&e, &recordings, &config))?;
-    dataset.save(&args.out).map_err(|e| e.to_string())?;
+    let units = units(args.format, &args.inputs, &options)?;
+    let mut builder = DatasetBuilder::new(&config).map_err(|e| e.to_string())?;
+    let mut paths = Vec::new();
+    let progress = recording_bar(units.len(), "recordings labelled")?;
+    for unit in &units {
+        progress.set_message(unit.label());
+        for input in read_unit(args.format, unit, &options)? {
+            let report = repair_report(std::slice::from_ref(&input));
+            if !report.is_empty() {
+                progress.suspend(|| eprint!("{report}"));
+            }
+            builder
+                .survey(&input.recording)
+                .map_err(|e| format!("{}: {e}", input.path.display()))?;
+            paths.push(input.path);
+        }
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    if paths.is_empty() {
+        return Err(no_recordings(args.format));
+    }
+    let names: Vec<String> = builder.names().map(str::to_owned).collect();
+    let paths: Vec<&Path> = paths.iter().map(PathBuf::as_path).collect();
+    for (k, name) in unique_names(&names, &paths).into_iter().enumerate() {
+        builder.rename(k, name);
+    }
+    let longest = builder.longest_track_steps();
+    let rows = builder.rows();
+    let recordings = builder.recordings();
+    let plan = builder.plan().map_err(|e| explain(&e, longest, &config))?;
+    let mut writer = plan.write_to(&args.out).map_err(|e| e.to_string())?;
+    let progress = recording_bar(units.len(), "recordings written")?;
+    for unit in &units {
+        progress.set_message(unit.label());
+        for input in read_unit(args.format, unit, &options)? {
+            writer
+                .add(&input.recording)
+                .map_err(|e| format!("{}: {e}", input.path.display()))?;
+        }
+        progress.inc(1);
+    }
+    progress.finish_and_clear();
+    let meta = writer.finish().map_err(|e| explain(&e, longest, &config))?;
     let mut report = String::new();
-    let rows: usize = recordings.iter().map(|r| r.rows()).sum();
     outln!(
         report,
         "{} recordings, {} rows -> {}",
-        recordings.len(),
+        recordings,
         rows,
         args.out.display()
     );
@@ -113,7 +150,7 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         "RLC steps",
         "LLC steps"
     );
-    for counts in dataset.meta().counts {
+    for counts in meta.counts {
         let SplitCounts {
             split,
             windows,
@@ -140,6 +177,8 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         "(windows by their first predicted manoeuvre; steps = predicted steps per label)"
     );
     if let Some(npz) = &args.export_npz {
+        // The archive holds every split at once, so this loads the whole dataset.
+        let dataset = Dataset::load(&args.out).map_err(|e| e.to_string())?;
         export_npz(&dataset, npz).map_err(|e| e.to_string())?;
         outln!(report, "wrote {}", npz.display());
     }

@@ -179,13 +179,31 @@ fn bad_highd_recordings_name_the_file_row_and_column() {
             "nan",
             "tracks",
             Box::new(|t| set_cell(t, 6, "x", "NaN")),
-            vec!["01_tracks.csv", "row 6", "column `x`", "not finite"],
+            vec![
+                "01_tracks.csv",
+                "row 6",
+                "column `x`",
+                "not finite",
+                "--repair",
+            ],
         ),
         (
             "infinite",
             "tracks",
             Box::new(|t| set_cell(t, 7, "yVelocity", "-inf")),
-            vec!["01_tracks.csv", "row 7", "column `yVelocity`", "not finite"],
+            vec![
+                "01_tracks.csv",
+                "row 7",
+                "column `yVelocity`",
+                "not finite",
+                "--repair",
+            ],
+        ),
+        (
+            "empty_cell",
+            "tracks",
+            Box::new(|t| set_cell(t, 8, "laneId", "")),
+            vec!["01_tracks.csv", "row 8", "column `laneId`", "--repair"],
         ),
         (
             "duplicated_row",
@@ -301,7 +319,7 @@ fn repair_is_opt_in_and_counted() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(
-        err.contains("repaired 1 tracks (1 rows out of order, 0 duplicate rows dropped, 0 frames interpolated)"),
+        err.contains("repaired 1 tracks (0 rows with missing values dropped, 1 rows out of order, 0 duplicate rows dropped, 0 frames interpolated)"),
         "{err}"
     );
     // Only the highD reader repairs; asking another reader is an error, not silence.
@@ -312,6 +330,60 @@ fn repair_is_opt_in_and_counted() {
         "repair NGSIM",
         &["--repair", "NGSIM"],
     );
+}
+
+#[test]
+fn nan_frames_are_repaired_only_with_repair_and_counted() {
+    // A NaN inside a track (a row with rows of the same track before and after it):
+    // rejected by default, dropped and interpolated with --repair.
+    let clean = std::fs::read_to_string(fixture().highd.join("01_tracks.csv")).unwrap();
+    let id_col = lines(&clean)[0].split(',').position(|c| c == "id").unwrap();
+    let id_of = |line: usize| lines(&clean)[line - 1].split(',').nth(id_col).unwrap();
+    let target = id_of(40).to_string();
+    let rows: Vec<usize> = (40..=lines(&clean).len())
+        .filter(|&l| id_of(l) == target)
+        .take(3)
+        .collect();
+    assert_eq!(rows.len(), 3, "track {target} is too short for the test");
+    let broken = rows[1];
+    let dir = highd_case("nan_frames", "tracks", |t| set_cell(t, broken, "y", "NaN"));
+    let prepare = |repair: bool| {
+        let mut args = vec!["prepare", "--format", "highd", s(&dir)];
+        if repair {
+            args.push("--repair");
+        }
+        let out = dir.join(if repair { "repaired" } else { "rejected" });
+        let out_arg = out.display().to_string();
+        let mut args: Vec<String> = args.into_iter().map(str::to_owned).collect();
+        args.extend(["--out".to_owned(), out_arg]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        (mmntp(&args), out)
+    };
+    let (out, dataset) = prepare(false);
+    fails_naming(
+        &out,
+        "NaN without --repair",
+        &[
+            "01_tracks.csv",
+            &format!("row {broken}"),
+            "column `y`",
+            "--repair",
+        ],
+    );
+    assert!(!dataset.exists());
+    let (out, dataset) = prepare(true);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("repaired: 1 NaN frames in ") && err.contains("01_tracks.csv"),
+        "{err}"
+    );
+    // One row dropped and the one-frame gap it leaves interpolated, in one track.
+    assert!(
+        err.contains("repaired 1 tracks (1 rows with missing values dropped, 0 rows out of order, 0 duplicate rows dropped, 1 frames interpolated)"),
+        "{err}"
+    );
+    assert!(mmntp_data::Dataset::load(&dataset).is_ok());
 }
 
 #[test]
