@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use mmntp_data::Dataset;
+use mmntp_data::{Dataset, Split};
 use mmntp_nn::train::FitReport;
 use mmntp_nn::{ModelConfig, TrainConfig, TrainEvent, Trainer, Variant};
 use serde::{Deserialize, Serialize};
@@ -310,7 +310,10 @@ const METRICS_HEADER: &str = "epoch,step,train_loss,val_min_rmse_1_5s_m,lr,secon
 
 pub fn run(args: &TrainArgs) -> Result<(), String> {
     let started = Instant::now();
-    let dataset = Dataset::load(&args.data).map_err(|e| e.to_string())?;
+    // One split in memory at a time, each dropped once its samples are built: the in-memory
+    // windows are about 20 times the files, and the test split is never needed here.
+    let load = |split: Split| Dataset::load_splits(&args.data, &[split]).map_err(|e| e.to_string());
+    let dataset = load(Split::Train)?;
     let s = settings(args, &dataset)?;
     if dataset.train.is_empty() {
         return Err(format!(
@@ -320,14 +323,17 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
-    let stats = &dataset.statistics;
+    let statistics = dataset.statistics.clone();
+    let stats = &statistics;
     let train = glue::training_samples(&dataset.train, stats, s.max_train_samples);
-    let val = glue::training_samples(&dataset.val, stats, s.max_val_samples);
+    let layout = dataset.train.select(&[]);
+    drop(dataset);
+    let val = glue::training_samples(&load(Split::Val)?.val, stats, s.max_val_samples);
     let resume_file = args.out.join("last.train.safetensors");
     let metrics_path = args.out.join("metrics.csv");
     let (mut trainer, mut csv_text) = if args.resume {
         let mut trainer = Trainer::resume(&resume_file).map_err(|e| e.to_string())?;
-        glue::check_layout(&trainer.model.config, &dataset.train)?;
+        glue::check_layout(&trainer.model.config, &layout)?;
         // Options given now extend or shorten the resumed run; the model stays as it was.
         // The stored state's `epochs` is the one-epoch limit of the `fit` call that wrote it
         // (see the loop below), so the run's own total comes from its run.json.

@@ -3,10 +3,11 @@
 //! The directory holds `surroundings.bin`, `train.bin`, `val.bin`, `test.bin` and
 //! `meta.json`. Each `.bin` file is 8 magic bytes `MMNTPDS\0`, the format version (`u32`),
 //! the payload's length (`u64`) and checksum (`u64`, see [`checksum`]), all little-endian,
-//! then the payload in bincode 2's standard configuration through serde: the surrounding
-//! vehicles' centres ([`SvTracks`]) in `surroundings.bin`, one compacted [`WindowSet`] per
-//! split file (see [`crate::store`]: the SV boxes and the steps consecutive windows share are
-//! rebuilt on load, bit for bit). The checksum catches flipped bytes that would still decode.
+//! then the payload: chunks, one per recording, each in bincode 2's standard configuration
+//! through serde: the surrounding vehicles' centres ([`SvTracks`]) in `surroundings.bin`, a
+//! compacted [`WindowSet`] in the split files (see [`crate::store`]: the SV boxes and the
+//! steps consecutive windows share are rebuilt on load, bit for bit). Chunks let
+//! [`crate::stream`] write a recording's windows as soon as they are built. The checksum catches flipped bytes that would still decode.
 //! `meta.json` holds the format version, the configuration, the recording names, the
 //! statistics and the counts. Every file is written atomically, `meta.json` last.
 
@@ -672,7 +673,16 @@ pub fn decode_split(
         })
         .collect::<Result<Vec<_>, String>>()
         .map_err(corrupt)?;
-    Ok(WindowSet::concat(layout, parts))
+    // Appended onto the first chunk rather than copied into a new set, so that loading
+    // needs the split's memory once, not twice (large vectors grow in place).
+    let mut parts = parts.into_iter();
+    let Some(mut windows) = parts.next() else {
+        return Ok(WindowSet::new(layout));
+    };
+    for part in parts {
+        windows.append(part);
+    }
+    Ok(windows)
 }
 
 impl Dataset {
@@ -765,6 +775,14 @@ impl Dataset {
 
     /// Reads a dataset directory written by [`Dataset::save`], bit-exactly.
     pub fn load(dir: &Path) -> Result<Dataset, DataError> {
+        Self::load_splits(dir, &Split::ALL)
+    }
+
+    /// [`Dataset::load`] of only the splits in `splits`; the others are left empty (with
+    /// the dataset's window layout) and their files unread. In memory a window takes about
+    /// 20 times its size on disk, so a caller that needs one split at a time (training
+    /// never reads the test split) should not hold all three.
+    pub fn load_splits(dir: &Path, splits: &[Split]) -> Result<Dataset, DataError> {
         let meta = Self::load_meta(dir)?;
         let path = dir.join(SURROUNDINGS_FILE);
         let bytes = fs::read(&path).map_err(io_error(&path))?;
@@ -795,6 +813,13 @@ impl Dataset {
                 });
             }
             Ok(set)
+        };
+        let read = |split: Split| {
+            if splits.contains(&split) {
+                read(split)
+            } else {
+                Ok(WindowSet::new(&meta.config.windows))
+            }
         };
         Ok(Dataset {
             train: read(Split::Train)?,

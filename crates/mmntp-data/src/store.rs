@@ -1,4 +1,5 @@
-//! The compact on-disk form of a [`WindowSet`] (dataset format version 2).
+//! The compact on-disk form of a [`WindowSet`] (dataset format versions 2 and 3; 3 stores
+//! one such form per recording).
 //!
 //! In memory a window holds everything the model and the metrics read directly, which repeats
 //! a lot: with stride 1 consecutive windows of a track share 14 of 15 feature rows and 39 of

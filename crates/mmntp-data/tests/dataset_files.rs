@@ -380,3 +380,26 @@ fn saved_files_have_the_usual_permissions() {
         "meta, three splits, surroundings and the npz: {checked}"
     );
 }
+
+#[test]
+fn one_split_loads_without_reading_the_others() {
+    let data = dataset();
+    let dir = tempfile::tempdir().unwrap();
+    data.save(dir.path()).unwrap();
+    // A broken test file does not matter to a caller that loads only val.
+    fs::write(
+        Dataset::split_path(dir.path(), Split::Test),
+        b"not a dataset",
+    )
+    .unwrap();
+    assert!(Dataset::load(dir.path()).is_err());
+    let val = Dataset::load_splits(dir.path(), &[Split::Val]).unwrap();
+    assert!(val.train.is_empty() && val.test.is_empty());
+    assert_eq!(
+        (val.train.observed, val.train.predicted),
+        (data.train.observed, data.train.predicted)
+    );
+    assert!(!val.val.is_empty());
+    assert!(encode_split(&val, Split::Val).unwrap() == encode_split(&data, Split::Val).unwrap());
+    assert_eq!(val.statistics, data.statistics);
+}

@@ -1213,6 +1213,7 @@ mod tests {
         let columns = Columns {
             path: PathBuf::from("t.csv"),
             headers: ByteRecord::from(HEADER.split(',').collect::<Vec<_>>()),
+            drop_missing: false,
         };
         let cols = TrackColumns::find(&columns).unwrap();
         let reader = ReaderBuilder::new()
