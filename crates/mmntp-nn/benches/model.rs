@@ -4,10 +4,14 @@
 //! `cargo bench -p mmntp-nn --bench model -- --preset paper [--d 64 --heads 4 --ff 64]
 //! [--layers L] [--modes N] [--train-steps S] [--infer-reps R] [--only train|infer|infer1] [--train-threads T] [--json]`
 //! (`--only` skips the rest, e.g. to profile one part under callgrind; `infer1` is one target).
+//! `--breakdown` times the phases of a two-thread training step instead (forward, backward,
+//! half-gradient reduction, Adam, graph teardown) and prints them.
 //! The last line printed is one JSON object.
 
 use std::time::Instant;
 
+use mmntp_nn::layers::ForwardCtx;
+use mmntp_nn::loss::{loss, Batch};
 use mmntp_nn::train::{TrainConfig, Trainer};
 use mmntp_nn::{ModelConfig, Normalisation, ParamStore, Predictor, TrainingSample};
 
@@ -87,6 +91,10 @@ fn main() {
     };
     let mut trainer =
         Trainer::new(&c, Normalisation::identity(c.features), tc).expect("valid config");
+    if args.iter().any(|a| a == "--breakdown") {
+        breakdown(&mut trainer, &refs, train_steps);
+        return;
+    }
     let step_ms = if run_train {
         time_ms(train_steps, || {
             trainer.train_step(&refs).expect("finite loss");
@@ -151,4 +159,43 @@ fn main() {
         }
     }
     println!("{json}");
+}
+
+/// Mean milliseconds of the forward and backward passes of the two-half training step, run as
+/// `Trainer::train_step` runs them (each half on its own thread, sequential inside), then of
+/// the whole step; the difference is the gradient reduction, the finiteness check, Adam and
+/// the graph teardown.
+fn breakdown(trainer: &mut Trainer, samples: &[&TrainingSample], reps: usize) {
+    let (a, b) = samples.split_at(samples.len() / 2);
+    let (mut forward, mut backward, mut step) = (0.0f64, 0.0f64, 0.0f64);
+    let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3 / reps as f64;
+    for rep in 0..=reps {
+        let keep = rep > 0;
+        let model = &trainer.model;
+        let half = |s: &[&TrainingSample], seed: u64| {
+            mmntp_tensor::sequential(|| {
+                let batch = Batch::new(&model.config, s);
+                let ctx = ForwardCtx::train(model.config.dropout, seed);
+                loss(model, &batch, &ctx).total
+            })
+        };
+        let t = Instant::now();
+        let (la, lb) = rayon::join(|| half(a, 1), || half(b, 2));
+        forward += if keep { ms(t) } else { 0.0 };
+        let t = Instant::now();
+        let grads = rayon::join(
+            || mmntp_tensor::sequential(|| la.backward()),
+            || mmntp_tensor::sequential(|| lb.backward()),
+        );
+        backward += if keep { ms(t) } else { 0.0 };
+        drop((la, lb, grads));
+        let t = Instant::now();
+        trainer.train_step(samples).expect("finite loss");
+        step += if keep { ms(t) } else { 0.0 };
+    }
+    let rest = step - forward - backward;
+    for (name, v) in [("forward", forward), ("backward", backward), ("rest", rest)] {
+        println!("{name:9} {v:8.2} ms {:5.1} %", 100.0 * v / step);
+    }
+    println!("step      {step:8.2} ms (rest: reduction, check, Adam, teardown)");
 }

@@ -70,33 +70,84 @@ impl Adam {
 
     /// Updates tensor `i` within the current step.
     pub fn update_tensor(&mut self, i: usize, p: &mut [f32], g: &[f32], lr: f32) {
-        let AdamConfig { beta1, beta2, eps } = self.config;
-        let t = self.step as i32;
-        let bias1 = 1.0 - beta1.powi(t);
-        let bias2_sqrt = (1.0 - beta2.powi(t)).sqrt();
-        let step_size = lr / bias1;
-        let (m, v) = (&mut self.m[i], &mut self.v[i]);
-        // Zipped slices (no bounds checks) so the loop vectorises; large tensors are split
-        // across rayon threads. Each element's arithmetic is unchanged, so the result does
-        // not depend on the split.
-        let update = |p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| {
+        update_slices(
+            self.config,
+            self.step,
+            p,
+            &mut self.m[i],
+            &mut self.v[i],
+            g,
+            lr,
+        );
+    }
+
+    /// Updates every parameter tensor within the current step, the tensors in parallel on
+    /// the rayon pool: `params[i]` with gradient `grads[i]` (`None`: a zero gradient). Each
+    /// value's arithmetic is that of [`Self::update_tensor`], so the split changes nothing.
+    pub fn update_all(
+        &mut self,
+        params: Vec<&mut mmntp_tensor::Tensor>,
+        grads: &[Option<&[f32]>],
+        lr: f32,
+    ) {
+        use rayon::prelude::*;
+        let (config, step) = (self.config, self.step);
+        params
+            .into_par_iter()
+            .zip(self.m.par_iter_mut())
+            .zip(self.v.par_iter_mut())
+            .zip(grads.par_iter())
+            .for_each(|(((p, m), v), g)| {
+                let zeros;
+                let g = match g {
+                    Some(g) => *g,
+                    None => {
+                        zeros = vec![0.0f32; m.len()];
+                        &zeros
+                    }
+                };
+                p.update_data(|d| update_slices(config, step, d, m, v, g, lr));
+            });
+    }
+}
+
+/// Adam on one tensor's slices at step `step` (1-based).
+fn update_slices(
+    config: AdamConfig,
+    step: u64,
+    p: &mut [f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    g: &[f32],
+    lr: f32,
+) {
+    let AdamConfig { beta1, beta2, eps } = config;
+    let t = step as i32;
+    let bias1 = 1.0 - beta1.powi(t);
+    let bias2_sqrt = (1.0 - beta2.powi(t)).sqrt();
+    let step_size = lr / bias1;
+    // Zipped slices (no bounds checks) so the loop vectorises; large tensors are split
+    // across rayon threads. Each element's arithmetic is unchanged, so the result does
+    // not depend on the split.
+    let update = |p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| {
+        mmntp_tensor::vectorised(|| {
             for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
                 *m = beta1 * *m + (1.0 - beta1) * g;
                 *v = beta2 * *v + (1.0 - beta2) * g * g;
                 *p -= step_size * *m / (v.sqrt() / bias2_sqrt + eps);
             }
-        };
-        const CHUNK: usize = 1 << 16;
-        if p.len() >= 2 * CHUNK {
-            use rayon::prelude::*;
-            p.par_chunks_mut(CHUNK)
-                .zip(m.par_chunks_mut(CHUNK))
-                .zip(v.par_chunks_mut(CHUNK))
-                .zip(g.par_chunks(CHUNK))
-                .for_each(|(((p, m), v), g)| update(p, m, v, g));
-        } else {
-            update(p, &mut m[..], &mut v[..], g);
-        }
+        })
+    };
+    const CHUNK: usize = 1 << 16;
+    if p.len() >= 2 * CHUNK {
+        use rayon::prelude::*;
+        p.par_chunks_mut(CHUNK)
+            .zip(m.par_chunks_mut(CHUNK))
+            .zip(v.par_chunks_mut(CHUNK))
+            .zip(g.par_chunks(CHUNK))
+            .for_each(|(((p, m), v), g)| update(p, m, v, g));
+    } else {
+        update(p, m, v, g);
     }
 }
 

@@ -10,10 +10,11 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use mmntp_tensor::GradStore;
+use mmntp_tensor::{GradStore, Tensor};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{self, f32_bytes, save_checkpoint, CONFIG_KEY, NORMALISATION_KEY};
@@ -213,21 +214,27 @@ impl Trainer {
         let step = self.adam.step + 1;
         let seed = splitmix(self.train_config.seed ^ splitmix(step.wrapping_mul(0x9E37)));
         let n = samples.len();
-        let (loss_value, grads) = if self.train_config.threads > 1 && n >= 2 {
-            let (a, b) = samples.split_at(n / 2);
-            let ((la, mut ga), (lb, mut gb)) = rayon::join(
-                || self.half_loss(a, splitmix(seed ^ 1)),
-                || self.half_loss(b, splitmix(seed ^ 2)),
-            );
-            // Both halves report means: weight them by their sizes for the full-batch mean.
-            let (wa, wb) = (a.len() as f32 / n as f32, b.len() as f32 / n as f32);
-            ga.scale(wa);
-            gb.scale(wb);
-            ga.accumulate(gb);
-            (la * wa + lb * wb, ga)
-        } else {
-            self.half_loss(samples, splitmix(seed ^ 1))
-        };
+        let params = self.model.params();
+        let (loss_value, grads): (f32, Vec<Option<Tensor>>) =
+            if self.train_config.threads > 1 && n >= 2 {
+                let (a, b) = samples.split_at(n / 2);
+                // Each half keeps one core busy on its own: splitting its products and kernels
+                // across the pool as well would only add hand-offs and barrier waits.
+                let ((la, mut ga), (lb, mut gb)) = rayon::join(
+                    || mmntp_tensor::sequential(|| self.half_loss(a, splitmix(seed ^ 1))),
+                    || mmntp_tensor::sequential(|| self.half_loss(b, splitmix(seed ^ 2))),
+                );
+                // Both halves report means: weight them by their sizes for the full-batch mean.
+                let (wa, wb) = (a.len() as f32 / n as f32, b.len() as f32 / n as f32);
+                let halves: Vec<(Option<Tensor>, Option<Tensor>)> = params
+                    .iter()
+                    .map(|(_, t)| (ga.remove(t), gb.remove(t)))
+                    .collect();
+                (la * wa + lb * wb, combine_halves(halves, wa, wb))
+            } else {
+                let (l, mut g) = self.half_loss(samples, splitmix(seed ^ 1));
+                (l, params.iter().map(|(_, t)| g.remove(t)).collect())
+            };
         let diverged = |what: String| NnError::Diverged {
             epoch: self.state.epoch,
             step,
@@ -236,27 +243,23 @@ impl Trainer {
         if !loss_value.is_finite() {
             return Err(diverged("loss".into()));
         }
-        let params = self.model.params();
-        let mut grad_data: Vec<Option<&[f32]>> = Vec::with_capacity(params.len());
-        for (name, t) in &params {
-            let g = grads.get(t).map(|g| g.data());
-            if let Some(g) = g {
-                if g.iter().any(|v| !v.is_finite()) {
-                    return Err(diverged(format!("gradient of {name}")));
-                }
-            }
-            grad_data.push(g);
+        let finite: Vec<bool> = grads
+            .par_iter()
+            .map(|g| {
+                g.as_ref()
+                    .is_none_or(|g| g.data().iter().all(|v| v.is_finite()))
+            })
+            .collect();
+        if let Some(i) = finite.iter().position(|&ok| !ok) {
+            return Err(diverged(format!("gradient of {}", params[i].0)));
         }
+        drop(params);
         let lr = self.schedule().lr(step);
         self.adam.begin_step();
-        let sizes: Vec<usize> = params.iter().map(|(_, t)| t.numel()).collect();
-        drop(params);
-        let zeros = vec![0.0f32; sizes.iter().copied().max().unwrap_or(0)];
-        for (i, p) in self.model.params_mut().into_iter().enumerate() {
-            let g = grad_data[i].unwrap_or(&zeros[..sizes[i]]);
-            let adam = &mut self.adam;
-            p.update_data(|d| adam.update_tensor(i, d, g, lr));
-        }
+        let grad_data: Vec<Option<&[f32]>> =
+            grads.iter().map(|g| g.as_ref().map(|g| g.data())).collect();
+        self.adam
+            .update_all(self.model.params_mut(), &grad_data, lr);
         Ok(loss_value)
     }
 
@@ -485,6 +488,44 @@ impl Trainer {
         trainer.state = stored.state;
         Ok(trainer)
     }
+}
+
+/// `wa * a + wb * b` per parameter (either half may lack a gradient), in place in one
+/// half's buffer and in parallel over the tensors: the same values as scaling both stores and
+/// adding them, in one pass instead of three.
+fn combine_halves(
+    halves: Vec<(Option<Tensor>, Option<Tensor>)>,
+    wa: f32,
+    wb: f32,
+) -> Vec<Option<Tensor>> {
+    const CHUNK: usize = 1 << 15;
+    halves
+        .into_par_iter()
+        .map(|pair| match pair {
+            (Some(mut a), Some(b)) => {
+                a.update_data(|d| {
+                    d.par_chunks_mut(CHUNK)
+                        .zip(b.data().par_chunks(CHUNK))
+                        .for_each(|(d, b)| {
+                            mmntp_tensor::vectorised(|| {
+                                for (x, &y) in d.iter_mut().zip(b) {
+                                    *x = *x * wa + y * wb;
+                                }
+                            })
+                        })
+                });
+                Some(a)
+            }
+            (Some(g), None) => Some(scaled(g, wa)),
+            (None, Some(g)) => Some(scaled(g, wb)),
+            (None, None) => None,
+        })
+        .collect()
+}
+
+fn scaled(mut g: Tensor, w: f32) -> Tensor {
+    g.update_data(|d| d.iter_mut().for_each(|x| *x *= w));
+    g
 }
 
 #[derive(Serialize, Deserialize)]

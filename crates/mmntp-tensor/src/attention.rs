@@ -8,8 +8,7 @@
 //! value is the softmax output.
 
 use crate::backprop::Op;
-use crate::ops::dropout_keep;
-use crate::rng::Stream;
+use crate::rng::DropMask;
 use crate::tensor::Tensor;
 use crate::Shape;
 use faer::linalg::matmul::matmul;
@@ -65,7 +64,9 @@ impl AttnDims {
         }
     }
     fn parallel(&self) -> bool {
-        self.batch > 1 && 4 * self.batch * self.t * self.s * self.d >= PAR_MIN_WORK
+        self.batch > 1
+            && 4 * self.batch * self.t * self.s * self.d >= PAR_MIN_WORK
+            && crate::tensor::parallel_allowed()
     }
 }
 
@@ -91,15 +92,7 @@ fn dropped<'a>(
     match dropout {
         None => weights,
         Some((p, seed)) => {
-            let stream = Stream::new(seed);
-            let keep_scale = 1.0 / (1.0 - p);
-            for (j, (o, &w)) in scratch.iter_mut().zip(weights).enumerate() {
-                *o = if dropout_keep(stream, base + j, p) {
-                    w * keep_scale
-                } else {
-                    0.0
-                };
-            }
+            DropMask::new(seed, p).apply(base, weights, scratch);
             scratch
         }
     }
@@ -285,8 +278,37 @@ pub(crate) fn attention_backward(
             }
         }
     }
+    // When the column ranges written into every buffer tile its rows exactly (a packed
+    // [B, T, 3d] projection, or distinct [B, T, d] inputs), every gradient value is written
+    // by exactly one head product: those can overwrite an uninitialised buffer. Otherwise
+    // the buffers start at zero and every product adds.
+    let tiles = t * s * d > 0
+        && (0..3).filter(|&i| slot[i] == i).all(|i| {
+            let mut ranges: Vec<(usize, usize)> = (0..3)
+                .filter(|&j| slot[j] == i)
+                .map(|j| (dims.offsets[j], dims.offsets[j] + d))
+                .collect();
+            ranges.sort_unstable();
+            let mut end = 0;
+            for (a, b) in ranges {
+                if a != end {
+                    return false;
+                }
+                end = b;
+            }
+            end == dims.widths[i]
+        });
+    let accum = if tiles { Accum::Replace } else { Accum::Add };
     let mut bufs: Vec<Option<Vec<f32>>> = (0..3)
-        .map(|i| (slot[i] == i).then(|| vec![0.0f32; inputs[i].numel()]))
+        .map(|i| {
+            (slot[i] == i).then(|| {
+                if tiles {
+                    crate::pool::take(inputs[i].numel())
+                } else {
+                    crate::pool::zeros(inputs[i].numel())
+                }
+            })
+        })
         .collect();
     let data = [inputs[0].data(), inputs[1].data(), inputs[2].data()];
     // Per batch item, the chunk of every distinct buffer.
@@ -317,7 +339,7 @@ pub(crate) fn attention_backward(
                     .subcols_mut(dims.offsets[2] + h * hd, hd);
                 gemm(
                     dst,
-                    Accum::Add,
+                    accum,
                     MatRef::from_row_major_slice(a, t, s).transpose(),
                     gh,
                 );
@@ -330,15 +352,7 @@ pub(crate) fn attention_backward(
                 head(data[2], dims, 2, b, h).transpose(),
             );
             if let Some((p, seed)) = dims.dropout {
-                let stream = Stream::new(seed);
-                let keep_scale = 1.0 / (1.0 - p);
-                for (j, x) in dw.iter_mut().enumerate() {
-                    *x = if dropout_keep(stream, base + j, p) {
-                        *x * keep_scale
-                    } else {
-                        0.0
-                    };
-                }
+                DropMask::new(seed, p).apply_in_place(base, &mut dw);
             }
             for (dr, wr) in dw.chunks_exact_mut(s).zip(w.chunks_exact(s)) {
                 let dot: f32 = dr.iter().zip(wr).map(|(a, b)| a * b).sum();
@@ -352,18 +366,13 @@ pub(crate) fn attention_backward(
                 let gq = grads[slot[0]].as_deref_mut().expect("buffer of q");
                 let dst = MatMut::from_row_major_slice_mut(gq, t, dims.widths[0])
                     .subcols_mut(dims.offsets[0] + h * hd, hd);
-                gemm(dst, Accum::Add, ds, head(data[1], dims, 1, b, h));
+                gemm(dst, accum, ds, head(data[1], dims, 1, b, h));
             }
             {
                 let gk = grads[slot[1]].as_deref_mut().expect("buffer of k");
                 let dst = MatMut::from_row_major_slice_mut(gk, s, dims.widths[1])
                     .subcols_mut(dims.offsets[1] + h * hd, hd);
-                gemm(
-                    dst,
-                    Accum::Add,
-                    ds.transpose(),
-                    head(data[0], dims, 0, b, h),
-                );
+                gemm(dst, accum, ds.transpose(), head(data[0], dims, 0, b, h));
             }
         }
     };

@@ -9,7 +9,7 @@
 
 use crate::fused;
 use crate::matmul::{batched_gemm, Operand};
-use crate::ops::{broadcast_zip, dropout_keep, permute_data, Reduction, PAR_MIN_ELEMS};
+use crate::ops::{broadcast_zip, permute_data, split_elems, Reduction, DROPOUT_CHUNK};
 use crate::shape::{broadcast_to, sum_to_shape, Shape, MAX_RANK};
 use crate::tensor::{Tensor, TensorId};
 use rayon::prelude::*;
@@ -448,30 +448,35 @@ fn accumulate(pending: &mut IdMap<Vec<f32>>, t: &Tensor, g: Vec<f32>) {
     }
 }
 
+/// `push(x, f(i, g[i]))` for an elementwise op, computed in place in `g` (no longer needed).
+fn unary(
+    x: &Tensor,
+    mut g: Vec<f32>,
+    push: &mut dyn FnMut(&Tensor, Vec<f32>),
+    f: &(dyn Fn(usize, f32) -> f32 + Sync),
+) {
+    if !x.requires_grad() {
+        return;
+    }
+    if split_elems(g.len()) {
+        g.par_iter_mut()
+            .enumerate()
+            .with_min_len(4096)
+            .for_each(|(i, gv)| *gv = f(i, *gv));
+    } else {
+        g.iter_mut().enumerate().for_each(|(i, gv)| *gv = f(i, *gv));
+    }
+    push(x, g);
+}
+
 /// Pushes the gradient of `out` (produced by `op`) to the op's inputs that need one.
 fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tensor, Vec<f32>)) {
     let so = *out.shp();
     let y = out.data();
-    let unary = |x: &Tensor,
-                 push: &mut dyn FnMut(&Tensor, Vec<f32>),
-                 f: &(dyn Fn(usize, f32) -> f32 + Sync)| {
-        if x.requires_grad() {
-            let gi = if g.len() >= PAR_MIN_ELEMS {
-                g.par_iter()
-                    .enumerate()
-                    .with_min_len(4096)
-                    .map(|(i, &gv)| f(i, gv))
-                    .collect()
-            } else {
-                g.iter().enumerate().map(|(i, &gv)| f(i, gv)).collect()
-            };
-            push(x, gi);
-        }
-    };
     match op {
         Op::Add(a, b) => match (a.requires_grad(), b.requires_grad()) {
             (true, true) => {
-                push(a, sum_to_shape(g.clone(), &so, a.shp()));
+                push(a, sum_to_shape(crate::pool::copy_of(&g), &so, a.shp()));
                 push(b, sum_to_shape(g, &so, b.shp()));
             }
             (true, false) => push(a, sum_to_shape(g, &so, a.shp())),
@@ -480,7 +485,7 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
         },
         Op::Sub(a, b) => {
             if a.requires_grad() {
-                push(a, sum_to_shape(g.clone(), &so, a.shp()));
+                push(a, sum_to_shape(crate::pool::copy_of(&g), &so, a.shp()));
             }
             if b.requires_grad() {
                 let neg: Vec<f32> = g.iter().map(|v| -v).collect();
@@ -518,24 +523,38 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 push(x, g);
             }
         }
-        Op::MulScalar(x, c) => unary(x, push, &|_, gv| gv * c),
+        Op::MulScalar(x, c) => unary(x, g, push, &|_, gv| gv * c),
         Op::Powf(x, p) => {
             let xd = x.data();
-            unary(x, push, &|i, gv| gv * p * xd[i].powf(p - 1.0))
+            unary(x, g, push, &|i, gv| gv * p * xd[i].powf(p - 1.0))
         }
-        Op::Neg(x) => unary(x, push, &|_, gv| -gv),
-        Op::Exp(x) => unary(x, push, &|i, gv| gv * y[i]),
+        Op::Neg(x) => unary(x, g, push, &|_, gv| -gv),
+        Op::Exp(x) => unary(x, g, push, &|i, gv| gv * y[i]),
         Op::Log(x) => {
             let xd = x.data();
-            unary(x, push, &|i, gv| gv / xd[i])
+            unary(x, g, push, &|i, gv| gv / xd[i])
         }
-        Op::Tanh(x) => unary(x, push, &|i, gv| gv * (1.0 - y[i] * y[i])),
-        Op::Sigmoid(x) => unary(x, push, &|i, gv| gv * y[i] * (1.0 - y[i])),
+        Op::Tanh(x) => unary(x, g, push, &|i, gv| gv * (1.0 - y[i] * y[i])),
+        Op::Sigmoid(x) => unary(x, g, push, &|i, gv| gv * y[i] * (1.0 - y[i])),
         Op::Relu(x) => {
-            let xd = x.data();
-            unary(x, push, &|i, gv| if xd[i] > 0.0 { gv } else { 0.0 })
+            if x.requires_grad() {
+                let mut g = g;
+                let relu = |g: &mut [f32], x: &[f32]| {
+                    for (gv, &xv) in g.iter_mut().zip(x) {
+                        *gv = if xv > 0.0 { *gv } else { 0.0 };
+                    }
+                };
+                if split_elems(g.len()) {
+                    g.par_chunks_mut(DROPOUT_CHUNK)
+                        .zip(x.data().par_chunks(DROPOUT_CHUNK))
+                        .for_each(|(g, x)| relu(g, x));
+                } else {
+                    relu(&mut g, x.data());
+                }
+                push(x, g);
+            }
         }
-        Op::Sqrt(x) => unary(x, push, &|i, gv| gv * 0.5 / y[i]),
+        Op::Sqrt(x) => unary(x, g, push, &|i, gv| gv * 0.5 / y[i]),
         Op::Sum { input, keep, scale } => {
             if input.requires_grad() {
                 let mut gi = broadcast_to(&g, keep, input.shp());
@@ -582,7 +601,7 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 let si = input.shp();
                 let (outer, size, inner) = si.split_at_axis(*axis);
                 let len = so[*axis];
-                let mut gi = vec![0.0f32; si.numel()];
+                let mut gi = crate::pool::zeros(si.numel());
                 for o in 0..outer {
                     let dst = (o * size + start) * inner;
                     let src = o * len * inner;
@@ -616,7 +635,7 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 let si = input.shp();
                 let (outer, size, inner) = si.split_at_axis(*axis);
                 let k = indices.len();
-                let mut gi = vec![0.0f32; si.numel()];
+                let mut gi = crate::pool::zeros(si.numel());
                 for o in 0..outer {
                     for (j, &idx) in indices.iter().enumerate() {
                         let dst = (o * size + idx) * inner;
@@ -639,7 +658,7 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                 let si = input.shp();
                 let (outer, size, inner) = si.split_at_axis(*axis);
                 let k = so[*axis];
-                let mut gi = vec![0.0f32; si.numel()];
+                let mut gi = crate::pool::zeros(si.numel());
                 for o in 0..outer {
                     for j in 0..k {
                         let idx = indices[o * k + j];
@@ -674,15 +693,19 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
             }
         }
         Op::Dropout { input, p, seed } => {
-            let scale = 1.0 / (1.0 - p);
-            let stream = crate::rng::Stream::new(*seed);
-            unary(input, push, &|i, gv| {
-                if dropout_keep(stream, i, *p) {
-                    gv * scale
+            if input.requires_grad() {
+                // The forward's mask, regenerated: kept values pass scaled, dropped ones get 0.
+                let mask = crate::rng::DropMask::new(*seed, *p);
+                let mut g = g;
+                if split_elems(g.len()) {
+                    g.par_chunks_mut(DROPOUT_CHUNK)
+                        .enumerate()
+                        .for_each(|(c, gc)| mask.apply_in_place(c * DROPOUT_CHUNK, gc));
                 } else {
-                    0.0
+                    mask.apply_in_place(0, &mut g);
                 }
-            })
+                push(input, g);
+            }
         }
         Op::Softmax(x) => {
             if x.requires_grad() {
@@ -837,7 +860,7 @@ fn matmul_backward(
         let mut gb_full = if whole {
             crate::pool::take(b.numel())
         } else {
-            vec![0.0f32; b.numel()]
+            crate::pool::zeros(b.numel())
         };
         let gb = &mut gb_full[b_block.clone()];
         if !d.trans_b {

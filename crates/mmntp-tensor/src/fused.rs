@@ -11,8 +11,7 @@ use crate::tensor::Tensor;
 use rayon::prelude::*;
 use std::sync::Arc;
 
-/// Rows of this many values or more in total are processed in parallel.
-const PAR_MIN_ELEMS: usize = 1 << 15;
+use crate::ops::split_elems;
 
 /// `|rho|` is clamped to this in [`Tensor::bivariate_nll`].
 pub const NLL_RHO_MAX: f64 = 1.0 - 1e-6;
@@ -29,7 +28,7 @@ fn for_rows(data: &mut [f32], row: usize, f: impl Fn(usize, &mut [f32]) + Sync +
     if row == 0 {
         return;
     }
-    if data.len() >= PAR_MIN_ELEMS {
+    if split_elems(data.len()) {
         data.par_chunks_mut(row)
             .enumerate()
             .for_each(|(i, r)| f(i, r));
@@ -210,8 +209,8 @@ impl Tensor {
         let mut stats = vec![0.0f32; 2 * rows];
         let (g, b) = (gamma.data(), beta.data());
         let kernel = |r: &mut [f32], st: &mut [f32]| {
-            let mean = r.iter().sum::<f32>() / d as f32;
-            let var = r.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / d as f32;
+            let mean = sum_lanes(r) / d as f32;
+            let var = centred_square_sum(r, mean) / d as f32;
             let rstd = 1.0 / (var + eps).sqrt();
             for ((x, gj), bj) in r.iter_mut().zip(g).zip(b) {
                 *x = (*x - mean) * rstd * gj + bj;
@@ -220,14 +219,16 @@ impl Tensor {
             st[1] = rstd;
         };
         if d > 0 {
-            if v.len() >= PAR_MIN_ELEMS {
+            if split_elems(v.len()) {
                 v.par_chunks_mut(d)
                     .zip(stats.par_chunks_mut(2))
-                    .for_each(|(r, st)| kernel(r, st));
+                    .for_each(|(r, st)| crate::vectorised(|| kernel(r, st)));
             } else {
-                v.chunks_mut(d)
-                    .zip(stats.chunks_mut(2))
-                    .for_each(|(r, st)| kernel(r, st));
+                crate::vectorised(|| {
+                    v.chunks_mut(d)
+                        .zip(stats.chunks_mut(2))
+                        .for_each(|(r, st)| kernel(r, st))
+                });
             }
         }
         let needs = self.requires_grad() || gamma.requires_grad() || beta.requires_grad();
@@ -310,7 +311,7 @@ pub(crate) fn nll_terms(p: &[f32], y: &[f32]) -> (f64, [f64; 5]) {
 }
 
 pub(crate) fn softmax_backward(y: &[f32], g: &[f32], c: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; y.len()];
+    let mut out = crate::pool::zeros(y.len());
     if c == 0 {
         return out;
     }
@@ -367,6 +368,58 @@ pub(crate) fn cross_entropy_backward(
     out
 }
 
+/// `sum(a)` in eight interleaved partial sums, which vectorise (a strict left-to-right f32
+/// sum cannot be reordered by the compiler).
+#[inline(always)]
+fn sum_lanes(a: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = a.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for (s, &v) in acc.iter_mut().zip(c) {
+            *s += v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `sum((a - mean)^2)` in eight interleaved partial sums (see [`sum_lanes`]).
+#[inline(always)]
+fn centred_square_sum(a: &[f32], mean: f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = a.chunks_exact(8);
+    let tail: f32 = chunks
+        .remainder()
+        .iter()
+        .map(|x| (x - mean) * (x - mean))
+        .sum();
+    for c in chunks {
+        for (s, &v) in acc.iter_mut().zip(c) {
+            *s += (v - mean) * (v - mean);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `sum(a * b)` in eight interleaved partial sums (see [`sum_lanes`]).
+#[inline(always)]
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for ((s, &u), &v) in acc.iter_mut().zip(x).zip(y) {
+            *s += u * v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// Gradients of layer norm w.r.t. input, gamma and beta.
 pub(crate) fn layer_norm_backward(
     x: &[f32],
@@ -375,7 +428,8 @@ pub(crate) fn layer_norm_backward(
     g: &[f32],
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let d = gamma.len();
-    let mut dx = vec![0.0f32; x.len()];
+    // Every row is overwritten below (and there are no rows when d is 0).
+    let mut dx = crate::pool::take(x.len());
     let mut dgamma = vec![0.0f32; d];
     let mut dbeta = vec![0.0f32; d];
     if d == 0 {
@@ -383,28 +437,33 @@ pub(crate) fn layer_norm_backward(
     }
     let mut xhat = vec![0.0f32; d];
     let mut dxhat = vec![0.0f32; d];
-    for (row, ((dxr, xr), gr)) in dx
-        .chunks_mut(d)
-        .zip(x.chunks(d))
-        .zip(g.chunks(d))
-        .enumerate()
-    {
-        let (mean, rstd) = (stats[2 * row], stats[2 * row + 1]);
-        let mut m1 = 0.0f32;
-        let mut m2 = 0.0f32;
-        for j in 0..d {
-            xhat[j] = (xr[j] - mean) * rstd;
-            dxhat[j] = gr[j] * gamma[j];
-            m1 += dxhat[j];
-            m2 += dxhat[j] * xhat[j];
-            dgamma[j] += gr[j] * xhat[j];
-            dbeta[j] += gr[j];
+    crate::vectorised(|| {
+        for (row, ((dxr, xr), gr)) in dx
+            .chunks_mut(d)
+            .zip(x.chunks(d))
+            .zip(g.chunks(d))
+            .enumerate()
+        {
+            let (mean, rstd) = (stats[2 * row], stats[2 * row + 1]);
+            for (((((xh, dxh), (&xv, &gv)), &gm), dg), db) in xhat
+                .iter_mut()
+                .zip(dxhat.iter_mut())
+                .zip(xr.iter().zip(gr))
+                .zip(gamma)
+                .zip(dgamma.iter_mut())
+                .zip(dbeta.iter_mut())
+            {
+                *xh = (xv - mean) * rstd;
+                *dxh = gv * gm;
+                *dg += gv * *xh;
+                *db += gv;
+            }
+            let m1 = sum_lanes(&dxhat) / d as f32;
+            let m2 = dot_lanes(&dxhat, &xhat) / d as f32;
+            for ((o, &dxh), &xh) in dxr.iter_mut().zip(&dxhat).zip(&xhat) {
+                *o = rstd * (dxh - m1 - xh * m2);
+            }
         }
-        m1 /= d as f32;
-        m2 /= d as f32;
-        for j in 0..d {
-            dxr[j] = rstd * (dxhat[j] - m1 - xhat[j] * m2);
-        }
-    }
+    });
     (dx, dgamma, dbeta)
 }

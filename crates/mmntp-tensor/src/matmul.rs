@@ -71,7 +71,7 @@ fn gemm(dst: &mut [f32], accumulate: bool, lhs: MatRef<'_, f32>, rhs: MatRef<'_,
         }
         return;
     }
-    let par = if m * n * k >= PAR_MIN_FLOPS {
+    let par = if m * n * k >= PAR_MIN_FLOPS && crate::tensor::parallel_allowed() {
         Par::rayon(0)
     } else {
         Par::Seq
@@ -121,6 +121,7 @@ pub(crate) fn batched_gemm(
         && out_size > 0
         && item_flops < PAR_MIN_FLOPS
         && batch * item_flops >= PAR_BATCH_MIN_FLOPS
+        && crate::tensor::parallel_allowed()
     {
         dst.par_chunks_mut(out_size)
             .enumerate()

@@ -14,13 +14,19 @@ use std::sync::Arc;
 /// Elementwise work above this many values is split across rayon threads.
 pub(crate) const PAR_MIN_ELEMS: usize = 1 << 15;
 
+/// Whether elementwise work over `n` values is split across rayon threads.
+#[inline]
+pub(crate) fn split_elems(n: usize) -> bool {
+    n >= PAR_MIN_ELEMS && crate::tensor::parallel_allowed()
+}
+
 #[inline]
 pub(crate) fn map(x: &[f32], f: impl Fn(f32) -> f32 + Sync + Send) -> Vec<f32> {
     if x.len() < crate::pool::MIN_POOLED {
         return x.iter().map(|&v| f(v)).collect();
     }
     let mut out = crate::pool::take(x.len());
-    if x.len() >= PAR_MIN_ELEMS {
+    if split_elems(x.len()) {
         out.par_iter_mut()
             .zip(x.par_iter())
             .with_min_len(4096)
@@ -37,7 +43,7 @@ pub(crate) fn zip_map(x: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f32 + Sync +
         return x.iter().zip(y).map(|(&a, &b)| f(a, b)).collect();
     }
     let mut out = crate::pool::take(x.len());
-    if x.len() >= PAR_MIN_ELEMS {
+    if split_elems(x.len()) {
         out.par_iter_mut()
             .zip(x.par_iter().zip(y.par_iter()))
             .with_min_len(4096)
@@ -819,27 +825,17 @@ impl Tensor {
         if p == 0.0 {
             return self.clone();
         }
-        let scale = 1.0 / (1.0 - p);
-        let stream = crate::rng::Stream::new(seed);
+        let mask = crate::rng::DropMask::new(seed, p);
         let x = self.data();
-        let keep = |i: usize, v: f32| {
-            if dropout_keep(stream, i, p) {
-                v * scale
-            } else {
-                0.0
-            }
-        };
-        let v: Vec<f32> = if x.len() >= PAR_MIN_ELEMS {
-            let mut out = crate::pool::take(x.len());
-            out.par_iter_mut()
-                .zip(x.par_iter())
+        let mut v = crate::pool::take(x.len());
+        if split_elems(x.len()) {
+            v.par_chunks_mut(DROPOUT_CHUNK)
+                .zip(x.par_chunks(DROPOUT_CHUNK))
                 .enumerate()
-                .with_min_len(4096)
-                .for_each(|(i, (o, &v))| *o = keep(i, v));
-            out
+                .for_each(|(c, (o, x))| mask.apply(c * DROPOUT_CHUNK, x, o));
         } else {
-            x.iter().enumerate().map(|(i, &v)| keep(i, v)).collect()
-        };
+            mask.apply(0, x, &mut v);
+        }
         Tensor::from_op(v, *self.shp(), self.requires_grad(), || Op::Dropout {
             input: self.clone(),
             p,
@@ -869,11 +865,8 @@ impl Tensor {
     }
 }
 
-/// Whether dropout keeps value `i`; the forward pass uses the same rule on the same stream.
-#[inline]
-pub(crate) fn dropout_keep(stream: crate::rng::Stream, i: usize, p: f32) -> bool {
-    stream.uniform01(i as u64) >= p
-}
+/// Values per parallel task of dropout (the mask depends on the flat index only).
+pub(crate) const DROPOUT_CHUNK: usize = 1 << 13;
 
 pub(crate) fn permute_shape(s: &Shape, p: &[usize; MAX_RANK]) -> Shape {
     let r = s.rank();

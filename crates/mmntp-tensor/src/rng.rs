@@ -51,3 +51,141 @@ pub(crate) fn normal(seed: u64, i: u64) -> f32 {
     let u2 = ((bits(seed ^ 0x5851_F42D_4C95_7F2D, i) >> 11) as f64) / (1u64 << 53) as f64;
     ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
 }
+
+/// The dropout mask of one dropout site: value `i` is kept when a 32-bit hash of `(seed, i)`
+/// is at least `p * 2^32`, so the keep probability is `1 - p` to within `2^-33`.
+///
+/// A pure function of `(seed, i)` like [`Stream`], but one 32-bit multiply-xorshift hash per
+/// value instead of a 64-bit SplitMix: it vectorises eight values to an AVX2 register, where
+/// the 64-bit multiplies of SplitMix have no vector instruction. Dropout regenerates its mask
+/// in backward, so this runs twice per masked value and step.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct DropMask {
+    key: u32,
+    key_hi: u32,
+    threshold: u32,
+    scale: f32,
+}
+
+impl DropMask {
+    /// The mask of drop probability `p` in `[0, 1)` and stream `seed`; survivors are scaled
+    /// by `1 / (1 - p)`.
+    pub(crate) fn new(seed: u64, p: f32) -> DropMask {
+        let k = splitmix64(seed);
+        DropMask {
+            key: k as u32,
+            key_hi: (k >> 32) as u32 | 1,
+            threshold: (p as f64 * 4_294_967_296.0).round().min(u32::MAX as f64) as u32,
+            scale: 1.0 / (1.0 - p),
+        }
+    }
+
+    #[inline(always)]
+    fn hash(&self, lo: u32, hi_term: u32) -> u32 {
+        // lowbias32 (Wellons' hash-prospector): a bijection of u32 with full avalanche.
+        let mut x = lo.wrapping_mul(0x9E37_79B1) ^ self.key ^ hi_term;
+        x ^= x >> 16;
+        x = x.wrapping_mul(0x7FEB_352D);
+        x ^= x >> 15;
+        x = x.wrapping_mul(0x846C_A68B);
+        x ^ (x >> 16)
+    }
+
+    #[inline]
+    fn hi_term(&self, i: usize) -> u32 {
+        ((i as u64 >> 32) as u32).wrapping_mul(self.key_hi)
+    }
+
+    /// Whether value `i` is kept.
+    #[cfg(test)]
+    pub(crate) fn keep(&self, i: usize) -> bool {
+        self.hash(i as u32, self.hi_term(i)) >= self.threshold
+    }
+
+    /// The pieces of `base..base + n` within which the high half of the flat index is fixed:
+    /// `(start, len, low half at start, hashed high half)`, `start` relative to `base`.
+    fn segments(
+        &self,
+        base: usize,
+        n: usize,
+    ) -> impl Iterator<Item = (usize, usize, u32, u32)> + '_ {
+        let mut start = 0;
+        std::iter::from_fn(move || {
+            if start >= n {
+                return None;
+            }
+            let i = base + start;
+            let room = (1u64 << 32) - (i as u64 & 0xFFFF_FFFF);
+            let len = room.min((n - start) as u64) as usize;
+            let piece = (start, len, i as u32, self.hi_term(i));
+            start += len;
+            Some(piece)
+        })
+    }
+
+    /// `out[j] = x[j] / (1 - p)` where value `base + j` is kept, else 0.
+    pub(crate) fn apply(&self, base: usize, x: &[f32], out: &mut [f32]) {
+        for (start, len, lo0, hi) in self.segments(base, x.len()) {
+            let (x, out) = (&x[start..start + len], &mut out[start..start + len]);
+            // Everything by value (a store through `out` could otherwise alias a field read
+            // back every iteration), a plain u32 counter and zipped slices: the loop
+            // vectorises eight wide.
+            let mask = *self;
+            crate::vectorised(move || {
+                let mut lo = lo0;
+                for (o, &v) in out.iter_mut().zip(x) {
+                    let keep = mask.hash(lo, hi) >= mask.threshold;
+                    *o = if keep { v * mask.scale } else { 0.0 };
+                    lo = lo.wrapping_add(1);
+                }
+            })
+        }
+    }
+
+    /// [`Self::apply`] in place.
+    pub(crate) fn apply_in_place(&self, base: usize, x: &mut [f32]) {
+        for (start, len, lo0, hi) in self.segments(base, x.len()) {
+            let x = &mut x[start..start + len];
+            let mask = *self;
+            crate::vectorised(move || {
+                let mut lo = lo0;
+                for v in x.iter_mut() {
+                    let keep = mask.hash(lo, hi) >= mask.threshold;
+                    *v = if keep { *v * mask.scale } else { 0.0 };
+                    lo = lo.wrapping_add(1);
+                }
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::DropMask;
+
+    #[test]
+    fn drop_mask_keeps_about_one_minus_p_and_agrees_with_its_slices() {
+        let mask = DropMask::new(7, 0.25);
+        let n = 100_000;
+        let kept = (0..n).filter(|&i| mask.keep(i)).count();
+        // Binomial(1e5, 0.75): standard deviation 137, so 6 sigma is about 820.
+        assert!((74_180..75_820).contains(&kept), "kept {kept}");
+        // Applying to a slice starting at `base` uses the flat indices base.. (including
+        // across the 2^32 boundary, where the index's high half changes).
+        for base in [0usize, 12_345, (1usize << 32) - 3] {
+            let x = vec![2.0f32; 8];
+            let mut out = vec![0.0f32; 8];
+            mask.apply(base, &x, &mut out);
+            let mut in_place = x.clone();
+            mask.apply_in_place(base, &mut in_place);
+            assert_eq!(out, in_place);
+            for (j, &o) in out.iter().enumerate() {
+                let expected = if mask.keep(base + j) { 2.0 / 0.75 } else { 0.0 };
+                assert_eq!(o, expected, "base {base} j {j}");
+            }
+        }
+        // Another seed gives another mask.
+        let other = DropMask::new(8, 0.25);
+        assert!((0..64).any(|i| mask.keep(i) != other.keep(i)));
+    }
+}

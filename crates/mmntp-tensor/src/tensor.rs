@@ -60,6 +60,31 @@ pub struct Tensor(pub(crate) Arc<Node>);
 
 thread_local! {
     static NO_GRAD_DEPTH: Cell<usize> = const { Cell::new(0) };
+    static SEQUENTIAL_DEPTH: Cell<usize> = const { Cell::new(0) };
+}
+
+/// Whether ops on this thread may split their work across rayon threads (false inside
+/// [`sequential`]).
+pub(crate) fn parallel_allowed() -> bool {
+    SEQUENTIAL_DEPTH.with(|d| d.get() == 0)
+}
+
+/// Runs `f` with every op on this thread computed on this thread alone: no matrix product,
+/// elementwise kernel or attention block is split across the rayon pool.
+///
+/// For callers that already keep every core busy with independent work (two half-batches on
+/// two threads): nested splitting would only add hand-offs and barrier waits. Results are
+/// bit-identical either way, as no op's arithmetic depends on how its work is split.
+pub fn sequential<R>(f: impl FnOnce() -> R) -> R {
+    struct Guard;
+    impl Drop for Guard {
+        fn drop(&mut self) {
+            SEQUENTIAL_DEPTH.with(|d| d.set(d.get() - 1));
+        }
+    }
+    SEQUENTIAL_DEPTH.with(|d| d.set(d.get() + 1));
+    let _guard = Guard;
+    f()
 }
 
 /// Whether ops on this thread currently record a graph.
