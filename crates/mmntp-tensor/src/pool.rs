@@ -1,35 +1,37 @@
-//! Process-wide reuse of large buffers.
+//! Process-wide reuse of output buffers.
 //!
-//! A training step allocates the same large activations and gradients every time. A fresh
-//! large allocation costs page faults and the kernel's zeroing of every page (about 7,000
-//! faults per paper-sized step before this pool covered the gradients), a reused one
-//! nothing. The pool is shared by all threads because buffers are often freed on another
+//! A training step allocates the same activations and gradients every time. A fresh large
+//! allocation costs page faults and the kernel's zeroing of every page (about 6,700 faults
+//! per paper-sized step before this pool was shared), a fresh small one a `memset`; a reused
+//! one nothing. The pool is shared by all threads because buffers are often freed on another
 //! thread than the one that made them (half-batch gradients are summed and dropped on the
 //! caller's thread). Only call sites that overwrite every element use [`take`].
 
+use std::collections::BTreeMap;
 use std::sync::Mutex;
 
 /// Buffers smaller than this (in values) go through the allocator as usual.
-pub(crate) const MIN_POOLED: usize = 1 << 14;
+pub(crate) const MIN_POOLED: usize = 1 << 10;
 /// Larger buffers are not kept: one huge tensor must not stay pinned after its use.
 const MAX_POOLED: usize = 1 << 24;
-/// At most this many values (256 MiB) sit idle in the pool; the oldest go first. A training
-/// step's graph is about this size for the paper model with two half-batches, so the idle
-/// set never exceeds what the step itself held live.
+/// At most this many values (256 MiB) sit idle in the pool; a buffer given back beyond that
+/// is freed. A paper-sized training step with two half-batches holds about this much live,
+/// so the pool never keeps more than the step itself used.
 const MAX_IDLE_VALUES: usize = 1 << 26;
 
 struct Idle {
-    buffers: Vec<Vec<f32>>,
+    /// Idle buffers by capacity (a step asks for the same sizes every time).
+    by_capacity: BTreeMap<usize, Vec<Vec<f32>>>,
     values: usize,
 }
 
 static IDLE: Mutex<Idle> = Mutex::new(Idle {
-    buffers: Vec::new(),
+    by_capacity: BTreeMap::new(),
     values: 0,
 });
 
 fn idle() -> std::sync::MutexGuard<'static, Idle> {
-    // A panic while holding the lock leaves the list valid: keep using it.
+    // A panic while holding the lock leaves the map valid: keep using it.
     IDLE.lock().unwrap_or_else(|e| e.into_inner())
 }
 
@@ -37,20 +39,22 @@ fn idle() -> std::sync::MutexGuard<'static, Idle> {
 pub(crate) fn take(n: usize) -> Vec<f32> {
     if (MIN_POOLED..=MAX_POOLED).contains(&n) {
         let mut idle = idle();
-        // The smallest buffer that fits, so a big one is not spent on a small request.
-        let best = idle
-            .buffers
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| v.capacity() >= n && v.capacity() <= 2 * n)
-            .min_by_key(|(_, v)| v.capacity())
-            .map(|(i, _)| i);
-        if let Some(i) = best {
-            let mut v = idle.buffers.remove(i);
-            idle.values -= v.capacity();
+        // The smallest idle buffer that fits, at most twice the size asked for.
+        let cap = idle
+            .by_capacity
+            .range(n..=2 * n)
+            .next()
+            .map(|(&cap, _)| cap);
+        if let Some(cap) = cap {
+            let list = idle.by_capacity.get_mut(&cap).expect("key just found");
+            let mut v = list.pop().expect("lists are never left empty");
+            if list.is_empty() {
+                idle.by_capacity.remove(&cap);
+            }
+            idle.values -= cap;
             drop(idle);
-            // Within capacity: no reallocation, and only the values beyond the old length
-            // are written.
+            // Within capacity: no reallocation, and only values beyond the old length are
+            // written.
             v.resize(n, 0.0);
             return v;
         }
@@ -58,14 +62,14 @@ pub(crate) fn take(n: usize) -> Vec<f32> {
     vec![0.0; n]
 }
 
-/// `n` zeros, in a reused buffer when large.
+/// `n` zeros, in a reused buffer when large enough.
 pub(crate) fn zeros(n: usize) -> Vec<f32> {
     let mut v = take(n);
     v.fill(0.0);
     v
 }
 
-/// A copy of `x`, in a reused buffer when large.
+/// A copy of `x`, in a reused buffer when large enough.
 pub(crate) fn copy_of(x: &[f32]) -> Vec<f32> {
     if x.len() < MIN_POOLED {
         return x.to_vec();
@@ -82,12 +86,11 @@ pub(crate) fn give(v: Vec<f32>) {
         return;
     }
     let mut idle = idle();
-    idle.values += cap;
-    idle.buffers.push(v);
-    while idle.values > MAX_IDLE_VALUES {
-        let old = idle.buffers.remove(0);
-        idle.values -= old.capacity();
+    if idle.values + cap > MAX_IDLE_VALUES {
+        return;
     }
+    idle.values += cap;
+    idle.by_capacity.entry(cap).or_default().push(v);
 }
 
 #[cfg(test)]
@@ -96,8 +99,8 @@ mod tests {
 
     #[test]
     fn reuses_a_returned_buffer_of_similar_size() {
-        // Sizes no other test in this binary uses, so parallel tests do not take them.
-        let n = MIN_POOLED * 7 + 13;
+        // A size no other test in this binary uses, so parallel tests do not take it.
+        let n = MIN_POOLED * 97 + 13;
         let v = vec![1.0f32; n];
         let ptr = v.as_ptr();
         give(v);
@@ -109,6 +112,9 @@ mod tests {
         let small = take(n / 3);
         assert_ne!(small.as_ptr(), ptr);
         assert_eq!(take(8), vec![0.0; 8]);
-        assert!(zeros(n).iter().all(|&x| x == 0.0));
+        // A reused buffer is zeroed on request.
+        let z = zeros(n);
+        assert_eq!(z.as_ptr(), ptr);
+        assert!(z.iter().all(|&x| x == 0.0));
     }
 }
