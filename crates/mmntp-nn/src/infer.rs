@@ -216,7 +216,6 @@ pub struct Predictor {
     normalisation: Normalisation,
     enc_emb: Lin,
     enc: Vec<EncLayer>,
-    dec_emb: Lin,
     dec: Vec<DecLayer>,
     fc1: Lin,
     fc2: Lin,
@@ -225,8 +224,13 @@ pub struct Predictor {
     /// The first decoder layer's packed projection folded into the 2-wide embedding:
     /// `qkv = A y + c[t]` with `A = W_in W_emb` `[3d, 2]` and
     /// `c[t] = W_in (b_emb + pe[t]) + b_in` `[max_len, 3d]`.
-    first_qkv_a: Vec<f32>,
     first_qkv_c: Vec<f32>,
+    /// `A` as two planes `[2, 3d]` (channel-major), and the decoder embedding's weight as
+    /// `[2, d]`: the per-step loops then run over contiguous rows.
+    first_qkv_a_t: Vec<f32>,
+    emb_t: Vec<f32>,
+    /// `b_emb + pe[t]`, `[max_len, d]`.
+    emb_shift: Vec<f32>,
     /// The first layer's self-attention output projection folded over the values: with
     /// `v_s = A_v y_s + c_v[s]`, `out = sum_{h,s} a[h,s] Wo_h c_v[s,h] + sum_h Wo_h A_v,h ybar_h
     /// + b_o`, `ybar_h = sum_s a[h,s] y_s`. Rows: `2 H` of `Wo_h A_v,h` (row `2 h + channel`),
@@ -361,10 +365,11 @@ impl Predictor {
             normalisation: normalisation.clone(),
             enc_emb: Lin::load(params, &root.pp("encoder_embedding")),
             enc,
-            dec_emb,
             dec,
-            first_qkv_a,
             first_qkv_c,
+            first_qkv_a_t: a_t,
+            emb_t,
+            emb_shift: shifted,
             first_out,
             fc1: Lin::load(params, &root.pp("dec_man_fc1")),
             fc2: Lin::load(params, &root.pp("dec_man_fc2")),
@@ -475,7 +480,13 @@ impl Predictor {
         if b == 0 {
             return Ok(Vec::new());
         }
-        let (memory, manoeuvre_raw) = self.encode(windows, b);
+        let memory = self.encoder_memory(windows, b);
+        // The manoeuvre generator (one long, memory-bound product) and the cross-attention
+        // tables (compute-bound) only share the memory: on two threads they overlap.
+        let (manoeuvre_raw, cross) = self.join(
+            || self.manoeuvre_outputs(&memory, b),
+            || self.all_cross_tables(&memory, b),
+        );
         let n = c.modes;
         let lay_len = c.manoeuvre_outputs();
         // Row r = target r / N, mode r % N.
@@ -500,7 +511,8 @@ impl Predictor {
             }
         }
         let first: Vec<[f32; 2]> = (0..b * n).map(|r| last_displacements[r / n]).collect();
-        let gaussians = self.decode(&memory, b, &first, &step_manoeuvres, |r| r / n, decoding);
+        let gaussians =
+            self.decode_with_tables(&cross, &first, &step_manoeuvres, |r| r / n, decoding);
         let mut out = Vec::with_capacity(b);
         let mut modes_iter = rows_modes.into_iter();
         for t in 0..b {
@@ -547,7 +559,28 @@ impl Predictor {
 
     /// Encoder (eval mode) and manoeuvre generator: memory `[B*obs_len, d]`, raw manoeuvre
     /// outputs `[B, 12N]`.
+    #[cfg(test)]
     pub(crate) fn encode(&self, windows: &[f32], b: usize) -> (Vec<f32>, Vec<f32>) {
+        let memory = self.encoder_memory(windows, b);
+        let man = self.manoeuvre_outputs(&memory, b);
+        (memory, man)
+    }
+
+    /// `(a(), b())`, on two threads when the predictor has them.
+    fn join<A: Send, B: Send>(
+        &self,
+        a: impl FnOnce() -> A + Send,
+        b: impl FnOnce() -> B + Send,
+    ) -> (A, B) {
+        if self.threads > 1 {
+            rayon::join(a, b)
+        } else {
+            (a(), b())
+        }
+    }
+
+    /// The encoder (eval mode): memory `[B*obs_len, d]`.
+    fn encoder_memory(&self, windows: &[f32], b: usize) -> Vec<f32> {
         let c = &self.config;
         let (d, t) = (c.d_model, c.obs_len);
         let rows = b * t;
@@ -602,17 +635,26 @@ impl Predictor {
             layer.l2.apply(&mut tmp, &hidden, rows, self.par);
             add_layer_norm(&mut x, &tmp, &layer.n2.g, &layer.n2.b, d, c.layer_norm_eps);
         }
+        x
+    }
+
+    /// The manoeuvre generator on the flattened memory: raw outputs `[B, 12N]`. Runs beside
+    /// the cross-attention tables, so its products stay on one thread.
+    fn manoeuvre_outputs(&self, memory: &[f32], b: usize) -> Vec<f32> {
+        let c = &self.config;
+        let par = if self.threads > 1 { Par::Seq } else { self.par };
         let mut h = vec![0.0; b * c.man_hidden];
-        self.fc1.apply(&mut h, &x, b, self.par);
+        self.fc1.apply(&mut h, memory, b, par);
         relu(&mut h);
         let mut man = vec![0.0; b * self.fc2.n_out];
-        self.fc2.apply(&mut man, &h, b, self.par);
-        (x, man)
+        self.fc2.apply(&mut man, &h, b, par);
+        man
     }
 
     /// Autoregressive decoding of `first.len()` rows over memory `[B*obs_len, d]`; row `r`
     /// attends to memory `memory_of(r)` and uses head `step_manoeuvres[r * pred_len + t]` at
     /// step `t`. Returns `[rows, pred_len]` Gaussians.
+    #[cfg(test)]
     pub(crate) fn decode(
         &self,
         memory: &[f32],
@@ -622,58 +664,135 @@ impl Predictor {
         memory_of: impl Fn(usize) -> usize + Copy + Send + Sync,
         decoding: Decoding,
     ) -> Vec<StepGaussian> {
-        let c = &self.config;
-        let tp = c.pred_len;
-        let rows = first.len();
-        // Cross-attention tables of the memory: once per target and layer.
-        let cross: Vec<CrossTables> = self
-            .dec
+        let cross = self.all_cross_tables(memory, b);
+        self.decode_with_tables(&cross, first, step_manoeuvres, memory_of, decoding)
+    }
+
+    /// Cross-attention tables of the memory: once per target and layer.
+    fn all_cross_tables(&self, memory: &[f32], b: usize) -> Vec<CrossTables> {
+        self.dec
             .iter()
             .map(|layer| self.cross_tables(layer, memory, b))
+            .collect()
+    }
+
+    /// [`Self::decode`] with the memory's cross-attention tables already built.
+    ///
+    /// Rows with the same memory, first input and manoeuvres before step `t` have the same
+    /// decoder state at step `t` (each fed-back mean comes from the same state through the
+    /// same head), so with the KV cache each such group is decoded once: all modes of a
+    /// target share step 0, and modes that keep the current manoeuvre share the steps before
+    /// they change. Each target's rows are sorted by their manoeuvre sequence so that every
+    /// group is a run of adjacent rows.
+    fn decode_with_tables(
+        &self,
+        cross: &[CrossTables],
+        first: &[[f32; 2]],
+        step_manoeuvres: &[u8],
+        memory_of: impl Fn(usize) -> usize + Copy + Send + Sync,
+        decoding: Decoding,
+    ) -> Vec<StepGaussian> {
+        let tp = self.config.pred_len;
+        let rows = first.len();
+        let manoeuvres = |r: usize| &step_manoeuvres[r * tp..(r + 1) * tp];
+        let mut order: Vec<usize> = (0..rows).collect();
+        if decoding == Decoding::KvCache {
+            order.sort_by(|&a, &b| {
+                (memory_of(a), first[a][0].to_bits(), first[a][1].to_bits())
+                    .cmp(&(memory_of(b), first[b][0].to_bits(), first[b][1].to_bits()))
+                    .then_with(|| manoeuvres(a).cmp(manoeuvres(b)))
+            });
+        }
+        let memories: Vec<usize> = order.iter().map(|&r| memory_of(r)).collect();
+        let firsts: Vec<[f32; 2]> = order.iter().map(|&r| first[r]).collect();
+        let sorted_manoeuvres: Vec<u8> =
+            order.iter().flat_map(|&r| manoeuvres(r)).copied().collect();
+        // parts[i]: the first step at which sorted rows i - 1 and i are decoded apart (a row
+        // whose manoeuvres first differ at step j gets a different input at step j + 1).
+        let parts: Vec<usize> = (0..rows)
+            .map(|i| {
+                let (a, b) = (i.wrapping_sub(1), i);
+                if i == 0
+                    || decoding == Decoding::FullPrefix
+                    || memories[a] != memories[b]
+                    || firsts[a].map(f32::to_bits) != firsts[b].map(f32::to_bits)
+                {
+                    return 0;
+                }
+                let (ma, mb) = (
+                    &sorted_manoeuvres[a * tp..b * tp],
+                    &sorted_manoeuvres[b * tp..],
+                );
+                ma.iter()
+                    .zip(mb)
+                    .position(|(x, y)| x != y)
+                    .map_or(tp, |j| j + 1)
+            })
             .collect();
-        let half = rows / 2;
-        if self.threads > 1 && half > 0 {
-            // Two threads, each decoding a fixed half of the rows: the result cannot depend
-            // on timing, each row's arithmetic is the same as decoding it alone.
+        let sorted = if self.threads > 1 && rows >= 2 {
+            // Two threads, each decoding a fixed range of rows: the result cannot depend on
+            // timing. The split balances the decoded row-steps: a range's first row costs
+            // `tp`, each further row `tp - parts[i]`.
+            let mut prefix = vec![0usize; rows];
+            for i in 1..rows {
+                prefix[i] = prefix[i - 1] + tp - parts[i];
+            }
+            let cost = |lo: usize, hi: usize| tp + prefix[hi - 1] - prefix[lo];
+            let split = (1..rows)
+                .min_by_key(|&m| cost(0, m).max(cost(m, rows)))
+                .expect("at least two rows");
             let (a, b) = rayon::join(
                 || {
                     self.decode_rows(
-                        &cross,
-                        &first[..half],
-                        &step_manoeuvres[..half * tp],
-                        memory_of,
+                        cross,
+                        &firsts[..split],
+                        &sorted_manoeuvres[..split * tp],
+                        &parts[..split],
+                        |r| memories[r],
                         decoding,
                         Par::Seq,
                     )
                 },
                 || {
                     self.decode_rows(
-                        &cross,
-                        &first[half..],
-                        &step_manoeuvres[half * tp..],
-                        move |r| memory_of(r + half),
+                        cross,
+                        &firsts[split..],
+                        &sorted_manoeuvres[split * tp..],
+                        &parts[split..],
+                        |r| memories[r + split],
                         decoding,
                         Par::Seq,
                     )
                 },
             );
-            return a.into_iter().chain(b).collect();
+            a.into_iter().chain(b).collect()
+        } else {
+            self.decode_rows(
+                cross,
+                &firsts,
+                &sorted_manoeuvres,
+                &parts,
+                |r| memories[r],
+                decoding,
+                self.par,
+            )
+        };
+        let mut out = vec![[0.0f32; 5]; rows * tp];
+        for (k, &r) in order.iter().enumerate() {
+            out[r * tp..(r + 1) * tp].copy_from_slice(&sorted[k * tp..(k + 1) * tp]);
         }
-        self.decode_rows(
-            &cross,
-            first,
-            step_manoeuvres,
-            memory_of,
-            decoding,
-            self.par,
-        )
+        out
     }
 
+    /// Decodes `first.len()` rows; row `r` joins the group of row `r - 1` until step
+    /// `parts[r]` (the first row of a range always leads its own group).
+    #[allow(clippy::too_many_arguments)]
     fn decode_rows(
         &self,
         cross: &[CrossTables],
         first: &[[f32; 2]],
         step_manoeuvres: &[u8],
+        parts: &[usize],
         memory_of: impl Fn(usize) -> usize + Copy + Send + Sync,
         decoding: Decoding,
         par: Par,
@@ -705,22 +824,47 @@ impl Predictor {
         let mut out = vec![[0.0f32; 5]; rows * tp];
         let mut input = vec![0.0f32; max_tokens * 2];
         let mut head_out = [0.0f32; HEAD_OUTPUTS];
+        // `leaders`: the rows decoded at this step; `leader[r]`: the group row `r` is in;
+        // `slot[r]`: that leader's index in `leaders`.
+        let mut leaders: Vec<usize> = Vec::with_capacity(rows);
+        let mut leader = vec![0usize; rows];
+        let mut slot = vec![0usize; rows];
         for t in 0..tp {
             let (t0, tq) = match decoding {
                 Decoding::KvCache => (t, 1),
                 Decoding::FullPrefix => (0, t + 1),
             };
+            leaders.clear();
             for r in 0..rows {
+                if r == 0 || parts[r] <= t {
+                    if r > 0 && parts[r] == t && t > 0 {
+                        // Leaving its group: until now the group's leader held its cache.
+                        let from = leader[r];
+                        let span = |row: usize, w: usize| row * tp * w..(row * tp + t) * w;
+                        for cache in s.cache_k.iter_mut().chain(s.cache_v.iter_mut()) {
+                            cache.copy_within(span(from, d), r * tp * d);
+                        }
+                        s.y_cache.copy_within(span(from, 2), r * tp * 2);
+                    }
+                    leader[r] = r;
+                    leaders.push(r);
+                } else {
+                    leader[r] = leader[r - 1];
+                }
+                slot[r] = leaders.len() - 1;
+            }
+            for (k, &r) in leaders.iter().enumerate() {
                 for i in 0..tq {
                     let src = (r * tp + t0 + i) * 2;
-                    input[(r * tq + i) * 2..(r * tq + i) * 2 + 2]
+                    input[(k * tq + i) * 2..(k * tq + i) * 2 + 2]
                         .copy_from_slice(&tokens[src..src + 2]);
                 }
             }
-            self.decoder_layers(&mut s, &input, cross, rows, t0, tq, memory_of, par);
+            self.decoder_layers(&mut s, &input, cross, &leaders, t0, tq, memory_of, par);
             for r in 0..rows {
                 let man = step_manoeuvres[r * tp + t] as usize;
-                let last = &s.x[(r * tq + tq - 1) * d..(r * tq + tq) * d];
+                let k = slot[r];
+                let last = &s.x[(k * tq + tq - 1) * d..(k * tq + tq) * d];
                 let head = &self.heads[man];
                 for (o, v) in head_out.iter_mut().enumerate() {
                     *v = crate::kernels::dot(&head.w[o * d..(o + 1) * d], last) + head.b[o];
@@ -741,56 +885,67 @@ impl Predictor {
         let c = &self.config;
         let (d, s_len, heads, hd) = (c.d_model, c.obs_len, c.heads, c.head_dim());
         let hs = heads * s_len;
-        let (mut k, mut v) = (vec![0.0; b * s_len * d], vec![0.0; b * s_len * d]);
         let (wq, bq) = layer.ca.part(0, d);
         let (wk, bk) = layer.ca.part(1, d);
         let (wv, bv) = layer.ca.part(2, d);
-        linear(&mut k, memory, b * s_len, wk, bk, d, d, self.par);
-        linear(&mut v, memory, b * s_len, wv, bv, d, d, self.par);
-        let mut g = vec![0.0; b * hs * d];
-        let mut u = vec![0.0; b * hs * d];
-        let mut g0 = vec![0.0; b * hs];
-        let wo = &layer.ca.out.w;
-        for t in 0..b {
-            let kt = MatRef::from_row_major_slice(&k[t * s_len * d..(t + 1) * s_len * d], s_len, d);
-            let vt = MatRef::from_row_major_slice(&v[t * s_len * d..(t + 1) * s_len * d], s_len, d);
-            for h in 0..heads {
-                let rows = (t * hs + h * s_len) * d..(t * hs + (h + 1) * s_len) * d;
-                // G_h [S, d] = K[:, h] [S, hd] x Wq[h rows] [hd, d].
-                let wq_h = MatRef::from_row_major_slice(&wq[h * hd * d..(h + 1) * hd * d], hd, d);
-                let dst = MatMut::from_row_major_slice_mut(&mut g[rows.clone()], s_len, d);
-                matmul(
-                    dst,
-                    Accum::Replace,
-                    kt.subcols(h * hd, hd),
-                    wq_h,
-                    1.0f32,
-                    Par::Seq,
-                );
-                // U_h [S, d] = V[:, h] [S, hd] x Wo[:, h]^T [hd, d].
-                let wo_h = MatRef::from_row_major_slice(wo, d, d)
-                    .subcols(h * hd, hd)
-                    .transpose();
-                let dst = MatMut::from_row_major_slice_mut(&mut u[rows], s_len, d);
-                matmul(
-                    dst,
-                    Accum::Replace,
-                    vt.subcols(h * hd, hd),
-                    wo_h,
-                    1.0f32,
-                    Par::Seq,
-                );
-                for s in 0..s_len {
-                    let key = &k[(t * s_len + s) * d + h * hd..][..hd];
-                    g0[t * hs + h * s_len + s] =
-                        crate::kernels::dot(&bq[h * hd..(h + 1) * hd], key);
+        let wo = MatRef::from_row_major_slice(&layer.ca.out.w, d, d);
+        // The score side (keys, G, g0) and the output side (values, U) are independent: one
+        // per thread, each with sequential products.
+        let par = if self.threads > 1 { Par::Seq } else { self.par };
+        let score_side = || {
+            let mut k = vec![0.0; b * s_len * d];
+            linear(&mut k, memory, b * s_len, wk, bk, d, d, par);
+            let mut g = vec![0.0; hs * d];
+            let mut gt = Vec::with_capacity(b * hs * d);
+            let mut g0 = vec![0.0; b * hs];
+            for t in 0..b {
+                let kt = &k[t * s_len * d..(t + 1) * s_len * d];
+                let k_mat = MatRef::from_row_major_slice(kt, s_len, d);
+                for h in 0..heads {
+                    // G_h [S, d] = K[:, h] [S, hd] x Wq[h rows] [hd, d].
+                    let wq_h =
+                        MatRef::from_row_major_slice(&wq[h * hd * d..(h + 1) * hd * d], hd, d);
+                    let rows = h * s_len * d..(h + 1) * s_len * d;
+                    matmul(
+                        MatMut::from_row_major_slice_mut(&mut g[rows], s_len, d),
+                        Accum::Replace,
+                        k_mat.subcols(h * hd, hd),
+                        wq_h,
+                        1.0f32,
+                        Par::Seq,
+                    );
+                    for (s, key) in kt.chunks_exact(d).enumerate() {
+                        g0[t * hs + h * s_len + s] =
+                            crate::kernels::dot(&bq[h * hd..(h + 1) * hd], &key[h * hd..][..hd]);
+                    }
+                }
+                gt.extend_from_slice(&transposed(&g, hs, d));
+            }
+            (gt, g0)
+        };
+        let output_side = || {
+            let mut v = vec![0.0; b * s_len * d];
+            linear(&mut v, memory, b * s_len, wv, bv, d, d, par);
+            let mut u = vec![0.0; b * hs * d];
+            for t in 0..b {
+                let vt =
+                    MatRef::from_row_major_slice(&v[t * s_len * d..(t + 1) * s_len * d], s_len, d);
+                for h in 0..heads {
+                    // U_h [S, d] = V[:, h] [S, hd] x Wo[:, h]^T [hd, d].
+                    let rows = (t * hs + h * s_len) * d..(t * hs + (h + 1) * s_len) * d;
+                    matmul(
+                        MatMut::from_row_major_slice_mut(&mut u[rows], s_len, d),
+                        Accum::Replace,
+                        vt.subcols(h * hd, hd),
+                        wo.subcols(h * hd, hd).transpose(),
+                        1.0f32,
+                        Par::Seq,
+                    );
                 }
             }
-        }
-        let gt = g
-            .chunks_exact(hs * d)
-            .flat_map(|gb| transposed(gb, hs, d))
-            .collect();
+            u
+        };
+        let ((gt, g0), u) = self.join(score_side, output_side);
         CrossTables {
             gt,
             g0,
@@ -885,7 +1040,7 @@ impl Predictor {
         y_cache: &[f32],
         features: &mut [f32],
         out: &mut [f32],
-        rows: usize,
+        rows: &[usize],
         tq: usize,
         t0: usize,
         par: Par,
@@ -894,11 +1049,11 @@ impl Predictor {
         let (d, tp, heads, hd) = (c.d_model, c.pred_len, c.heads, c.head_dim());
         let width = heads * (tp + 2);
         let scale = 1.0 / (hd as f32).sqrt();
-        let n_tok = rows * tq;
+        let n_tok = rows.len() * tq;
         // No token of this call sees a key past position t0 + tq - 1: the feature columns from
         // `used` on are zero for all of them, so the product skips them and their table rows.
         let used = 2 * heads + (t0 + tq) * heads;
-        for r in 0..rows {
+        for (r, &row) in rows.iter().enumerate() {
             for i in 0..tq {
                 let tok = r * tq + i;
                 let n_keys = t0 + i + 1;
@@ -910,7 +1065,7 @@ impl Predictor {
                     // Head h's weight of key sk sits at column sk H + h.
                     let mut max = f32::NEG_INFINITY;
                     for sk in 0..n_keys {
-                        let k = &cache_k[(r * tp + sk) * d + h * hd..][..hd];
+                        let k = &cache_k[(row * tp + sk) * d + h * hd..][..hd];
                         let w = crate::kernels::dot(&q[h * hd..(h + 1) * hd], k) * scale;
                         weight_cols[sk * heads + h] = w;
                         max = max.max(w);
@@ -925,8 +1080,8 @@ impl Predictor {
                     for sk in 0..n_keys {
                         let w = &mut weight_cols[sk * heads + h];
                         *w /= total;
-                        ybar[0] += *w * y_cache[(r * tp + sk) * 2];
-                        ybar[1] += *w * y_cache[(r * tp + sk) * 2 + 1];
+                        ybar[0] += *w * y_cache[(row * tp + sk) * 2];
+                        ybar[1] += *w * y_cache[(row * tp + sk) * 2 + 1];
                     }
                     ybar_cols[2 * h] = ybar[0];
                     ybar_cols[2 * h + 1] = ybar[1];
@@ -953,15 +1108,16 @@ impl Predictor {
         }
     }
 
-    /// Runs every decoder layer on `rows x tq` new tokens at positions `t0..t0+tq`, writing
-    /// their keys/values into the cache; the result is left in `s.x`.
+    /// Runs every decoder layer on `rows.len() x tq` new tokens at positions `t0..t0+tq`,
+    /// token row `i` being decoder row `rows[i]` (whose keys, values and inputs the caches
+    /// hold); writes their keys/values into the cache and leaves the result in `s.x`.
     #[allow(clippy::too_many_arguments)]
     fn decoder_layers(
         &self,
         s: &mut DecoderScratch,
         input: &[f32],
         cross: &[CrossTables],
-        rows: usize,
+        rows: &[usize],
         t0: usize,
         tq: usize,
         memory_of: impl Fn(usize) -> usize + Copy,
@@ -969,23 +1125,27 @@ impl Predictor {
     ) {
         let c = &self.config;
         let (d, tp) = (c.d_model, c.pred_len);
-        let n_tok = rows * tq;
-        let (a, w_emb, b_emb) = (&self.first_qkv_a, &self.dec_emb.w, &self.dec_emb.b);
-        for r in 0..rows {
+        let n_tok = rows.len() * tq;
+        let (a0, a1) = self.first_qkv_a_t.split_at(3 * d);
+        let (e0, e1) = self.emb_t.split_at(d);
+        for (r, &row) in rows.iter().enumerate() {
             for i in 0..tq {
                 let tok = r * tq + i;
                 let (y0, y1) = (input[tok * 2], input[tok * 2 + 1]);
-                let yc = (r * tp + t0 + i) * 2;
+                let yc = (row * tp + t0 + i) * 2;
                 s.y_cache[yc] = y0;
                 s.y_cache[yc + 1] = y1;
-                let pe = &self.pe[(t0 + i) * d..(t0 + i + 1) * d];
-                for (j, v) in s.x[tok * d..(tok + 1) * d].iter_mut().enumerate() {
-                    *v = w_emb[j * 2] * y0 + w_emb[j * 2 + 1] * y1 + b_emb[j] + pe[j];
+                let shift = &self.emb_shift[(t0 + i) * d..(t0 + i + 1) * d];
+                let x = &mut s.x[tok * d..(tok + 1) * d];
+                for (((v, w0), w1), sh) in x.iter_mut().zip(e0).zip(e1).zip(shift) {
+                    *v = w0 * y0 + w1 * y1 + sh;
                 }
-                // The first layer's q, k, v straight from the 2-wide input.
-                let c = &self.first_qkv_c[(t0 + i) * 3 * d..(t0 + i + 1) * 3 * d];
-                for (o, v) in s.qkv[tok * 3 * d..(tok + 1) * 3 * d].iter_mut().enumerate() {
-                    *v = a[o * 2] * y0 + a[o * 2 + 1] * y1 + c[o];
+                // The first layer's q and k straight from the 2-wide input (its values are
+                // folded into `first_out`).
+                let c = &self.first_qkv_c[(t0 + i) * 3 * d..][..2 * d];
+                let qk = &mut s.qkv[tok * 3 * d..][..2 * d];
+                for (((v, w0), w1), cc) in qk.iter_mut().zip(a0).zip(a1).zip(c) {
+                    *v = w0 * y0 + w1 * y1 + cc;
                 }
             }
         }
@@ -1003,12 +1163,14 @@ impl Predictor {
                     par,
                 );
             }
-            for r in 0..rows {
+            for (r, &row) in rows.iter().enumerate() {
                 for i in 0..tq {
                     let src = &s.qkv[(r * tq + i) * 3 * d..(r * tq + i + 1) * 3 * d];
-                    let dst = (r * tp + t0 + i) * d;
+                    let dst = (row * tp + t0 + i) * d;
                     s.cache_k[l][dst..dst + d].copy_from_slice(&src[d..2 * d]);
-                    s.cache_v[l][dst..dst + d].copy_from_slice(&src[2 * d..]);
+                    if l > 0 {
+                        s.cache_v[l][dst..dst + d].copy_from_slice(&src[2 * d..]);
+                    }
                 }
             }
             let inp = AttentionInputs {
@@ -1035,11 +1197,11 @@ impl Predictor {
                 attention(
                     &mut s.att,
                     &inp,
-                    rows,
+                    rows.len(),
                     tq,
                     t0,
                     true,
-                    |r| r,
+                    |r| rows[r],
                     c.heads,
                     c.head_dim(),
                     &mut s.scores,
@@ -1060,9 +1222,9 @@ impl Predictor {
                 x,
                 &mut s.scores,
                 &cross[l],
-                rows,
+                rows.len(),
                 tq,
-                memory_of,
+                |r| memory_of(rows[r]),
                 par,
             );
             add_layer_norm(

@@ -5,6 +5,7 @@
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+use pulp::{Arch, Simd, WithSimd};
 
 /// `out[rows, n_out] = x[rows, n_in] * w[n_out, n_in]^T + b` (PyTorch `Linear` layout).
 #[allow(clippy::too_many_arguments)]
@@ -72,6 +73,9 @@ pub(crate) fn relu(x: &mut [f32]) {
 }
 
 /// `x = LayerNorm(x + residual)` per row of width `d` (biased variance, as PyTorch).
+///
+/// Vectorised (runtime SIMD dispatch): the decoder normalises three rows per token and step,
+/// and a scalar sum of 512 floats is a chain of 512 dependent adds.
 pub(crate) fn add_layer_norm(
     x: &mut [f32],
     residual: &[f32],
@@ -80,15 +84,74 @@ pub(crate) fn add_layer_norm(
     d: usize,
     eps: f32,
 ) {
-    for (row, res) in x.chunks_exact_mut(d).zip(residual.chunks_exact(d)) {
-        for (v, r) in row.iter_mut().zip(res) {
-            *v += r;
-        }
-        let mean = row.iter().sum::<f32>() / d as f32;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-        let inv = 1.0 / (var + eps).sqrt();
-        for ((v, g), b) in row.iter_mut().zip(gamma).zip(beta) {
-            *v = (*v - mean) * inv * g + b;
+    Arch::new().dispatch(AddLayerNorm {
+        x,
+        residual,
+        gamma,
+        beta,
+        d,
+        eps,
+    });
+}
+
+struct AddLayerNorm<'a> {
+    x: &'a mut [f32],
+    residual: &'a [f32],
+    gamma: &'a [f32],
+    beta: &'a [f32],
+    d: usize,
+    eps: f32,
+}
+
+impl WithSimd for AddLayerNorm<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let Self {
+            x,
+            residual,
+            gamma,
+            beta,
+            d,
+            eps,
+        } = self;
+        let (gamma, beta) = (&gamma[..d], &beta[..d]);
+        for (row, res) in x.chunks_exact_mut(d).zip(residual.chunks_exact(d)) {
+            let (rh, rt) = S::as_mut_simd_f32s(row);
+            let (sh, st) = S::as_simd_f32s(res);
+            let mut acc = simd.splat_f32s(0.0);
+            for (v, r) in rh.iter_mut().zip(sh) {
+                *v = simd.add_f32s(*v, *r);
+                acc = simd.add_f32s(acc, *v);
+            }
+            let mut sum = simd.reduce_sum_f32s(acc);
+            for (v, r) in rt.iter_mut().zip(st) {
+                *v += r;
+                sum += *v;
+            }
+            let mean = sum / d as f32;
+            let mean_v = simd.splat_f32s(mean);
+            let mut acc = simd.splat_f32s(0.0);
+            for v in rh.iter() {
+                let c = simd.sub_f32s(*v, mean_v);
+                acc = simd.mul_add_e_f32s(c, c, acc);
+            }
+            let mut sq = simd.reduce_sum_f32s(acc);
+            for v in rt.iter() {
+                sq += (v - mean) * (v - mean);
+            }
+            let inv = 1.0 / (sq / d as f32 + eps).sqrt();
+            let inv_v = simd.splat_f32s(inv);
+            let (gh, gt) = S::as_simd_f32s(gamma);
+            let (bh, bt) = S::as_simd_f32s(beta);
+            for ((v, g), b) in rh.iter_mut().zip(gh).zip(bh) {
+                let c = simd.mul_f32s(simd.sub_f32s(*v, mean_v), inv_v);
+                *v = simd.mul_add_e_f32s(c, *g, *b);
+            }
+            for ((v, g), b) in rt.iter_mut().zip(gt).zip(bt) {
+                *v = (*v - mean) * inv * g + b;
+            }
         }
     }
 }
