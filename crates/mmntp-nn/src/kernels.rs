@@ -297,6 +297,79 @@ mod tests {
         assert_eq!(x, [-2.0, 1.5]);
     }
 
+    /// LayerNorm of one row in f64, the plain two-pass formula.
+    fn layer_norm_reference(x: &[f32], res: &[f32], g: &[f32], b: &[f32], eps: f32) -> Vec<f64> {
+        let v: Vec<f64> = x
+            .iter()
+            .zip(res)
+            .map(|(a, r)| *a as f64 + *r as f64)
+            .collect();
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let var = v.iter().map(|a| (a - mean) * (a - mean)).sum::<f64>() / n;
+        let inv = 1.0 / (var + eps as f64).sqrt();
+        v.iter()
+            .zip(g.iter().zip(b))
+            .map(|(a, (g, b))| (a - mean) * inv * *g as f64 + *b as f64)
+            .collect()
+    }
+
+    fn cases() -> u32 {
+        std::env::var("PROPTEST_CASES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(64)
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(cases()))]
+
+        /// The SIMD layer norm (vector body and scalar tail: widths 1..70 straddle the lane
+        /// count) against the f64 formula. The tolerance is a bound, not a guess: f32 sums of
+        /// `d` terms are off by at most `d * 2^-24` relative to the sum of magnitudes, which
+        /// the centring amplifies by `max |x| / sigma` and the output scales by `|gamma|`
+        /// and `|z| <= sqrt(d)`.
+        #[test]
+        fn simd_layer_norm_matches_the_formula(
+            d in 1usize..70,
+            rows in 1usize..4,
+            seed in proptest::prelude::any::<u64>(),
+        ) {
+            let mut state = seed | 1;
+            let mut next = || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            };
+            let x: Vec<f32> = (0..rows * d).map(|_| 50.0 * next()).collect();
+            let res: Vec<f32> = (0..rows * d).map(|_| 5.0 * next()).collect();
+            let g: Vec<f32> = (0..d).map(|_| 2.0 * next()).collect();
+            let b: Vec<f32> = (0..d).map(|_| next()).collect();
+            let eps = 1e-5;
+            let mut got = x.clone();
+            add_layer_norm(&mut got, &res, &g, &b, d, eps);
+            for r in 0..rows {
+                let span = r * d..(r + 1) * d;
+                let want = layer_norm_reference(&x[span.clone()], &res[span.clone()], &g, &b, eps);
+                let v: Vec<f64> = x[span.clone()].iter().zip(&res[span.clone()])
+                    .map(|(a, r)| *a as f64 + *r as f64).collect();
+                let mean = v.iter().sum::<f64>() / d as f64;
+                let sigma = (v.iter().map(|a| (a - mean) * (a - mean)).sum::<f64>() / d as f64
+                    + eps as f64).sqrt();
+                let amplification = 1.0 + v.iter().fold(0.0f64, |m, a| m.max(a.abs())) / sigma;
+                for (i, (&o, w)) in got[span].iter().zip(&want).enumerate() {
+                    let tol = 1e-5 * (d as f64).sqrt() * (1.0 + g[i].abs() as f64) * amplification
+                        + 1e-6 * (1.0 + b[i].abs() as f64);
+                    proptest::prop_assert!(
+                        (o as f64 - w).abs() <= tol,
+                        "row {} col {}: {} vs {} (tolerance {})", r, i, o, w, tol
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn positional_encoding_matches_the_formula() {
         let pe = positional_encoding(3, 4);
