@@ -110,7 +110,9 @@ struct Lin {
     w: Vec<f32>,
     /// `w` transposed, `[n_in, n_out]` row-major: faer runs products with a few rows (the
     /// decoder's per-step tokens) 2-3x faster on this layout than on the transposed view.
-    wt: Vec<f32>,
+    /// Only kept where such products happen (the encoder's have `obs_len` rows per target
+    /// and some weights are folded away), which saves a third of the predictor's weights.
+    wt: Option<Vec<f32>>,
     b: Vec<f32>,
     n_out: usize,
     n_in: usize,
@@ -120,25 +122,33 @@ struct Lin {
 /// paper's shapes: 3-6 rows gain 2-3x, 15 rows are faster on the transposed view).
 const FEW_ROWS: usize = 8;
 
+/// Whether a [`Lin`] keeps its pre-transposed weight.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Rows {
+    Few,
+    Many,
+}
+
 impl Lin {
-    fn load(p: &ParamStore, pre: &Prefix) -> Self {
+    fn load(p: &ParamStore, pre: &Prefix, rows: Rows) -> Self {
         let w = p
             .get(&pre.name("weight"))
             .expect("weight present in a validated store");
         let (n_out, n_in) = (w.shape[0], w.shape[1]);
         Self {
             w: w.data.clone(),
-            wt: transposed(&w.data, n_out, n_in),
+            wt: (rows == Rows::Few).then(|| transposed(&w.data, n_out, n_in)),
             b: p.values(&pre.name("bias")).to_vec(),
             n_out,
             n_in,
         }
     }
     fn apply(&self, out: &mut [f32], x: &[f32], rows: usize, par: Par) {
-        if rows <= FEW_ROWS {
-            linear_pretransposed(out, x, rows, &self.wt, &self.b, self.n_out, self.n_in, par);
-        } else {
-            linear(out, x, rows, &self.w, &self.b, self.n_out, self.n_in, par);
+        match &self.wt {
+            Some(wt) if rows <= FEW_ROWS => {
+                linear_pretransposed(out, x, rows, wt, &self.b, self.n_out, self.n_in, par)
+            }
+            _ => linear(out, x, rows, &self.w, &self.b, self.n_out, self.n_in, par),
         }
     }
 }
@@ -176,11 +186,11 @@ struct Attn {
 }
 
 impl Attn {
-    fn load(p: &ParamStore, pre: &Prefix) -> Self {
+    fn load(p: &ParamStore, pre: &Prefix, rows: Rows) -> Self {
         Self {
             in_w: p.values(&pre.name("in_proj_weight")).to_vec(),
             in_b: p.values(&pre.name("in_proj_bias")).to_vec(),
-            out: Lin::load(p, &pre.pp("out_proj")),
+            out: Lin::load(p, &pre.pp("out_proj"), rows),
         }
     }
     /// Rows `[part * d, (part + 1) * d)` of the packed projection (0 = q, 1 = k, 2 = v).
@@ -303,22 +313,28 @@ impl Predictor {
             .map(|i| {
                 let l = root.pp("transformer_encoder").pp("layers").pp(i);
                 EncLayer {
-                    sa: Attn::load(params, &l.pp("self_attn")),
-                    l1: Lin::load(params, &l.pp("linear1")),
-                    l2: Lin::load(params, &l.pp("linear2")),
+                    sa: Attn::load(params, &l.pp("self_attn"), Rows::Many),
+                    l1: Lin::load(params, &l.pp("linear1"), Rows::Many),
+                    l2: Lin::load(params, &l.pp("linear2"), Rows::Many),
                     n1: Norm::load(params, &l.pp("norm1")),
                     n2: Norm::load(params, &l.pp("norm2")),
                 }
             })
             .collect();
-        let dec: Vec<DecLayer> = (0..config.layers)
+        let mut dec: Vec<DecLayer> = (0..config.layers)
             .map(|i| {
                 let l = root.pp("transformer_decoder").pp("layers").pp(i);
                 DecLayer {
-                    sa: Attn::load(params, &l.pp("self_attn")),
-                    ca: Attn::load(params, &l.pp("multihead_attn")),
-                    l1: Lin::load(params, &l.pp("linear1")),
-                    l2: Lin::load(params, &l.pp("linear2")),
+                    // The first layer's self-attention output is folded into `first_out`
+                    // and every layer's cross-attention output into the per-target tables.
+                    sa: Attn::load(
+                        params,
+                        &l.pp("self_attn"),
+                        if i == 0 { Rows::Many } else { Rows::Few },
+                    ),
+                    ca: Attn::load(params, &l.pp("multihead_attn"), Rows::Many),
+                    l1: Lin::load(params, &l.pp("linear1"), Rows::Few),
+                    l2: Lin::load(params, &l.pp("linear2"), Rows::Few),
                     n1: Norm::load(params, &l.pp("norm1")),
                     n2: Norm::load(params, &l.pp("norm2")),
                     n3: Norm::load(params, &l.pp("norm3")),
@@ -328,7 +344,7 @@ impl Predictor {
         let d = config.d_model;
         let max_len = config.obs_len.max(config.pred_len);
         let pe = positional_encoding(max_len, d);
-        let dec_emb = Lin::load(params, &root.pp("decoder_embedding"));
+        let dec_emb = Lin::load(params, &root.pp("decoder_embedding"), Rows::Many);
         let first: &DecLayer = &dec[0];
         // A^T [2, 3d] = W_emb^T [2, d] W_in^T.
         let emb_t: Vec<f32> = (0..2)
@@ -360,10 +376,12 @@ impl Predictor {
             Par::Seq,
         );
         let first_out = Self::fold_first_out(config, first, &first_qkv_a, &first_qkv_c);
+        // Folded into the tables above: the first layer never projects its inputs itself.
+        dec[0].sa.in_w = Vec::new();
         Self {
             config: config.clone(),
             normalisation: normalisation.clone(),
-            enc_emb: Lin::load(params, &root.pp("encoder_embedding")),
+            enc_emb: Lin::load(params, &root.pp("encoder_embedding"), Rows::Many),
             enc,
             dec,
             first_qkv_c,
@@ -371,11 +389,11 @@ impl Predictor {
             emb_t,
             emb_shift: shifted,
             first_out,
-            fc1: Lin::load(params, &root.pp("dec_man_fc1")),
-            fc2: Lin::load(params, &root.pp("dec_man_fc2")),
+            fc1: Lin::load(params, &root.pp("dec_man_fc1"), Rows::Few),
+            fc2: Lin::load(params, &root.pp("dec_man_fc2"), Rows::Few),
             heads: HEAD_NAMES
                 .iter()
-                .map(|h| Lin::load(params, &root.pp(h)))
+                .map(|h| Lin::load(params, &root.pp(h), Rows::Many))
                 .collect(),
             pe,
             par: if threads > 1 {
