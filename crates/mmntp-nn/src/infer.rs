@@ -110,8 +110,8 @@ struct Lin {
     w: Vec<f32>,
     /// `w` transposed, `[n_in, n_out]` row-major: faer runs products with a few rows (the
     /// decoder's per-step tokens) 2-3x faster on this layout than on the transposed view.
-    /// Only kept where such products happen (the encoder's have `obs_len` rows per target
-    /// and some weights are folded away), which saves a third of the predictor's weights.
+    /// Only kept where such products happen and gain (the encoder's have `obs_len` rows per
+    /// target, some weights are folded away): 15 MB less for the paper preset.
     wt: Option<Vec<f32>>,
     b: Vec<f32>,
     n_out: usize,
@@ -389,7 +389,9 @@ impl Predictor {
             emb_t,
             emb_shift: shifted,
             first_out,
-            fc1: Lin::load(params, &root.pp("dec_man_fc1"), Rows::Few),
+            // 7680 inputs: faer's product on the plain layout is as fast for 1-8 rows
+            // (measured 778 vs 860 us for one row), so the 7.5 MB transposed copy is not kept.
+            fc1: Lin::load(params, &root.pp("dec_man_fc1"), Rows::Many),
             fc2: Lin::load(params, &root.pp("dec_man_fc2"), Rows::Few),
             heads: HEAD_NAMES
                 .iter()
