@@ -310,16 +310,7 @@ fn frame_gaps_are_an_error_unless_repair_is_asked() {
     };
     let repaired = read_highd_with(dir.path(), "01", options).unwrap();
     assert_eq!(repaired.repairs.frames_interpolated, 1);
-    let t = repaired
-        .recording
-        .tracks
-        .iter()
-        .find(|t| t.id == 1)
-        .unwrap();
-    assert_eq!(t.frame, vec![1, 2, 3, 4]);
-    // Midpoint of frames 2 (x 101.20) and 4 (x 103.60): 102.40, the dropped row's value.
-    assert!((t.x[2] - 102.4).abs() < 1e-9);
-    assert_eq!(t.lane_id[2], 6);
+    assert_frame_3_of_track_1_interpolated(&repaired.recording, "frame gap");
 }
 
 #[test]
@@ -632,17 +623,7 @@ fn missing_values_in_used_columns_are_dropped_and_interpolated_with_repair() {
             (1, 1, 1),
             "{column}"
         );
-        let t = repaired
-            .recording
-            .tracks
-            .iter()
-            .find(|t| t.id == 1)
-            .unwrap();
-        assert_eq!(t.frame, vec![1, 2, 3, 4], "{column}");
-        // Midpoint of frames 2 (x 101.20) and 4 (x 103.60): 102.40, the dropped row's value.
-        assert!((t.x[2] - 102.4).abs() < 1e-9, "{column}: {}", t.x[2]);
-        // The lane is carried from frame 2, not taken from the dropped row.
-        assert_eq!(t.lane_id[2], 6, "{column}");
+        assert_frame_3_of_track_1_interpolated(&repaired.recording, column);
         // Every other track is untouched.
         let clean = read_highd(fixture_copy().path(), "01").unwrap();
         for (a, b) in repaired.recording.tracks.iter().zip(&clean.tracks) {
@@ -710,4 +691,14 @@ fn columns_the_reader_does_not_use_may_hold_anything() {
         read_highd(fixture_copy().path(), "01").unwrap()
     );
     assert_eq!(read.repairs, mmntp_data::highd::FrameRepairs::default());
+}
+
+/// Track 1 of the fixture lost its frame-3 row and got it back by interpolation.
+fn assert_frame_3_of_track_1_interpolated(recording: &mmntp_data::Recording, context: &str) {
+    let t = recording.tracks.iter().find(|t| t.id == 1).unwrap();
+    assert_eq!(t.frame, vec![1, 2, 3, 4], "{context}");
+    // Midpoint of frames 2 (x 101.20) and 4 (x 103.60): 102.40, the dropped row's value.
+    assert!((t.x[2] - 102.4).abs() < 1e-9, "{context}: {}", t.x[2]);
+    // The lane is carried from frame 2, not taken from the dropped row.
+    assert_eq!(t.lane_id[2], 6, "{context}");
 }

@@ -211,25 +211,7 @@ fn duplicate_recording_names_are_rejected() {
 fn no_lane_changes_means_nothing_to_balance_with() {
     // Straight driving only: balancing keeps no training window (SPEC item 10 taken
     // literally), which is an error; without balancing the same recording prepares.
-    let mut vehicles = Vec::new();
-    for id in 1..=10u32 {
-        vehicles.push(pipeline_fixture::Vehicle::straight(
-            id,
-            mmntp_data::DrivingDirection::Lower,
-            0,
-            60,
-            5.0,
-            (10.0 + 20.0 * f64::from(id), 23.0),
-            (30.0, 0.0),
-        ));
-    }
-    let rec = pipeline_fixture::recording(
-        "straight",
-        5.0,
-        &pipeline_fixture::UPPER_2,
-        &pipeline_fixture::LOWER_2,
-        vehicles,
-    );
+    let rec = pipeline_fixture::straight_traffic();
     let err = prepare(std::slice::from_ref(&rec), &PrepareConfig::default()).unwrap_err();
     assert!(
         matches!(err, mmntp_data::DataError::NoTrainingWindows),

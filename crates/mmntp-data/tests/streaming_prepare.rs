@@ -196,26 +196,7 @@ fn every_surveyed_recording_must_be_added_and_names_must_differ() {
 #[test]
 fn no_training_windows_writes_nothing() {
     // Straight driving only: balancing keeps no training window.
-    let vehicles = (1..=10u32)
-        .map(|id| {
-            pipeline_fixture::Vehicle::straight(
-                id,
-                mmntp_data::DrivingDirection::Lower,
-                0,
-                60,
-                5.0,
-                (10.0 + 20.0 * f64::from(id), 23.0),
-                (30.0, 0.0),
-            )
-        })
-        .collect();
-    let short = pipeline_fixture::recording(
-        "straight",
-        5.0,
-        &pipeline_fixture::UPPER_2,
-        &pipeline_fixture::LOWER_2,
-        vehicles,
-    );
+    let short = pipeline_fixture::straight_traffic();
     let dir = tempfile::tempdir().unwrap();
     let err = prepare_into(1, |_| Ok(&short), &PrepareConfig::default(), dir.path()).unwrap_err();
     assert!(matches!(err, DataError::NoTrainingWindows), "{err}");

@@ -156,6 +156,25 @@ pub fn recording(
     }
 }
 
+/// Ten vehicles driving straight in lane 5 for 60 steps at 5 Hz, 20 m apart at 30 m/s: no lane
+/// change anywhere, so SPEC 1.2.10 balancing keeps no training window.
+pub fn straight_traffic() -> Recording {
+    let vehicles = (1..=10u32)
+        .map(|id| {
+            Vehicle::straight(
+                id,
+                DrivingDirection::Lower,
+                0,
+                60,
+                5.0,
+                (10.0 + 20.0 * f64::from(id), 23.0),
+                (30.0, 0.0),
+            )
+        })
+        .collect();
+    recording("straight", 5.0, &UPPER_2, &LOWER_2, vehicles)
+}
+
 /// Three 3.75 m lanes per direction.
 pub const HIGHWAY_UPPER: [f64; 4] = [8.0, 11.75, 15.5, 19.25];
 pub const HIGHWAY_LOWER: [f64; 4] = [22.0, 25.75, 29.5, 33.25];
