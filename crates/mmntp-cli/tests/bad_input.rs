@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::OnceLock;
 
-use mmntp_data::{prepare, write_synthetic, PrepareConfig, SimulationConfig};
+use mmntp_data::{write_synthetic, SimulationConfig};
 
 mod common;
-use common::{mmntp, s};
+use common::{mmntp, s, simulate_prepare_train};
 
 const TINY_CONFIG: &str = "\
 [model]
@@ -49,34 +49,14 @@ fn fixture() -> &'static Fixture {
             lanes_per_direction: 2,
             ..SimulationConfig::default()
         };
-        let (synthetic, _) = write_synthetic(&highd, "01", &config).unwrap();
-        let dataset = prepare(&[synthetic.recording], &PrepareConfig::default()).unwrap();
-        let dataset_dir = root.join("dataset");
-        dataset.save(&dataset_dir).unwrap();
-        let config_file = root.join("tiny.toml");
-        std::fs::write(&config_file, TINY_CONFIG).unwrap();
-        let run = root.join("run");
-        let out = mmntp(&[
-            "train",
-            "--data",
-            s(&dataset_dir),
-            "--out",
-            s(&run),
-            "--config",
-            s(&config_file),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let trained = simulate_prepare_train(&root, &highd, &config, TINY_CONFIG, &[]);
         Fixture {
             _dir: dir,
             root,
             highd,
-            dataset: dataset_dir,
-            checkpoint: run.join("last.safetensors"),
-            config: config_file,
+            dataset: trained.dataset_dir,
+            checkpoint: trained.run.join("last.safetensors"),
+            config: trained.config_file,
         }
     })
 }

@@ -7,10 +7,10 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 use mmntp_cli::glue;
-use mmntp_data::{prepare, write_synthetic, Dataset, PrepareConfig, SimulationConfig};
+use mmntp_data::{prepare, Dataset, PrepareConfig, SimulationConfig};
 
 mod common;
-use common::{mmntp, s};
+use common::{mmntp, s, simulate_prepare_train};
 
 const TINY_CONFIG: &str = "\
 [model]
@@ -59,34 +59,21 @@ fn fixture() -> &'static Fixture {
             minutes: 2.0,
             ..SimulationConfig::default()
         };
-        let (synthetic, _) = write_synthetic(&recordings, "01", &config).unwrap();
-        let dataset = prepare(&[synthetic.recording], &PrepareConfig::default()).unwrap();
+        let trained = simulate_prepare_train(
+            &root,
+            &recordings,
+            &config,
+            TINY_CONFIG,
+            &["--name", "Tiny-N3", "--seed", "3"],
+        );
+        let dataset = &trained.dataset;
         assert!(!dataset.train.is_empty() && !dataset.val.is_empty() && !dataset.test.is_empty());
-        let dataset_dir = root.join("dataset");
-        dataset.save(&dataset_dir).unwrap();
-        let config_file = root.join("tiny.toml");
-        std::fs::write(&config_file, TINY_CONFIG).unwrap();
-        let run = root.join("run");
-        let out = mmntp(&[
-            "train",
-            "--data",
-            s(&dataset_dir),
-            "--out",
-            s(&run),
-            "--config",
-            s(&config_file),
-            "--name",
-            "Tiny-N3",
-            "--seed",
-            "3",
-        ]);
-        ok(&out, "train");
         Fixture {
             _dir: dir,
             root,
             recordings,
-            dataset: dataset_dir,
-            run,
+            dataset: trained.dataset_dir,
+            run: trained.run,
         }
     })
 }

@@ -16,3 +16,59 @@ pub fn mmntp(args: &[&str]) -> Output {
 pub fn s(p: &Path) -> &str {
     p.to_str().expect("temp paths are UTF-8")
 }
+
+/// What [`simulate_prepare_train`] leaves under its root.
+pub struct Trained {
+    /// The prepared dataset (the library's `prepare`, not the CLI's, so a CLI data bug cannot
+    /// hide behind it).
+    pub dataset: mmntp_data::Dataset,
+    pub dataset_dir: std::path::PathBuf,
+    pub config_file: std::path::PathBuf,
+    pub run: std::path::PathBuf,
+}
+
+/// Simulates highD recording `01` into `recordings`, prepares and saves it as `root/dataset`,
+/// writes `config_toml` to `root/tiny.toml` and trains it through the binary into `root/run`
+/// with `extra` arguments; panics with the binary's stderr if training fails.
+pub fn simulate_prepare_train(
+    root: &Path,
+    recordings: &Path,
+    simulation: &mmntp_data::SimulationConfig,
+    config_toml: &str,
+    extra: &[&str],
+) -> Trained {
+    let (synthetic, _) = mmntp_data::write_synthetic(recordings, "01", simulation).unwrap();
+    let dataset = mmntp_data::prepare(
+        &[synthetic.recording],
+        &mmntp_data::PrepareConfig::default(),
+    )
+    .unwrap();
+    let dataset_dir = root.join("dataset");
+    dataset.save(&dataset_dir).unwrap();
+    let config_file = root.join("tiny.toml");
+    std::fs::write(&config_file, config_toml).unwrap();
+    let run = root.join("run");
+    let mut args = vec![
+        "train",
+        "--data",
+        s(&dataset_dir),
+        "--out",
+        s(&run),
+        "--config",
+        s(&config_file),
+    ];
+    args.extend_from_slice(extra);
+    let out = mmntp(&args);
+    assert!(
+        out.status.success(),
+        "train failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    Trained {
+        dataset,
+        dataset_dir,
+        config_file,
+        run,
+    }
+}
