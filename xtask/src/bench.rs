@@ -71,60 +71,186 @@ fn save(name: &str, json: &str) {
     }
 }
 
-/// The model benchmark, then the peer with the same sizes, then one combined object.
+/// One round of the model benchmark: mmntp's object and the peer's two (or why the peer was
+/// skipped).
+struct Round {
+    ours: String,
+    peer: Result<(String, String), String>,
+}
+
+impl Round {
+    /// `[mmntp, peer, mmntp / peer]` of one figure; ratios are "how many times better", so for
+    /// milliseconds the peer's figure is divided by ours.
+    fn compare(
+        &self,
+        ours_key: &str,
+        peer_key: &str,
+        peer_many: bool,
+        higher_is_better: bool,
+    ) -> [Option<f64>; 3] {
+        let ours = flat_json::number(&self.ours, ours_key);
+        let peer = self.peer.as_ref().ok().and_then(|(one, many)| {
+            flat_json::number(if peer_many { many } else { one }, peer_key)
+        });
+        let ratio = match (ours, peer) {
+            (Some(a), Some(b)) if a > 0.0 && b > 0.0 => {
+                Some(if higher_is_better { a / b } else { b / a })
+            }
+            _ => None,
+        };
+        [ours, peer, ratio]
+    }
+}
+
+/// The three figures the issue asks for: `(mmntp key, peer key, from the 64-target peer run,
+/// higher is better, name of the ratio)`.
+const FIGURES: [(&str, &str, bool, bool, &str); 3] = [
+    (
+        "train_samples_per_s",
+        "train_samples_per_s",
+        false,
+        true,
+        "speedup_train",
+    ),
+    (
+        "infer_one_ms",
+        "infer_modes_batched_ms",
+        false,
+        false,
+        "speedup_infer_1_vs_peer_batched",
+    ),
+    (
+        "infer_64_ms",
+        "infer_modes_batched_ms",
+        true,
+        false,
+        "speedup_infer_64_vs_peer_batched",
+    ),
+];
+
+/// The model benchmark, then the peer with the same sizes, `--rounds R` times one after the
+/// other (on a noisy host a ratio from one pair of runs can be off by 2x; the rounds' medians
+/// are what to quote), then one combined object: mmntp's figures at the top level (medians
+/// over the rounds), the ratios' medians, and every round's figures.
 fn model(args: &[String]) -> Result<(), String> {
-    let mut ours_args: Vec<String> = args.to_vec();
+    let (rounds, args) = take_rounds(args)?;
+    let mut ours_args = args;
     if !ours_args.iter().any(|a| a == "--json") {
         ours_args.push("--json".into());
     }
-    let ours = bench_target("mmntp-nn", "model", &ours_args)?;
-    let preset = flat_json::field(&ours, "preset").unwrap_or_else(|| "custom".into());
-    let size = |key: &str| flat_json::field(&ours, key);
-    let (Some(d), Some(heads), Some(ff)) = (size("d"), size("heads"), size("ff")) else {
-        return Err("the model benchmark must report d, heads and ff".into());
-    };
-    let layers = size("layers").unwrap_or_else(|| "1".into());
-    let modes = size("modes").unwrap_or_else(|| "6".into());
     let peer_script = project_root().join("../shared/bench/torch_mmntp.py");
-    let combined = match peer(&peer_script, &[&d, &heads, &ff, &layers, &modes]) {
-        Ok((one, many)) => {
-            let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
-                (Some(a), Some(b)) if b > 0.0 => format!("{:.2}", a / b),
-                _ => "null".into(),
-            };
-            let train = ratio(
-                flat_json::number(&ours, "train_samples_per_s"),
-                flat_json::number(&one, "train_samples_per_s"),
-            );
-            let infer_one = ratio(
-                flat_json::number(&one, "infer_modes_batched_ms"),
-                flat_json::number(&ours, "infer_one_ms"),
-            );
-            let infer_64 = ratio(
-                flat_json::number(&many, "infer_modes_batched_ms"),
-                flat_json::number(&ours, "infer_64_ms"),
-            );
-            format!(
-                "{{\"benchmark\": \"model\", \"preset\": \"{preset}\", \"machine\": \"{}\", \
-                 \"mmntp\": {ours}, \"peer_infer_1\": {one}, \"peer_infer_64\": {many}, \
-                 \"speedup_train\": {train}, \"speedup_infer_1_vs_peer_batched\": {infer_one}, \
-                 \"speedup_infer_64_vs_peer_batched\": {infer_64}}}",
-                machine()
-            )
+    let mut results: Vec<Round> = Vec::with_capacity(rounds);
+    for round in 0..rounds {
+        if rounds > 1 {
+            eprintln!("xtask: round {} of {rounds}", round + 1);
         }
-        Err(why) => {
-            eprintln!("xtask: PyTorch peer skipped: {why}");
-            format!(
-                "{{\"benchmark\": \"model\", \"preset\": \"{preset}\", \"machine\": \"{}\", \
-                 \"mmntp\": {ours}, \"peer\": null, \"peer_skipped\": \"{}\"}}",
-                machine(),
-                why.replace('"', "'")
-            )
+        let ours = bench_target("mmntp-nn", "model", &ours_args)?;
+        let size = |key: &str| flat_json::field(&ours, key);
+        let (Some(d), Some(heads), Some(ff)) = (size("d"), size("heads"), size("ff")) else {
+            return Err("the model benchmark must report d, heads and ff".into());
+        };
+        let layers = size("layers").unwrap_or_else(|| "1".into());
+        let modes = size("modes").unwrap_or_else(|| "6".into());
+        // A peer that cannot run is skipped in every round, not retried.
+        let peer = match results.first().map(|r| &r.peer) {
+            Some(Err(why)) => Err(why.clone()),
+            _ => peer(&peer_script, &[&d, &heads, &ff, &layers, &modes]),
+        };
+        if let Err(why) = &peer {
+            if round == 0 {
+                eprintln!("xtask: PyTorch peer skipped: {why}");
+            }
         }
-    };
+        results.push(Round { ours, peer });
+    }
+    let combined = combine(&results);
+    let preset = flat_json::field(&results[0].ours, "preset").unwrap_or_else(|| "custom".into());
     save(&format!("model-{preset}"), &combined);
     println!("{combined}");
     Ok(())
+}
+
+/// `--rounds R` (default 1) taken out of the arguments passed on to the benchmark binary.
+fn take_rounds(args: &[String]) -> Result<(usize, Vec<String>), String> {
+    let mut rest = Vec::with_capacity(args.len());
+    let mut rounds = 1;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        if a == "--rounds" {
+            rounds = it
+                .next()
+                .and_then(|v| v.parse::<usize>().ok())
+                .filter(|&r| r >= 1)
+                .ok_or("--rounds takes a whole number of at least 1")?;
+        } else {
+            rest.push(a.clone());
+        }
+    }
+    Ok((rounds, rest))
+}
+
+fn median(mut xs: Vec<f64>) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
+    }
+    xs.sort_by(f64::total_cmp);
+    let m = xs.len() / 2;
+    Some(if xs.len() % 2 == 1 {
+        xs[m]
+    } else {
+        (xs[m - 1] + xs[m]) / 2.0
+    })
+}
+
+fn json_number(x: Option<f64>) -> String {
+    x.filter(|v| v.is_finite()).map_or_else(
+        || "null".into(),
+        |v| format!("{}", (v * 1000.0).round() / 1000.0),
+    )
+}
+
+/// The combined object of all rounds (see [`model`]).
+fn combine(results: &[Round]) -> String {
+    let first = &results[0];
+    let preset = flat_json::field(&first.ours, "preset").unwrap_or_else(|| "custom".into());
+    let mut top = vec![
+        "\"benchmark\": \"model\"".to_string(),
+        format!("\"preset\": \"{preset}\""),
+        format!("\"machine\": \"{}\"", machine()),
+        format!("\"rounds\": {}", results.len()),
+    ];
+    let mut per_round: Vec<Vec<String>> = vec![Vec::new(); results.len()];
+    for (ours_key, peer_key, many, higher, ratio_key) in FIGURES {
+        let compared: Vec<[Option<f64>; 3]> = results
+            .iter()
+            .map(|r| r.compare(ours_key, peer_key, many, higher))
+            .collect();
+        let column = |i: usize| median(compared.iter().filter_map(|c| c[i]).collect());
+        top.push(format!("\"{ours_key}\": {}", json_number(column(0))));
+        top.push(format!("\"{ratio_key}\": {}", json_number(column(2))));
+        for (row, c) in per_round.iter_mut().zip(&compared) {
+            row.push(format!("\"{ours_key}\": {}", json_number(c[0])));
+            row.push(format!("\"peer_{ours_key}\": {}", json_number(c[1])));
+            row.push(format!("\"{ratio_key}\": {}", json_number(c[2])));
+        }
+    }
+    top.push(format!("\"mmntp\": {}", first.ours));
+    match &first.peer {
+        Ok((one, many)) => {
+            top.push(format!("\"peer_infer_1\": {one}"));
+            top.push(format!("\"peer_infer_64\": {many}"));
+        }
+        Err(why) => {
+            top.push("\"peer\": null".into());
+            top.push(format!("\"peer_skipped\": \"{}\"", why.replace('"', "'")));
+        }
+    }
+    let rows: Vec<String> = per_round
+        .iter()
+        .map(|r| format!("{{{}}}", r.join(", ")))
+        .collect();
+    top.push(format!("\"per_round\": [{}]", rows.join(", ")));
+    format!("{{{}}}", top.join(", "))
 }
 
 /// Runs the peer twice (1 and 64 inference targets) with the same model sizes.
@@ -183,4 +309,84 @@ fn machine() -> String {
         .map(|n| n.get())
         .unwrap_or(1);
     format!("{cpu}, {cores} cores").replace('"', "'")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn round(train: f64, one_ms: f64, peer_train: f64, peer_one_ms: f64) -> Round {
+        Round {
+            ours: format!(
+                "{{\"preset\": \"paper\", \"train_samples_per_s\": {train}, \
+                 \"infer_one_ms\": {one_ms}, \"infer_64_ms\": 300}}"
+            ),
+            peer: Ok((
+                format!(
+                    "{{\"train_samples_per_s\": {peer_train}, \
+                     \"infer_modes_batched_ms\": {peer_one_ms}}}"
+                ),
+                "{\"infer_modes_batched_ms\": 9000}".into(),
+            )),
+        }
+    }
+
+    #[test]
+    fn rounds_are_taken_out_of_the_benchmark_arguments() {
+        let args: Vec<String> = ["--preset", "paper", "--rounds", "3", "--json"]
+            .map(String::from)
+            .into();
+        let (rounds, rest) = take_rounds(&args).unwrap();
+        assert_eq!(rounds, 3);
+        assert_eq!(rest, ["--preset", "paper", "--json"]);
+        assert!(take_rounds(&["--rounds".into(), "0".into()]).is_err());
+        assert!(take_rounds(&["--rounds".into()]).is_err());
+    }
+
+    #[test]
+    fn the_combined_object_reports_medians_of_the_rounds() {
+        // Ratios per round: 150/100 = 1.5, 100/100 = 1.0, 240/120 = 2.0 -> median 1.5; our
+        // training figures 150, 100, 240 -> median 150. One target: 200/5 = 40, 200/8 = 25,
+        // 300/6 = 50 -> median 40; ours 5, 8, 6 -> median 6.
+        let rounds = [
+            round(150.0, 5.0, 100.0, 200.0),
+            round(100.0, 8.0, 100.0, 200.0),
+            round(240.0, 6.0, 120.0, 300.0),
+        ];
+        let json = combine(&rounds);
+        assert_eq!(flat_json::number(&json, "rounds"), Some(3.0));
+        assert_eq!(flat_json::number(&json, "train_samples_per_s"), Some(150.0));
+        assert_eq!(flat_json::number(&json, "speedup_train"), Some(1.5));
+        assert_eq!(flat_json::number(&json, "infer_one_ms"), Some(6.0));
+        assert_eq!(
+            flat_json::number(&json, "speedup_infer_1_vs_peer_batched"),
+            Some(40.0)
+        );
+        // 9000 / 300 in every round.
+        assert_eq!(
+            flat_json::number(&json, "speedup_infer_64_vs_peer_batched"),
+            Some(30.0)
+        );
+        assert_eq!(json.matches("\"peer_train_samples_per_s\"").count(), 3);
+    }
+
+    #[test]
+    fn a_missing_peer_leaves_the_ratios_null() {
+        let mut r = round(150.0, 5.0, 100.0, 200.0);
+        r.peer = Err("python3 with torch is not installed".into());
+        let json = combine(&[r]);
+        assert_eq!(flat_json::number(&json, "train_samples_per_s"), Some(150.0));
+        assert_eq!(
+            flat_json::field(&json, "speedup_train").as_deref(),
+            Some("null")
+        );
+        assert!(json.contains("\"peer_skipped\""));
+    }
+
+    #[test]
+    fn median_of_even_and_odd_counts() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median(vec![]), None);
+    }
 }

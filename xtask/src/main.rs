@@ -50,10 +50,11 @@ tasks:
   bench [WHAT] [ARGS]     benchmarks, JSON on stdout; WHAT is one of
                             tensor          matmul GFLOP/s against direct faer, per-op overhead
                             data            simulation, reading and preparation throughput
-                            model [--preset paper|small] [--json]
+                            model [--preset paper|small] [--d D --heads H --ff F] [--rounds R] [--json]
                                             training and inference speed, side by side with
                                             the PyTorch peer (../shared/bench/torch_mmntp.py)
-                                            when python3 with torch is available
+                                            when python3 with torch is available; --rounds R
+                                            alternates the two R times and reports medians
                           with no WHAT, all of them";
 
 pub(crate) fn cargo() -> Command {
