@@ -35,7 +35,8 @@ fn sample(c: &ModelConfig, k: usize) -> TrainingSample {
     }
 }
 
-fn time_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+/// Mean and best milliseconds of `reps` runs (the best is the steadier figure on a busy host).
+fn time_ms(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
     f();
     let mut best = f64::INFINITY;
     let mut total = 0.0;
@@ -46,8 +47,7 @@ fn time_ms(reps: usize, mut f: impl FnMut()) -> f64 {
         best = best.min(ms);
         total += ms;
     }
-    let _ = best;
-    total / reps as f64
+    (total / reps as f64, best)
 }
 
 fn main() {
@@ -99,6 +99,7 @@ fn main() {
         time_ms(train_steps, || {
             trainer.train_step(&refs).expect("finite loss");
         })
+        .0
     } else {
         f64::NAN
     };
@@ -108,7 +109,7 @@ fn main() {
     for threads in [1, 2].into_iter().filter(|_| run_infer) {
         let predictor = Predictor::from_parts(&c, &norm, &store, threads);
         let one: Vec<f32> = samples[0].inputs.clone();
-        let one_ms = time_ms(infer_reps, || {
+        let (one_ms, one_best_ms) = time_ms(infer_reps, || {
             predictor
                 .predict(&one, &[samples[0].history_last])
                 .expect("valid input");
@@ -119,12 +120,13 @@ fn main() {
             time_ms((infer_reps / 4).max(3), || {
                 predictor.predict(&w64, &l64).expect("valid input");
             })
+            .0
         } else {
             f64::NAN
         };
-        infer.push((threads, one_ms, b64_ms));
+        infer.push((threads, one_ms, b64_ms, one_best_ms));
     }
-    let none = (0, f64::NAN, f64::NAN);
+    let none = (0, f64::NAN, f64::NAN, f64::NAN);
     let best_one = infer
         .iter()
         .min_by(|a, b| a.1.total_cmp(&b.1))
@@ -146,7 +148,7 @@ fn main() {
         "infer_one_threads": best_one.0,
         "infer_64_ms": (best_64.2 * 1000.0).round() / 1000.0,
         "infer_64_threads": best_64.0,
-        "infer_detail": infer.iter().map(|(t, a, b)| serde_json::json!({"threads": t, "one_ms": a, "batch64_ms": b})).collect::<Vec<_>>(),
+        "infer_detail": infer.iter().map(|(t, a, b, best)| serde_json::json!({"threads": t, "one_ms": a, "one_best_ms": best, "batch64_ms": b})).collect::<Vec<_>>(),
     });
     if !args.iter().any(|a| a == "--json") {
         println!(
@@ -154,7 +156,7 @@ fn main() {
             c.d_model, c.heads, c.ff, c.layers, c.modes
         );
         println!("train step (batch {batch}, {train_threads} threads): {step_ms:.1} ms");
-        for (t, a, b) in &infer {
+        for (t, a, b, _) in &infer {
             println!("inference, {t} thread(s): one target {a:.3} ms, 64 targets {b:.2} ms");
         }
     }

@@ -12,9 +12,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::Checkpoint;
 use crate::config::{ModelConfig, Variant, HEAD_OUTPUTS};
+use crate::few_rows::{rows_times_kn, rows_times_nk, NkOperands, FEW_ROWS};
 use crate::kernels::{
-    add_layer_norm, attention, linear, linear_pretransposed, positional_encoding, relu,
-    AttentionInputs,
+    add_layer_norm, attention, linear, positional_encoding, relu, AttentionInputs,
 };
 use crate::manoeuvre::{decode_modes, ManoeuvreVector};
 use crate::params::{ParamStore, Prefix, HEAD_NAMES};
@@ -108,48 +108,25 @@ pub enum Decoding {
 
 struct Lin {
     w: Vec<f32>,
-    /// `w` transposed, `[n_in, n_out]` row-major: faer runs products with a few rows (the
-    /// decoder's per-step tokens) 2-3x faster on this layout than on the transposed view.
-    /// Only kept where such products happen and gain (the encoder's have `obs_len` rows per
-    /// target, some weights are folded away): 15 MB less for the paper preset.
-    wt: Option<Vec<f32>>,
     b: Vec<f32>,
     n_out: usize,
     n_in: usize,
 }
 
-/// Products with at most this many rows use the pre-transposed weight (measured on the
-/// paper's shapes: 3-6 rows gain 2-3x, 15 rows are faster on the transposed view).
-const FEW_ROWS: usize = 8;
-
-/// Whether a [`Lin`] keeps its pre-transposed weight.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Rows {
-    Few,
-    Many,
-}
-
 impl Lin {
-    fn load(p: &ParamStore, pre: &Prefix, rows: Rows) -> Self {
+    fn load(p: &ParamStore, pre: &Prefix) -> Self {
         let w = p
             .get(&pre.name("weight"))
             .expect("weight present in a validated store");
-        let (n_out, n_in) = (w.shape[0], w.shape[1]);
         Self {
             w: w.data.clone(),
-            wt: (rows == Rows::Few).then(|| transposed(&w.data, n_out, n_in)),
             b: p.values(&pre.name("bias")).to_vec(),
-            n_out,
-            n_in,
+            n_out: w.shape[0],
+            n_in: w.shape[1],
         }
     }
     fn apply(&self, out: &mut [f32], x: &[f32], rows: usize, par: Par) {
-        match &self.wt {
-            Some(wt) if rows <= FEW_ROWS => {
-                linear_pretransposed(out, x, rows, wt, &self.b, self.n_out, self.n_in, par)
-            }
-            _ => linear(out, x, rows, &self.w, &self.b, self.n_out, self.n_in, par),
-        }
+        linear(out, x, rows, &self.w, &self.b, self.n_out, self.n_in, par);
     }
 }
 
@@ -186,11 +163,11 @@ struct Attn {
 }
 
 impl Attn {
-    fn load(p: &ParamStore, pre: &Prefix, rows: Rows) -> Self {
+    fn load(p: &ParamStore, pre: &Prefix) -> Self {
         Self {
             in_w: p.values(&pre.name("in_proj_weight")).to_vec(),
             in_b: p.values(&pre.name("in_proj_bias")).to_vec(),
-            out: Lin::load(p, &pre.pp("out_proj"), rows),
+            out: Lin::load(p, &pre.pp("out_proj")),
         }
     }
     /// Rows `[part * d, (part + 1) * d)` of the packed projection (0 = q, 1 = k, 2 = v).
@@ -242,11 +219,14 @@ pub struct Predictor {
     /// `b_emb + pe[t]`, `[max_len, d]`.
     emb_shift: Vec<f32>,
     /// The first layer's self-attention output projection folded over the values: with
-    /// `v_s = A_v y_s + c_v[s]`, `out = sum_{h,s} a[h,s] Wo_h c_v[s,h] + sum_h Wo_h A_v,h ybar_h
-    /// + b_o`, `ybar_h = sum_s a[h,s] y_s`. Rows: `2 H` of `Wo_h A_v,h` (row `2 h + channel`),
+    /// `v_s = A_v y_s + c_v[s]`,
+    /// `out = sum_{h,s} a[h,s] Wo_h c_v[s,h] + sum_h Wo_h A_v,h ybar_h + b_o`,
+    /// `ybar_h = sum_s a[h,s] y_s`. Rows: `2 H` of `Wo_h A_v,h` (row `2 h + channel`),
     /// then `H * pred_len` of `Wo_h c_v[s,h]` (row `2 H + s H + h`, position-major, so that
-    /// the first `t` steps only need the first `2 H + t H` rows); `[2 H + H * pred_len, d]`.
-    first_out: Vec<f32>,
+    /// the first `t` steps only need the first `2 H + t H` rows); `[2 H + H * pred_len, d]`,
+    /// kept transposed (`[d, 2 H + H * pred_len]`: the few-row kernel's weight layout, each
+    /// output's row starting with the columns every step uses).
+    first_out_t: Vec<f32>,
     par: Par,
     threads: usize,
 }
@@ -255,9 +235,8 @@ pub struct Predictor {
 /// `score[h, s] = x . G[h, s] + g0[h, s]` with `G[h, s] = Wq_h^T K[s, h]`, and the attended
 /// output projected `sum_{h,s} a[h, s] U[h, s] + b_o` with `U[h, s] = Wo_h V[s, h]`.
 struct CrossTables {
-    /// `G` transposed per target, `[B, d, H * S]` (the layout the per-step product with a
-    /// few query rows runs fastest on).
-    gt: Vec<f32>,
+    /// `G` per target, `[B, H * S, d]`.
+    g: Vec<f32>,
     /// `[B, H * S]`.
     g0: Vec<f32>,
     /// `[B, H * S, d]`.
@@ -313,9 +292,9 @@ impl Predictor {
             .map(|i| {
                 let l = root.pp("transformer_encoder").pp("layers").pp(i);
                 EncLayer {
-                    sa: Attn::load(params, &l.pp("self_attn"), Rows::Many),
-                    l1: Lin::load(params, &l.pp("linear1"), Rows::Many),
-                    l2: Lin::load(params, &l.pp("linear2"), Rows::Many),
+                    sa: Attn::load(params, &l.pp("self_attn")),
+                    l1: Lin::load(params, &l.pp("linear1")),
+                    l2: Lin::load(params, &l.pp("linear2")),
                     n1: Norm::load(params, &l.pp("norm1")),
                     n2: Norm::load(params, &l.pp("norm2")),
                 }
@@ -327,14 +306,10 @@ impl Predictor {
                 DecLayer {
                     // The first layer's self-attention output is folded into `first_out`
                     // and every layer's cross-attention output into the per-target tables.
-                    sa: Attn::load(
-                        params,
-                        &l.pp("self_attn"),
-                        if i == 0 { Rows::Many } else { Rows::Few },
-                    ),
-                    ca: Attn::load(params, &l.pp("multihead_attn"), Rows::Many),
-                    l1: Lin::load(params, &l.pp("linear1"), Rows::Few),
-                    l2: Lin::load(params, &l.pp("linear2"), Rows::Few),
+                    sa: Attn::load(params, &l.pp("self_attn")),
+                    ca: Attn::load(params, &l.pp("multihead_attn")),
+                    l1: Lin::load(params, &l.pp("linear1")),
+                    l2: Lin::load(params, &l.pp("linear2")),
                     n1: Norm::load(params, &l.pp("norm1")),
                     n2: Norm::load(params, &l.pp("norm2")),
                     n3: Norm::load(params, &l.pp("norm3")),
@@ -344,7 +319,7 @@ impl Predictor {
         let d = config.d_model;
         let max_len = config.obs_len.max(config.pred_len);
         let pe = positional_encoding(max_len, d);
-        let dec_emb = Lin::load(params, &root.pp("decoder_embedding"), Rows::Many);
+        let dec_emb = Lin::load(params, &root.pp("decoder_embedding"));
         let first: &DecLayer = &dec[0];
         // A^T [2, 3d] = W_emb^T [2, d] W_in^T.
         let emb_t: Vec<f32> = (0..2)
@@ -376,26 +351,27 @@ impl Predictor {
             Par::Seq,
         );
         let first_out = Self::fold_first_out(config, first, &first_qkv_a, &first_qkv_c);
+        let first_out_t = transposed(&first_out, first_out.len() / d, d);
         // Folded into the tables above: the first layer never projects its inputs itself.
         dec[0].sa.in_w = Vec::new();
         Self {
             config: config.clone(),
             normalisation: normalisation.clone(),
-            enc_emb: Lin::load(params, &root.pp("encoder_embedding"), Rows::Many),
+            enc_emb: Lin::load(params, &root.pp("encoder_embedding")),
             enc,
             dec,
             first_qkv_c,
             first_qkv_a_t: a_t,
             emb_t,
             emb_shift: shifted,
-            first_out,
+            first_out_t,
             // 7680 inputs: faer's product on the plain layout is as fast for 1-8 rows
             // (measured 778 vs 860 us for one row), so the 7.5 MB transposed copy is not kept.
-            fc1: Lin::load(params, &root.pp("dec_man_fc1"), Rows::Many),
-            fc2: Lin::load(params, &root.pp("dec_man_fc2"), Rows::Few),
+            fc1: Lin::load(params, &root.pp("dec_man_fc1")),
+            fc2: Lin::load(params, &root.pp("dec_man_fc2")),
             heads: HEAD_NAMES
                 .iter()
-                .map(|h| Lin::load(params, &root.pp(h), Rows::Many))
+                .map(|h| Lin::load(params, &root.pp(h)))
                 .collect(),
             pe,
             par: if threads > 1 {
@@ -916,7 +892,7 @@ impl Predictor {
             let mut k = vec![0.0; b * s_len * d];
             linear(&mut k, memory, b * s_len, wk, bk, d, d, par);
             let mut g = vec![0.0; hs * d];
-            let mut gt = Vec::with_capacity(b * hs * d);
+            let mut gs = Vec::with_capacity(b * hs * d);
             let mut g0 = vec![0.0; b * hs];
             for t in 0..b {
                 let kt = &k[t * s_len * d..(t + 1) * s_len * d];
@@ -939,9 +915,9 @@ impl Predictor {
                             crate::kernels::dot(&bq[h * hd..(h + 1) * hd], &key[h * hd..][..hd]);
                     }
                 }
-                gt.extend_from_slice(&transposed(&g, hs, d));
+                gs.extend_from_slice(&g);
             }
-            (gt, g0)
+            (gs, g0)
         };
         let output_side = || {
             let mut v = vec![0.0; b * s_len * d];
@@ -965,9 +941,9 @@ impl Predictor {
             }
             u
         };
-        let ((gt, g0), u) = self.join(score_side, output_side);
+        let ((g, g0), u) = self.join(score_side, output_side);
         CrossTables {
-            gt,
+            g,
             g0,
             u,
             bo: layer.ca.out.b.clone(),
@@ -1001,17 +977,28 @@ impl Predictor {
                 r1 += 1;
             }
             let n = (r1 - r0) * tq;
-            let xs = MatRef::from_row_major_slice(&x[r0 * tq * d..r1 * tq * d], n, d);
-            let gt = MatRef::from_row_major_slice(&tables.gt[t * hs * d..(t + 1) * hs * d], d, hs);
+            let xs = &x[r0 * tq * d..r1 * tq * d];
+            let g = &tables.g[t * hs * d..(t + 1) * hs * d];
             let sc = &mut scores[..n * hs];
-            matmul(
-                MatMut::from_row_major_slice_mut(sc, n, hs),
-                Accum::Replace,
-                xs,
-                gt,
-                1.0f32,
-                par,
-            );
+            if n <= FEW_ROWS {
+                let operands = NkOperands {
+                    x: xs,
+                    x_stride: d,
+                    w: g,
+                    w_stride: d,
+                    n_in: d,
+                };
+                rows_times_nk(sc, n, hs, operands, None);
+            } else {
+                matmul(
+                    MatMut::from_row_major_slice_mut(sc, n, hs),
+                    Accum::Replace,
+                    MatRef::from_row_major_slice(xs, n, d),
+                    MatRef::from_row_major_slice(g, hs, d).transpose(),
+                    1.0f32,
+                    par,
+                );
+            }
             let g0 = &tables.g0[t * hs..(t + 1) * hs];
             for row in sc.chunks_exact_mut(hs) {
                 for (head, z) in row.chunks_exact_mut(s_len).zip(g0.chunks_exact(s_len)) {
@@ -1030,19 +1017,23 @@ impl Predictor {
                     }
                 }
             }
-            let u = MatRef::from_row_major_slice(&tables.u[t * hs * d..(t + 1) * hs * d], hs, d);
-            let dst = MatMut::from_row_major_slice_mut(&mut out[r0 * tq * d..r1 * tq * d], n, d);
-            matmul(
-                dst,
-                Accum::Replace,
-                MatRef::from_row_major_slice(sc, n, hs),
-                u,
-                1.0f32,
-                par,
-            );
-            for row in out[r0 * tq * d..r1 * tq * d].chunks_exact_mut(d) {
-                for (v, b) in row.iter_mut().zip(bo) {
-                    *v += b;
+            let u = &tables.u[t * hs * d..(t + 1) * hs * d];
+            let dst = &mut out[r0 * tq * d..r1 * tq * d];
+            if n <= FEW_ROWS {
+                rows_times_kn(dst, sc, hs, n, u, hs, d, Some(bo));
+            } else {
+                matmul(
+                    MatMut::from_row_major_slice_mut(dst, n, d),
+                    Accum::Replace,
+                    MatRef::from_row_major_slice(sc, n, hs),
+                    MatRef::from_row_major_slice(u, hs, d),
+                    1.0f32,
+                    par,
+                );
+                for row in dst.chunks_exact_mut(d) {
+                    for (v, b) in row.iter_mut().zip(bo) {
+                        *v += b;
+                    }
                 }
             }
             r0 = r1;
@@ -1108,10 +1099,24 @@ impl Predictor {
                 }
             }
         }
+        let bo = &self.dec[0].sa.out.b;
+        let out = &mut out[..n_tok * d];
+        if n_tok <= FEW_ROWS {
+            let operands = NkOperands {
+                x: features,
+                x_stride: width,
+                w: &self.first_out_t,
+                w_stride: width,
+                n_in: used,
+            };
+            rows_times_nk(out, n_tok, d, operands, Some(bo));
+            return;
+        }
         let lhs =
             MatRef::from_row_major_slice(&features[..n_tok * width], n_tok, width).subcols(0, used);
-        let rhs = MatRef::from_row_major_slice(&self.first_out[..used * d], used, d);
-        let out = &mut out[..n_tok * d];
+        let rhs = MatRef::from_row_major_slice(&self.first_out_t, d, width)
+            .subcols(0, used)
+            .transpose();
         matmul(
             MatMut::from_row_major_slice_mut(out, n_tok, d),
             Accum::Replace,
@@ -1120,7 +1125,6 @@ impl Predictor {
             1.0f32,
             par,
         );
-        let bo = &self.dec[0].sa.out.b;
         for row in out.chunks_exact_mut(d) {
             for (v, b) in row.iter_mut().zip(bo) {
                 *v += b;

@@ -7,7 +7,14 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use pulp::{Arch, Simd, WithSimd};
 
+use crate::few_rows::{linear_few_rows, FEW_ROWS};
+
 /// `out[rows, n_out] = x[rows, n_in] * w[n_out, n_in]^T + b` (PyTorch `Linear` layout).
+///
+/// Up to [`FEW_ROWS`] rows (the decoder's per-step tokens, one target's encoder) go through
+/// the few-row kernel on one thread; faer's packing costs more than it saves there. Not for
+/// narrow inputs (the encoder's 18 features): the kernel's per-output reduction would cost
+/// as much as the dot product.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn linear(
     out: &mut [f32],
@@ -19,6 +26,33 @@ pub(crate) fn linear(
     n_in: usize,
     par: Par,
 ) {
+    if rows <= FEW_ROWS && n_in >= 64 {
+        // Large enough to pay for a fork (one target's encoder projections, the manoeuvre
+        // generator): each thread takes half the outputs, i.e. half the weight rows.
+        if par.degree() > 1 && n_out >= 2 && rows * n_in * n_out >= 1 << 20 {
+            let half = n_out / 2;
+            let (wa, wb) = w.split_at(half * n_in);
+            let (ba, bb) = b.split_at(half);
+            let mut right = vec![0.0; rows * (n_out - half)];
+            let out = &mut out[..rows * n_out];
+            let mut left = vec![0.0; rows * half];
+            rayon::join(
+                || linear_few_rows(&mut left, x, rows, wa, ba, half, n_in),
+                || linear_few_rows(&mut right, x, rows, wb, bb, n_out - half, n_in),
+            );
+            for ((row, l), r) in out
+                .chunks_exact_mut(n_out)
+                .zip(left.chunks_exact(half))
+                .zip(right.chunks_exact(n_out - half))
+            {
+                row[..half].copy_from_slice(l);
+                row[half..].copy_from_slice(r);
+            }
+        } else {
+            linear_few_rows(out, x, rows, w, b, n_out, n_in);
+        }
+        return;
+    }
     let out = &mut out[..rows * n_out];
     let lhs = MatRef::from_row_major_slice(&x[..rows * n_in], rows, n_in);
     let rhs = MatRef::from_row_major_slice(w, n_out, n_in).transpose();
@@ -27,34 +61,6 @@ pub(crate) fn linear(
         Accum::Replace,
         lhs,
         rhs,
-        1.0f32,
-        par,
-    );
-    for row in out.chunks_exact_mut(n_out) {
-        for (o, bias) in row.iter_mut().zip(b) {
-            *o += bias;
-        }
-    }
-}
-
-/// [`linear`] with the weight given transposed, `wt [n_in, n_out]` row-major.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn linear_pretransposed(
-    out: &mut [f32],
-    x: &[f32],
-    rows: usize,
-    wt: &[f32],
-    b: &[f32],
-    n_out: usize,
-    n_in: usize,
-    par: Par,
-) {
-    let out = &mut out[..rows * n_out];
-    matmul(
-        MatMut::from_row_major_slice_mut(out, rows, n_out),
-        Accum::Replace,
-        MatRef::from_row_major_slice(&x[..rows * n_in], rows, n_in),
-        MatRef::from_row_major_slice(wt, n_in, n_out),
         1.0f32,
         par,
     );
@@ -275,18 +281,42 @@ mod tests {
     }
 
     #[test]
-    fn pretransposed_linear_equals_linear() {
-        // Same w as above given as w^T = [[1, 3, 5], [2, 4, 6]], two rows of x.
-        let x = [1.0, -1.0, 0.5, 2.0];
-        let b = [0.5, 0.0, 0.0];
-        let (mut plain, mut pre) = ([0.0; 6], [0.0; 6]);
-        let w = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
-        linear(&mut plain, &x, 2, &w, &b, 3, 2, Par::Seq);
-        let wt = [1.0, 3.0, 5.0, 2.0, 4.0, 6.0];
-        linear_pretransposed(&mut pre, &x, 2, &wt, &b, 3, 2, Par::Seq);
-        // Row 2: [0.5 + 4 + 0.5, 1.5 + 8, 2.5 + 12] = [5, 9.5, 14.5].
-        assert_eq!(plain, [-0.5, -1.0, -1.0, 5.0, 9.5, 14.5]);
-        assert_eq!(pre, plain);
+    fn linear_split_over_two_threads_equals_one_thread() {
+        // 3 x 1024 x 343 = 1,053,696 multiply-adds: past the fork threshold; the odd width
+        // gives the halves 171 and 172 outputs. Each output is the same dot product on
+        // either path, so the results are bitwise equal; faer's path (rows past FEW_ROWS)
+        // is the independent reference.
+        let (rows, n_in, n_out) = (3, 1024, 343);
+        let x: Vec<f32> = (0..rows * n_in)
+            .map(|i| ((i * 7 % 13) as f32 - 6.0) / 8.0)
+            .collect();
+        let w: Vec<f32> = (0..n_out * n_in)
+            .map(|i| ((i * 5 % 11) as f32 - 5.0) / 16.0)
+            .collect();
+        let b: Vec<f32> = (0..n_out).map(|i| i as f32 / 100.0).collect();
+        let (mut one, mut two) = (vec![0.0; rows * n_out], vec![0.0; rows * n_out]);
+        linear(&mut one, &x, rows, &w, &b, n_out, n_in, Par::Seq);
+        linear(&mut two, &x, rows, &w, &b, n_out, n_in, Par::rayon(2));
+        assert_eq!(one, two);
+        let rows_many = FEW_ROWS + 1;
+        let x_many: Vec<f32> = x.iter().cycle().take(rows_many * n_in).copied().collect();
+        let mut faer_out = vec![0.0; rows_many * n_out];
+        linear(
+            &mut faer_out,
+            &x_many,
+            rows_many,
+            &w,
+            &b,
+            n_out,
+            n_in,
+            Par::Seq,
+        );
+        for (a, f) in one.iter().zip(&faer_out) {
+            // Products are multiples of 1/128 with |x w| <= 30/128, so every partial sum is a
+            // multiple of 1/128 below 240 in magnitude: exact in f32 (2^15 steps of 1/128,
+            // fewer than 2^24) in any order. The bias is then one rounding on both paths.
+            assert_eq!(a, f);
+        }
     }
 
     #[test]

@@ -6,6 +6,7 @@
 pub mod checkpoint;
 pub mod config;
 mod error;
+mod few_rows;
 pub mod infer;
 mod kernels;
 pub mod layers;
