@@ -337,11 +337,15 @@ fn nk_tile<S: Simd, const R: usize, const O: usize>(
         std::array::from_fn(|r| S::as_simd_f32s(&b.x[r * x_stride..][..n_in]));
     let ws: [(&[S::f32s], &[f32]); O] =
         std::array::from_fn(|o| S::as_simd_f32s(&w[(o0 + o) * w_stride..][..n_in]));
+    // Slices of exactly `whole` vectors: the loop below then indexes without bounds checks,
+    // which keeps the row pointers in registers (measured: two spills per step otherwise).
     let whole = n_in / S::F32_LANES;
+    let xv: [&[S::f32s]; R] = std::array::from_fn(|r| &xs[r].0[..whole]);
+    let wv: [&[S::f32s]; O] = std::array::from_fn(|o| &ws[o].0[..whole]);
     for k in 0..whole {
-        let wk: [S::f32s; O] = std::array::from_fn(|o| ws[o].0[k]);
-        for (row, xr) in acc.iter_mut().zip(&xs) {
-            let xk = xr.0[k];
+        let wk: [S::f32s; O] = std::array::from_fn(|o| wv[o][k]);
+        for (row, xr) in acc.iter_mut().zip(&xv) {
+            let xk = xr[k];
             for (a, wv) in row.iter_mut().zip(&wk) {
                 *a = simd.mul_add_f32s(xk, *wv, *a);
             }
@@ -487,81 +491,6 @@ mod tests {
                 proptest::prop_assert!((got_nk[i] as f64 - want).abs() <= tol,
                     "nk {}: {} vs {} (tolerance {})", i, got_nk[i], want, tol);
             }
-        }
-    }
-}
-
-#[cfg(test)]
-mod timing_scratch {
-    use super::*;
-    use faer::linalg::matmul::matmul;
-    use faer::{Accum, MatMut, MatRef, Par};
-    use std::time::Instant;
-
-    fn best<F: FnMut()>(mut f: F) -> f64 {
-        let mut b = f64::INFINITY;
-        for _ in 0..400 {
-            let t = Instant::now();
-            f();
-            b = b.min(t.elapsed().as_secs_f64() * 1e6);
-        }
-        b
-    }
-
-    #[test]
-    #[ignore]
-    fn print_timings() {
-        let v = |n: usize| (0..n).map(|i| (i % 17) as f32 * 0.01).collect::<Vec<f32>>();
-        for &(rows, n_in, n_out) in &[
-            (1, 512, 128),
-            (3, 512, 128),
-            (6, 512, 128),
-            (1, 128, 512),
-            (3, 128, 512),
-            (6, 128, 512),
-            (1, 512, 120),
-            (3, 512, 120),
-            (6, 512, 120),
-            (1, 120, 512),
-            (3, 120, 512),
-            (6, 120, 512),
-            (1, 216, 512),
-            (3, 216, 512),
-            (6, 216, 512),
-            (15, 512, 1536),
-            (15, 512, 512),
-            (15, 512, 128),
-            (15, 128, 512),
-            (15, 18, 512),
-            (1, 7680, 256),
-        ] {
-            let x = v(rows * n_in);
-            let w = v(n_in * n_out);
-            let b = v(n_out);
-            let mut out = vec![0.0; rows * n_out];
-            let faer_kn = best(|| {
-                matmul(
-                    MatMut::from_row_major_slice_mut(&mut out, rows, n_out),
-                    Accum::Replace,
-                    MatRef::from_row_major_slice(&x, rows, n_in),
-                    MatRef::from_row_major_slice(&w, n_in, n_out),
-                    1.0f32,
-                    Par::Seq,
-                )
-            });
-            let faer_nk = best(|| {
-                matmul(
-                    MatMut::from_row_major_slice_mut(&mut out, rows, n_out),
-                    Accum::Replace,
-                    MatRef::from_row_major_slice(&x, rows, n_in),
-                    MatRef::from_row_major_slice(&w, n_out, n_in).transpose(),
-                    1.0f32,
-                    Par::Seq,
-                )
-            });
-            let kn = best(|| rows_times_kn(&mut out, &x, n_in, rows, &w, n_in, n_out, Some(&b)));
-            let nk = best(|| linear_few_rows(&mut out, &x, rows, &w, &b, n_out, n_in));
-            println!("rows {rows:2} {n_in:5} -> {n_out:5}: faer kn {faer_kn:8.2} nk {faer_nk:8.2} | ours kn {kn:8.2} nk {nk:8.2} us");
         }
     }
 }
