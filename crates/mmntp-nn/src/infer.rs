@@ -365,8 +365,8 @@ impl Predictor {
             emb_t,
             emb_shift: shifted,
             first_out_t,
-            // 7680 inputs: faer's product on the plain layout is as fast for 1-8 rows
-            // (measured 778 vs 860 us for one row), so the 7.5 MB transposed copy is not kept.
+            // 7680 inputs, 7.5 MB: memory-bound for a few targets, where the few-row kernel
+            // reads it once for all rows (2-3x faster than faer's matrix-vector path).
             fc1: Lin::load(params, &root.pp("dec_man_fc1")),
             fc2: Lin::load(params, &root.pp("dec_man_fc2")),
             heads: HEAD_NAMES
