@@ -206,18 +206,42 @@ impl MultiheadAttention {
             mask,
             dropout: ctx.next_dropout(),
         };
-        let attended = match memory {
+        match memory {
             None => {
                 let qkv = x.linear(&self.in_proj_weight, &self.in_proj_bias);
-                Tensor::attention((&qkv, 0), (&qkv, d), (&qkv, 2 * d), &spec)
+                self.attend(&qkv, &spec)
             }
             Some(mem) => {
                 let (w, b) = (&self.in_proj_weight, &self.in_proj_bias);
                 let q = x.linear_rows(w, b, 0, d);
                 let kv = mem.linear_rows(w, b, d, 2 * d);
-                Tensor::attention((&q, 0), (&kv, 0), (&kv, d), &spec)
+                let attended = Tensor::attention((&q, 0), (&kv, 0), (&kv, d), &spec);
+                self.out_proj.forward(&attended)
             }
+        }
+    }
+
+    /// Self-attention given the packed projection `qkv [B, T, 3d]` of its input, computed
+    /// elsewhere (the model folds the first layer's through the embedding); otherwise as
+    /// [`Self::forward`] with `memory = None`.
+    pub fn forward_with_qkv(
+        &self,
+        qkv: &Tensor,
+        mask: Option<&Tensor>,
+        ctx: &ForwardCtx,
+    ) -> Tensor {
+        let spec = AttentionSpec {
+            d: self.config.d_model,
+            heads: self.config.heads,
+            mask,
+            dropout: ctx.next_dropout(),
         };
+        self.attend(qkv, &spec)
+    }
+
+    fn attend(&self, qkv: &Tensor, spec: &AttentionSpec<'_>) -> Tensor {
+        let d = self.config.d_model;
+        let attended = Tensor::attention((qkv, 0), (qkv, d), (qkv, 2 * d), spec);
         self.out_proj.forward(&attended)
     }
 
@@ -296,9 +320,20 @@ impl EncoderLayer {
 
     /// `x = norm1(x + drop(sa(x))); x = norm2(x + drop(ff(x)))`.
     pub fn forward(&self, x: &Tensor, ctx: &ForwardCtx) -> Tensor {
-        let x = self
-            .norm1
-            .forward(&x.add(&ctx.dropout(&self.self_attn.forward(x, None, None, ctx))));
+        let sa = self.self_attn.forward(x, None, None, ctx);
+        self.finish(x, &sa, ctx)
+    }
+
+    /// [`Self::forward`] with the self-attention's packed projection `qkv [B, T, 3d]` of `x`
+    /// given instead of computed here (see [`MultiheadAttention::forward_with_qkv`]).
+    pub fn forward_from(&self, x: &Tensor, qkv: &Tensor, ctx: &ForwardCtx) -> Tensor {
+        let sa = self.self_attn.forward_with_qkv(qkv, None, ctx);
+        self.finish(x, &sa, ctx)
+    }
+
+    /// Everything after the self-attention `sa` of `x`.
+    fn finish(&self, x: &Tensor, sa: &Tensor, ctx: &ForwardCtx) -> Tensor {
+        let x = self.norm1.forward(&x.add(&ctx.dropout(sa)));
         self.norm2.forward(&x.add(&ctx.dropout(&feed_forward(
             &self.linear1,
             &self.linear2,
@@ -364,7 +399,26 @@ impl DecoderLayer {
         ctx: &ForwardCtx,
     ) -> Tensor {
         let sa = self.self_attn.forward(x, None, Some(causal_mask), ctx);
-        let x = self.norm1.forward(&x.add(&ctx.dropout(&sa)));
+        self.finish(x, &sa, memory, ctx)
+    }
+
+    /// [`Self::forward`] with the self-attention's packed projection `qkv [B, T, 3d]` of `x`
+    /// given instead of computed here (see [`MultiheadAttention::forward_with_qkv`]).
+    pub fn forward_from(
+        &self,
+        x: &Tensor,
+        qkv: &Tensor,
+        memory: &Tensor,
+        causal_mask: &Tensor,
+        ctx: &ForwardCtx,
+    ) -> Tensor {
+        let sa = self.self_attn.forward_with_qkv(qkv, Some(causal_mask), ctx);
+        self.finish(x, &sa, memory, ctx)
+    }
+
+    /// Everything after the self-attention `sa` of `x`.
+    fn finish(&self, x: &Tensor, sa: &Tensor, memory: &Tensor, ctx: &ForwardCtx) -> Tensor {
+        let x = self.norm1.forward(&x.add(&ctx.dropout(sa)));
         let ca = self.multihead_attn.forward(&x, Some(memory), None, ctx);
         let x = self.norm2.forward(&x.add(&ctx.dropout(&ca)));
         self.norm3.forward(&x.add(&ctx.dropout(&feed_forward(

@@ -1,20 +1,55 @@
 //! The MMnTP network on the autograd tensor core (SPEC section 2): encoder, manoeuvre
 //! generator, shared decoder and the three manoeuvre-specific heads.
 
-use mmntp_tensor::Tensor;
+use mmntp_tensor::{EmbeddedProjection, Tensor};
 
 use crate::config::{ModelConfig, HEAD_OUTPUTS, MANOEUVRE_CLASSES};
 use crate::kernels::positional_encoding;
 use crate::layers::{
-    DecoderLayer, EncoderLayer, ForwardCtx, Linear, TransformerLayerConfig, Visitor,
+    DecoderLayer, EncoderLayer, ForwardCtx, Linear, MultiheadAttention, TransformerLayerConfig,
+    Visitor,
 };
 use crate::params::{Param, ParamStore, Prefix, HEAD_NAMES};
+
+/// Whether the first encoder and decoder layers take their self-attention's packed q/k/v
+/// projection straight from the raw inputs ([`Tensor::embedded_projection`], folded through
+/// the embedding and the positional encoding) instead of from the embedded tokens.
+///
+/// Both give the same values and gradients up to rounding, and consume the same dropout
+/// seeds. The fold replaces products of inner size `d` by ones of inner size
+/// `features + positions` (plus the dropped entries): it pays for batches of more than a few
+/// windows at widths well above the feature count (the paper's preset), not for tiny models.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum InputFold {
+    /// Fold where the estimated work is smaller (see [`fold_pays`]).
+    #[default]
+    Auto,
+    /// Fold whenever the inputs take no gradient (tests of the fold itself).
+    Always,
+    /// Never fold.
+    Never,
+}
+
+/// Whether computing a `[tokens, d] x [d, n]` projection of embedded `features` through the
+/// embedding costs less than the product itself. Per output column, the composed product
+/// costs `tokens d` multiply-adds (forward and each of the two backward products); the fold
+/// `(features + positions) d` for the folded weights, `tokens features` for the product with
+/// the raw features and about three times `p tokens d` for the dropped entries (axpys and
+/// dots along rows of `W^T`, which run at about a third of a GEMM's rate).
+pub fn fold_pays(tokens: usize, positions: usize, features: usize, d: usize, p: f32) -> bool {
+    let fold = ((features + positions) * d + tokens * features) as f64
+        + 3.0 * p as f64 * (tokens * d) as f64;
+    fold < (tokens * d) as f64
+}
 
 /// The differentiable model; parameters are tensor-core leaves named as the `state_dict`.
 #[derive(Clone, Debug)]
 pub struct MmntpModel {
     /// Architecture.
     pub config: ModelConfig,
+    /// Whether the first layers' self-attention projections are folded through the
+    /// embeddings.
+    pub input_fold: InputFold,
     /// `Linear(features, d)`.
     pub encoder_embedding: Linear,
     /// Post-norm encoder layers.
@@ -53,6 +88,7 @@ impl MmntpModel {
         let max_len = config.obs_len.max(config.pred_len);
         Self {
             config: config.clone(),
+            input_fold: InputFold::Auto,
             encoder_embedding: Linear::new(store, &root.pp("encoder_embedding")),
             encoder_layers: (0..config.layers)
                 .map(|i| {
@@ -185,16 +221,58 @@ impl MmntpModel {
         ParamStore::from_params(params)
     }
 
-    fn add_positions(&self, x: &Tensor) -> Tensor {
-        x.add(&self.pe.narrow(0, 0, x.dim(1)))
+    /// `dropout(embedding(u) + pe)` for raw inputs `u [B, T, k]`, and, when folding is on
+    /// for them, the packed self-attention projection `first` of it computed through the
+    /// embedding with the same dropout mask.
+    fn embed(
+        &self,
+        embedding: &Linear,
+        u: &Tensor,
+        first: Option<&MultiheadAttention>,
+        ctx: &ForwardCtx,
+    ) -> (Tensor, Option<Tensor>) {
+        let dropout = ctx.next_dropout();
+        let z = embedding.forward(u).add(&self.pe.narrow(0, 0, u.dim(1)));
+        let x = match dropout {
+            Some((p, seed)) => z.dropout(p, seed),
+            None => z,
+        };
+        let data = !(u.requires_grad() && mmntp_tensor::is_grad_enabled());
+        let fold = data
+            && match self.input_fold {
+                InputFold::Never => false,
+                InputFold::Always => true,
+                InputFold::Auto => fold_pays(
+                    u.dim(0) * u.dim(1),
+                    u.dim(1),
+                    u.dim(2),
+                    self.config.d_model,
+                    dropout.map_or(0.0, |(p, _)| p),
+                ),
+            };
+        let qkv = first.filter(|_| fold).map(|attn| {
+            u.embedded_projection(&EmbeddedProjection {
+                embedding_weight: &embedding.weight,
+                embedding_bias: &embedding.bias,
+                positions: &self.pe,
+                dropout,
+                weight: &attn.in_proj_weight,
+                bias: &attn.in_proj_bias,
+            })
+        });
+        (x, qkv)
     }
 
     /// Encoder and manoeuvre generator: `inputs [B, obs_len, features]` to
     /// `(memory [B, obs_len, d], manoeuvre output [B, 12 N])`.
     pub fn encode(&self, inputs: &Tensor, ctx: &ForwardCtx) -> (Tensor, Tensor) {
-        let mut x = ctx.dropout(&self.add_positions(&self.encoder_embedding.forward(inputs)));
+        let first = self.encoder_layers.first().map(|l| &l.self_attn);
+        let (mut x, mut qkv) = self.embed(&self.encoder_embedding, inputs, first, ctx);
         for layer in &self.encoder_layers {
-            x = layer.forward(&x, ctx);
+            x = match qkv.take() {
+                Some(qkv) => layer.forward_from(&x, &qkv, ctx),
+                None => layer.forward(&x, ctx),
+            };
         }
         let b = inputs.dim(0);
         let flat = x.reshape(&[b, self.config.obs_len * self.config.d_model]);
@@ -208,15 +286,18 @@ impl MmntpModel {
     /// `[B, T, 3, 5]` (`r0..r4` per head; see [`gaussian_params`]).
     pub fn decode(&self, memory: &Tensor, decoder_inputs: &Tensor, ctx: &ForwardCtx) -> Tensor {
         let (b, t) = (decoder_inputs.dim(0), decoder_inputs.dim(1));
-        let mut x =
-            ctx.dropout(&self.add_positions(&self.decoder_embedding.forward(decoder_inputs)));
+        let first = self.decoder_layers.first().map(|l| &l.self_attn);
+        let (mut x, mut qkv) = self.embed(&self.decoder_embedding, decoder_inputs, first, ctx);
         let mask = if t == self.config.pred_len {
             self.causal_mask.clone()
         } else {
             self.causal_mask.narrow(0, 0, t).narrow(1, 0, t)
         };
         for layer in &self.decoder_layers {
-            x = layer.forward(&x, memory, &mask, ctx);
+            x = match qkv.take() {
+                Some(qkv) => layer.forward_from(&x, &qkv, memory, &mask, ctx),
+                None => layer.forward(&x, memory, &mask, ctx),
+            };
         }
         // The three heads as one [15, d] projection.
         let w: Vec<&Tensor> = self.heads.iter().map(|h| &h.weight).collect();

@@ -153,6 +153,11 @@ pub(crate) enum Op {
         dims: crate::attention::AttnDims,
         weights: Arc<[f32]>,
     },
+    /// `[u, W_emb, b_emb, W, b]` of a folded embedded projection (`u` takes no gradient).
+    EmbeddedProjection {
+        inputs: [Tensor; 5],
+        saved: Box<crate::embedded::Saved>,
+    },
 }
 
 impl Op {
@@ -205,6 +210,7 @@ impl Op {
                 f(k);
                 f(v);
             }
+            Op::EmbeddedProjection { inputs, .. } => inputs.iter().for_each(f),
         }
     }
 
@@ -261,6 +267,7 @@ impl Op {
                 out.push(k);
                 out.push(v);
             }
+            Op::EmbeddedProjection { inputs, .. } => out.extend(inputs),
         }
     }
 }
@@ -790,6 +797,9 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
                     }
                 }
             }
+        }
+        Op::EmbeddedProjection { inputs, saved } => {
+            crate::embedded::backward(inputs, saved, &g, push)
         }
     }
 }

@@ -16,6 +16,7 @@
 
 mod attention;
 mod backprop;
+mod embedded;
 mod error;
 mod fused;
 mod matmul;
@@ -27,6 +28,7 @@ mod tensor;
 
 pub use attention::AttentionSpec;
 pub use backprop::GradStore;
+pub use embedded::EmbeddedProjection;
 pub use error::TensorError;
 pub use fused::{NLL_RHO_MAX, NLL_SIGMA_MIN};
 pub use ops::Reduction;
