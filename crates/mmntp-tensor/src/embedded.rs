@@ -18,10 +18,12 @@
 //! with `u_t` replaced by 1). The dense products shrink from inner size `d` to `k + T`, and
 //! the dropped entries (a fraction `p`) cost axpys and dots along rows of `W^T`.
 //!
-//! The dropped-entry passes walk `n` in column blocks of [`BLOCK`] so that one block of `W^T`
-//! (forward) or of `dy` and `dW` (backward) stays in L2 while every token or feature passes
-//! over it, and a block's accumulators stay in registers. They run on the calling thread, in
-//! a fixed order: results never depend on the thread count.
+//! The dropped-entry passes walk `n` in panels of [`BLOCK`] columns: `W^T` is stored panel
+//! by panel (`[d, BLOCK]` contiguous each) and each panel of `dy` is copied out contiguous
+//! first, so the rows a pass jumps between stay in L2 (rows of the plain `[d, n]` layout
+//! sit 6 KiB apart, a stride that maps them onto a few cache sets and evicts them), and a
+//! panel's accumulators stay in registers. They run on the calling thread, in a fixed
+//! order: results never depend on the thread count.
 
 use crate::backprop::Op;
 use crate::rng::DropMask;
@@ -30,8 +32,8 @@ use crate::Shape;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
-/// Columns of `n` per pass of the dropped-entry kernels: eight AVX2 registers of
-/// accumulators, and 128 KiB of `W^T` (at `d = 512`) per block.
+/// Columns of `n` per panel of the dropped-entry kernels: eight AVX2 registers of
+/// accumulators, and 128 KiB of `W^T` (at `d = 512`) per panel.
 const BLOCK: usize = 64;
 
 /// The embedding, positions, dropout and projection of one [`Tensor::embedded_projection`].
@@ -73,8 +75,9 @@ pub(crate) struct Saved {
 /// The dropped entries of the embedded tokens, per token (CSR), with `W^T` for their passes.
 struct Dropped {
     scale: f32,
-    /// `W^T`, `[d, n]`: a dropped entry `j` uses row `j`, contiguous.
-    weight_t: Vec<f32>,
+    /// `W^T` by panels: `[ceil(n / BLOCK), d, BLOCK]`, zero past column `n`; a dropped
+    /// entry `j` uses row `j` of every panel.
+    panels: Vec<f32>,
     /// Entries `start[i]..start[i + 1]` belong to token `i`.
     start: Vec<usize>,
     feature: Vec<u32>,
@@ -85,7 +88,7 @@ struct Dropped {
 impl Drop for Saved {
     fn drop(&mut self) {
         if let Some(d) = &mut self.dropped {
-            crate::pool::give(std::mem::take(&mut d.weight_t));
+            crate::pool::give(std::mem::take(&mut d.panels));
         }
     }
 }
@@ -118,17 +121,17 @@ fn rows_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_row_major_slice_mut(data, rows, cols)
 }
 
-/// `[d, n]` from `[n, d]`, in tiles that keep both sides' lines in L1.
-fn transpose(x: &[f32], n: usize, d: usize) -> Vec<f32> {
-    const TILE: usize = 16;
-    let mut out = crate::pool::take(n * d);
-    for i0 in (0..n).step_by(TILE) {
-        for j0 in (0..d).step_by(TILE) {
-            for i in i0..(i0 + TILE).min(n) {
-                for j in j0..(j0 + TILE).min(d) {
-                    out[j * n + i] = x[i * d + j];
-                }
-            }
+fn panel_count(n: usize) -> usize {
+    n.div_ceil(BLOCK)
+}
+
+/// `W [n, d]` transposed into panels of [`BLOCK`] columns (see [`Dropped::panels`]).
+fn weight_panels(w: &[f32], n: usize, d: usize) -> Vec<f32> {
+    let mut out = crate::pool::zeros(panel_count(n) * d * BLOCK);
+    for (i, row) in w.chunks_exact(d.max(1)).enumerate().take(n) {
+        let panel = &mut out[(i / BLOCK) * d * BLOCK..(i / BLOCK + 1) * d * BLOCK];
+        for (j, &v) in row.iter().enumerate() {
+            panel[j * BLOCK + i % BLOCK] = v;
         }
     }
     out
@@ -298,40 +301,11 @@ fn find_dropped(u: &[f32], lifted: &[f32], dims: Dims, p: f32, seed: u64, w: &[f
     }
     Dropped {
         scale: 1.0 / (1.0 - p),
-        weight_t: transpose(w, n, d),
+        panels: weight_panels(w, n, d),
         start,
         feature,
         value,
     }
-}
-
-/// Calls `f(c0)` for blocks of `W` columns at `c0` covering `0..n`, widest first.
-macro_rules! for_each_block {
-    ($n:expr, |$c0:ident| $body:expr) => {{
-        let n = $n;
-        let mut $c0 = 0;
-        while $c0 + BLOCK <= n {
-            {
-                const W: usize = BLOCK;
-                $body;
-            }
-            $c0 += BLOCK;
-        }
-        while $c0 + 8 <= n {
-            {
-                const W: usize = 8;
-                $body;
-            }
-            $c0 += 8;
-        }
-        while $c0 < n {
-            {
-                const W: usize = 1;
-                $body;
-            }
-            $c0 += 1;
-        }
-    }};
 }
 
 /// `y_t = (y_t - sum_{j in D_t} z_tj W^T[j]) / (1 - p) + b` for every token.
@@ -363,36 +337,28 @@ impl pulp::WithSimd for Subtract<'_> {
             bias,
             dims,
         } = self;
-        for_each_block!(dims.n, |c0| subtract_block::<W>(y, dropped, bias, dims, c0))
-    }
-}
-
-#[inline(always)]
-fn subtract_block<const W: usize>(
-    y: &mut [f32],
-    dropped: &Dropped,
-    bias: &[f32],
-    dims: Dims,
-    c0: usize,
-) {
-    let n = dims.n;
-    let bias: &[f32; W] = bias[c0..c0 + W].try_into().expect("block width");
-    for i in 0..dims.tokens {
-        let row: &mut [f32; W] = (&mut y[i * n + c0..i * n + c0 + W])
-            .try_into()
-            .expect("block width");
-        let mut acc = *row;
-        for e in dropped.start[i]..dropped.start[i + 1] {
-            let (j, z) = (dropped.feature[e] as usize, dropped.value[e]);
-            let w: &[f32; W] = dropped.weight_t[j * n + c0..j * n + c0 + W]
-                .try_into()
-                .expect("block width");
-            for c in 0..W {
-                acc[c] -= z * w[c];
+        let Dims { tokens, d, n, .. } = dims;
+        for b in 0..panel_count(n) {
+            let (c0, width) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+            let panel = &dropped.panels[b * d * BLOCK..(b + 1) * d * BLOCK];
+            let bias = &bias[c0..c0 + width];
+            for i in 0..tokens {
+                let row = &mut y[i * n + c0..i * n + c0 + width];
+                let mut acc = [0.0f32; BLOCK];
+                acc[..width].copy_from_slice(row);
+                for e in dropped.start[i]..dropped.start[i + 1] {
+                    let (j, z) = (dropped.feature[e] as usize, dropped.value[e]);
+                    let w: &[f32; BLOCK] = panel[j * BLOCK..(j + 1) * BLOCK]
+                        .try_into()
+                        .expect("panel row");
+                    for c in 0..BLOCK {
+                        acc[c] -= z * w[c];
+                    }
+                }
+                for ((o, &a), &bc) in row.iter_mut().zip(&acc).zip(bias) {
+                    *o = a * dropped.scale + bc;
+                }
             }
-        }
-        for c in 0..W {
-            row[c] = acc[c] * dropped.scale + bias[c];
         }
     }
 }
@@ -473,71 +439,61 @@ impl pulp::WithSimd for Backward<'_> {
             mut dots,
             mut dw,
         } = self;
-        for_each_block!(dims.n, |c0| backward_block::<W>(
-            g,
-            dropped,
-            groups,
-            dims,
-            c0,
-            dots.as_deref_mut(),
-            dw.as_deref_mut()
-        ))
-    }
-}
-
-#[inline(always)]
-fn backward_block<const W: usize>(
-    g: &[f32],
-    dropped: &Dropped,
-    groups: &ByFeature,
-    dims: Dims,
-    c0: usize,
-    mut dots: Option<&mut [f32]>,
-    mut dw: Option<&mut [f32]>,
-) {
-    let Dims { n, d, .. } = dims;
-    for j in 0..d {
-        let entries = groups.start[j]..groups.start[j + 1];
-        if entries.is_empty() {
-            continue;
-        }
-        let w: &[f32; W] = dropped.weight_t[j * n + c0..j * n + c0 + W]
-            .try_into()
-            .expect("block width");
-        let mut q = [0.0f32; W];
-        for e in entries {
-            let i = groups.token[e] as usize;
-            let gi: &[f32; W] = g[i * n + c0..i * n + c0 + W]
-                .try_into()
-                .expect("block width");
-            if dw.is_some() {
-                let z = groups.value[e];
-                for c in 0..W {
-                    q[c] += z * gi[c];
-                }
+        let Dims { tokens, d, n, .. } = dims;
+        // One panel of dy, and of sum_t z_tj dy_t per feature, contiguous.
+        let mut g_panel = vec![0.0f32; tokens * BLOCK];
+        let mut q_panel = vec![0.0f32; d * BLOCK];
+        for b in 0..panel_count(n) {
+            let (c0, width) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
+            let panel = &dropped.panels[b * d * BLOCK..(b + 1) * d * BLOCK];
+            for (i, dst) in g_panel.chunks_exact_mut(BLOCK).enumerate() {
+                dst[..width].copy_from_slice(&g[i * n + c0..i * n + c0 + width]);
+                // The padding multiplies the zero padding of `W^T`: keep it finite.
+                dst[width..].fill(0.0);
             }
-            if let Some(dots) = dots.as_deref_mut() {
-                // Eight running sums, one per vector lane (a single running sum would
-                // neither vectorise nor pipeline).
-                let mut lanes = [0.0f32; 8];
-                let (wv, gv) = (w.chunks_exact(8), gi.chunks_exact(8));
-                let (wr, gr) = (wv.remainder(), gv.remainder());
-                for (wc, gc) in wv.zip(gv) {
-                    for l in 0..8 {
-                        lanes[l] += wc[l] * gc[l];
+            for j in 0..d {
+                let w: &[f32; BLOCK] = panel[j * BLOCK..(j + 1) * BLOCK]
+                    .try_into()
+                    .expect("panel row");
+                let mut q = [0.0f32; BLOCK];
+                for e in groups.start[j]..groups.start[j + 1] {
+                    let i = groups.token[e] as usize;
+                    let gi: &[f32; BLOCK] = g_panel[i * BLOCK..(i + 1) * BLOCK]
+                        .try_into()
+                        .expect("panel row");
+                    if dw.is_some() {
+                        let z = groups.value[e];
+                        for c in 0..BLOCK {
+                            q[c] += z * gi[c];
+                        }
+                    }
+                    if let Some(dots) = dots.as_deref_mut() {
+                        // Eight running sums, one per vector lane (a single running sum
+                        // would neither vectorise nor pipeline).
+                        let mut lanes = [0.0f32; 8];
+                        for (wc, gc) in w.chunks_exact(8).zip(gi.chunks_exact(8)) {
+                            for l in 0..8 {
+                                lanes[l] += wc[l] * gc[l];
+                            }
+                        }
+                        dots[e] += ((lanes[0] + lanes[1]) + (lanes[2] + lanes[3]))
+                            + ((lanes[4] + lanes[5]) + (lanes[6] + lanes[7]));
                     }
                 }
-                for l in 0..wr.len() {
-                    lanes[l] += wr[l] * gr[l];
-                }
-                let s = ((lanes[0] + lanes[1]) + (lanes[2] + lanes[3]))
-                    + ((lanes[4] + lanes[5]) + (lanes[6] + lanes[7]));
-                dots[e] += s;
+                q_panel[j * BLOCK..(j + 1) * BLOCK].copy_from_slice(&q);
             }
-        }
-        if let Some(dw) = dw.as_deref_mut() {
-            for c in 0..W {
-                dw[(c0 + c) * d + j] -= dropped.scale * q[c];
+            if let Some(dw) = dw.as_deref_mut() {
+                // dW rows c0.. take the panel's columns: eight features at a time, so each
+                // dW row gets a contiguous run and each q row is reread from L1.
+                for j0 in (0..d).step_by(8) {
+                    let j1 = (j0 + 8).min(d);
+                    for c in 0..width {
+                        let row = &mut dw[(c0 + c) * d + j0..(c0 + c) * d + j1];
+                        for (jj, o) in row.iter_mut().enumerate() {
+                            *o -= dropped.scale * q_panel[(j0 + jj) * BLOCK + c];
+                        }
+                    }
+                }
             }
         }
     }

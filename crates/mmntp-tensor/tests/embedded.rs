@@ -67,6 +67,9 @@ impl Case {
     }
 }
 
+/// The op under test or its composition from primitives.
+type Projection = fn(&Tensor, &Tensor, &[Tensor], Option<(f32, u64)>) -> Tensor;
+
 fn folded(u: &Tensor, pe: &Tensor, w: &[Tensor], dropout: Option<(f32, u64)>) -> Tensor {
     u.embedded_projection(&EmbeddedProjection {
         embedding_weight: &w[0],
@@ -153,10 +156,7 @@ fn tolerance(case: &Case) -> f64 {
 
 /// Runs `f` on fresh inputs and returns the output and the gradients of `w_emb, b_emb, w, b`
 /// (`None` for constants) for the output weights `r`.
-fn run(
-    case: &Case,
-    f: fn(&Tensor, &Tensor, &[Tensor], Option<(f32, u64)>) -> Tensor,
-) -> (Vec<f32>, [Option<Vec<f32>>; 4]) {
+fn run(case: &Case, f: Projection) -> (Vec<f32>, [Option<Vec<f32>>; 4]) {
     let w = case.weights();
     let y = f(&case.u(), &case.positions(), &w, case.dropout);
     let grads = y.backward_with(&case.output_weights());
@@ -176,10 +176,7 @@ fn check_case(case: &Case) -> Result<(), TestCaseError> {
     let magnitude = reference(case, &mask, &r, true);
     let gamma = tolerance(case);
     let names = ["y", "w_emb", "b_emb", "w", "b"];
-    for (label, f) in [
-        ("folded", folded as fn(&_, &_, &_, _) -> _),
-        ("composed", composed),
-    ] {
+    for (label, f) in [("folded", folded as Projection), ("composed", composed)] {
         let (y, grads) = run(case, f);
         for (q, value) in std::iter::once(Some(y)).chain(grads).enumerate() {
             let Some(value) = value else {
