@@ -468,16 +468,7 @@ impl pulp::WithSimd for Backward<'_> {
                         }
                     }
                     if let Some(dots) = dots.as_deref_mut() {
-                        // Eight running sums, one per vector lane (a single running sum
-                        // would neither vectorise nor pipeline).
-                        let mut lanes = [0.0f32; 8];
-                        for (wc, gc) in w.chunks_exact(8).zip(gi.chunks_exact(8)) {
-                            for l in 0..8 {
-                                lanes[l] += wc[l] * gc[l];
-                            }
-                        }
-                        dots[e] += ((lanes[0] + lanes[1]) + (lanes[2] + lanes[3]))
-                            + ((lanes[4] + lanes[5]) + (lanes[6] + lanes[7]));
+                        dots[e] += dot(w, gi);
                     }
                 }
                 q_panel[j * BLOCK..(j + 1) * BLOCK].copy_from_slice(&q);
@@ -497,6 +488,24 @@ impl pulp::WithSimd for Backward<'_> {
             }
         }
     }
+}
+
+/// `w . g` as eight products of eight lanes summed in a fixed tree: vector instructions
+/// without a loop-carried chain, and the same rounding on every instruction set.
+#[inline(always)]
+fn dot(w: &[f32; BLOCK], g: &[f32; BLOCK]) -> f32 {
+    let mut p = [[0.0f32; 8]; 8];
+    for v in 0..8 {
+        for l in 0..8 {
+            p[v][l] = w[v * 8 + l] * g[v * 8 + l];
+        }
+    }
+    let mut s = [0.0f32; 8];
+    for l in 0..8 {
+        s[l] = ((p[0][l] + p[1][l]) + (p[2][l] + p[3][l]))
+            + ((p[4][l] + p[5][l]) + (p[6][l] + p[7][l]));
+    }
+    ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]))
 }
 
 /// Pushes the gradients of `W_emb`, `b_emb`, `W` and `b` (those that need one) for the output
