@@ -611,15 +611,18 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
             }
         }
         Op::Cat { inputs, axis } => {
-            let (outer, total, inner) = so.split_at_axis(*axis);
+            let (_, total, inner) = so.split_at_axis(*axis);
             let mut offset = 0;
             for t in inputs {
                 let len = t.shp()[*axis];
+                let piece = len * inner;
                 if t.requires_grad() {
-                    let mut gi = Vec::with_capacity(t.numel());
-                    for o in 0..outer {
-                        let src = (o * total + offset) * inner;
-                        gi.extend_from_slice(&g[src..src + len * inner]);
+                    let mut gi = crate::pool::take(t.numel());
+                    if piece > 0 {
+                        for (o, dst) in gi.chunks_exact_mut(piece).enumerate() {
+                            let src = (o * total + offset) * inner;
+                            dst.copy_from_slice(&g[src..src + piece]);
+                        }
                     }
                     push(t, gi);
                 }
@@ -764,7 +767,8 @@ fn backward_step(op: &Op, out: &Tensor, g: Vec<f32>, push: &mut dyn FnMut(&Tenso
             if params.requires_grad() {
                 let p = params.data();
                 let t = targets.data();
-                let mut gp = vec![0.0f32; p.len()];
+                // Every value is written below.
+                let mut gp = crate::pool::take(p.len());
                 for (i, gv) in g.iter().enumerate() {
                     let (_, d) = fused::nll_terms(&p[i * 5..i * 5 + 5], &t[i * 2..i * 2 + 2]);
                     for c in 0..5 {

@@ -38,21 +38,71 @@ fn for_rows(data: &mut [f32], row: usize, f: impl Fn(usize, &mut [f32]) + Sync +
 }
 
 /// Softmax of one row in place. A row that is entirely `-inf` (fully masked) becomes zeros
-/// rather than NaN.
-#[inline]
+/// rather than NaN. The exponentials are [`exp_lanes`] (vectorised) and the sum is taken in
+/// eight interleaved partial sums, so the row runs eight lanes wide inside
+/// [`crate::vectorised`].
+#[inline(always)]
 pub(crate) fn softmax_row(r: &mut [f32]) {
-    let max = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let max = max_lanes(r);
     if max == f32::NEG_INFINITY {
         r.fill(0.0);
         return;
     }
-    let mut sum = 0.0f32;
-    for v in r.iter_mut() {
-        *v = (*v - max).exp();
-        sum += *v;
-    }
-    let inv = 1.0 / sum;
+    r.iter_mut().for_each(|v| *v = exp_lanes(*v - max));
+    let inv = 1.0 / sum_lanes(r);
     r.iter_mut().for_each(|v| *v *= inv);
+}
+
+/// `max(a)` in eight interleaved partial maxima (a NaN anywhere gives NaN, as the strict
+/// left-to-right fold would not: a diverged model must not look finite).
+#[inline(always)]
+fn max_lanes(a: &[f32]) -> f32 {
+    let pick = |m: f32, v: f32| if v > m || v.is_nan() { v } else { m };
+    let mut acc = [f32::NEG_INFINITY; 8];
+    let chunks = a.chunks_exact(8);
+    let tail = chunks
+        .remainder()
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &v| pick(m, v));
+    for c in chunks {
+        for (m, &v) in acc.iter_mut().zip(c) {
+            *m = pick(*m, v);
+        }
+    }
+    acc.iter().fold(tail, |m, &v| pick(m, v))
+}
+
+/// `e^x` in f32 without a libm call, so a loop over it vectorises: Cephes' `expf`
+/// (`x = n ln 2 + r`, `|r| <= ln 2 / 2`, a degree-6 polynomial for `e^r`, `2^n` built from
+/// the exponent bits), within 2 ulp of the exact value for `x` in `[-87, 88]`. Below -87 it
+/// gives 0 (the softmax's `-inf` for masked keys included; `e^-87` is 1.6e-38, at the edge
+/// of the normal range) and above 88 `e^88`; NaN stays NaN.
+#[inline(always)]
+pub(crate) fn exp_lanes(x: f32) -> f32 {
+    // `clamp` keeps NaN.
+    let xc = x.clamp(-87.0, 88.0);
+    // Round to nearest (ties to even) by the 1.5 * 2^23 shift: exact for |v| < 2^22, and a
+    // plain add and subtract, where `round_ties_even` would be a libm call on baseline x86.
+    const SHIFT: f32 = 12_582_912.0;
+    let n = (xc * std::f32::consts::LOG2_E + SHIFT) - SHIFT;
+    // ln 2 in two parts (the first exact in 9 bits), so `n * LN2_HI` has no rounding error.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let r = (xc - n * LN2_HI) - n * LN2_LO;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_2e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    // Cephes' 5.0000001201e-1 rounds to 0.5 in f32.
+    p = p * r + 0.5;
+    let er = p * r * r + r + 1.0;
+    let two_n = f32::from_bits(((n as i32 + 127) << 23) as u32);
+    if x < -87.0 {
+        0.0
+    } else {
+        er * two_n
+    }
 }
 
 /// `log(sum(exp(row)))`, stable.
@@ -311,7 +361,8 @@ pub(crate) fn nll_terms(p: &[f32], y: &[f32]) -> (f64, [f64; 5]) {
 }
 
 pub(crate) fn softmax_backward(y: &[f32], g: &[f32], c: usize) -> Vec<f32> {
-    let mut out = crate::pool::zeros(y.len());
+    // Every row is written below (and there are no values when c is 0).
+    let mut out = crate::pool::take(y.len());
     if c == 0 {
         return out;
     }
@@ -466,4 +517,45 @@ pub(crate) fn layer_norm_backward(
         }
     });
     (dx, dgamma, dbeta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{exp_lanes, softmax_row};
+
+    #[test]
+    fn exp_lanes_is_within_two_ulp_and_keeps_the_edges() {
+        // Relative error against f64 `exp` on a dense grid of [-87, 88] (steps of 1/1024
+        // plus an offset so the points are not all dyadic): 2 ulp of f32 is 2 * 2^-23.
+        let mut worst = 0.0f64;
+        let mut x = -87.0f64 + 1e-4;
+        while x < 88.0 {
+            let exact = (x as f32 as f64).exp();
+            let got = exp_lanes(x as f32) as f64;
+            worst = worst.max((got - exact).abs() / exact);
+            x += 1.0 / 1024.0;
+        }
+        assert!(
+            worst <= 2.0 * f32::EPSILON as f64,
+            "worst relative error {worst}"
+        );
+        assert_eq!(exp_lanes(0.0), 1.0);
+        assert_eq!(exp_lanes(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp_lanes(-100.0), 0.0);
+        assert!(exp_lanes(f32::NAN).is_nan());
+    }
+
+    #[test]
+    fn softmax_row_sums_to_one_and_keeps_nan() {
+        // [0, ln 2, ln 4] -> weights 1:2:4 -> [1/7, 2/7, 4/7].
+        let mut r = [0.0f32, std::f32::consts::LN_2, 2.0 * std::f32::consts::LN_2];
+        softmax_row(&mut r);
+        for (got, want) in r.iter().zip([1.0f32 / 7.0, 2.0 / 7.0, 4.0 / 7.0]) {
+            assert!((got - want).abs() < 1e-6, "{r:?}");
+        }
+        // A NaN score (a diverged model) must not turn into a finite weight.
+        let mut bad = [0.0f32, f32::NAN, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        softmax_row(&mut bad);
+        assert!(bad.iter().all(|v| v.is_nan()), "{bad:?}");
+    }
 }

@@ -85,17 +85,23 @@ pub(crate) fn broadcast_zip(
         let c = x[0];
         return (map(y, |b| f(c, b)), out);
     }
+    // A trailing-row operand (a bias, positional encodings, a mask): row by row into a
+    // reused buffer, every value written.
     if out == *sx && is_suffix(sy, sx) {
-        let mut v = Vec::with_capacity(x.len());
-        for chunk in x.chunks_exact(y.len()) {
-            v.extend(chunk.iter().zip(y).map(|(&a, &b)| f(a, b)));
+        let mut v = crate::pool::take(x.len());
+        for (o, chunk) in v.chunks_exact_mut(y.len()).zip(x.chunks_exact(y.len())) {
+            o.iter_mut()
+                .zip(chunk.iter().zip(y))
+                .for_each(|(o, (&a, &b))| *o = f(a, b));
         }
         return (v, out);
     }
     if out == *sy && is_suffix(sx, sy) {
-        let mut v = Vec::with_capacity(y.len());
-        for chunk in y.chunks_exact(x.len()) {
-            v.extend(x.iter().zip(chunk).map(|(&a, &b)| f(a, b)));
+        let mut v = crate::pool::take(y.len());
+        for (o, chunk) in v.chunks_exact_mut(x.len()).zip(y.chunks_exact(x.len())) {
+            o.iter_mut()
+                .zip(x.iter().zip(chunk))
+                .for_each(|(o, (&a, &b))| *o = f(a, b));
         }
         return (v, out);
     }
@@ -647,11 +653,14 @@ impl Tensor {
             start + len
         );
         let (outer, size, inner) = s.split_at_axis(axis);
-        let mut v = Vec::with_capacity(outer * len * inner);
+        let piece = len * inner;
+        let mut v = crate::pool::take(outer * piece);
         let x = self.data();
-        for o in 0..outer {
-            let base = (o * size + start) * inner;
-            v.extend_from_slice(&x[base..base + len * inner]);
+        if piece > 0 {
+            for (o, dst) in v.chunks_exact_mut(piece).enumerate() {
+                let base = (o * size + start) * inner;
+                dst.copy_from_slice(&x[base..base + piece]);
+            }
         }
         Tensor::from_op(v, s.with_dim(axis, len), self.requires_grad(), || {
             Op::Narrow {
@@ -767,11 +776,11 @@ impl Tensor {
             panic!("gather: index {bad} out of range for axis {axis} of {s}");
         }
         let x = self.data();
-        let mut v = Vec::with_capacity(outer * k * inner);
-        for o in 0..outer {
-            for &i in &indices[o * k..(o + 1) * k] {
-                let base = (o * size + i) * inner;
-                v.extend_from_slice(&x[base..base + inner]);
+        let mut v = crate::pool::take(outer * k * inner);
+        if inner > 0 {
+            for (row, (dst, &i)) in v.chunks_exact_mut(inner).zip(indices).enumerate() {
+                let base = (row / k.max(1) * size + i) * inner;
+                dst.copy_from_slice(&x[base..base + inner]);
             }
         }
         Tensor::from_op(v, s.with_dim(axis, k), self.requires_grad(), || {
