@@ -215,7 +215,7 @@ impl Trainer {
         let seed = splitmix(self.train_config.seed ^ splitmix(step.wrapping_mul(0x9E37)));
         let n = samples.len();
         let params = self.model.params();
-        let (loss_value, grads): (f32, Vec<Option<Tensor>>) =
+        let (loss_value, grads, finite): (f32, Vec<Option<Tensor>>, Vec<bool>) =
             if self.train_config.threads > 1 && n >= 2 {
                 let (a, b) = samples.split_at(n / 2);
                 // Each half keeps one core busy on its own: splitting its products and kernels
@@ -230,10 +230,16 @@ impl Trainer {
                     .iter()
                     .map(|(_, t)| (ga.remove(t), gb.remove(t)))
                     .collect();
-                (la * wa + lb * wb, combine_halves(halves, wa, wb))
+                let (grads, finite) = combine_halves(halves, wa, wb).into_iter().unzip();
+                (la * wa + lb * wb, grads, finite)
             } else {
                 let (l, mut g) = self.half_loss(samples, splitmix(seed ^ 1));
-                (l, params.iter().map(|(_, t)| g.remove(t)).collect())
+                let grads: Vec<Option<Tensor>> = params.iter().map(|(_, t)| g.remove(t)).collect();
+                let finite = grads
+                    .par_iter()
+                    .map(|g| g.as_ref().is_none_or(|g| all_finite(g.data())))
+                    .collect();
+                (l, grads, finite)
             };
         let diverged = |what: String| NnError::Diverged {
             epoch: self.state.epoch,
@@ -243,13 +249,6 @@ impl Trainer {
         if !loss_value.is_finite() {
             return Err(diverged("loss".into()));
         }
-        let finite: Vec<bool> = grads
-            .par_iter()
-            .map(|g| {
-                g.as_ref()
-                    .is_none_or(|g| g.data().iter().all(|v| v.is_finite()))
-            })
-            .collect();
         if let Some(i) = finite.iter().position(|&ok| !ok) {
             return Err(diverged(format!("gradient of {}", params[i].0)));
         }
@@ -493,34 +492,51 @@ impl Trainer {
 /// `wa * a + wb * b` per parameter (either half may lack a gradient), in place in one
 /// half's buffer and in parallel over the tensors: the same values as scaling both stores and
 /// adding them, in one pass instead of three.
+/// `wa a + wb b` per parameter (a missing half counts as zero) and whether every summed
+/// value is finite, in one pass over the gradients.
 fn combine_halves(
     halves: Vec<(Option<Tensor>, Option<Tensor>)>,
     wa: f32,
     wb: f32,
-) -> Vec<Option<Tensor>> {
+) -> Vec<(Option<Tensor>, bool)> {
     const CHUNK: usize = 1 << 15;
     halves
         .into_par_iter()
         .map(|pair| match pair {
             (Some(mut a), Some(b)) => {
+                let mut finite = true;
                 a.update_data(|d| {
-                    d.par_chunks_mut(CHUNK)
+                    finite = d
+                        .par_chunks_mut(CHUNK)
                         .zip(b.data().par_chunks(CHUNK))
-                        .for_each(|(d, b)| {
+                        .map(|(d, b)| {
                             mmntp_tensor::vectorised(|| {
                                 for (x, &y) in d.iter_mut().zip(b) {
                                     *x = *x * wa + y * wb;
                                 }
-                            })
+                            });
+                            all_finite(d)
                         })
+                        .reduce(|| true, |p, q| p && q)
                 });
-                Some(a)
+                (Some(a), finite)
             }
-            (Some(g), None) => Some(scaled(g, wa)),
-            (None, Some(g)) => Some(scaled(g, wb)),
-            (None, None) => None,
+            (Some(g), None) => finite_pair(scaled(g, wa)),
+            (None, Some(g)) => finite_pair(scaled(g, wb)),
+            (None, None) => (None, true),
         })
         .collect()
+}
+
+fn finite_pair(g: Tensor) -> (Option<Tensor>, bool) {
+    let finite = all_finite(g.data());
+    (Some(g), finite)
+}
+
+/// Whether every value is finite: `|x| <= f32::MAX` is false for infinities and NaN, and
+/// folding it with `&` (no early exit) lets the loop vectorise.
+fn all_finite(d: &[f32]) -> bool {
+    mmntp_tensor::vectorised(|| d.iter().fold(true, |ok, x| ok & (x.abs() <= f32::MAX)))
 }
 
 fn scaled(mut g: Tensor, w: f32) -> Tensor {

@@ -216,6 +216,15 @@ fn two_thread_gradients_equal_one_thread_without_dropout() {
     let mut again = trainer(&c, 2, true);
     again.run_steps(&data, 4, &mut |_| {}).unwrap();
     assert_eq!(again.model.to_store(), b);
+    // Every count from 2 up splits the batch into the same two halves (docs/RELIABILITY.md):
+    // 3 threads give the 2-thread run bit for bit, with dropout on as well.
+    let mut three = trainer(&c, 3, true);
+    three.run_steps(&data, 4, &mut |_| {}).unwrap();
+    assert_eq!(three.model.to_store(), b);
+    let (mut two, mut three) = (trainer(&c, 2, false), trainer(&c, 3, false));
+    two.run_steps(&data, 4, &mut |_| {}).unwrap();
+    three.run_steps(&data, 4, &mut |_| {}).unwrap();
+    assert_eq!(three.model.to_store(), two.model.to_store());
 }
 
 #[test]
