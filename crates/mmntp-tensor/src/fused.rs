@@ -255,15 +255,17 @@ impl Tensor {
             beta.shape()
         );
         let rows = self.numel().checked_div(d).unwrap_or(0);
-        let mut v = crate::pool::copy_of(self.data());
+        let x = self.data();
+        // Every row is written by the kernel (and there are no values when d is 0).
+        let mut v = crate::pool::take(x.len());
         let mut stats = vec![0.0f32; 2 * rows];
         let (g, b) = (gamma.data(), beta.data());
-        let kernel = |r: &mut [f32], st: &mut [f32]| {
-            let mean = sum_lanes(r) / d as f32;
-            let var = centred_square_sum(r, mean) / d as f32;
+        let kernel = |xr: &[f32], r: &mut [f32], st: &mut [f32]| {
+            let mean = sum_lanes(xr) / d as f32;
+            let var = centred_square_sum(xr, mean) / d as f32;
             let rstd = 1.0 / (var + eps).sqrt();
-            for ((x, gj), bj) in r.iter_mut().zip(g).zip(b) {
-                *x = (*x - mean) * rstd * gj + bj;
+            for (((o, &xv), gj), bj) in r.iter_mut().zip(xr).zip(g).zip(b) {
+                *o = (xv - mean) * rstd * gj + bj;
             }
             st[0] = mean;
             st[1] = rstd;
@@ -271,13 +273,15 @@ impl Tensor {
         if d > 0 {
             if split_elems(v.len()) {
                 v.par_chunks_mut(d)
+                    .zip(x.par_chunks(d))
                     .zip(stats.par_chunks_mut(2))
-                    .for_each(|(r, st)| crate::vectorised(|| kernel(r, st)));
+                    .for_each(|((r, xr), st)| crate::vectorised(|| kernel(xr, r, st)));
             } else {
                 crate::vectorised(|| {
                     v.chunks_mut(d)
+                        .zip(x.chunks(d))
                         .zip(stats.chunks_mut(2))
-                        .for_each(|(r, st)| kernel(r, st))
+                        .for_each(|((r, xr), st)| kernel(xr, r, st))
                 });
             }
         }
