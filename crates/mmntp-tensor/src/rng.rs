@@ -59,6 +59,9 @@ pub(crate) fn normal(seed: u64, i: u64) -> f32 {
 /// value instead of a 64-bit SplitMix: it vectorises eight values to an AVX2 register, where
 /// the 64-bit multiplies of SplitMix have no vector instruction. Dropout regenerates its mask
 /// in backward, so this runs twice per masked value and step.
+/// Odd multiplier spreading the low half of the index before the hash's rounds.
+const LO_SPREAD: u32 = 0x9E37_79B1;
+
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct DropMask {
     key: u32,
@@ -80,10 +83,18 @@ impl DropMask {
         }
     }
 
-    #[inline(always)]
+    #[cfg(test)]
     fn hash(&self, lo: u32, hi_term: u32) -> u32 {
+        self.hash_spread(lo.wrapping_mul(LO_SPREAD), hi_term)
+    }
+
+    /// [`Self::hash`] of `lo` given `lo * LO_SPREAD` (wrapping): loops over consecutive
+    /// indices step that product by adding `LO_SPREAD`, one vector multiply less per eight
+    /// values (32-bit vector multiplies are slow on some x86 cores), same bits.
+    #[inline(always)]
+    fn hash_spread(&self, lo_spread: u32, hi_term: u32) -> u32 {
         // lowbias32 (Wellons' hash-prospector): a bijection of u32 with full avalanche.
-        let mut x = lo.wrapping_mul(0x9E37_79B1) ^ self.key ^ hi_term;
+        let mut x = lo_spread ^ self.key ^ hi_term;
         x ^= x >> 16;
         x = x.wrapping_mul(0x7FEB_352D);
         x ^= x >> 15;
@@ -132,11 +143,11 @@ impl DropMask {
             // vectorises eight wide.
             let mask = *self;
             crate::vectorised(move || {
-                let mut lo = lo0;
+                let mut spread = lo0.wrapping_mul(LO_SPREAD);
                 for (o, &v) in out.iter_mut().zip(x) {
-                    let keep = mask.hash(lo, hi) >= mask.threshold;
+                    let keep = mask.hash_spread(spread, hi) >= mask.threshold;
                     *o = if keep { v * mask.scale } else { 0.0 };
-                    lo = lo.wrapping_add(1);
+                    spread = spread.wrapping_add(LO_SPREAD);
                 }
             })
         }
@@ -148,11 +159,11 @@ impl DropMask {
             let x = &mut x[start..start + len];
             let mask = *self;
             crate::vectorised(move || {
-                let mut lo = lo0;
+                let mut spread = lo0.wrapping_mul(LO_SPREAD);
                 for v in x.iter_mut() {
-                    let keep = mask.hash(lo, hi) >= mask.threshold;
+                    let keep = mask.hash_spread(spread, hi) >= mask.threshold;
                     *v = if keep { *v * mask.scale } else { 0.0 };
-                    lo = lo.wrapping_add(1);
+                    spread = spread.wrapping_add(LO_SPREAD);
                 }
             })
         }
