@@ -441,12 +441,7 @@ mod tests {
         assert_eq!(nk, out);
     }
 
-    fn cases() -> u32 {
-        std::env::var("PROPTEST_CASES")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(64)
-    }
+    use crate::kernels::tests::cases;
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(cases()))]

@@ -259,7 +259,7 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -344,7 +344,8 @@ mod tests {
             .collect()
     }
 
-    fn cases() -> u32 {
+    /// Proptest cases: `PROPTEST_CASES` when set (CI's stress runs), else 64.
+    pub(crate) fn cases() -> u32 {
         std::env::var("PROPTEST_CASES")
             .ok()
             .and_then(|v| v.parse().ok())

@@ -1,6 +1,8 @@
 //! Bad checkpoints through the public loaders (issue #7): every way a file can be broken
 //! is a typed `NnError` naming the file (and the tensor or metadata key), never a panic.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -12,15 +14,7 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
 fn tiny() -> ModelConfig {
-    ModelConfig {
-        d_model: 8,
-        heads: 2,
-        ff: 6,
-        layers: 1,
-        man_hidden: 5,
-        modes: 2,
-        ..ModelConfig::small()
-    }
+    common::tiny(1)
 }
 
 fn saved(dir: &Path) -> (std::path::PathBuf, ModelConfig) {

@@ -95,24 +95,10 @@ fn folded_and_plain_models_agree_in_training_with_dropout() {
 #[test]
 fn whole_model_gradient_check_with_the_fold_and_dropout() {
     for c in [
+        common::tiny(2),
         ModelConfig {
-            d_model: 8,
-            heads: 2,
-            ff: 6,
-            layers: 2,
-            man_hidden: 5,
-            modes: 2,
-            ..ModelConfig::small()
-        },
-        ModelConfig {
-            d_model: 8,
-            heads: 2,
-            ff: 6,
-            layers: 1,
-            man_hidden: 5,
-            modes: 2,
             variant: Variant::Mtp,
-            ..ModelConfig::small()
+            ..common::tiny(1)
         },
     ] {
         let samples = common::samples(&c, 3, 0);

@@ -11,15 +11,7 @@ use mmntp_nn::{MmntpModel, ModelConfig, Normalisation, ParamStore, Predictor, Va
 use mmntp_tensor::Tensor;
 
 fn tiny() -> ModelConfig {
-    ModelConfig {
-        d_model: 8,
-        heads: 2,
-        ff: 6,
-        layers: 2,
-        man_hidden: 5,
-        modes: 2,
-        ..ModelConfig::small()
-    }
+    common::tiny(2)
 }
 
 fn loss_of(config: &ModelConfig, store: &ParamStore, batch: &Batch) -> f32 {

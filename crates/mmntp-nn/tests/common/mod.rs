@@ -3,6 +3,20 @@
 
 use mmntp_nn::{ModelConfig, TrainingSample};
 
+/// The tiny model the whole-model tests use (every parameter checked by central
+/// differences): d 8, 2 heads, ff 6, `layers` layers, 2 modes.
+pub fn tiny(layers: usize) -> ModelConfig {
+    ModelConfig {
+        d_model: 8,
+        heads: 2,
+        ff: 6,
+        layers,
+        man_hidden: 5,
+        modes: 2,
+        ..ModelConfig::small()
+    }
+}
+
 /// Deterministic value in [0, 1) from an index (multiplicative hash).
 pub fn value(i: usize) -> f32 {
     ((i as u64).wrapping_mul(2_654_435_761) % 10_007) as f32 / 10_007.0
