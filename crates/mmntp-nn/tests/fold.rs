@@ -11,15 +11,7 @@ use mmntp_nn::train::{TrainConfig, Trainer};
 use mmntp_nn::{MmntpModel, ModelConfig, Normalisation, ParamStore, Variant};
 
 fn config() -> ModelConfig {
-    ModelConfig {
-        d_model: 32,
-        heads: 4,
-        ff: 24,
-        layers: 2,
-        man_hidden: 16,
-        modes: 3,
-        ..ModelConfig::small()
-    }
+    common::medium()
 }
 
 fn model(c: &ModelConfig, store: &ParamStore, fold: InputFold) -> MmntpModel {

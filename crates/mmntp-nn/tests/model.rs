@@ -86,15 +86,7 @@ fn visitor_names_match_the_state_dict_specs() {
 /// kernel, its KV cache and the model's forward against each other.
 #[test]
 fn inference_kernel_matches_the_autograd_forward() {
-    let c = ModelConfig {
-        d_model: 32,
-        heads: 4,
-        ff: 24,
-        layers: 2,
-        man_hidden: 16,
-        modes: 3,
-        ..ModelConfig::small()
-    };
+    let c = common::medium();
     let store = ParamStore::init(&c, 4);
     let model = MmntpModel::new(&c, &store);
     let predictor = Predictor::from_parts(&c, &Normalisation::identity(18), &store, 1);

@@ -7,17 +7,6 @@ use common::check_grad;
 use mmntp_tensor::{no_grad, EmbeddedProjection, Tensor};
 use proptest::prelude::*;
 
-/// 24 cases, or `PROPTEST_CASES`.
-fn cfg() -> ProptestConfig {
-    ProptestConfig {
-        cases: std::env::var("PROPTEST_CASES")
-            .ok()
-            .and_then(|c| c.parse().ok())
-            .unwrap_or(24),
-        ..ProptestConfig::default()
-    }
-}
-
 /// One problem: features `u [b, t, k]`, embedding `[d, k]`, `[d]`, positions `[t + 1, d]`
 /// (one spare row: the op must use only the first `t`), projection `[n, d]`, `[n]`.
 #[derive(Clone, Debug)]
@@ -229,7 +218,7 @@ fn case_strategy() -> impl Strategy<Value = Case> {
 }
 
 proptest! {
-    #![proptest_config(cfg())]
+    #![proptest_config(common::proptest_config())]
 
     /// Values and every gradient of the fold and of the composed ops agree with the exact
     /// (f64) result to the rounding bound, for any subset of trainable tensors.

@@ -6,18 +6,6 @@ use common::{away_from_zero, check_grad, check_grad_tol, tensor, values, Input};
 use mmntp_tensor::{AttentionSpec, Reduction, Tensor};
 use proptest::prelude::*;
 
-/// 24 cases per op, or `PROPTEST_CASES` for a longer hunt (`PROPTEST_CASES=2000 cargo test
-/// -p mmntp-tensor --test gradcheck`).
-fn cfg() -> ProptestConfig {
-    ProptestConfig {
-        cases: std::env::var("PROPTEST_CASES")
-            .ok()
-            .and_then(|c| c.parse().ok())
-            .unwrap_or(24),
-        ..ProptestConfig::default()
-    }
-}
-
 /// Two shapes that broadcast: `b` is `a` with some dims set to 1 and maybe leading dims
 /// dropped; `swap` puts the smaller one first.
 fn broadcast_pair() -> impl Strategy<Value = (Vec<usize>, Vec<usize>)> {
@@ -53,7 +41,7 @@ fn pair_values(lo: f32, hi: f32) -> impl Strategy<Value = (Input, Input)> {
 }
 
 proptest! {
-    #![proptest_config(cfg())]
+    #![proptest_config(common::proptest_config())]
 
     #[test]
     fn add_broadcast((a, b) in pair_values(-2.0, 2.0)) {

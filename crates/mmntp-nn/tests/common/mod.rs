@@ -17,6 +17,20 @@ pub fn tiny(layers: usize) -> ModelConfig {
     }
 }
 
+/// A model wide enough for the inference kernels' tiles and the training fold to matter:
+/// d 32, 4 heads, ff 24, 2 layers, 3 modes.
+pub fn medium() -> ModelConfig {
+    ModelConfig {
+        d_model: 32,
+        heads: 4,
+        ff: 24,
+        layers: 2,
+        man_hidden: 16,
+        modes: 3,
+        ..ModelConfig::small()
+    }
+}
+
 /// Deterministic value in [0, 1) from an index (multiplicative hash).
 pub fn value(i: usize) -> f32 {
     ((i as u64).wrapping_mul(2_654_435_761) % 10_007) as f32 / 10_007.0

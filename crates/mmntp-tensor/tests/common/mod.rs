@@ -135,3 +135,15 @@ pub fn away_from_zero(v: Vec<f32>, gap: f32) -> Vec<f32> {
         })
         .collect()
 }
+
+/// 24 proptest cases, or `PROPTEST_CASES` for a longer hunt (`PROPTEST_CASES=2000 cargo test
+/// -p mmntp-tensor --test gradcheck`).
+pub fn proptest_config() -> ProptestConfig {
+    ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES")
+            .ok()
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(24),
+        ..ProptestConfig::default()
+    }
+}
