@@ -68,6 +68,16 @@ fn save(name: &str, json: &str) {
         if fs::write(&tmp, format!("{json}\n")).is_ok() {
             let _ = fs::rename(&tmp, dir.join(format!("{name}.json")));
         }
+        // Where the figure came from, for `cargo xtask docs --record-bench`.
+        let command = format!(
+            "cargo xtask {}",
+            std::env::args().skip(1).collect::<Vec<_>>().join(" ")
+        );
+        let provenance = crate::provenance::now(&command).to_string();
+        let tmp = dir.join(format!("{name}.provenance.json.tmp"));
+        if fs::write(&tmp, format!("{provenance}\n")).is_ok() {
+            let _ = fs::rename(&tmp, dir.join(format!("{name}.provenance.json")));
+        }
     }
 }
 
@@ -216,7 +226,10 @@ fn combine(results: &[Round]) -> String {
     let mut top = vec![
         "\"benchmark\": \"model\"".to_string(),
         format!("\"preset\": \"{preset}\""),
-        format!("\"machine\": \"{}\"", machine()),
+        format!(
+            "\"machine\": \"{}\"",
+            crate::provenance::machine().replace('"', "'")
+        ),
         format!("\"rounds\": {}", results.len()),
     ];
     let mut per_round: Vec<Vec<String>> = vec![Vec::new(); results.len()];
@@ -292,23 +305,6 @@ fn peer(script: &Path, sizes: &[&String; 5]) -> Result<(String, String), String>
         capture_json(cmd)
     };
     Ok((run_peer("1", "10")?, run_peer("64", "3")?))
-}
-
-/// CPU model and core count, for quoting figures with their machine.
-fn machine() -> String {
-    let cpu = fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    format!("{cpu}, {cores} cores").replace('"', "'")
 }
 
 #[cfg(test)]

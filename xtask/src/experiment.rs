@@ -131,6 +131,8 @@ const MODELS: [(&str, &[&str]); 4] = [
 pub fn run_experiment(args: &[String]) -> Result<(), String> {
     let o = parse(args)?;
     let started = Instant::now();
+    let command = format!("cargo xtask train-and-evaluate {}", args.join(" "));
+    let provenance = crate::provenance::now(command.trim_end());
     let mut build = cargo();
     build.args(["build", "--release", "--quiet", "-p", "mmntp-cli"]);
     run(build)?;
@@ -229,8 +231,25 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
         "--out",
         &out("scenes"),
     ])?;
-    report(&o.out, started.elapsed().as_secs_f64());
+    let seconds = started.elapsed().as_secs_f64();
+    write_provenance(&o.out, provenance, seconds)?;
+    report(&o.out, seconds);
     Ok(())
+}
+
+/// `provenance.json` beside the tables: the command, commit, date and machine of this run, for
+/// `cargo xtask docs --record-run`.
+fn write_provenance(
+    out: &Path,
+    mut provenance: serde_json::Value,
+    seconds: f64,
+) -> Result<(), String> {
+    provenance["wall_minutes"] = ((seconds / 6.0).round() / 10.0).into();
+    let path = out.join("provenance.json");
+    let tmp = out.join("provenance.json.tmp");
+    std::fs::write(&tmp, format!("{provenance:#}\n"))
+        .and_then(|()| std::fs::rename(&tmp, &path))
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
 fn report(out: &Path, seconds: f64) {

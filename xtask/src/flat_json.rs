@@ -1,5 +1,5 @@
 //! Just enough JSON to read one flat object of numbers and strings, as the benchmarks print.
-//! (xtask stays std only so it builds in seconds.)
+//! (The benchmark binaries print flat objects; `serde_json` reads the nested ones.)
 
 /// The value of `key` in a flat JSON object, as raw text (strings without their quotes).
 pub fn field(object: &str, key: &str) -> Option<String> {

@@ -1,11 +1,13 @@
 //! Project automation: `cargo xtask <task>`.
 //!
-//! std only; cargo is invoked through `$CARGO` so the same toolchain is used throughout.
+//! cargo is invoked through `$CARGO` so the same toolchain is used throughout.
 
 mod bench;
+mod docs;
 mod experiment;
 mod flat_json;
 mod fuzz;
+mod provenance;
 
 use std::env;
 use std::path::PathBuf;
@@ -23,6 +25,7 @@ fn main() -> ExitCode {
         "bench" => bench::run(rest),
         "train-and-evaluate" => experiment::run_experiment(rest),
         "fuzz" => fuzz::run_fuzz(rest),
+        "docs" => docs::run(rest),
         "-h" | "--help" | "help" => {
             println!("{HELP}");
             Ok(())
@@ -55,7 +58,10 @@ tasks:
                                             the PyTorch peer (../shared/bench/torch_mmntp.py)
                                             when python3 with torch is available; --rounds R
                                             alternates the two R times and reports medians
-                          with no WHAT, all of them";
+                          with no WHAT, all of them
+  docs [--record-run DIR] [--record-bench] [--check]
+                          docs/RESULTS.md and docs/BENCHMARKS.md from the recorded results in
+                          docs/sources/ (see --help)";
 
 pub(crate) fn cargo() -> Command {
     Command::new(env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
