@@ -18,6 +18,8 @@ struct Options {
     minutes: Option<String>,
     epochs: Option<String>,
     seed: String,
+    /// Extra evaluation sets (`--eval FORMAT:PATH`), in the order given.
+    evals: Vec<(String, String)>,
 }
 
 fn parse(args: &[String]) -> Result<Options, String> {
@@ -29,6 +31,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
         minutes: None,
         epochs: None,
         seed: "1".into(),
+        evals: Vec::new(),
     };
     let mut it = args.iter();
     while let Some(a) = it.next() {
@@ -45,6 +48,13 @@ fn parse(args: &[String]) -> Result<Options, String> {
                     .split_once(':')
                     .ok_or_else(|| format!("--data takes FORMAT:PATH, got `{v}`"))?;
                 o.data = Some((format.to_string(), path.to_string()));
+            }
+            "--eval" => {
+                let v = value()?;
+                let (format, path) = v
+                    .split_once(':')
+                    .ok_or_else(|| format!("--eval takes FORMAT:PATH, got `{v}`"))?;
+                o.evals.push((format.to_string(), path.to_string()));
             }
             "--dataset" => o.dataset = Some(value()?),
             "--minutes" => o.minutes = Some(value()?),
@@ -64,12 +74,19 @@ fn parse(args: &[String]) -> Result<Options, String> {
 const HELP: &str = "\
 usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH | --dataset DIR]
                                       [--preset small|paper] [--epochs E] [--minutes M] [--seed S]
+                                      [--eval FORMAT:PATH]...
 
 With no argument: simulate the embedded synthetic highway, prepare it, train the `small`
 preset with N = 1, 3, 6 and the MTP variant, evaluate them beside the constant-velocity
 baseline and write tables, curves and scene plots to out/train-and-evaluate/.
 --data highd:DIR (or ngsim:, commonroad:, exid:) runs the same protocol on real recordings;
 --dataset DIR skips simulate and prepare and uses a prepared dataset directory.
+--eval FORMAT:PATH (repeatable; PATH a file or a directory, for commonroad a directory of XML
+files) also scores the trained models and CV on every window of those recordings (`mmntp
+evaluate --format FORMAT PATH`, no split): their tables are appended to tables.txt and
+tables.md under `set FORMAT:NAME` (NAME = PATH's last component), their results.json rows
+get `"set": "FORMAT:NAME"` (the main test split's rows have no `set`), and each set's own
+files are in eval-sets/FORMAT-NAME/.
 Each model trains for at most --minutes M wall-clock minutes (default 2 with the small
 preset, no limit with --preset paper) and --epochs E (default 50), with the trainer's early
 stopping, so the default run takes about 10 minutes on 2 cores.
@@ -217,6 +234,19 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
     eval.push("--checkpoint");
     eval.extend(checkpoints.iter().map(String::as_str));
     mmntp(&eval)?;
+    let mut labels: Vec<String> = Vec::new();
+    for (format, path) in &o.evals {
+        let label = set_label(format, path, &labels);
+        let dir = out(&format!("eval-sets/{}", file_safe(&label)));
+        let mut args = vec![
+            "evaluate", "--format", format, path, "--set", &label, "--out", &dir,
+        ];
+        args.push("--checkpoint");
+        args.extend(checkpoints.iter().map(String::as_str));
+        mmntp(&args)?;
+        append_set(&o.out, Path::new(&dir))?;
+        labels.push(label);
+    }
     mmntp(&[
         "plot",
         "scenes",
@@ -231,6 +261,89 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
     ])?;
     report(&o.out, started.elapsed().as_secs_f64());
     Ok(())
+}
+
+/// `FORMAT:NAME` with NAME the path's last component, made unique among `taken`.
+fn set_label(format: &str, path: &str, taken: &[String]) -> String {
+    let name = Path::new(path)
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.to_string());
+    let base = format!("{format}:{name}");
+    let mut label = base.clone();
+    let mut k = 2;
+    while taken.contains(&label) {
+        label = format!("{base}#{k}");
+        k += 1;
+    }
+    label
+}
+
+/// A label as a directory name.
+fn file_safe(label: &str) -> String {
+    label
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '.' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect()
+}
+
+fn read(path: &Path) -> Result<String, String> {
+    std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
+    let tmp = path.with_extension("tmp-xtask");
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+/// The rows of a `{"rows": [...]}` file, as the text between the brackets (trimmed).
+fn rows_text(json: &str) -> Option<&str> {
+    let key = json.find("\"rows\"")?;
+    let open = key + json[key..].find('[')?;
+    let close = json.rfind(']')?;
+    (close > open).then(|| json[open + 1..close].trim())
+}
+
+/// `main`'s rows followed by `extra`'s, as one `{"rows": [...]}` document.
+fn merge_rows(main: &str, extra: &str) -> Option<String> {
+    let parts: Vec<&str> = [rows_text(main)?, rows_text(extra)?]
+        .into_iter()
+        .filter(|p| !p.is_empty())
+        .collect();
+    Some(format!("{{\n  \"rows\": [\n    {}\n  ]\n}}", parts.join(",\n    ")))
+}
+
+/// Appends one evaluation set's tables and results.json rows to the main job's files in `out`.
+fn append_set(out: &Path, set_dir: &Path) -> Result<(), String> {
+    for file in ["tables.txt", "tables.md"] {
+        let main = read(&out.join(file))?;
+        let extra = read(&set_dir.join(file))?;
+        let heading = if file.ends_with(".md") {
+            let first = read(&set_dir.join("tables.txt"))?;
+            format!("\n\n## {}\n\n", first.lines().next().unwrap_or(""))
+        } else {
+            "\n\n".to_string()
+        };
+        write_atomic(&out.join(file), &format!("{}{heading}{extra}", main.trim_end()))?;
+    }
+    let main = read(&out.join("results.json"))?;
+    let extra = read(&set_dir.join("results.json"))?;
+    let merged = merge_rows(&main, &extra).ok_or_else(|| {
+        format!(
+            "{} or {}: not a {{\"rows\": [...]}} file",
+            out.join("results.json").display(),
+            set_dir.join("results.json").display()
+        )
+    })?;
+    write_atomic(&out.join("results.json"), &merged)
 }
 
 fn report(out: &Path, seconds: f64) {
@@ -248,5 +361,37 @@ fn report(out: &Path, seconds: f64) {
         "runs/<model>/best.safetensors",
     ] {
         println!("  {}", out.join(f).display());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merges_the_rows_of_two_results_files() {
+        let main = "{\n  \"rows\": [\n    {\"model\": \"CV\", \"value\": [1.0]},\n    {\"model\": \"N1\"}\n  ]\n}";
+        let extra = "{\n  \"rows\": [\n    {\"model\": \"CV\", \"set\": \"commonroad:x\"}\n  ]\n}";
+        let merged = merge_rows(main, extra).unwrap();
+        assert_eq!(merged.matches("\"model\"").count(), 3);
+        assert!(merged.find("\"N1\"").unwrap() < merged.find("commonroad:x").unwrap());
+        let inner = rows_text(&merged).unwrap();
+        assert!(inner.starts_with('{') && inner.ends_with('}'), "{inner}");
+        // An empty side adds no stray comma.
+        let empty = "{\"rows\": []}";
+        assert_eq!(
+            rows_text(&merge_rows(empty, extra).unwrap()).unwrap(),
+            rows_text(extra).unwrap()
+        );
+        assert!(merge_rows("{}", extra).is_none());
+    }
+
+    #[test]
+    fn labels_are_unique_and_file_safe() {
+        let a = set_label("commonroad", "/data/real/us101/", &[]);
+        assert_eq!(a, "commonroad:us101");
+        let b = set_label("commonroad", "/other/us101", std::slice::from_ref(&a));
+        assert_eq!(b, "commonroad:us101#2");
+        assert_eq!(file_safe(&b), "commonroad-us101-2");
     }
 }

@@ -4,6 +4,7 @@
 //! (after `cargo xtask train-and-evaluate`: `out/train-and-evaluate/dataset` and
 //! `out/train-and-evaluate/runs/MMnTP-N6/best.safetensors`).
 
+use mmntp_cli::glue;
 use mmntp_data::Dataset;
 use mmntp_nn::{load_checkpoint, Predictor};
 
@@ -15,11 +16,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dataset = Dataset::load(dataset.as_ref())?;
     let checkpoint = load_checkpoint(checkpoint.as_ref())?;
     let (windows, w) = (&dataset.test, 0); // the first test window: one target vehicle
-    let last = dataset
-        .statistics
-        .normalise_targets(&windows.history(w)[28..30]);
+    // The window's raw inputs, normalised with the checkpoint's statistics.
+    let (inputs, last) = glue::model_inputs(windows, &checkpoint.normalisation, &[w])?;
     let predictor = Predictor::new(&checkpoint, 1);
-    let prediction = &predictor.predict(windows.input_normalised(w), &[[last[0], last[1]]])?[0];
+    let prediction = &predictor.predict(&inputs, &last)?[0];
     for mode in &prediction.modes {
         let [lat, long] = mode.positions_m[24]; // metres after 5 s, road frame
         println!(

@@ -1,9 +1,10 @@
-//! `mmntp evaluate`: score checkpoints and the constant-velocity baseline on the test split.
+//! `mmntp evaluate`: score checkpoints and the constant-velocity baseline on the test split of
+//! a prepared dataset, or on every window of recordings (`--format F INPUT...`).
 
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use mmntp_data::{Dataset, WindowSet};
+use mmntp_data::{Dataset, Split, WindowConfig, WindowSet};
 use mmntp_metrics::{
     balance_by_manoeuvre, evaluate, EvalConfig, Evaluation, GroundTruth, Prediction, Report,
 };
@@ -11,6 +12,7 @@ use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
 
 use mmntp_cli::glue;
 
+use crate::input::{read_inputs, InputFormat, ReadOptions};
 use crate::train::{run_name, write_atomic};
 
 #[derive(Args, Debug)]
@@ -19,11 +21,31 @@ Prints Table I (minRMSE-K, both conventions), Table II (maxACC-K on a test set b
 manoeuvre), Table III (ablation over N: minRMSE-K and meanNLL), Table IV (minRMSE-1..3, div_2, \
 div_3, CollisionRate, OffroadRate) and the per-manoeuvre breakdown. With --out: tables.txt, \
 tables.md and results.json. Model names come from the run.json beside each checkpoint \
-(`mmntp train --name`), else from its configuration (MMnTP-N6, MMnTP-MTP-N3, ...).")]
+(`mmntp train --name`), else from its configuration (MMnTP-N6, MMnTP-MTP-N3, ...).
+
+What is scored: --data DIR scores the dataset's test split; --format F INPUT... scores every \
+window of those recordings (every track with 8 s, no split, no balancing), read as `mmntp \
+prepare` reads them. Either way each model's inputs are the windows' raw features normalised \
+with the statistics stored in its checkpoint (those of its own training split), never the \
+dataset's, so a model is scored on data from other recordings as it would predict them.")]
 pub struct EvaluateArgs {
     /// Prepared dataset directory; its test split is scored.
+    #[arg(long, required_unless_present = "format", conflicts_with = "format")]
+    data: Option<PathBuf>,
+    /// Score every window of recordings in this format instead of a dataset's test split.
+    #[arg(long, value_enum, requires = "inputs")]
+    format: Option<InputFormat>,
+    /// Recordings for --format: a highD/exiD directory or `XX_tracks.csv`, NGSIM files,
+    /// CommonRoad XML files or directories of them.
+    #[arg(requires = "format")]
+    inputs: Vec<PathBuf>,
+    /// NGSIM location to read from a portal CSV holding several (with --format ngsim).
+    #[arg(long, requires = "format")]
+    location: Option<String>,
+    /// Name of the scored set: heads the tables and is written as `"set"` in every row of
+    /// results.json.
     #[arg(long)]
-    data: PathBuf,
+    set: Option<String>,
     /// One or more checkpoints (`.safetensors`).
     #[arg(long, num_args = 1.., required = true)]
     checkpoint: Vec<PathBuf>,
@@ -44,44 +66,94 @@ pub struct EvaluateArgs {
     threads: usize,
 }
 
-/// Predictions of a checkpoint on windows `indices`, in batches.
+/// Predictions of a checkpoint on windows `indices`, in batches: the windows' raw inputs
+/// normalised with the checkpoint's own statistics.
 pub fn predict_windows(
     checkpoint: &Checkpoint,
     windows: &WindowSet,
-    stats: &mmntp_data::Statistics,
     indices: &[usize],
     threads: usize,
 ) -> Result<Vec<mmntp_nn::Prediction>, String> {
     let predictor = Predictor::new(checkpoint, threads.max(1));
     let mut out = Vec::with_capacity(indices.len());
     for chunk in indices.chunks(512) {
-        let (flat, last) = glue::model_inputs(windows, stats, chunk);
+        let (flat, last) = glue::model_inputs(windows, &checkpoint.normalisation, chunk)?;
         out.extend(predictor.predict(&flat, &last).map_err(|e| e.to_string())?);
     }
     Ok(out)
 }
 
-/// Loads a checkpoint and checks it fits the dataset and was trained on its statistics.
-pub fn load_for(path: &Path, dataset: &Dataset) -> Result<Checkpoint, String> {
+/// Loads a checkpoint and checks that it can consume `windows` (their inputs are normalised
+/// with its own statistics, see [`predict_windows`]).
+pub fn load_for(path: &Path, windows: &WindowSet) -> Result<Checkpoint, String> {
     let ckpt = load_checkpoint(path).map_err(|e| e.to_string())?;
-    glue::check_layout(&ckpt.config, &dataset.test)
+    glue::check_layout(&ckpt.config, windows).map_err(|e| format!("{}: {e}", path.display()))?;
+    glue::checkpoint_statistics(&ckpt.normalisation)
         .map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(ckpt)
 }
 
-pub fn run(args: &EvaluateArgs) -> Result<(), String> {
-    let dataset = Dataset::load(&args.data).map_err(|e| e.to_string())?;
-    let test = &dataset.test;
-    if test.is_empty() {
-        return Err(format!(
-            "{}: the test split holds no windows",
-            args.data.display()
-        ));
+/// The windows to score and a line saying what they are.
+fn scored_windows(args: &EvaluateArgs) -> Result<(WindowSet, String), String> {
+    match (&args.data, args.format) {
+        (Some(dir), None) => {
+            let dataset = Dataset::load_splits(dir, &[Split::Test]).map_err(|e| e.to_string())?;
+            if dataset.test.is_empty() {
+                return Err(format!("{}: the test split holds no windows", dir.display()));
+            }
+            Ok((dataset.test, format!("test split of {}", dir.display())))
+        }
+        (None, Some(format)) => {
+            let options = ReadOptions {
+                location: args.location.clone(),
+                repair: false,
+            };
+            let recordings = read_inputs(format, &args.inputs, &options)?;
+            let recordings: Vec<mmntp_data::Recording> =
+                recordings.into_iter().map(|r| r.recording).collect();
+            let windows = mmntp_data::dataset::windows_of(&recordings, &WindowConfig::default())
+                .map_err(|e| e.to_string())?;
+            let inputs: Vec<String> = args.inputs.iter().map(|p| p.display().to_string()).collect();
+            if windows.is_empty() {
+                return Err(format!(
+                    "{}: no track is long enough for one window (3 s observed, 5 s predicted, \
+                     1 s more for the labels)",
+                    inputs.join(", ")
+                ));
+            }
+            Ok((
+                windows,
+                format!(
+                    "every window of {} recordings ({})",
+                    recordings.len(),
+                    inputs.join(", ")
+                ),
+            ))
+        }
+        _ => Err("give either --data DIR or --format FORMAT INPUT...".into()),
     }
+}
+
+/// results.json with `"set": name` in every row.
+fn label_rows(json: &str, set: &str) -> Result<String, String> {
+    let mut value: serde_json::Value = serde_json::from_str(json).map_err(|e| e.to_string())?;
+    if let Some(rows) = value.get_mut("rows").and_then(|r| r.as_array_mut()) {
+        for row in rows {
+            if let Some(object) = row.as_object_mut() {
+                object.insert("set".into(), serde_json::Value::String(set.into()));
+            }
+        }
+    }
+    serde_json::to_string_pretty(&value).map_err(|e| e.to_string())
+}
+
+pub fn run(args: &EvaluateArgs) -> Result<(), String> {
+    let (windows, what) = scored_windows(args)?;
+    let test = &windows;
     // Load every checkpoint before the slow part so a bad path fails at once.
     let mut models = Vec::new();
     for path in &args.checkpoint {
-        let ckpt = load_for(path, &dataset)?;
+        let ckpt = load_for(path, test)?;
         let base = run_name(path).unwrap_or_else(|| glue::model_name(&ckpt.config));
         let mut name = base.clone();
         let mut k = 2;
@@ -120,7 +192,7 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     let mut balanced_evals = vec![cv_bal];
     for (name, ckpt) in &models {
         let started = std::time::Instant::now();
-        let preds = predict_windows(ckpt, test, &dataset.statistics, &indices, args.threads)?;
+        let preds = predict_windows(ckpt, test, &indices, args.threads)?;
         let preds = preds
             .iter()
             .map(|p| glue::metrics_prediction(p, &ckpt.normalisation))
@@ -135,16 +207,22 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         balanced_evals.push(bal);
     }
     let report = Report::new(evaluations).with_balanced(balanced_evals);
+    let heading = match &args.set {
+        Some(set) => format!("set {set}: {what}"),
+        None => what,
+    };
     let text = format!(
-        "test split of {}: {} windows ({} in the manoeuvre-balanced subset: {} per class)\n\n{}",
-        args.data.display(),
+        "{heading}: {} windows ({} in the manoeuvre-balanced subset: {} per class)\n\n{}",
         indices.len(),
         balanced.indices.len(),
         balanced.per_class,
         report.render_text()
     );
     crate::output::emit(&text)?;
-    let json = report.results().to_json().map_err(|e| e.to_string())?;
+    let mut json = report.results().to_json().map_err(|e| e.to_string())?;
+    if let Some(set) = &args.set {
+        json = label_rows(&json, set)?;
+    }
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;

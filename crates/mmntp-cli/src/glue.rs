@@ -51,10 +51,34 @@ pub fn check_layout(config: &ModelConfig, windows: &WindowSet) -> Result<(), Str
     Ok(())
 }
 
-/// Normalises one `[d_lat, d_long]` pair as the data crate does (constant channel -> 0).
-fn normalise_pair(stats: &Statistics, pair: [f32; 2]) -> [f32; 2] {
-    let v = stats.normalise_targets(&pair);
-    [v[0], v[1]]
+/// A checkpoint's normalisation as the data crate's statistics, so that model inputs go
+/// through the data crate's one normalisation ([`Statistics::normalised`]: min-max, a channel
+/// constant in training maps to 0). Fails when the checkpoint does not take the pipeline's 18
+/// features.
+pub fn checkpoint_statistics(norm: &Normalisation) -> Result<Statistics, String> {
+    let features = |v: &[f32]| -> Result<[f32; FEATURES], String> {
+        v.try_into().map_err(|_| {
+            format!(
+                "the checkpoint's normalisation has {} input features, the pipeline makes {FEATURES}",
+                v.len()
+            )
+        })
+    };
+    Ok(Statistics {
+        input_min: features(&norm.input_min)?,
+        input_max: features(&norm.input_max)?,
+        target_min: norm.target_min,
+        target_max: norm.target_max,
+    })
+}
+
+/// The model inputs of one observation: `raw` features (`18` per step, physical units) and
+/// the last observed displacement `[d_lat, d_long]` in metres, normalised with `stats` (the
+/// checkpoint's, see [`checkpoint_statistics`]). Every path that feeds a model (train,
+/// evaluate, predict, plot) normalises here.
+pub fn normalise_observation(stats: &Statistics, raw: &[f32], last: [f32; 2]) -> (Vec<f32>, [f32; 2]) {
+    let v = stats.normalise_targets(&last);
+    (stats.normalised(raw), [v[0], v[1]])
 }
 
 /// The last observed displacement of window `w` in metres: the decoder's first input and the
@@ -64,11 +88,14 @@ pub fn last_displacement(windows: &WindowSet, w: usize) -> [f32; 2] {
     [h[h.len() - 2], h[h.len() - 1]]
 }
 
-/// The trainer's sample of window `w`.
+/// The trainer's sample of window `w`: its raw inputs normalised with `stats` (when training
+/// starts, the training split's statistics, which the checkpoint then stores).
 pub fn training_sample(windows: &WindowSet, stats: &Statistics, w: usize) -> TrainingSample {
+    let (inputs, history_last) =
+        normalise_observation(stats, windows.input(w), last_displacement(windows, w));
     TrainingSample {
-        inputs: windows.input_normalised(w).to_vec(),
-        history_last: normalise_pair(stats, last_displacement(windows, w)),
+        inputs,
+        history_last,
         targets: stats.normalise_targets(windows.target(w)),
         labels: windows.future_labels(w).to_vec(),
         man_types: windows.man_types[w * (windows.change_periods + 1)..]
@@ -100,20 +127,25 @@ pub fn subset(n: usize, limit: Option<usize>) -> Vec<usize> {
     }
 }
 
-/// The normalised model inputs and last displacements of windows `indices`, as
-/// [`mmntp_nn::Predictor::predict`] takes them.
+/// The model inputs and last displacements of windows `indices`, as
+/// [`mmntp_nn::Predictor::predict`] takes them: the windows' raw inputs normalised with the
+/// checkpoint's statistics `norm` (never the dataset's: a dataset prepared from other
+/// recordings has other statistics).
 pub fn model_inputs(
     windows: &WindowSet,
-    stats: &Statistics,
+    norm: &Normalisation,
     indices: &[usize],
-) -> (Vec<f32>, Vec<[f32; 2]>) {
+) -> Result<(Vec<f32>, Vec<[f32; 2]>), String> {
+    let stats = checkpoint_statistics(norm)?;
     let mut flat = Vec::with_capacity(indices.len() * windows.observed * FEATURES);
     let mut last = Vec::with_capacity(indices.len());
     for &w in indices {
-        flat.extend_from_slice(windows.input_normalised(w));
-        last.push(normalise_pair(stats, last_displacement(windows, w)));
+        let (inputs, l) =
+            normalise_observation(&stats, windows.input(w), last_displacement(windows, w));
+        flat.extend_from_slice(&inputs);
+        last.push(l);
     }
-    (flat, last)
+    Ok((flat, last))
 }
 
 fn manoeuvre(label: u8) -> Result<Manoeuvre, String> {

@@ -413,7 +413,7 @@ fn scenes(args: &SceneArgs) -> Result<(), String> {
             args.data.display()
         ));
     }
-    let ckpt = load_for(&args.checkpoint, &dataset)?;
+    let ckpt = load_for(&args.checkpoint, test)?;
     let chosen: Vec<usize> = match (args.index, args.count) {
         (Some(i), _) => {
             if i >= test.len() {
@@ -449,7 +449,7 @@ fn scenes(args: &SceneArgs) -> Result<(), String> {
         std::fs::create_dir_all(&args.out)
             .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
     }
-    let preds = predict_windows(&ckpt, test, &dataset.statistics, &chosen, 1)?;
+    let preds = predict_windows(&ckpt, test, &chosen, 1)?;
     let name =
         crate::train::run_name(&args.checkpoint).unwrap_or_else(|| glue::model_name(&ckpt.config));
     for (&w, p) in chosen.iter().zip(&preds) {

@@ -20,12 +20,21 @@ Recording mode (--format FORMAT INPUT): every vehicle with 3 s of history at --f
 the frame between 25 % and 75 % of the recording at which the most vehicles qualify, nearest \
 the middle on ties) is predicted. The JSON holds, per vehicle, its modes sorted by \
 probability with manoeuvre vectors, per-step manoeuvres, positions and position covariances \
-(steps treated as independent) both in the target's road frame (lat, long relative to its \
-last observed centre) and in the recording's own image coordinates (box centre x, y in \
-metres, as in the input files).
+(steps treated as independent) both in the target's road frame (lat, long in metres relative \
+to its last observed centre) and in the input file's own coordinates (`origin`, `history`, \
+`positions`, `covariances`; the file's `coordinates` names them): \
+highD: box centre x, y in metres (the file's x, y plus half the box); \
+NGSIM: Local_X, Local_Y in feet, the front centre, as in the file; \
+CommonRoad: the scenario's x, y in metres (vehicle centre), plus orientations in radians \
+(`history_orientation_rad` from the recorded states, `orientations_rad` the heading of each \
+predicted step); \
+exiD: the reader's Frenet frame (x = s along its reference line, y = y0 - d, metres), not the \
+file's xCenter, yCenter.
 
 Windows mode (--windows IN.json): the features and last displacements are given directly; \
---raw means they are already normalised (outputs stay normalised too).")]
+--raw means they are already normalised (outputs stay normalised too). Without --raw, and in \
+recording mode, inputs are normalised with the checkpoint's statistics (a feature constant in \
+training maps to 0).")]
 pub struct PredictArgs {
     /// Model checkpoint (`.safetensors`).
     #[arg(long)]
@@ -143,12 +152,7 @@ fn predict_windows_file(
     }
     let mut last = input.last_displacements.clone();
     if !args.raw {
-        normalise(
-            &checkpoint.normalisation,
-            config.features,
-            &mut flat,
-            &mut last,
-        );
+        (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)?;
     }
     let predictor = Predictor::new(checkpoint, args.threads);
     let predictions = predictor
@@ -163,31 +167,23 @@ fn predict_windows_file(
     write_json(&args.out, &out)
 }
 
+/// Raw windows (`18` features per step) and last displacements in metres, normalised with the
+/// checkpoint's statistics through the glue's one normalisation.
 pub fn normalise(
     norm: &Normalisation,
-    features: usize,
-    windows: &mut [f32],
-    last: &mut [[f32; 2]],
-) {
-    for (i, v) in windows.iter_mut().enumerate() {
-        let f = i % features;
-        let range = norm.input_max[f] - norm.input_min[f];
-        *v = if range > 0.0 {
-            (*v - norm.input_min[f]) / range
-        } else {
-            0.0
-        };
+    windows: &[f32],
+    last: &[[f32; 2]],
+) -> Result<(Vec<f32>, Vec<[f32; 2]>), String> {
+    let stats = glue::checkpoint_statistics(norm)?;
+    let per_window = windows.len() / last.len().max(1);
+    let mut flat = Vec::with_capacity(windows.len());
+    let mut out = Vec::with_capacity(last.len());
+    for (raw, &l) in windows.chunks(per_window.max(1)).zip(last) {
+        let (inputs, l) = glue::normalise_observation(&stats, raw, l);
+        flat.extend(inputs);
+        out.push(l);
     }
-    for l in last {
-        for (c, v) in l.iter_mut().enumerate() {
-            let range = norm.target_range(c);
-            *v = if range > 0.0 {
-                (*v - norm.target_min[c]) / range
-            } else {
-                0.0
-            };
-        }
-    }
+    Ok((flat, out))
 }
 
 pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), String> {
@@ -209,21 +205,36 @@ struct ModeOut {
     positions_road_m: Vec<[f64; 2]>,
     /// `[sigma_lat, sigma_long, rho]` of the position per step, road frame.
     covariances_road: Vec<[f64; 3]>,
-    /// Box centre `[x, y]` per step in the recording's image coordinates (metres).
-    positions_image_m: Vec<[f64; 2]>,
-    /// `[[var_x, cov_xy], [cov_xy, var_y]]` per step, image coordinates, m^2.
-    covariances_image_m2: Vec<[[f64; 2]; 2]>,
+    /// `[x, y]` per step in the input file's coordinates (see [`Coordinates`]).
+    positions: Vec<[f64; 2]>,
+    /// `[[var_x, cov_xy], [cov_xy, var_y]]` per step in the file's coordinates (unit squared).
+    covariances: Vec<[[f64; 2]; 2]>,
+    /// CommonRoad: the heading of each predicted step (from the previous position), radians
+    /// in the scenario frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    orientations_rad: Option<Vec<f64>>,
 }
 
 #[derive(Serialize)]
 struct VehicleOut {
     vehicle: u32,
     direction: u8,
-    /// Box centre at the frame, image coordinates.
-    origin_image_m: [f64; 2],
-    /// Observed box centres (3 s at 5 Hz) ending at the frame, image coordinates.
-    history_image_m: Vec<[f64; 2]>,
+    /// Position at the frame, file coordinates.
+    origin: [f64; 2],
+    /// Observed positions (3 s at 5 Hz) ending at the frame, file coordinates.
+    history: Vec<[f64; 2]>,
+    /// CommonRoad: the recorded orientation at each history step (from the state's speed
+    /// and orientation as the reader keeps them), radians in `(-pi, pi]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    history_orientation_rad: Option<Vec<f64>>,
     modes: Vec<ModeOut>,
+}
+
+/// What the written positions are.
+#[derive(Serialize)]
+struct Coordinates {
+    description: &'static str,
+    unit: &'static str,
 }
 
 #[derive(Serialize)]
@@ -233,6 +244,7 @@ struct RecordingOut {
     frame: i64,
     step_s: f64,
     frame_choice: &'static str,
+    coordinates: Coordinates,
     vehicles: Vec<VehicleOut>,
 }
 
@@ -261,7 +273,7 @@ pub fn predict_recording(
             config.features
         ));
     }
-    let recording = read_one(format, input, args.recording())?;
+    let (recording, file_frame) = read_one(format, input, args.recording())?;
     let window = WindowConfig {
         observed: config.obs_len,
         ..WindowConfig::default()
@@ -360,22 +372,17 @@ pub fn predict_recording(
                 (steps.long[s] - steps.long[s - 1]) as f32,
             ]
         });
-        let history: Vec<[f64; 2]> = (a..=s)
-            .map(|k| {
-                let (x, y) = track.centre(steps.row[k]);
-                [x, y]
-            })
-            .collect();
-        meta.push((track, track.centre(steps.row[s]), history));
+        meta.push((track, track.centre(steps.row[s]), steps.row[a..=s].to_vec()));
     }
-    normalise(&checkpoint.normalisation, FEATURES, &mut flat, &mut last);
+    let (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)?;
     let predictor = Predictor::new(checkpoint, args.threads());
     let predictions = predictor
         .predict(&flat, &last)
         .map_err(|e| format!("{}: {e}", args.out().display()))?;
     let mut vehicles = Vec::with_capacity(targets.len());
-    for (p, (track, (ox, oy), history)) in predictions.iter().zip(meta) {
+    for (p, (track, (ox, oy), rows)) in predictions.iter().zip(meta) {
         let sign = mmntp_data::features::direction_sign(track.direction);
+        let to_file = |x: f64, y: f64| file_frame.point(x, y, track.length);
         let scored = glue::metrics_prediction(p, &checkpoint.normalisation)?;
         let modes = p
             .modes
@@ -383,6 +390,27 @@ pub fn predict_recording(
             .zip(&scored.modes)
             .map(|(m, g)| {
                 let covs = g.position_covariances.clone().unwrap_or_default();
+                // x = ox - s long, y = oy + s lat (the data crate's to_image).
+                let image: Vec<(f64, f64)> = g
+                    .positions
+                    .iter()
+                    .map(|q| {
+                        let (dx, dy) =
+                            mmntp_data::features::to_image(track.direction, q.lat, q.long);
+                        (ox + dx, oy + dy)
+                    })
+                    .collect();
+                let orientations = file_frame.orientation(1.0, 0.0).map(|_| {
+                    let mut previous = (ox, oy);
+                    image
+                        .iter()
+                        .map(|&(x, y)| {
+                            let (dx, dy) = (x - previous.0, y - previous.1);
+                            previous = (x, y);
+                            file_frame.orientation(dx, dy).unwrap_or(0.0)
+                        })
+                        .collect()
+                });
                 ModeOut {
                     probability: g.probability,
                     output_index: m.mode,
@@ -394,36 +422,45 @@ pub fn predict_recording(
                         .iter()
                         .map(|c| [c.sigma_lat, c.sigma_long, c.rho])
                         .collect(),
-                    // x = ox - s long, y = oy + s lat (the data crate's to_image).
-                    positions_image_m: g
-                        .positions
-                        .iter()
-                        .map(|q| {
-                            let (dx, dy) =
-                                mmntp_data::features::to_image(track.direction, q.lat, q.long);
-                            [ox + dx, oy + dy]
-                        })
-                        .collect(),
-                    // Jacobian diag(-s, s) on (long, lat): var_x = s_long^2, var_y = s_lat^2,
-                    // cov_xy = -s^2 rho s_lat s_long = -rho s_lat s_long.
-                    covariances_image_m2: covs
+                    positions: image.iter().map(|&(x, y)| to_file(x, y)).collect(),
+                    // Image frame first: Jacobian diag(-s, s) on (long, lat) gives
+                    // var_x = s_long^2, var_y = s_lat^2, cov_xy = -s^2 rho s_lat s_long;
+                    // then the file frame's Jacobian.
+                    covariances: covs
                         .iter()
                         .map(|c| {
                             let cxy = -sign * sign * c.rho * c.sigma_lat * c.sigma_long;
-                            [
+                            file_frame.covariance([
                                 [c.sigma_long * c.sigma_long, cxy],
                                 [cxy, c.sigma_lat * c.sigma_lat],
-                            ]
+                            ])
                         })
                         .collect(),
+                    orientations_rad: orientations,
                 }
             })
             .collect();
+        let history_orientation_rad = file_frame.orientation(1.0, 0.0).map(|_| {
+            rows.iter()
+                .map(|&r| {
+                    file_frame
+                        .orientation(track.x_velocity[r], track.y_velocity[r])
+                        .unwrap_or(0.0)
+                })
+                .collect()
+        });
         vehicles.push(VehicleOut {
             vehicle: track.id,
             direction: track.direction.code(),
-            origin_image_m: [ox, oy],
-            history_image_m: history,
+            origin: to_file(ox, oy),
+            history: rows
+                .iter()
+                .map(|&r| {
+                    let (x, y) = track.centre(r);
+                    to_file(x, y)
+                })
+                .collect(),
+            history_orientation_rad,
             modes,
         });
     }
@@ -433,6 +470,10 @@ pub fn predict_recording(
         frame,
         step_s: glue::STEP_S,
         frame_choice: choice,
+        coordinates: Coordinates {
+            description: file_frame.description(),
+            unit: file_frame.unit(),
+        },
         vehicles,
     };
     eprintln!(

@@ -214,9 +214,9 @@ fn predict_on_a_recording_gives_modes_in_image_coordinates() {
     let vehicles = json["vehicles"].as_array().unwrap();
     assert!(vehicles.len() >= 3, "{} vehicles", vehicles.len());
     for v in vehicles {
-        let origin = v["origin_image_m"].as_array().unwrap();
+        let origin = v["origin"].as_array().unwrap();
         let (ox, oy) = (origin[0].as_f64().unwrap(), origin[1].as_f64().unwrap());
-        assert_eq!(v["history_image_m"].as_array().unwrap().len(), 15);
+        assert_eq!(v["history"].as_array().unwrap().len(), 15);
         // Direction 1 drives towards -x: x = ox - long, y = oy + lat; direction 2 the mirror.
         let sign = if v["direction"] == 1 { 1.0 } else { -1.0 };
         let modes = v["modes"].as_array().unwrap();
@@ -232,8 +232,8 @@ fn predict_on_a_recording_gives_modes_in_image_coordinates() {
                 assert!(m[key].is_array(), "mode without `{key}`");
             }
             let road = m["positions_road_m"].as_array().unwrap();
-            let image = m["positions_image_m"].as_array().unwrap();
-            let covs = m["covariances_image_m2"].as_array().unwrap();
+            let image = m["positions"].as_array().unwrap();
+            let covs = m["covariances"].as_array().unwrap();
             assert_eq!((road.len(), image.len(), covs.len()), (25, 25, 25));
             for (r, i) in road.iter().zip(image) {
                 let (lat, long) = (r[0].as_f64().unwrap(), r[1].as_f64().unwrap());

@@ -48,8 +48,22 @@ pub struct CommonRoadReading {
     pub lanes: Vec<Vec<i64>>,
     /// Direction of travel in the scenario frame, radians from its x axis.
     pub travel_heading: f64,
+    /// The road frame's origin `(along, left)`: the scenario frame rotated by
+    /// `-travel_heading`, then shifted by this, gives image `x = along`, `y = -left`
+    /// (see [`CommonRoadReading::to_scenario`]).
+    pub road_origin: (f64, f64),
     /// Every move of a vehicle centre into a lanelet of another lane, in track order.
     pub lane_changes: Vec<LaneletMove>,
+}
+
+impl CommonRoadReading {
+    /// A point of the recording's image frame (a box centre) back in the scenario's own
+    /// frame: the inverse of the reader's rotation, flip and shift.
+    pub fn to_scenario(&self, x: f64, y: f64) -> (f64, f64) {
+        let (along, left) = (x + self.road_origin.0, -y + self.road_origin.1);
+        let (s, c) = self.travel_heading.sin_cos();
+        (along * c - left * s, along * s + left * c)
+    }
 }
 
 /// A vehicle centre entering a lanelet of another lane (a change of the track's lane id).
@@ -434,6 +448,7 @@ impl<'input> Scenario<'_, 'input> {
                 .map(|l| l.iter().map(|&k| lanelets[k].id).collect())
                 .collect(),
             travel_heading: road.heading,
+            road_origin: road.origin,
             lane_changes,
         })
     }

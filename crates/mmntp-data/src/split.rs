@@ -145,23 +145,29 @@ pub struct Statistics {
     pub target_max: [f32; 2],
 }
 
-/// `(x - min) / (max - min)`, or `0` for a constant channel (`max == min`): dividing by 1
-/// instead of 0 keeps the value finite and the channel carries no information anyway.
+/// `(x - min) / (max - min)`, or `0` for a channel that is constant in the training split
+/// (`max == min`), whatever `x` is. The one constant-channel rule of the project (the
+/// checkpoint's `Normalisation` de-normalises such a target channel to `min`, the inverse):
+/// a channel that never varied in training carries no information, and the model's weights
+/// for it were never trained, so the model must see the value it always saw (0) on any other
+/// data too. `x - min` would feed it, say, `3.66 - 4.0` for a synthetic model's constant
+/// 4 m lane width on NGSIM, a value it never saw, through untrained weights.
 fn scale(x: f32, min: f32, max: f32) -> f32 {
     let range = max - min;
     if range > 0.0 {
         (x - min) / range
     } else {
-        x - min
+        0.0
     }
 }
 
+/// The inverse of [`scale`]: a constant channel comes back as its one training value `min`.
 fn unscale(x: f32, min: f32, max: f32) -> f32 {
     let range = max - min;
     if range > 0.0 {
         x * range + min
     } else {
-        x + min
+        min
     }
 }
 
@@ -198,23 +204,31 @@ impl Statistics {
         windows.inputs_normalised = self.normalised(&windows.inputs);
     }
 
-    /// Normalised copies of raw inputs (`18` features per step).
+    /// Normalised copies of raw inputs (`18` features per step): the one input normalisation
+    /// (every model input goes through it, with the statistics stored in the checkpoint).
     pub fn normalised(&self, inputs: &[f32]) -> Vec<f32> {
         use rayon::prelude::*;
-        let mut normalised = vec![0.0f32; inputs.len()];
-        normalised
-            .par_chunks_mut(FEATURES * 1024)
-            .zip(inputs.par_chunks(FEATURES * 1024))
-            .for_each(|(dst, src)| {
-                for (d, s) in dst
-                    .chunks_exact_mut(FEATURES)
-                    .zip(src.chunks_exact(FEATURES))
-                {
-                    for f in 0..FEATURES {
-                        d[f] = scale(s[f], self.input_min[f], self.input_max[f]);
-                    }
+        const CHUNK: usize = FEATURES * 1024;
+        let rows = |dst: &mut [f32], src: &[f32]| {
+            for (d, s) in dst
+                .chunks_exact_mut(FEATURES)
+                .zip(src.chunks_exact(FEATURES))
+            {
+                for f in 0..FEATURES {
+                    d[f] = scale(s[f], self.input_min[f], self.input_max[f]);
                 }
-            });
+            }
+        };
+        let mut normalised = vec![0.0f32; inputs.len()];
+        // One window at a time (prediction, training samples) stays on this thread.
+        if inputs.len() <= CHUNK {
+            rows(&mut normalised, inputs);
+        } else {
+            normalised
+                .par_chunks_mut(CHUNK)
+                .zip(inputs.par_chunks(CHUNK))
+                .for_each(|(dst, src)| rows(dst, src));
+        }
         normalised
     }
 

@@ -1,0 +1,342 @@
+//! A checkpoint used on data other than its training data: `mmntp evaluate` and `mmntp predict`
+//! must normalise every input with the checkpoint's statistics (issue 12 item 1). Checked
+//! against an independent answer: each window predicted on its own through `Predictor`, its raw
+//! features normalised here by hand.
+//!
+//! The checkpoint holds random weights (no training: the normalisation is under test, not the
+//! model) and the statistics of a dataset simulated with 4 m lanes and free flow; it is
+//! scored on a dataset simulated with 3.5 m lanes, two lanes and a 25 m/s limit, whose
+//! statistics differ (lane width is constant in both, at different values).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use mmntp_cli::glue;
+use mmntp_data::{prepare, Dataset, PrepareConfig, SimulationConfig, WindowSet, FEATURES};
+use mmntp_metrics::{evaluate, Convention, EvalConfig, Results};
+use mmntp_nn::{save_checkpoint, Checkpoint, ModelConfig, Normalisation, ParamStore, Predictor};
+
+mod common;
+use common::{mmntp, s};
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    /// The other recordings (highD files) and their prepared dataset.
+    other_recordings: PathBuf,
+    other_dir: PathBuf,
+    other: Dataset,
+    /// Trained-on statistics (the first dataset's), random weights.
+    checkpoint: PathBuf,
+    ckpt: Checkpoint,
+}
+
+fn simulated(dir: &Path, config: &SimulationConfig) -> Dataset {
+    let (synthetic, _) = mmntp_data::write_synthetic(dir, "01", config).unwrap();
+    prepare(&[synthetic.recording], &PrepareConfig::default()).unwrap()
+}
+
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let own = simulated(
+            &root.join("own"),
+            &SimulationConfig {
+                seed: 5,
+                minutes: 1.5,
+                ..SimulationConfig::default()
+            },
+        );
+        let other_recordings = root.join("other");
+        let other = simulated(
+            &other_recordings,
+            &SimulationConfig {
+                seed: 9,
+                minutes: 1.5,
+                lanes_per_direction: 2,
+                lane_width: 3.5,
+                speed_limit: Some(25.0),
+                ..SimulationConfig::default()
+            },
+        );
+        let other_dir = root.join("other_dataset");
+        other.save(&other_dir).unwrap();
+        let config = ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ff: 16,
+            man_hidden: 16,
+            modes: 3,
+            ..ModelConfig::small()
+        };
+        let checkpoint = root.join("own.safetensors");
+        save_checkpoint(
+            &checkpoint,
+            &config,
+            &glue::normalisation(&own.statistics),
+            &ParamStore::init(&config, 11),
+        )
+        .unwrap();
+        let ckpt = mmntp_nn::load_checkpoint(&checkpoint).unwrap();
+        Fixture {
+            _dir: dir,
+            root,
+            other_recordings,
+            other_dir,
+            other,
+            checkpoint,
+            ckpt,
+        }
+    })
+}
+
+/// Min-max normalisation written out here, independently of the data crate and the glue: a
+/// channel constant in training (`max == min`) is 0.
+fn by_hand(x: f32, min: f32, max: f32) -> f32 {
+    if max > min {
+        (x - min) / (max - min)
+    } else {
+        0.0
+    }
+}
+
+/// Window `w`'s model inputs normalised by hand with `norm`.
+fn inputs_by_hand(windows: &WindowSet, w: usize, norm: &Normalisation) -> (Vec<f32>, [f32; 2]) {
+    let raw = windows.input(w);
+    assert_eq!(raw.len(), windows.observed * FEATURES);
+    let inputs = raw
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| by_hand(x, norm.input_min[i % FEATURES], norm.input_max[i % FEATURES]))
+        .collect();
+    let h = windows.history(w);
+    let (dl, dg) = (h[h.len() - 2], h[h.len() - 1]);
+    let last = [
+        by_hand(dl, norm.target_min[0], norm.target_max[0]),
+        by_hand(dg, norm.target_min[1], norm.target_max[1]),
+    ];
+    (inputs, last)
+}
+
+/// Windows scored by the evaluate runs below (evenly spaced, as `--max-samples` picks them).
+const SAMPLES: usize = 60;
+
+fn scored(n: usize) -> Vec<usize> {
+    let k = SAMPLES.min(n);
+    (0..k).map(|i| i * n / k).collect()
+}
+
+/// minRMSE-1 (cumulative) and meanNLL per horizon of `ckpt` on windows `indices` of `windows`,
+/// each window predicted alone from `inputs(w)`.
+fn one_by_one(
+    ckpt: &Checkpoint,
+    windows: &WindowSet,
+    indices: &[usize],
+    inputs: impl Fn(usize) -> (Vec<f32>, [f32; 2]),
+) -> (Vec<f64>, Vec<f64>) {
+    let predictor = Predictor::new(ckpt, 1);
+    let mut preds = Vec::new();
+    let mut truths = Vec::new();
+    for &w in indices {
+        let (x, last) = inputs(w);
+        let p = predictor.predict(&x, &[last]).unwrap();
+        assert_eq!(p.len(), 1);
+        preds.push(glue::metrics_prediction(&p[0], &ckpt.normalisation).unwrap());
+        truths.push(glue::ground_truth(windows, w).unwrap());
+    }
+    let e = evaluate("M", &preds, &truths, &EvalConfig::default()).unwrap();
+    (
+        e.min_rmse(Convention::Cumulative, 1).unwrap().to_vec(),
+        e.mean_nll.unwrap(),
+    )
+}
+
+fn row(results: &Results, table: &str, k: Option<usize>, c: Option<Convention>) -> Vec<f64> {
+    let name = glue::model_name(&fixture().ckpt.config);
+    results
+        .find(table, &name, k, c)
+        .unwrap_or_else(|| panic!("no {table} row for {name}"))
+        .value
+        .clone()
+}
+
+fn close(a: &[f64], b: &[f64], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: {a:?} vs {b:?}");
+    for (x, y) in a.iter().zip(b) {
+        assert!(
+            (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+            "{what}: {a:?} vs {b:?}"
+        );
+    }
+}
+
+#[test]
+fn the_two_datasets_have_different_statistics() {
+    let f = fixture();
+    let own = &f.ckpt.normalisation;
+    let other = &f.other.statistics;
+    // Lane width (feature 2) is constant in both, at 4.0 and 3.5 m.
+    assert_eq!(own.input_min[2], own.input_max[2]);
+    assert_eq!(other.input_min[2], other.input_max[2]);
+    assert!((own.input_min[2] - other.input_min[2]).abs() > 0.4);
+    let differing = (0..FEATURES)
+        .filter(|&i| own.input_min[i] != other.input_min[i] || own.input_max[i] != other.input_max[i])
+        .count();
+    assert!(differing >= 5, "only {differing} features differ");
+}
+
+#[test]
+fn evaluate_on_other_data_equals_predicting_each_window_alone() {
+    let f = fixture();
+    let test = &f.other.test;
+    assert!(test.len() >= SAMPLES, "{} test windows", test.len());
+    let json = f.root.join("eval_other.json");
+    let out = mmntp(&[
+        "evaluate",
+        "--data",
+        s(&f.other_dir),
+        "--checkpoint",
+        s(&f.checkpoint),
+        "--max-samples",
+        &SAMPLES.to_string(),
+        "--threads",
+        "1",
+        "--json",
+        s(&json),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let results = Results::from_json(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rmse = row(&results, "minRMSE", Some(1), Some(Convention::Cumulative));
+    let nll = row(&results, "meanNLL", None, None);
+
+    let indices = scored(test.len());
+    let norm = &f.ckpt.normalisation;
+    let (want_rmse, want_nll) = one_by_one(&f.ckpt, test, &indices, |w| inputs_by_hand(test, w, norm));
+    close(&rmse, &want_rmse, "minRMSE-1");
+    close(&nll, &want_nll, "meanNLL");
+
+    // The test can fail: inputs normalised with the scored dataset's own statistics (what
+    // `evaluate` did before) give other numbers.
+    let theirs = glue::normalisation(&f.other.statistics);
+    let (mixed, _) = one_by_one(&f.ckpt, test, &indices, |w| inputs_by_hand(test, w, &theirs));
+    let gap = mixed
+        .iter()
+        .zip(&want_rmse)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(gap > 1e-3, "the two normalisations agree: {mixed:?} vs {want_rmse:?}");
+}
+
+#[test]
+fn evaluate_on_recordings_scores_every_window_of_them() {
+    let f = fixture();
+    // `--format` scores every window of the recordings, no split: as many windows as the
+    // three splits of an unbalanced preparation hold together.
+    let unbalanced = prepare(
+        &[mmntp_data::read_highd(&f.other_recordings, "01").unwrap()],
+        &PrepareConfig {
+            split: mmntp_data::SplitConfig {
+                balance: false,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let all = unbalanced.train.len() + unbalanced.val.len() + unbalanced.test.len();
+    let every = mmntp_data::dataset::windows_of(
+        &[mmntp_data::read_highd(&f.other_recordings, "01").unwrap()],
+        &mmntp_data::WindowConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(every.len(), all);
+    let out_dir = f.root.join("eval_recordings");
+    let out = mmntp(&[
+        "evaluate",
+        "--format",
+        "highd",
+        s(&f.other_recordings),
+        "--checkpoint",
+        s(&f.checkpoint),
+        "--max-samples",
+        &SAMPLES.to_string(),
+        "--threads",
+        "1",
+        "--set",
+        "other-highway",
+        "--out",
+        s(&out_dir),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(out_dir.join("tables.txt")).unwrap();
+    assert!(
+        text.starts_with("set other-highway: every window of 1 recordings"),
+        "{}",
+        &text[..text.len().min(200)]
+    );
+    assert!(text.contains(&format!(": {SAMPLES} windows")), "{}", &text[..200]);
+    let json = std::fs::read_to_string(out_dir.join("results.json")).unwrap();
+    let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let rows = value["rows"].as_array().unwrap();
+    assert!(!rows.is_empty());
+    assert!(rows.iter().all(|r| r["set"] == "other-highway"));
+    let results = Results::from_json(&json).unwrap();
+    let rmse = row(&results, "minRMSE", Some(1), Some(Convention::Cumulative));
+    let norm = &f.ckpt.normalisation;
+    let indices = scored(every.len());
+    let (want, _) = one_by_one(&f.ckpt, &every, &indices, |w| inputs_by_hand(&every, w, norm));
+    close(&rmse, &want, "minRMSE-1 on the recordings");
+}
+
+#[test]
+fn predict_at_a_window_equals_the_prediction_of_that_window() {
+    let f = fixture();
+    let test = &f.other.test;
+    let norm = &f.ckpt.normalisation;
+    let predictor = Predictor::new(&f.ckpt, 1);
+    let mut checked = 0;
+    for w in scored(test.len()).into_iter().step_by(20) {
+        let (vehicle, frame) = (test.track_id[w], test.last_observed_frame[w]);
+        let file = f.root.join(format!("predict_{w}.json"));
+        let out = mmntp(&[
+            "predict",
+            "--checkpoint",
+            s(&f.checkpoint),
+            "--format",
+            "highd",
+            s(&f.other_recordings),
+            "--frame",
+            &frame.to_string(),
+            "--vehicle",
+            &vehicle.to_string(),
+            "--out",
+            s(&file),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+        let vehicles = json["vehicles"].as_array().unwrap();
+        assert_eq!(vehicles.len(), 1);
+        assert_eq!(vehicles[0]["vehicle"], vehicle);
+        let modes = vehicles[0]["modes"].as_array().unwrap();
+        let (x, last) = inputs_by_hand(test, w, norm);
+        let want = &predictor.predict(&x, &[last]).unwrap()[0];
+        assert_eq!(modes.len(), want.modes.len());
+        for (got, want) in modes.iter().zip(&want.modes) {
+            assert_eq!(got["output_index"], want.mode);
+            assert!((got["probability"].as_f64().unwrap() - want.probability as f64).abs() < 1e-5);
+            let positions = got["positions_road_m"].as_array().unwrap();
+            assert_eq!(positions.len(), want.positions_m.len());
+            for (p, q) in positions.iter().zip(&want.positions_m) {
+                for c in 0..2 {
+                    let (a, b) = (p[c].as_f64().unwrap(), q[c] as f64);
+                    assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
+                }
+            }
+        }
+        checked += 1;
+    }
+    assert!(checked >= 3, "{checked} windows checked");
+}
