@@ -99,7 +99,10 @@ fn scored_windows(args: &EvaluateArgs) -> Result<(WindowSet, String), String> {
         (Some(dir), None) => {
             let dataset = Dataset::load_splits(dir, &[Split::Test]).map_err(|e| e.to_string())?;
             if dataset.test.is_empty() {
-                return Err(format!("{}: the test split holds no windows", dir.display()));
+                return Err(format!(
+                    "{}: the test split holds no windows",
+                    dir.display()
+                ));
             }
             Ok((dataset.test, format!("test split of {}", dir.display())))
         }
@@ -113,7 +116,11 @@ fn scored_windows(args: &EvaluateArgs) -> Result<(WindowSet, String), String> {
                 recordings.into_iter().map(|r| r.recording).collect();
             let windows = mmntp_data::dataset::windows_of(&recordings, &WindowConfig::default())
                 .map_err(|e| e.to_string())?;
-            let inputs: Vec<String> = args.inputs.iter().map(|p| p.display().to_string()).collect();
+            let inputs: Vec<String> = args
+                .inputs
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect();
             if windows.is_empty() {
                 return Err(format!(
                     "{}: no track is long enough for one window (3 s observed, 5 s predicted, \
@@ -121,13 +128,14 @@ fn scored_windows(args: &EvaluateArgs) -> Result<(WindowSet, String), String> {
                     inputs.join(", ")
                 ));
             }
+            let shown = if inputs.len() > 3 {
+                format!("{}, ... ({} inputs)", inputs[..2].join(", "), inputs.len())
+            } else {
+                inputs.join(", ")
+            };
             Ok((
                 windows,
-                format!(
-                    "every window of {} recordings ({})",
-                    recordings.len(),
-                    inputs.join(", ")
-                ),
+                format!("every window of {} recordings ({shown})", recordings.len()),
             ))
         }
         _ => Err("give either --data DIR or --format FORMAT INPUT...".into()),

@@ -76,7 +76,11 @@ pub fn checkpoint_statistics(norm: &Normalisation) -> Result<Statistics, String>
 /// the last observed displacement `[d_lat, d_long]` in metres, normalised with `stats` (the
 /// checkpoint's, see [`checkpoint_statistics`]). Every path that feeds a model (train,
 /// evaluate, predict, plot) normalises here.
-pub fn normalise_observation(stats: &Statistics, raw: &[f32], last: [f32; 2]) -> (Vec<f32>, [f32; 2]) {
+pub fn normalise_observation(
+    stats: &Statistics,
+    raw: &[f32],
+    last: [f32; 2],
+) -> (Vec<f32>, [f32; 2]) {
     let v = stats.normalise_targets(&last);
     (stats.normalised(raw), [v[0], v[1]])
 }

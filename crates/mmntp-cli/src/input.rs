@@ -155,6 +155,8 @@ pub struct InputRecording {
     pub recording: Recording,
     /// How its image frame maps back to the file's coordinates.
     pub frame: FileFrame,
+    /// CommonRoad: each track's orientation per row, as in the file (radians).
+    pub orientations: Option<Vec<Vec<f64>>>,
     /// Where it came from (the tracks file or XML), for messages.
     pub path: PathBuf,
     /// Per track, the vehicle id as the source file writes it (NGSIM `Vehicle_ID`, exiD
@@ -433,6 +435,7 @@ pub fn read_unit(
             Ok(vec![InputRecording {
                 recording,
                 frame: FileFrame::Highd,
+                orientations: None,
                 path,
                 source_ids,
                 repairs: options.repair.then_some(read.repairs),
@@ -443,6 +446,7 @@ pub fn read_unit(
             Ok(vec![InputRecording {
                 recording: reading.recording,
                 frame: FileFrame::Exid,
+                orientations: None,
                 path,
                 source_ids: reading.track_ids,
                 repairs: None,
@@ -460,6 +464,7 @@ pub fn read_unit(
                 .map(|period| InputRecording {
                     recording: period.recording,
                     frame: FileFrame::Ngsim,
+                    orientations: None,
                     path: path.clone(),
                     source_ids: period.vehicle_ids.iter().map(|&id| i64::from(id)).collect(),
                     repairs: None,
@@ -480,6 +485,7 @@ pub fn read_unit(
                     travel_heading: reading.travel_heading,
                     road_origin: reading.road_origin,
                 },
+                orientations: Some(reading.orientations),
                 path,
                 source_ids,
                 repairs: None,
@@ -518,7 +524,7 @@ pub fn read_one(
     format: InputFormat,
     input: &Path,
     recording: Option<&str>,
-) -> Result<(Recording, FileFrame), String> {
+) -> Result<InputRecording, String> {
     let options = ReadOptions::default();
     let input = match format {
         InputFormat::Highd | InputFormat::Exid if input.is_dir() => {
@@ -547,6 +553,5 @@ pub fn read_one(
         }
         _ => 1,
     };
-    let one = recordings.swap_remove(k - 1);
-    Ok((one.recording, one.frame))
+    Ok(recordings.swap_remove(k - 1))
 }

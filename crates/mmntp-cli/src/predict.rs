@@ -209,8 +209,8 @@ struct ModeOut {
     positions: Vec<[f64; 2]>,
     /// `[[var_x, cov_xy], [cov_xy, var_y]]` per step in the file's coordinates (unit squared).
     covariances: Vec<[[f64; 2]; 2]>,
-    /// CommonRoad: the heading of each predicted step (from the previous position), radians
-    /// in the scenario frame.
+    /// CommonRoad: the heading of each predicted step (from the previous position; a step
+    /// of under 1 cm keeps the previous heading), radians in `(-pi, pi]`, scenario frame.
     #[serde(skip_serializing_if = "Option::is_none")]
     orientations_rad: Option<Vec<f64>>,
 }
@@ -223,8 +223,7 @@ struct VehicleOut {
     origin: [f64; 2],
     /// Observed positions (3 s at 5 Hz) ending at the frame, file coordinates.
     history: Vec<[f64; 2]>,
-    /// CommonRoad: the recorded orientation at each history step (from the state's speed
-    /// and orientation as the reader keeps them), radians in `(-pi, pi]`.
+    /// CommonRoad: the orientation of each history step as the XML's state writes it.
     #[serde(skip_serializing_if = "Option::is_none")]
     history_orientation_rad: Option<Vec<f64>>,
     modes: Vec<ModeOut>,
@@ -273,12 +272,13 @@ pub fn predict_recording(
             config.features
         ));
     }
-    let (recording, file_frame) = read_one(format, input, args.recording())?;
+    let read = read_one(format, input, args.recording())?;
+    let (recording, file_frame) = (&read.recording, read.frame);
     let window = WindowConfig {
         observed: config.obs_len,
         ..WindowConfig::default()
     };
-    let index = RecordingIndex::new(&recording, window.step_rate).map_err(|e| e.to_string())?;
+    let index = RecordingIndex::new(recording, window.step_rate).map_err(|e| e.to_string())?;
     let dec = index.decimation;
     let ranges: Vec<(u32, i64, i64)> = recording
         .tracks
@@ -400,14 +400,17 @@ pub fn predict_recording(
                         (ox + dx, oy + dy)
                     })
                     .collect();
-                let orientations = file_frame.orientation(1.0, 0.0).map(|_| {
-                    let mut previous = (ox, oy);
+                let orientations = file_frame.orientation(1.0, 0.0).map(|travel| {
+                    let (mut previous, mut angle) = ((ox, oy), travel);
                     image
                         .iter()
                         .map(|&(x, y)| {
                             let (dx, dy) = (x - previous.0, y - previous.1);
                             previous = (x, y);
-                            file_frame.orientation(dx, dy).unwrap_or(0.0)
+                            if dx.hypot(dy) >= 0.01 {
+                                angle = file_frame.orientation(dx, dy).unwrap_or(angle);
+                            }
+                            angle
                         })
                         .collect()
                 });
@@ -440,14 +443,9 @@ pub fn predict_recording(
                 }
             })
             .collect();
-        let history_orientation_rad = file_frame.orientation(1.0, 0.0).map(|_| {
-            rows.iter()
-                .map(|&r| {
-                    file_frame
-                        .orientation(track.x_velocity[r], track.y_velocity[r])
-                        .unwrap_or(0.0)
-                })
-                .collect()
+        let history_orientation_rad = read.orientations.as_ref().and_then(|all| {
+            let k = recording.tracks.iter().position(|t| t.id == track.id)?;
+            Some(rows.iter().map(|&r| all[k][r]).collect())
         });
         vehicles.push(VehicleOut {
             vehicle: track.id,

@@ -94,13 +94,10 @@ fn assert_history(vehicle: &serde_json::Value, expected: &[[f64; 2]], tolerance:
     // Predicted positions are in the same frame: the first step lies near the origin.
     let first = pair(&vehicle["modes"][0]["positions"][0]);
     let o = history[14];
-    assert!((first[0] - o[0]).hypot(first[1] - o[1]) < 50.0, "{first:?} vs {o:?}");
-}
-
-/// `a` and `b` as angles, equal modulo 2 pi.
-fn same_angle(a: f64, b: f64) -> bool {
-    let d = (a - b).rem_euclid(std::f64::consts::TAU);
-    d.min(std::f64::consts::TAU - d) < 1e-6
+    assert!(
+        (first[0] - o[0]).hypot(first[1] - o[1]) < 50.0,
+        "{first:?} vs {o:?}"
+    );
 }
 
 #[test]
@@ -183,10 +180,7 @@ fn ngsim_history_is_local_x_and_local_y_in_feet() {
         let expected: Vec<[f64; 2]> = (0..15)
             .map(|k| {
                 let f = frame - 2 * (14 - k);
-                let &(_, _, x, y) = rows
-                    .iter()
-                    .find(|r| r.0 == vehicle && r.1 == f)
-                    .unwrap();
+                let &(_, _, x, y) = rows.iter().find(|r| r.0 == vehicle && r.1 == f).unwrap();
                 [x, y]
             })
             .collect();
@@ -264,7 +258,10 @@ fn check_commonroad(dir: &Path, file: &Path, id: u32, states: &States) {
     for (k, o) in orientations.iter().enumerate() {
         let want = states[&(frame - 2 * (14 - k as i64))].2;
         let got = o.as_f64().unwrap();
-        assert!(same_angle(got, want), "step {k}: orientation {got} vs {want}");
+        assert_eq!(
+            got, want,
+            "step {k}: orientation {got} vs the file's {want}"
+        );
     }
     let predicted = v["modes"][0]["orientations_rad"].as_array().unwrap();
     assert_eq!(predicted.len(), 25);
@@ -275,7 +272,12 @@ fn check_commonroad(dir: &Path, file: &Path, id: u32, states: &States) {
 fn rotated_scenario() -> String {
     let h: f64 = 0.6;
     let (u, n) = ((h.cos(), h.sin()), (-h.sin(), h.cos()));
-    let at = |along: f64, left: f64| (100.0 + along * u.0 + left * n.0, -50.0 + along * u.1 + left * n.1);
+    let at = |along: f64, left: f64| {
+        (
+            100.0 + along * u.0 + left * n.0,
+            -50.0 + along * u.1 + left * n.1,
+        )
+    };
     let bound = |name: &str, left: f64| {
         let points: String = [0.0, 200.0, 400.0]
             .iter()
@@ -296,7 +298,9 @@ fn rotated_scenario() -> String {
     );
     // Vehicle 5 in the right lane at 12 m/s; vehicle 6 in the left lane at 10 m/s, turned
     // slightly towards the right lane and drifting into it.
-    for (id, left0, speed, drift, turn) in [(5, -1.75, 12.0, 0.0, 0.0), (6, 1.75, 10.0, -0.03, -0.02)] {
+    for (id, left0, speed, drift, turn) in
+        [(5, -1.75, 12.0, 0.0, 0.0), (6, 1.75, 10.0, -0.03, -0.02)]
+    {
         let state = |tag: &str, t: i64| {
             let (x, y) = at(20.0 + speed * 0.1 * t as f64, left0 + drift * t as f64);
             format!(
@@ -352,11 +356,13 @@ fn commonroad_real_us101_scenes_keep_their_coordinates() {
         // The obstacle with the most states whose states are contiguous and moving.
         let mut obstacles = xml_states(&text);
         obstacles.retain(|(_, st)| {
-            st.len() >= 40
-                && st.keys().zip(st.keys().skip(1)).all(|(a, b)| b - a == 1)
+            st.len() >= 40 && st.keys().zip(st.keys().skip(1)).all(|(a, b)| b - a == 1)
         });
         obstacles.sort_by_key(|(id, st)| (std::cmp::Reverse(st.len()), *id));
-        assert!(!obstacles.is_empty(), "{name}: no obstacle with 4 s of states");
+        assert!(
+            !obstacles.is_empty(),
+            "{name}: no obstacle with 4 s of states"
+        );
         for (id, states) in obstacles.iter().take(2) {
             check_commonroad(dir.path(), &file, *id, states);
             checked += 1;

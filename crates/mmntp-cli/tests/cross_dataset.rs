@@ -31,9 +31,12 @@ struct Fixture {
     ckpt: Checkpoint,
 }
 
+/// Simulates recording `01` into `dir` and prepares the files as written (read back, so that
+/// `mmntp predict` on the files sees the same numbers as the dataset).
 fn simulated(dir: &Path, config: &SimulationConfig) -> Dataset {
-    let (synthetic, _) = mmntp_data::write_synthetic(dir, "01", config).unwrap();
-    prepare(&[synthetic.recording], &PrepareConfig::default()).unwrap()
+    mmntp_data::write_synthetic(dir, "01", config).unwrap();
+    let recording = mmntp_data::read_highd(dir, "01").unwrap();
+    prepare(&[recording], &PrepareConfig::default()).unwrap()
 }
 
 fn fixture() -> &'static Fixture {
@@ -109,7 +112,13 @@ fn inputs_by_hand(windows: &WindowSet, w: usize, norm: &Normalisation) -> (Vec<f
     let inputs = raw
         .iter()
         .enumerate()
-        .map(|(i, &x)| by_hand(x, norm.input_min[i % FEATURES], norm.input_max[i % FEATURES]))
+        .map(|(i, &x)| {
+            by_hand(
+                x,
+                norm.input_min[i % FEATURES],
+                norm.input_max[i % FEATURES],
+            )
+        })
         .collect();
     let h = windows.history(w);
     let (dl, dg) = (h[h.len() - 2], h[h.len() - 1]);
@@ -182,7 +191,9 @@ fn the_two_datasets_have_different_statistics() {
     assert_eq!(other.input_min[2], other.input_max[2]);
     assert!((own.input_min[2] - other.input_min[2]).abs() > 0.4);
     let differing = (0..FEATURES)
-        .filter(|&i| own.input_min[i] != other.input_min[i] || own.input_max[i] != other.input_max[i])
+        .filter(|&i| {
+            own.input_min[i] != other.input_min[i] || own.input_max[i] != other.input_max[i]
+        })
         .count();
     assert!(differing >= 5, "only {differing} features differ");
 }
@@ -206,27 +217,37 @@ fn evaluate_on_other_data_equals_predicting_each_window_alone() {
         "--json",
         s(&json),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let results = Results::from_json(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let rmse = row(&results, "minRMSE", Some(1), Some(Convention::Cumulative));
     let nll = row(&results, "meanNLL", None, None);
 
     let indices = scored(test.len());
     let norm = &f.ckpt.normalisation;
-    let (want_rmse, want_nll) = one_by_one(&f.ckpt, test, &indices, |w| inputs_by_hand(test, w, norm));
+    let (want_rmse, want_nll) =
+        one_by_one(&f.ckpt, test, &indices, |w| inputs_by_hand(test, w, norm));
     close(&rmse, &want_rmse, "minRMSE-1");
     close(&nll, &want_nll, "meanNLL");
 
     // The test can fail: inputs normalised with the scored dataset's own statistics (what
     // `evaluate` did before) give other numbers.
     let theirs = glue::normalisation(&f.other.statistics);
-    let (mixed, _) = one_by_one(&f.ckpt, test, &indices, |w| inputs_by_hand(test, w, &theirs));
+    let (mixed, _) = one_by_one(&f.ckpt, test, &indices, |w| {
+        inputs_by_hand(test, w, &theirs)
+    });
     let gap = mixed
         .iter()
         .zip(&want_rmse)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
-    assert!(gap > 1e-3, "the two normalisations agree: {mixed:?} vs {want_rmse:?}");
+    assert!(
+        gap > 1e-3,
+        "the two normalisations agree: {mixed:?} vs {want_rmse:?}"
+    );
 }
 
 #[test]
@@ -269,14 +290,22 @@ fn evaluate_on_recordings_scores_every_window_of_them() {
         "--out",
         s(&out_dir),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = std::fs::read_to_string(out_dir.join("tables.txt")).unwrap();
     assert!(
         text.starts_with("set other-highway: every window of 1 recordings"),
         "{}",
         &text[..text.len().min(200)]
     );
-    assert!(text.contains(&format!(": {SAMPLES} windows")), "{}", &text[..200]);
+    assert!(
+        text.contains(&format!(": {SAMPLES} windows")),
+        "{}",
+        &text[..200]
+    );
     let json = std::fs::read_to_string(out_dir.join("results.json")).unwrap();
     let value: serde_json::Value = serde_json::from_str(&json).unwrap();
     let rows = value["rows"].as_array().unwrap();
@@ -286,7 +315,9 @@ fn evaluate_on_recordings_scores_every_window_of_them() {
     let rmse = row(&results, "minRMSE", Some(1), Some(Convention::Cumulative));
     let norm = &f.ckpt.normalisation;
     let indices = scored(every.len());
-    let (want, _) = one_by_one(&f.ckpt, &every, &indices, |w| inputs_by_hand(&every, w, norm));
+    let (want, _) = one_by_one(&f.ckpt, &every, &indices, |w| {
+        inputs_by_hand(&every, w, norm)
+    });
     close(&rmse, &want, "minRMSE-1 on the recordings");
 }
 
@@ -314,7 +345,11 @@ fn predict_at_a_window_equals_the_prediction_of_that_window() {
             "--out",
             s(&file),
         ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
         let vehicles = json["vehicles"].as_array().unwrap();
@@ -326,7 +361,12 @@ fn predict_at_a_window_equals_the_prediction_of_that_window() {
         assert_eq!(modes.len(), want.modes.len());
         for (got, want) in modes.iter().zip(&want.modes) {
             assert_eq!(got["output_index"], want.mode);
-            assert!((got["probability"].as_f64().unwrap() - want.probability as f64).abs() < 1e-5);
+            let p = got["probability"].as_f64().unwrap();
+            assert!(
+                (p - want.probability as f64).abs() < 1e-5,
+                "window {w}: probability {p} vs {}",
+                want.probability
+            );
             let positions = got["positions_road_m"].as_array().unwrap();
             assert_eq!(positions.len(), want.positions_m.len());
             for (p, q) in positions.iter().zip(&want.positions_m) {

@@ -52,6 +52,9 @@ pub struct CommonRoadReading {
     /// `-travel_heading`, then shifted by this, gives image `x = along`, `y = -left`
     /// (see [`CommonRoadReading::to_scenario`]).
     pub road_origin: (f64, f64),
+    /// Each track's `orientation` per row as the file writes it (radians, scenario frame),
+    /// parallel to `recording.tracks`: the image frame's velocities lose it at standstill.
+    pub orientations: Vec<Vec<f64>>,
     /// Every move of a vehicle centre into a lanelet of another lane, in track order.
     pub lane_changes: Vec<LaneletMove>,
 }
@@ -371,6 +374,10 @@ impl<'input> Scenario<'_, 'input> {
         let mut outside = 0;
         let mut lane_changes = Vec::new();
         let mut tracks = Vec::with_capacity(obstacles.len());
+        let orientations = obstacles
+            .iter()
+            .map(|o| o.states.iter().map(|s| s.orientation).collect())
+            .collect();
         for o in &obstacles {
             let mut track = Track::new(o.id, o.length, o.width, o.class, DrivingDirection::Lower);
             let mut previous: Option<usize> = None;
@@ -449,6 +456,7 @@ impl<'input> Scenario<'_, 'input> {
                 .collect(),
             travel_heading: road.heading,
             road_origin: road.origin,
+            orientations,
             lane_changes,
         })
     }
