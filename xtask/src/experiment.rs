@@ -85,7 +85,7 @@ baseline and write tables, curves and scene plots to out/train-and-evaluate/.
 files) also scores the trained models and CV on every window of those recordings (`mmntp
 evaluate --format FORMAT PATH`, no split): their tables are appended to tables.txt and
 tables.md under `set FORMAT:NAME` (NAME = PATH's last component), their results.json rows
-get `"set": "FORMAT:NAME"` (the main test split's rows have no `set`), and each set's own
+get `\"set\": \"FORMAT:NAME\"` (the main test split's rows have no `set`), and each set's own
 files are in eval-sets/FORMAT-NAME/.
 Each model trains for at most --minutes M wall-clock minutes (default 2 with the small
 preset, no limit with --preset paper) and --epochs E (default 50), with the trainer's early
@@ -318,7 +318,10 @@ fn merge_rows(main: &str, extra: &str) -> Option<String> {
         .into_iter()
         .filter(|p| !p.is_empty())
         .collect();
-    Some(format!("{{\n  \"rows\": [\n    {}\n  ]\n}}", parts.join(",\n    ")))
+    Some(format!(
+        "{{\n  \"rows\": [\n    {}\n  ]\n}}",
+        parts.join(",\n    ")
+    ))
 }
 
 /// Appends one evaluation set's tables and results.json rows to the main job's files in `out`.
@@ -332,7 +335,10 @@ fn append_set(out: &Path, set_dir: &Path) -> Result<(), String> {
         } else {
             "\n\n".to_string()
         };
-        write_atomic(&out.join(file), &format!("{}{heading}{extra}", main.trim_end()))?;
+        write_atomic(
+            &out.join(file),
+            &format!("{}{heading}{extra}", main.trim_end()),
+        )?;
     }
     let main = read(&out.join("results.json"))?;
     let extra = read(&set_dir.join("results.json"))?;
