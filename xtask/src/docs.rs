@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use crate::project_root;
+use crate::{project_root, write_atomic};
 
 pub const HELP: &str = "\
 usage: cargo xtask docs [--record-run DIR] [--record-bench] [--check]
@@ -63,13 +63,6 @@ pub fn run(args: &[String]) -> Result<(), String> {
         }
     }
     Ok(())
-}
-
-fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
-    let tmp = path.with_extension("md.tmp");
-    fs::write(&tmp, text)
-        .and_then(|()| fs::rename(&tmp, path))
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
 fn record_run(dir: &Path) -> Result<(), String> {

@@ -48,8 +48,25 @@ pub struct CommonRoadReading {
     pub lanes: Vec<Vec<i64>>,
     /// Direction of travel in the scenario frame, radians from its x axis.
     pub travel_heading: f64,
+    /// The road frame's origin `(along, left)`: the scenario frame rotated by
+    /// `-travel_heading`, then shifted by this, gives image `x = along`, `y = -left`
+    /// (see [`CommonRoadReading::to_scenario`]).
+    pub road_origin: (f64, f64),
+    /// Each track's `orientation` per row as the file writes it (radians, scenario frame),
+    /// parallel to `recording.tracks`: the image frame's velocities lose it at standstill.
+    pub orientations: Vec<Vec<f64>>,
     /// Every move of a vehicle centre into a lanelet of another lane, in track order.
     pub lane_changes: Vec<LaneletMove>,
+}
+
+impl CommonRoadReading {
+    /// A point of the recording's image frame (a box centre) back in the scenario's own
+    /// frame: the inverse of the reader's rotation, flip and shift.
+    pub fn to_scenario(&self, x: f64, y: f64) -> (f64, f64) {
+        let (along, left) = (x + self.road_origin.0, -y + self.road_origin.1);
+        let (s, c) = self.travel_heading.sin_cos();
+        (along * c - left * s, along * s + left * c)
+    }
 }
 
 /// A vehicle centre entering a lanelet of another lane (a change of the track's lane id).
@@ -357,6 +374,10 @@ impl<'input> Scenario<'_, 'input> {
         let mut outside = 0;
         let mut lane_changes = Vec::new();
         let mut tracks = Vec::with_capacity(obstacles.len());
+        let orientations = obstacles
+            .iter()
+            .map(|o| o.states.iter().map(|s| s.orientation).collect())
+            .collect();
         for o in &obstacles {
             let mut track = Track::new(o.id, o.length, o.width, o.class, DrivingDirection::Lower);
             let mut previous: Option<usize> = None;
@@ -434,6 +455,8 @@ impl<'input> Scenario<'_, 'input> {
                 .map(|l| l.iter().map(|&k| lanelets[k].id).collect())
                 .collect(),
             travel_heading: road.heading,
+            road_origin: road.origin,
+            orientations,
             lane_changes,
         })
     }
