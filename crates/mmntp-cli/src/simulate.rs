@@ -2,14 +2,42 @@
 
 use std::path::PathBuf;
 
-use clap::Args;
-use mmntp_data::synthetic::lane_changes_per_direction;
-use mmntp_data::{write_synthetic, SimulationConfig};
+use clap::{Args, ValueEnum};
+use mmntp_data::synthetic::{lane_changes_per_direction, Profile, PROFILES};
+use mmntp_data::write_synthetic;
 
 use crate::output::emit;
 
+/// `--profile`: one traffic regime, or `mixed` (recording i gets the i-th profile of
+/// us-freeway, on-ramp, off-ramp, lane-drop, motorway, cyclically).
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProfileArg {
+    Motorway,
+    UsFreeway,
+    OnRamp,
+    OffRamp,
+    LaneDrop,
+    Mixed,
+}
+
+impl ProfileArg {
+    /// The profile of recording `index` (0-based).
+    pub fn profile(self, index: usize) -> Profile {
+        match self {
+            ProfileArg::Motorway => Profile::Motorway,
+            ProfileArg::UsFreeway => Profile::UsFreeway,
+            ProfileArg::OnRamp => Profile::OnRamp,
+            ProfileArg::OffRamp => Profile::OffRamp,
+            ProfileArg::LaneDrop => Profile::LaneDrop,
+            ProfileArg::Mixed => PROFILES[index % PROFILES.len()],
+        }
+    }
+}
+
 /// Writes N synthetic recordings (`01_tracks.csv`, `01_tracksMeta.csv`,
-/// `01_recordingMeta.csv`, `02_...`) that every highD reader accepts.
+/// `01_recordingMeta.csv`, `02_...`) that every highD reader accepts. Each recording's
+/// lanes, lane width, demand, ramps, frame rate and measurement noise are drawn from its
+/// profile with its seed; `XX_recordingMeta.csv` names the profile in a `profile` column.
 #[derive(Args, Debug)]
 pub struct SimulateArgs {
     /// Directory for the highD files (created if needed).
@@ -18,21 +46,28 @@ pub struct SimulateArgs {
     /// Number of recordings, ids 01, 02, ...
     #[arg(long, default_value_t = 2, value_name = "N")]
     pub recordings: usize,
-    /// Recorded minutes per recording (after a 60 s warm-up).
+    /// Recorded minutes per recording (after the profile's warm-up).
     #[arg(long, default_value_t = 10.0, value_name = "M")]
     pub minutes: f64,
-    /// Lanes per carriageway (1-5).
-    #[arg(long, default_value_t = 3, value_name = "L")]
-    pub lanes: usize,
+    /// Traffic profile.
+    #[arg(long, value_enum, default_value_t = ProfileArg::Mixed)]
+    pub profile: ProfileArg,
+    /// Main lanes per carriageway (1-6), instead of the profile's draw.
+    #[arg(long, value_name = "L")]
+    pub lanes: Option<usize>,
     /// Master seed; recording i gets its own seed derived from it.
     #[arg(long, default_value_t = 1, value_name = "S")]
     pub seed: u64,
-    /// Arrivals per hour on each carriageway.
-    #[arg(long, default_value_t = 1500.0, value_name = "VEH_PER_H")]
-    pub flow: f64,
-    /// Standard deviation of Gaussian noise on the written x and y, metres.
-    #[arg(long, default_value_t = 0.0, value_name = "STD")]
-    pub noise: f64,
+    /// Arrivals per hour on each carriageway, instead of the profile's draw.
+    #[arg(long, value_name = "VEH_PER_H")]
+    pub flow: Option<f64>,
+    /// Standard deviation of the position noise on the written x and y, metres, instead of
+    /// the profile's draw (0 = exact positions and box sizes).
+    #[arg(long, value_name = "STD")]
+    pub noise: Option<f64>,
+    /// Output frame rate in Hz (25 = highD, 10 = NGSIM), instead of the profile's draw.
+    #[arg(long, value_name = "HZ")]
+    pub frame_rate: Option<f64>,
 }
 
 /// The seed of recording `index` (0-based): SplitMix64 of the master seed and the index, so
@@ -56,14 +91,23 @@ pub fn run(args: &SimulateArgs) -> Result<(), String> {
     }
     for index in 0..args.recordings {
         let name = format!("{:02}", index + 1);
-        let config = SimulationConfig {
-            seed: recording_seed(args.seed, index),
-            minutes: args.minutes,
-            lanes_per_direction: args.lanes,
-            flow_per_direction: args.flow,
-            noise_std: args.noise,
-            ..SimulationConfig::default()
-        };
+        let profile = args.profile.profile(index);
+        let mut config = profile.config(recording_seed(args.seed, index), args.minutes);
+        if let Some(lanes) = args.lanes {
+            config.lanes_per_direction = lanes;
+        }
+        if let Some(flow) = args.flow {
+            config.flow_per_direction = flow;
+        }
+        if let Some(noise) = args.noise {
+            config.noise_std = noise;
+            if noise == 0.0 {
+                config.box_noise_std = 0.0;
+            }
+        }
+        if let Some(rate) = args.frame_rate {
+            config.frame_rate = rate;
+        }
         let (synthetic, paths) =
             write_synthetic(&args.out, &name, &config).map_err(|e| e.to_string())?;
         let recording = &synthetic.recording;
@@ -80,9 +124,12 @@ pub fn run(args: &SimulateArgs) -> Result<(), String> {
         };
         let [upper, lower] = lane_changes_per_direction(recording);
         emit(&format!(
-            "{}: {} vehicles, {} frames ({:.1} min at {} Hz), lane changes: {} upper \
-             (direction 1), {} lower (direction 2), {} arrivals dropped\n",
+            "{}: {}, {} lanes of {:.2} m, {} vehicles, {} frames ({:.1} min at {} Hz), lane \
+             changes: {} upper (direction 1), {} lower (direction 2), {} arrivals dropped\n",
             paths.tracks.display(),
+            profile.name(),
+            config.total_lanes(),
+            config.lane_width,
             recording.tracks.len(),
             frames,
             frames as f64 / recording.frame_rate / 60.0,

@@ -55,18 +55,23 @@ fn real_data() -> Option<PathBuf> {
     }
 }
 
-/// One recording of 1.5 minutes, 2 lanes each way: about 150 vehicles, seconds to run.
+/// One motorway recording of 1.5 minutes, 2 lanes each way at 1500 veh/h: about 150
+/// vehicles, seconds to run.
 fn simulate_tiny(dir: &Path) -> Output {
     mmntp(&[
         "simulate",
         "--out",
         s(dir),
+        "--profile",
+        "motorway",
         "--recordings",
         "1",
         "--minutes",
         "1.5",
         "--lanes",
         "2",
+        "--flow",
+        "1500",
         "--seed",
         "7",
     ])
@@ -385,6 +390,8 @@ fn every_command_has_help() {
         "--seed",
         "--flow",
         "--noise",
+        "--profile",
+        "--frame-rate",
     ] {
         assert!(help.contains(option), "{option} missing from {help}");
     }

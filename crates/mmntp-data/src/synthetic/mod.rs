@@ -28,7 +28,10 @@
 //! ```
 
 mod labels;
+mod profiles;
 mod traffic;
+
+pub use profiles::{BottleneckSpec, Profile, ProfileSpec, SideLaneSpec, PROFILES};
 
 use std::path::Path;
 
@@ -103,14 +106,89 @@ impl DriverPopulation {
     }
 }
 
+/// How the extra lane beside the outer (rightmost) main lane ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SideLaneEnd {
+    /// The lane ends and its vehicles must merge left before `end` (an on-ramp's
+    /// acceleration lane, a lane drop).
+    Merge,
+    /// The lane diverges from the road at `end` (an off-ramp): vehicles in it leave there.
+    Diverge,
+}
+
+/// An extra lane to the right of the main lanes that exists only over `start..end`
+/// (along the direction of travel, `0` = the recorded section's upstream edge, so a negative
+/// `start` reaches upstream of the section). It is lane 0 counted from the right; the main
+/// lanes are then 1 to `lanes_per_direction`. In the written highD files its markings are
+/// part of the carriageway's markings (highD markings are global), see the crate README.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SideLane {
+    pub start: f64,
+    pub end: f64,
+    pub end_kind: SideLaneEnd,
+    /// Arrivals per hour that enter the road on this lane at `start` (an on-ramp's traffic).
+    pub ramp_flow: f64,
+    /// Whether ordinary arrivals may be inserted into it at the upstream end (a lane drop:
+    /// the lane carries through traffic until it ends).
+    pub through_traffic: bool,
+    /// Fraction of ordinary arrivals heading for the diverge ([`SideLaneEnd::Diverge`]).
+    pub exit_share: f64,
+}
+
+/// A stretch of road where drivers keep longer gaps and drive slower (a flow-conserving
+/// bottleneck in the sense of Treiber and Kesting: curve, grade, a merge beyond the
+/// section). With demand above its capacity traffic breaks down upstream of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bottleneck {
+    /// Along the direction of travel, section coordinates, m.
+    pub start: f64,
+    pub end: f64,
+    /// IDM time gaps are multiplied by this inside.
+    pub time_gap_factor: f64,
+    /// IDM desired speeds are multiplied by this inside.
+    pub desired_speed_factor: f64,
+}
+
+/// What a video-tracked dataset adds to the true motion: position jitter, box-size errors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeasurementNoise {
+    /// Standard deviation of the jitter on the written box centre's `x` and `y`, m (0 = none).
+    pub position_std: f64,
+    /// Correlation time of the jitter, s: a first-order autoregressive process with
+    /// `rho = exp(-dt / tau)` per frame; 0 = white noise.
+    pub correlation_time: f64,
+    /// Relative standard deviation of each track's written box length and width (highD has
+    /// one box size per track), e.g. 0.03 = 3 %; 0 = exact.
+    pub box_std: f64,
+}
+
+impl MeasurementNoise {
+    pub const NONE: MeasurementNoise = MeasurementNoise {
+        position_std: 0.0,
+        correlation_time: 0.0,
+        box_std: 0.0,
+    };
+}
+
 /// Everything that defines a synthetic recording; same config (seed included), same output.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulationConfig {
+    /// The traffic profile this config was drawn from (a label for the meta; the behaviour
+    /// is in the other fields). See [`Profile::config`].
+    pub profile: Profile,
     pub seed: u64,
     /// Recorded duration, minutes (after the warm-up).
     pub minutes: f64,
-    /// Lanes on each carriageway (1-5).
+    /// Main lanes on each carriageway (1-6), not counting `side_lane`.
     pub lanes_per_direction: usize,
+    /// Frames per second of the output (25 = highD, 10 = NGSIM). The integration step is
+    /// the frame period divided into as many sub-steps as keep it at most 0.05 s.
+    pub frame_rate: f64,
+    /// An on-ramp's acceleration lane, an off-ramp's auxiliary lane or a lane that ends.
+    pub side_lane: Option<SideLane>,
+    /// Bottlenecks anywhere on the simulated road (usually beyond the section, so the
+    /// section records the congestion upstream of them).
+    pub bottlenecks: Vec<Bottleneck>,
     /// Length of the recorded section along x, m (highD: about 420).
     pub section_length: f64,
     /// Arrivals per hour on each carriageway.
@@ -121,6 +199,10 @@ pub struct SimulationConfig {
     /// Velocities, accelerations, lane ids and neighbours stay noise-free, as highD's
     /// smoothed columns are.
     pub noise_std: f64,
+    /// Correlation time of that noise, s (0 = white), see [`MeasurementNoise`].
+    pub noise_correlation_time: f64,
+    /// Relative noise on each track's written box length and width (0 = exact).
+    pub box_noise_std: f64,
     /// Duration of a lane change, s: each driver draws theirs uniformly from this range.
     pub lane_change_duration: (f64, f64),
     /// Lane width, m (the markings are equally spaced).
@@ -142,13 +224,19 @@ impl Default for SimulationConfig {
     /// About highD's size: 20 minutes, 3 lanes each way, ~1,000 vehicles.
     fn default() -> Self {
         SimulationConfig {
+            profile: Profile::Motorway,
             seed: 1,
             minutes: 20.0,
             lanes_per_direction: 3,
+            frame_rate: 25.0,
+            side_lane: None,
+            bottlenecks: Vec::new(),
             section_length: 420.0,
             flow_per_direction: 1500.0,
             truck_share: 0.15,
             noise_std: 0.0,
+            noise_correlation_time: 0.0,
+            box_noise_std: 0.0,
             lane_change_duration: (3.0, 7.0),
             lane_width: 4.0,
             speed_limit: None,
@@ -168,10 +256,16 @@ const FIRST_MARKING_Y: f64 = 8.5;
 const MEDIAN_WIDTH: f64 = 3.5;
 
 impl SimulationConfig {
+    /// Lanes on each carriageway including the side lane.
+    pub fn total_lanes(&self) -> usize {
+        self.lanes_per_direction + usize::from(self.side_lane.is_some())
+    }
+
     /// Lane markings (upper, lower), top to bottom: e.g. `8.5;12.5;16.5;20.5` and
-    /// `24;28;32;36` for 3 lanes of 4 m.
+    /// `24;28;32;36` for 3 lanes of 4 m. A side lane adds one lane at the outer edge of each
+    /// carriageway (the top of the upper one, the bottom of the lower one).
     pub fn lane_markings(&self) -> (Vec<f64>, Vec<f64>) {
-        let n = self.lanes_per_direction;
+        let n = self.total_lanes();
         let upper: Vec<f64> = (0..=n)
             .map(|i| FIRST_MARKING_Y + i as f64 * self.lane_width)
             .collect();
@@ -188,10 +282,80 @@ impl SimulationConfig {
         if !positive(self.minutes) || self.minutes > 24.0 * 60.0 {
             return bad("minutes", format!("{} is not in (0, 1440]", self.minutes));
         }
-        if !(1..=5).contains(&self.lanes_per_direction) {
+        if !(1..=6).contains(&self.lanes_per_direction) {
             return bad(
                 "lanes_per_direction",
-                format!("{} is not in 1..=5", self.lanes_per_direction),
+                format!("{} is not in 1..=6", self.lanes_per_direction),
+            );
+        }
+        if !(self.frame_rate.is_finite() && (1.0..=100.0).contains(&self.frame_rate)) {
+            return bad(
+                "frame_rate",
+                format!("{} Hz is not in [1, 100]", self.frame_rate),
+            );
+        }
+        if let Some(side) = &self.side_lane {
+            let finite = side.start.is_finite() && side.end.is_finite();
+            if !(finite && side.start + 50.0 <= side.end) {
+                return bad(
+                    "side_lane",
+                    format!(
+                        "start {} m and end {} m must be finite and at least 50 m apart",
+                        side.start, side.end
+                    ),
+                );
+            }
+            if !(side.ramp_flow.is_finite() && (0.0..=5000.0).contains(&side.ramp_flow)) {
+                return bad(
+                    "side_lane",
+                    format!("ramp flow {} veh/h is not in [0, 5000]", side.ramp_flow),
+                );
+            }
+            if !(0.0..=1.0).contains(&side.exit_share) {
+                return bad(
+                    "side_lane",
+                    format!("exit share {} is not a fraction", side.exit_share),
+                );
+            }
+            if side.ramp_flow > 0.0 && side.start > 0.0 {
+                return bad(
+                    "side_lane",
+                    "ramp vehicles enter upstream of the section: start must be <= 0".into(),
+                );
+            }
+            if side.through_traffic && side.start > -self.entry_length {
+                return bad(
+                    "side_lane",
+                    "a lane with through traffic must start at or before the road's entry"
+                        .into(),
+                );
+            }
+        }
+        for b in &self.bottlenecks {
+            let ok = b.start.is_finite()
+                && b.end.is_finite()
+                && b.start < b.end
+                && b.time_gap_factor.is_finite()
+                && (0.5..=5.0).contains(&b.time_gap_factor)
+                && b.desired_speed_factor.is_finite()
+                && (0.1..=2.0).contains(&b.desired_speed_factor);
+            if !ok {
+                return bad(
+                    "bottlenecks",
+                    format!("{b:?}: need start < end, factors in [0.5, 5] and [0.1, 2]"),
+                );
+            }
+        }
+        if !(self.noise_correlation_time.is_finite() && self.noise_correlation_time >= 0.0) {
+            return bad(
+                "noise_correlation_time",
+                format!("{} s is negative", self.noise_correlation_time),
+            );
+        }
+        if !(self.box_noise_std.is_finite() && (0.0..=0.2).contains(&self.box_noise_std)) {
+            return bad(
+                "box_noise_std",
+                format!("{} is not in [0, 0.2]", self.box_noise_std),
             );
         }
         if !(self.section_length.is_finite() && (50.0..=10_000.0).contains(&self.section_length)) {
@@ -310,6 +474,8 @@ pub struct SimulationStats {
     /// Times the integrator had to stop a vehicle from running into its leader. IDM keeps
     /// this at zero in normal traffic; anything else means the parameters are extreme.
     pub emergency_stops: usize,
+    /// Vehicles that left the road by an off-ramp (both carriageways).
+    pub vehicles_exited: usize,
 }
 
 /// A simulated recording with the metadata the highD writer needs.
@@ -334,7 +500,12 @@ pub fn simulate(config: &SimulationConfig, name: &str) -> Result<SyntheticRecord
     })
 }
 
-/// Simulates and writes the recording in highD format into `dir` as `<name>_*.csv`.
+/// The column `write_synthetic` appends to `XX_recordingMeta.csv`: the profile's name.
+/// highD readers read columns by name, so they ignore it.
+pub const PROFILE_COLUMN: &str = "profile";
+
+/// Simulates and writes the recording in highD format into `dir` as `<name>_*.csv`, with a
+/// [`PROFILE_COLUMN`] in the recording meta naming `config.profile`.
 pub fn write_synthetic(
     dir: impl AsRef<Path>,
     name: &str,
@@ -342,7 +513,50 @@ pub fn write_synthetic(
 ) -> Result<(SyntheticRecording, HighdPaths)> {
     let synthetic = simulate(config, name)?;
     let paths = write_highd(dir, &synthetic.recording, &synthetic.meta)?;
+    append_meta_column(&paths.recording_meta, PROFILE_COLUMN, config.profile.name())?;
     Ok((synthetic, paths))
+}
+
+/// Adds one column to a one-row highD meta file, atomically (temp file + rename).
+fn append_meta_column(path: &Path, column: &str, value: &str) -> Result<()> {
+    let io = |source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let text = std::fs::read_to_string(path).map_err(io)?;
+    let mut lines = text.lines();
+    let (Some(header), Some(row)) = (lines.next(), lines.next()) else {
+        return Err(DataError::Inconsistent {
+            path: path.to_path_buf(),
+            message: "a recordingMeta file needs a header and one row".into(),
+        });
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut temp = crate::dataset::temp_file_in(dir).map_err(io)?;
+    {
+        use std::io::Write;
+        writeln!(temp, "{header},{column}\n{row},{value}").map_err(io)?;
+        temp.as_file().sync_all().map_err(io)?;
+    }
+    temp.persist(path).map_err(|e| io(e.error))?;
+    Ok(())
+}
+
+/// The profile named in a synthetic recording's meta file (`None` for other highD files).
+pub fn recorded_profile(recording_meta: impl AsRef<Path>) -> Result<Option<Profile>> {
+    let path = recording_meta.as_ref();
+    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut lines = text.lines();
+    let (Some(header), Some(row)) = (lines.next(), lines.next()) else {
+        return Ok(None);
+    };
+    let Some(i) = header.split(',').position(|h| h.trim() == PROFILE_COLUMN) else {
+        return Ok(None);
+    };
+    Ok(row.split(',').nth(i).and_then(|v| Profile::parse(v.trim())))
 }
 
 /// Lane changes in a recording, counted as changes of `laneId` between consecutive frames,

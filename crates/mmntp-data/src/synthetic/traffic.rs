@@ -12,14 +12,22 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Exp1, StandardNormal};
 
 use super::labels::lane_id;
-use super::{DriverPopulation, SimulationConfig, SimulationStats};
+use super::{DriverPopulation, SideLane, SideLaneEnd, SimulationConfig, SimulationStats};
 use crate::neighbours::fill_neighbours;
 use crate::recording::{DrivingDirection, Recording, SourceFormat, Track, VehicleClass};
 
 /// Largest lateral offset of a driver's line from the lane centre, m.
 pub(super) const MAX_LANE_OFFSET: f64 = 0.2;
-const FRAME_RATE: f64 = 25.0;
-const DT: f64 = 1.0 / FRAME_RATE;
+/// Longest integration step, s: each frame is split into as many equal sub-steps as keep
+/// the step at most this long (25 Hz: one step of 0.04 s; 10 Hz: two of 0.05 s).
+const MAX_DT: f64 = 0.05;
+/// A driver who must change lanes (a lane that ends, an exit ahead) looks again this often, s.
+const MANDATORY_DECISION_INTERVAL: f64 = 0.2;
+/// Ramp vehicles enter the acceleration lane at this fraction of their desired speed.
+const RAMP_ENTRY_SPEED_FACTOR: f64 = 0.7;
+/// A driver in a lane that ends changes out of it whatever the incentive once the end is
+/// closer than this (drawn per driver), m; before, MOBIL decides (the lane end slows them).
+const MERGE_LOOKAHEAD: (f64, f64) = (60.0, 220.0);
 /// Drivers reconsider their lane this often, s (with a random phase per driver).
 const DECISION_INTERVAL: f64 = 1.0;
 /// After a lane change a driver waits this long (uniform range, s) before the next one,
@@ -48,14 +56,35 @@ struct Driver {
     lane_change_duration: f64,
     /// Leftwards offset of the driver's line from the lane centre, m.
     lane_offset: f64,
+    /// Heads for the off-ramp (a side lane that diverges).
+    exits: bool,
+    /// Distance before a lane end at which the merge becomes mandatory, m.
+    merge_lookahead: f64,
 }
+
+/// Multipliers of the IDM time gap and desired speed at a place on the road.
+#[derive(Debug, Clone, Copy)]
+struct Zone {
+    time_gap: f64,
+    desired_speed: f64,
+}
+
+const OPEN_ROAD: Zone = Zone {
+    time_gap: 1.0,
+    desired_speed: 1.0,
+};
 
 impl Driver {
     /// IDM acceleration at speed `v` behind `leader = (bumper gap, leader speed)`.
     fn idm(&self, v: f64, leader: Option<(f64, f64)>) -> f64 {
-        let free = 1.0 - (v / self.desired_speed).powi(4);
+        self.idm_in(OPEN_ROAD, v, leader)
+    }
+
+    /// [`Driver::idm`] with the zone's multipliers applied.
+    fn idm_in(&self, zone: Zone, v: f64, leader: Option<(f64, f64)>) -> f64 {
+        let free = 1.0 - (v / (self.desired_speed * zone.desired_speed)).powi(4);
         let interaction = leader.map_or(0.0, |(gap, leader_speed)| {
-            let dynamic = v * self.time_gap
+            let dynamic = v * self.time_gap * zone.time_gap
                 + v * (v - leader_speed)
                     / (2.0 * (self.max_acceleration * self.comfortable_deceleration).sqrt());
             let desired_gap = self.jam_distance + dynamic.max(0.0);
@@ -93,6 +122,12 @@ struct Vehicle {
 }
 
 impl Vehicle {
+    /// Progress of the current lane change, 0-1 (`None` when not changing).
+    fn change_progress(&self, t: f64) -> Option<f64> {
+        self.change
+            .map(|c| ((t - c.start) / c.duration).clamp(0.0, 1.0))
+    }
+
     fn occupies(&self, lane: usize) -> bool {
         match self.change {
             Some(c) => c.from == lane || c.to == lane,
@@ -120,6 +155,11 @@ struct Simulation<'c> {
     occupancy: [Vec<Vec<usize>>; 2],
     pending: [VecDeque<Arrival>; 2],
     next_arrival: [f64; 2],
+    /// On-ramp arrivals, entering the side lane.
+    pending_ramp: [VecDeque<Arrival>; 2],
+    next_ramp_arrival: [f64; 2],
+    /// Integration step, s.
+    dt: f64,
     stats: SimulationStats,
     all_markings: Vec<f64>,
     upper_markings: Vec<f64>,
@@ -137,16 +177,21 @@ fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
 
 pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, SimulationStats) {
     let (upper, lower) = config.lane_markings();
+    let frame_dt = 1.0 / config.frame_rate;
+    let substeps = (frame_dt / MAX_DT - 1e-9).ceil().max(1.0) as i64;
     let mut sim = Simulation {
         config,
         rng: ChaCha8Rng::seed_from_u64(config.seed),
         vehicles: Vec::new(),
         occupancy: [
-            vec![Vec::new(); config.lanes_per_direction],
-            vec![Vec::new(); config.lanes_per_direction],
+            vec![Vec::new(); config.total_lanes()],
+            vec![Vec::new(); config.total_lanes()],
         ],
         pending: [VecDeque::new(), VecDeque::new()],
         next_arrival: [0.0; 2],
+        pending_ramp: [VecDeque::new(), VecDeque::new()],
+        next_ramp_arrival: [f64::INFINITY; 2],
+        dt: frame_dt / substeps as f64,
         stats: SimulationStats::default(),
         all_markings: upper.iter().chain(&lower).copied().collect(),
         upper_markings: upper,
@@ -156,34 +201,32 @@ pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, Simulati
     for d in 0..2 {
         sim.next_arrival[d] = sim.arrival_interval();
     }
-    let warm_up_steps = (config.warm_up_seconds / DT).round() as i64;
-    let recorded_steps = (config.minutes * 60.0 / DT).round() as i64;
-    for step in 0..warm_up_steps + recorded_steps {
-        let t = step as f64 * DT;
+    if let Some(rate) = sim.ramp_rate() {
+        for d in 0..2 {
+            sim.next_ramp_arrival[d] = sim.rng.sample::<f64, _>(Exp1) / rate;
+        }
+    }
+    let warm_up_frames = (config.warm_up_seconds * config.frame_rate).round() as i64;
+    let recorded_frames = (config.minutes * 60.0 * config.frame_rate).round() as i64;
+    let dt = sim.dt;
+    for step in 0..(warm_up_frames + recorded_frames) * substeps {
+        let t = step as f64 * dt;
         sim.step(t);
-        let frame = step + 1 - warm_up_steps;
-        if frame >= 1 {
-            sim.record(frame, t + DT);
+        if (step + 1) % substeps == 0 {
+            let frame = (step + 1) / substeps - warm_up_frames;
+            if frame >= 1 {
+                sim.record(frame, t + dt);
+            }
         }
     }
     // Neighbours from the noise-free boxes, as highD's come from its smoothed tracks, with the
     // one neighbour finder the other readers use.
     fill_neighbours(&mut sim.tracks);
-    if config.noise_std > 0.0 {
-        // A separate stream, so the traffic is the same with and without noise.
-        let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
-        noise.set_stream(1);
-        for track in &mut sim.tracks {
-            for i in 0..track.len() {
-                track.x[i] += config.noise_std * noise.sample::<f64, _>(StandardNormal);
-                track.y[i] += config.noise_std * noise.sample::<f64, _>(StandardNormal);
-            }
-        }
-    }
+    add_measurement_noise(config, &mut sim.tracks);
     let recording = Recording {
         name: name.to_string(),
         source: SourceFormat::Synthetic,
-        frame_rate: FRAME_RATE,
+        frame_rate: config.frame_rate,
         upper_lane_markings: sim.upper_markings,
         lower_lane_markings: sim.lower_markings,
         tracks: sim.tracks,
@@ -191,19 +234,112 @@ pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, Simulati
     (recording, sim.stats)
 }
 
+/// Position jitter (white or first-order autoregressive) on the box centres and a per-track
+/// error of the box size, each from its own random stream, so the traffic is the same with
+/// and without noise. The box centre keeps its (jittered) place when the box size changes.
+fn add_measurement_noise(config: &SimulationConfig, tracks: &mut [Track]) {
+    if config.noise_std > 0.0 {
+        let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
+        noise.set_stream(1);
+        let rho = if config.noise_correlation_time > 0.0 {
+            (-1.0 / (config.frame_rate * config.noise_correlation_time)).exp()
+        } else {
+            0.0
+        };
+        let innovation = (1.0 - rho * rho).sqrt();
+        for track in tracks.iter_mut() {
+            let (mut ex, mut ey) = (0.0, 0.0);
+            for i in 0..track.len() {
+                let (zx, zy): (f64, f64) = (
+                    noise.sample(StandardNormal),
+                    noise.sample(StandardNormal),
+                );
+                if i == 0 {
+                    (ex, ey) = (zx, zy);
+                } else {
+                    ex = rho * ex + innovation * zx;
+                    ey = rho * ey + innovation * zy;
+                }
+                track.x[i] += config.noise_std * ex;
+                track.y[i] += config.noise_std * ey;
+            }
+        }
+    }
+    if config.box_noise_std > 0.0 {
+        let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
+        noise.set_stream(3);
+        for track in tracks.iter_mut() {
+            let scale = |noise: &mut ChaCha8Rng| {
+                let z: f64 = noise.sample(StandardNormal);
+                (1.0 + config.box_noise_std * z.clamp(-3.0, 3.0)).max(0.5)
+            };
+            let length = track.length * scale(&mut noise);
+            let width = track.width * scale(&mut noise);
+            let (dx, dy) = (
+                (track.length - length) / 2.0,
+                (track.width - width) / 2.0,
+            );
+            for i in 0..track.len() {
+                track.x[i] += dx;
+                track.y[i] += dy;
+            }
+            track.length = length;
+            track.width = width;
+        }
+    }
+}
+
 impl Simulation<'_> {
+    /// Lanes per carriageway, the side lane included.
     fn lanes(&self) -> usize {
-        self.config.lanes_per_direction
+        self.config.total_lanes()
     }
 
-    /// Trucks may not use the leftmost lane of a road with three or more lanes.
+    fn side(&self) -> Option<&SideLane> {
+        self.config.side_lane.as_ref()
+    }
+
+    /// Trucks may not use the leftmost lane of a road with three or more main lanes.
     fn highest_lane(&self, class: VehicleClass) -> usize {
         let n = self.lanes();
-        if class == VehicleClass::Truck && n >= 3 {
+        if class == VehicleClass::Truck && self.config.lanes_per_direction >= 3 {
             n - 2
         } else {
             n - 1
         }
+    }
+
+    /// Where `lane` ends for vehicle `c` so that it must stop before: the end of a merging
+    /// side lane, unless the vehicle's centre has already crossed into the next lane (at
+    /// 60 % of the manoeuvre the quintic has covered 68 % of the lane width, more than half
+    /// plus the largest lane offset).
+    fn lane_end_for(&self, c: usize, lane: usize, t: f64) -> Option<f64> {
+        let side = self.side()?;
+        if lane != 0 || side.end_kind != SideLaneEnd::Merge {
+            return None;
+        }
+        let v = &self.vehicles[c];
+        match (v.change, v.change_progress(t)) {
+            (Some(change), Some(progress)) if change.from == 0 && progress >= 0.6 => None,
+            _ => Some(side.end),
+        }
+    }
+
+    /// The IDM multipliers at front position `s` (the first bottleneck containing it).
+    fn zone(&self, s: f64) -> Zone {
+        self.config
+            .bottlenecks
+            .iter()
+            .find(|b| b.start <= s && s < b.end)
+            .map_or(OPEN_ROAD, |b| Zone {
+                time_gap: b.time_gap_factor,
+                desired_speed: b.desired_speed_factor,
+            })
+    }
+
+    fn ramp_rate(&self) -> Option<f64> {
+        let side = self.side()?;
+        (side.ramp_flow > 0.0).then(|| side.ramp_flow / 3600.0)
     }
 
     fn arrival_interval(&mut self) -> f64 {
@@ -238,18 +374,31 @@ impl Simulation<'_> {
             lane_change_threshold: population.lane_change_threshold,
             lane_change_duration: uniform(rng, self.config.lane_change_duration),
             lane_offset: uniform(rng, (-MAX_LANE_OFFSET, MAX_LANE_OFFSET)),
+            exits: false,
+            merge_lookahead: 0.0,
         };
         let length = uniform(rng, population.length);
         let width = uniform(rng, population.width);
+        let mut driver = driver;
+        // Drawn only on roads with a side lane, so a plain road's stream is unchanged.
+        if let Some(side) = self.config.side_lane.as_ref() {
+            driver.exits = side.exit_share > 0.0 && self.rng.gen_bool(side.exit_share);
+            driver.merge_lookahead = uniform(&mut self.rng, MERGE_LOOKAHEAD);
+        }
         let highest = self.highest_lane(class);
+        let lowest = match self.side() {
+            Some(side) if !side.through_traffic => 1,
+            _ => 0,
+        };
         // Trucks arrive in the right lane; cars in any lane, and then sort themselves out by
         // MOBIL (which is where many of the recorded lane changes come from).
-        let preferred = if class == VehicleClass::Truck {
-            usize::from(highest > 0 && self.rng.gen_bool(0.15))
-        } else {
-            self.rng.gen_range(0..=highest)
-        };
-        let mut lanes: Vec<usize> = (0..=highest).collect();
+        let preferred = lowest
+            + if class == VehicleClass::Truck {
+                usize::from(highest > lowest && self.rng.gen_bool(0.15))
+            } else {
+                self.rng.gen_range(0..=highest - lowest)
+            };
+        let mut lanes: Vec<usize> = (lowest..=highest).collect();
         lanes.sort_by_key(|&l| (l.abs_diff(preferred), l));
         Arrival {
             class,
@@ -273,14 +422,34 @@ impl Simulation<'_> {
                 self.next_arrival[d] += self.arrival_interval();
             }
             while let Some(arrival) = self.pending[d].front().cloned() {
-                if !self.insert(d, arrival, t) {
+                if !self.insert(d, arrival, t, None) {
                     break;
                 }
                 self.pending[d].pop_front();
             }
+            if let Some(rate) = self.ramp_rate() {
+                while self.next_ramp_arrival[d] <= t {
+                    let mut arrival = self.sample_arrival();
+                    arrival.driver.exits = false;
+                    arrival.lanes = vec![0];
+                    self.pending_ramp[d].push_back(arrival);
+                    if self.pending_ramp[d].len() > MAX_PENDING_ARRIVALS {
+                        self.pending_ramp[d].pop_front();
+                        self.stats.arrivals_dropped[d] += 1;
+                    }
+                    self.next_ramp_arrival[d] += self.rng.sample::<f64, _>(Exp1) / rate;
+                }
+                let start = self.side().map_or(0.0, |s| s.start);
+                while let Some(arrival) = self.pending_ramp[d].front().cloned() {
+                    if !self.insert(d, arrival, t, Some(start)) {
+                        break;
+                    }
+                    self.pending_ramp[d].pop_front();
+                }
+            }
         }
         self.decide_lane_changes(t);
-        self.accelerate();
+        self.accelerate(t);
         self.integrate(t);
     }
 
@@ -291,7 +460,7 @@ impl Simulation<'_> {
             }
         }
         for (i, v) in self.vehicles.iter().enumerate() {
-            for lane in 0..self.config.lanes_per_direction {
+            for lane in 0..self.config.total_lanes() {
                 if v.occupies(lane) {
                     self.occupancy[v.direction][lane].push(i);
                 }
@@ -335,18 +504,35 @@ impl Simulation<'_> {
     /// `follower`'s IDM acceleration behind `leader` (free road if `None`).
     fn idm_behind(&self, follower: usize, leader: Option<usize>) -> f64 {
         let f = &self.vehicles[follower];
-        f.driver.idm(
+        f.driver.idm_in(
+            self.zone(f.s),
             f.v,
             leader.map(|l| (self.gap(follower, l), self.vehicles[l].v)),
         )
     }
 
+    /// [`Self::idm_behind`] in `lane`, also stopping before the lane's end if it has one.
+    fn idm_in_lane(&self, c: usize, lane: usize, leader: Option<usize>, t: f64) -> f64 {
+        let a = self.idm_behind(c, leader);
+        match self.lane_end_for(c, lane, t) {
+            Some(end) => {
+                let v = &self.vehicles[c];
+                a.min(v.driver.idm_in(self.zone(v.s), v.v, Some((end - v.s, 0.0))))
+            }
+            None => a,
+        }
+    }
+
     /// Puts an arrival at the entry of the first lane that has room, at the highest speed
     /// (up to its desired speed) that needs at most mild braking behind the lane's last
-    /// vehicle. Returns whether a lane had room.
-    fn insert(&mut self, d: usize, arrival: Arrival, t: f64) -> bool {
-        let s_entry = -self.config.entry_length;
-        let wanted_speed = arrival.driver.desired_speed * uniform(&mut self.rng, (0.9, 1.0));
+    /// vehicle. Returns whether a lane had room. `ramp_start` puts it at the start of the
+    /// side lane instead, at a ramp's lower speed.
+    fn insert(&mut self, d: usize, arrival: Arrival, t: f64, ramp_start: Option<f64>) -> bool {
+        let s_entry = ramp_start.unwrap_or(-self.config.entry_length);
+        let mut wanted_speed = arrival.driver.desired_speed * uniform(&mut self.rng, (0.9, 1.0));
+        if ramp_start.is_some() {
+            wanted_speed *= RAMP_ENTRY_SPEED_FACTOR;
+        }
         for &lane in &arrival.lanes {
             let list = &self.occupancy[d][lane];
             let at = list.partition_point(|&j| self.vehicles[j].s < s_entry);
@@ -399,7 +585,7 @@ impl Simulation<'_> {
     /// MOBIL incentive (minus the threshold) for vehicle `c` to move to `target`, or `None`
     /// when the change is unsafe: a gap shorter than the jam distance on either side, or
     /// the changer or its new follower braking harder than the safe deceleration.
-    fn lane_change_incentive(&self, c: usize, target: usize) -> Option<f64> {
+    fn lane_change_incentive(&self, c: usize, target: usize, t: f64) -> Option<f64> {
         let me = &self.vehicles[c];
         let d = me.direction;
         let b_safe = self.config.safe_deceleration;
@@ -426,7 +612,7 @@ impl Simulation<'_> {
             return None;
         }
         let old_leader = self.leader(d, me.lane, me.s, c);
-        let before = self.idm_behind(c, old_leader);
+        let before = self.idm_in_lane(c, me.lane, old_leader, t);
         if let Some(f) = self.follower(d, me.lane, me.s, c) {
             others_gain += self.idm_behind(f, old_leader) - self.idm_behind(f, Some(c));
         }
@@ -441,6 +627,39 @@ impl Simulation<'_> {
         )
     }
 
+    /// A change the driver must make, if any: out of a side lane that ends (once the end is
+    /// within the driver's look-ahead), or towards the off-ramp for a driver leaving there
+    /// (into the auxiliary lane only once it exists alongside and there is room to finish).
+    fn mandatory_target(&self, c: usize) -> Option<usize> {
+        let side = self.side()?;
+        let me = &self.vehicles[c];
+        match side.end_kind {
+            SideLaneEnd::Merge => {
+                (me.lane == 0 && side.end - me.s < me.driver.merge_lookahead).then_some(1)
+            }
+            SideLaneEnd::Diverge if me.driver.exits => match me.lane {
+                0 => None,
+                1 => {
+                    let finish = me.s + me.v * me.driver.lane_change_duration * 1.1 + 10.0;
+                    (me.s - me.length >= side.start && finish < side.end).then_some(0)
+                }
+                lane => Some(lane - 1),
+            },
+            SideLaneEnd::Diverge => None,
+        }
+    }
+
+    /// Whether a driver may choose to move from `from` to `target` at will: never into the
+    /// side lane (it ends, or it is the exit's), and a driver heading for the exit does not
+    /// move away from it.
+    fn discretionary_allowed(&self, c: usize, from: usize, target: usize) -> bool {
+        if self.side().is_none() {
+            return true;
+        }
+        let me = &self.vehicles[c];
+        target != 0 && !(me.driver.exits && target > from)
+    }
+
     fn decide_lane_changes(&mut self, t: f64) {
         for c in 0..self.vehicles.len() {
             let me = &self.vehicles[c];
@@ -448,19 +667,34 @@ impl Simulation<'_> {
                 continue;
             }
             let lane = me.lane;
-            let highest = self.highest_lane(me.class);
-            let mut best: Option<(f64, usize)> = None;
-            let candidates = [lane.checked_sub(1), (lane < highest).then_some(lane + 1)];
-            for target in candidates.into_iter().flatten() {
-                if let Some(incentive) = self.lane_change_incentive(c, target) {
-                    if incentive > 0.0 && best.is_none_or(|(b, _)| incentive > b) {
-                        best = Some((incentive, target));
+            let mandatory = self.mandatory_target(c);
+            let best = match mandatory {
+                // Only MOBIL's safety criterion: the incentive is the road's.
+                Some(target) => self.lane_change_incentive(c, target, t).map(|_| target),
+                None => {
+                    let highest = self.highest_lane(self.vehicles[c].class);
+                    let mut best: Option<(f64, usize)> = None;
+                    let candidates = [lane.checked_sub(1), (lane < highest).then_some(lane + 1)];
+                    for target in candidates.into_iter().flatten() {
+                        if !self.discretionary_allowed(c, lane, target) {
+                            continue;
+                        }
+                        if let Some(incentive) = self.lane_change_incentive(c, target, t) {
+                            if incentive > 0.0 && best.is_none_or(|(b, _)| incentive > b) {
+                                best = Some((incentive, target));
+                            }
+                        }
                     }
+                    best.map(|(_, target)| target)
                 }
-            }
+            };
             let me = &mut self.vehicles[c];
-            me.next_decision = t + DECISION_INTERVAL;
-            if let Some((_, target)) = best {
+            me.next_decision = t + if mandatory.is_some() {
+                MANDATORY_DECISION_INTERVAL
+            } else {
+                DECISION_INTERVAL
+            };
+            if let Some(target) = best {
                 // A little variation between one driver's manoeuvres, kept inside the range.
                 let (lo, hi) = self.config.lane_change_duration;
                 let duration =
@@ -479,8 +713,9 @@ impl Simulation<'_> {
         }
     }
 
-    /// IDM in every lane a vehicle occupies; a changing vehicle respects both leaders.
-    fn accelerate(&mut self) {
+    /// IDM in every lane a vehicle occupies; a changing vehicle respects both leaders, and
+    /// a vehicle in a lane that ends stops before its end.
+    fn accelerate(&mut self, t: f64) {
         for c in 0..self.vehicles.len() {
             let me = &self.vehicles[c];
             let lanes = match me.change {
@@ -489,21 +724,24 @@ impl Simulation<'_> {
             };
             let a = lanes
                 .iter()
-                .map(|&lane| self.idm_behind(c, self.leader(me.direction, lane, me.s, c)))
+                .map(|&lane| {
+                    self.idm_in_lane(c, lane, self.leader(me.direction, lane, me.s, c), t)
+                })
                 .fold(f64::INFINITY, f64::min);
             self.vehicles[c].a = a;
         }
     }
 
     fn integrate(&mut self, t: f64) {
+        let dt = self.dt;
         for v in &mut self.vehicles {
-            let speed = v.v + v.a * DT;
+            let speed = v.v + v.a * dt;
             if speed < 0.0 {
                 // Stop within the step instead of rolling backwards.
                 v.s += v.v * v.v / (2.0 * -v.a);
                 v.v = 0.0;
             } else {
-                v.s += v.v * DT + 0.5 * v.a * DT * DT;
+                v.s += v.v * dt + 0.5 * v.a * dt * dt;
                 v.v = speed;
             }
         }
@@ -524,7 +762,18 @@ impl Simulation<'_> {
                 }
             }
         }
-        let next = t + DT;
+        // The same at the end of a lane that ends.
+        for c in 0..self.vehicles.len() {
+            if let Some(end) = self.lane_end_for(c, 0, t) {
+                let v = &mut self.vehicles[c];
+                if v.occupies(0) && v.s > end {
+                    v.s = end;
+                    v.v = 0.0;
+                    self.stats.emergency_stops += 1;
+                }
+            }
+        }
+        let next = t + dt;
         for v in &mut self.vehicles {
             if let Some(change) = v.change {
                 if next >= change.start + change.duration {
@@ -535,7 +784,17 @@ impl Simulation<'_> {
             }
         }
         let end = self.config.section_length + self.config.exit_length;
-        self.vehicles.retain(|v| v.s - v.length <= end);
+        let diverge = self
+            .side()
+            .and_then(|s| (s.end_kind == SideLaneEnd::Diverge).then_some(s.end));
+        let mut exited = 0;
+        self.vehicles.retain(|v| {
+            let left_by_ramp =
+                diverge.is_some_and(|e| v.lane == 0 && v.change.is_none() && v.s >= e);
+            exited += usize::from(left_by_ramp);
+            v.s - v.length <= end && !left_by_ramp
+        });
+        self.stats.vehicles_exited += exited;
     }
 
     /// Image y of the centre of lane `lane` (counted from the right) of direction `d`.
