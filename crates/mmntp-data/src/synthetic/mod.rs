@@ -326,8 +326,7 @@ impl SimulationConfig {
             if side.through_traffic && side.start > -self.entry_length {
                 return bad(
                     "side_lane",
-                    "a lane with through traffic must start at or before the road's entry"
-                        .into(),
+                    "a lane with through traffic must start at or before the road's entry".into(),
                 );
             }
         }
@@ -364,10 +363,10 @@ impl SimulationConfig {
                 format!("{} m is not in [50, 10000]", self.section_length),
             );
         }
-        if !positive(self.flow_per_direction) || self.flow_per_direction > 10_000.0 {
+        if !positive(self.flow_per_direction) || self.flow_per_direction > 20_000.0 {
             return bad(
                 "flow_per_direction",
-                format!("{} veh/h is not in (0, 10000]", self.flow_per_direction),
+                format!("{} veh/h is not in (0, 20000]", self.flow_per_direction),
             );
         }
         if !(0.0..=1.0).contains(&self.truck_share) {

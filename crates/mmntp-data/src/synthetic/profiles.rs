@@ -169,12 +169,17 @@ impl Profile {
                 ..us
             },
             Profile::UsFreeway => ProfileSpec {
-                flow_per_lane: (1900.0, 2300.0),
+                // Sluggish acceleration, as in IDM's string-unstable regime.
+                cars: DriverPopulation {
+                    max_acceleration: (0.4, 0.9),
+                    ..us_cars()
+                },
+                flow_per_lane: (1800.0, 2200.0),
                 bottleneck: Some(BottleneckSpec {
                     offset: (60.0, 120.0),
                     length: (200.0, 300.0),
-                    time_gap_factor: (1.5, 2.2),
-                    desired_speed_factor: (0.6, 0.8),
+                    time_gap_factor: (1.1, 1.35),
+                    desired_speed_factor: (0.75, 0.9),
                 }),
                 warm_up_seconds: 240.0,
                 exit_length: 450.0,
@@ -182,12 +187,12 @@ impl Profile {
             },
             Profile::OnRamp => ProfileSpec {
                 lanes: (2, 4),
-                flow_per_lane: (1000.0, 1500.0),
+                flow_per_lane: (800.0, 1300.0),
                 side_lane: Some(SideLaneSpec {
                     start: None,
                     end: (180.0, 300.0),
                     end_kind: SideLaneEnd::Merge,
-                    ramp_flow: (400.0, 900.0),
+                    ramp_flow: (300.0, 700.0),
                     through_traffic: false,
                     exit_share: (0.0, 0.0),
                 }),
@@ -208,7 +213,7 @@ impl Profile {
             },
             Profile::LaneDrop => ProfileSpec {
                 lanes: (2, 4),
-                flow_per_lane: (900.0, 1400.0),
+                flow_per_lane: (600.0, 1000.0),
                 side_lane: Some(SideLaneSpec {
                     start: None,
                     end: (200.0, 320.0),
@@ -237,7 +242,8 @@ impl ProfileSpec {
         let lanes = rng.gen_range(self.lanes.0..=self.lanes.1);
         // Widths on a centimetre grid, as highD's markings are written.
         let lane_width = (uniform(&mut rng, self.lane_width) * 100.0).round() / 100.0;
-        let flow_lanes = lanes + usize::from(self.side_lane.as_ref().is_some_and(|s| s.through_traffic));
+        let flow_lanes =
+            lanes + usize::from(self.side_lane.as_ref().is_some_and(|s| s.through_traffic));
         let flow_per_direction = uniform(&mut rng, self.flow_per_lane) * flow_lanes as f64;
         let frame_rate = self.frame_rates[rng.gen_range(0..self.frame_rates.len())];
         let side_lane = self.side_lane.as_ref().map(|s| SideLane {

@@ -250,10 +250,8 @@ fn add_measurement_noise(config: &SimulationConfig, tracks: &mut [Track]) {
         for track in tracks.iter_mut() {
             let (mut ex, mut ey) = (0.0, 0.0);
             for i in 0..track.len() {
-                let (zx, zy): (f64, f64) = (
-                    noise.sample(StandardNormal),
-                    noise.sample(StandardNormal),
-                );
+                let (zx, zy): (f64, f64) =
+                    (noise.sample(StandardNormal), noise.sample(StandardNormal));
                 if i == 0 {
                     (ex, ey) = (zx, zy);
                 } else {
@@ -275,10 +273,7 @@ fn add_measurement_noise(config: &SimulationConfig, tracks: &mut [Track]) {
             };
             let length = track.length * scale(&mut noise);
             let width = track.width * scale(&mut noise);
-            let (dx, dy) = (
-                (track.length - length) / 2.0,
-                (track.width - width) / 2.0,
-            );
+            let (dx, dy) = ((track.length - length) / 2.0, (track.width - width) / 2.0);
             for i in 0..track.len() {
                 track.x[i] += dx;
                 track.y[i] += dy;
@@ -724,9 +719,7 @@ impl Simulation<'_> {
             };
             let a = lanes
                 .iter()
-                .map(|&lane| {
-                    self.idm_in_lane(c, lane, self.leader(me.direction, lane, me.s, c), t)
-                })
+                .map(|&lane| self.idm_in_lane(c, lane, self.leader(me.direction, lane, me.s, c), t))
                 .fold(f64::INFINITY, f64::min);
             self.vehicles[c].a = a;
         }
