@@ -448,7 +448,7 @@ fn a_10_hz_recording_prepares_into_windows_of_0_2_s_steps() {
     }
     // The whole preparation accepts it too.
     let dataset = mmntp_data::prepare(&[read], &mmntp_data::PrepareConfig::default()).unwrap();
-    assert!(dataset.train.len() > 0);
+    assert!(!dataset.train.is_empty());
     assert!(dataset.train.last_observed_frame.iter().all(|f| f % 2 == 0));
 }
 
