@@ -181,13 +181,14 @@ pub fn constant_velocity(windows: &WindowSet, w: usize) -> Prediction {
     )
 }
 
-/// A model prediction in metres for the metrics: per-step displacement Gaussians (means and
-/// sigmas de-normalised, correlation unchanged by the per-axis scaling) summed into position
-/// Gaussians, with the per-step manoeuvres. Probabilities are renormalised in f64 so the f32
-/// softmax's rounding cannot trip the metrics' sum check.
+/// A model prediction in metres for the metrics: the predictor's position Gaussians (mean
+/// positions and [`mmntp_nn::ModePrediction::position_covariances_m`], which are the running
+/// sums of the step Gaussians in the paper's form and the model's own position spreads in the
+/// `position` form), with the per-step manoeuvres. Probabilities are renormalised in f64 so
+/// the f32 softmax's rounding cannot trip the metrics' sum check.
 pub fn metrics_prediction(
     p: &mmntp_nn::Prediction,
-    norm: &Normalisation,
+    _norm: &Normalisation,
 ) -> Result<Prediction, String> {
     let total: f64 = p.modes.iter().map(|m| m.probability as f64).sum();
     let modes = p
@@ -195,15 +196,12 @@ pub fn metrics_prediction(
         .iter()
         .map(|m| {
             let steps: Vec<StepGaussian> = m
-                .gaussians
+                .positions_m
                 .iter()
-                .zip(&m.sigmas_m)
-                .map(|(g, s)| StepGaussian {
-                    mean: Position::new(
-                        norm.denormalise_target(0, g[0]) as f64,
-                        norm.denormalise_target(1, g[1]) as f64,
-                    ),
-                    covariance: Covariance::new(s[0] as f64, s[1] as f64, g[4] as f64),
+                .zip(&m.position_covariances_m)
+                .map(|(mean, c)| StepGaussian {
+                    mean: Position::new(mean[0] as f64, mean[1] as f64),
+                    covariance: Covariance::new(c[0] as f64, c[1] as f64, c[2] as f64),
                 })
                 .collect();
             let labels = m
@@ -212,7 +210,7 @@ pub fn metrics_prediction(
                 .map(|&l| manoeuvre(l))
                 .collect::<Result<Vec<_>, _>>()?;
             Ok(
-                Mode::from_displacement_gaussians(m.probability as f64 / total, &steps)
+                Mode::from_position_gaussians(m.probability as f64 / total, &steps)
                     .with_manoeuvres(labels),
             )
         })

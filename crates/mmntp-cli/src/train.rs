@@ -5,9 +5,10 @@ use std::time::Instant;
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use mmntp_data::{Dataset, Split};
+use mmntp_data::{Dataset, Split, Statistics};
 use mmntp_nn::train::FitReport;
-use mmntp_nn::{ModelConfig, TrainConfig, TrainEvent, Trainer, Variant};
+use mmntp_nn::optim::Decay;
+use mmntp_nn::{ModelConfig, TrainConfig, TrainEvent, Trainer, TrajNll, Variant};
 use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
@@ -36,10 +37,20 @@ metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.
 (name, model and training configuration).
 
 --config FILE.toml overrides the preset; keys (all optional):
-  [model]    d_model, heads, ff, layers, modes, man_hidden, dropout, variant (\"mmntp\"|\"mtp\")
+  [model]    d_model, heads, ff, layers, modes, man_hidden, dropout, variant (\"mmntp\"|\"mtp\"),
+             traj_nll (\"paper\": per-step displacement Gaussians, teacher forcing;
+               \"position\": every decoder input is the last observed displacement and the
+               Gaussians are over positions), cv_residual (true: each mean displacement is
+               the decoder input plus the head's output)
   [training] epochs, batch_size, lr, warmup_steps, patience, seed, threads,
-             max_train_samples, max_val_samples, max_minutes
-Command-line options override the file.")]
+             max_train_samples, max_val_samples, max_minutes, max_steps,
+             lr_decay (\"inverse_sqrt\" | \"cosine\": to final_lr at max_steps), final_lr
+Command-line options override the file.
+
+--init CHECKPOINT starts from that model's weights and architecture (the [model] keys and \
+--modes/--loss must agree with it; dropout may change) and keeps its normalisation: the \
+dataset's windows are normalised with the checkpoint's statistics. --freeze encoder leaves \
+the encoder's parameters (encoder_embedding, transformer_encoder.*) as they are.")]
 pub struct TrainArgs {
     /// Prepared dataset directory (`mmntp prepare`).
     #[arg(long)]
@@ -80,6 +91,26 @@ pub struct TrainArgs {
     /// Threads (1: single; 2 or more: each batch split over two threads).
     #[arg(long)]
     threads: Option<usize>,
+    /// Start from this checkpoint's weights and normalisation (fine-tuning).
+    #[arg(long, conflicts_with = "resume")]
+    init: Option<PathBuf>,
+    /// Parts to leave untrained (with --init): `encoder`.
+    #[arg(long, value_enum, requires = "init")]
+    freeze: Vec<Freeze>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
+pub enum Freeze {
+    /// The input embedding and the transformer encoder layers.
+    Encoder,
+}
+
+impl Freeze {
+    fn prefixes(self) -> &'static [&'static str] {
+        match self {
+            Freeze::Encoder => &["encoder_embedding.", "transformer_encoder."],
+        }
+    }
 }
 
 /// `[model]` of the config file; every key optional.
@@ -94,6 +125,8 @@ struct ModelSection {
     man_hidden: Option<usize>,
     dropout: Option<f32>,
     variant: Option<String>,
+    traj_nll: Option<String>,
+    cv_residual: Option<bool>,
 }
 
 /// `[training]` of the config file.
@@ -110,6 +143,9 @@ struct TrainingSection {
     max_train_samples: Option<usize>,
     max_val_samples: Option<usize>,
     max_minutes: Option<f64>,
+    max_steps: Option<u64>,
+    lr_decay: Option<String>,
+    final_lr: Option<f32>,
 }
 
 #[derive(Deserialize, Default, Debug)]
@@ -146,6 +182,10 @@ struct Settings {
     max_train_samples: Option<usize>,
     max_val_samples: Option<usize>,
     max_minutes: Option<f64>,
+    /// `[model]` keys of the config file other than `dropout` (not allowed with --init).
+    model_keys: Vec<&'static str>,
+    /// The config file's `model.dropout`, if it has one.
+    file_dropout: Option<f32>,
 }
 
 fn positive(file: &Path, key: &str, value: Option<usize>) -> Result<(), String> {
@@ -182,6 +222,18 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
     ] {
         positive(path, key, v)?;
     }
+    let given = [
+        ("d_model", m.d_model.is_some()),
+        ("heads", m.heads.is_some()),
+        ("ff", m.ff.is_some()),
+        ("layers", m.layers.is_some()),
+        ("modes", m.modes.is_some()),
+        ("man_hidden", m.man_hidden.is_some()),
+        ("variant", m.variant.is_some()),
+        ("traj_nll", m.traj_nll.is_some()),
+        ("cv_residual", m.cv_residual.is_some()),
+    ];
+    s.model_keys = given.iter().filter(|(_, g)| *g).map(|(k, _)| *k).collect();
     let c = &mut s.model;
     c.d_model = m.d_model.unwrap_or(c.d_model);
     c.heads = m.heads.unwrap_or(c.heads);
@@ -205,6 +257,7 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
             ));
         }
         c.dropout = p;
+        s.file_dropout = Some(p);
     }
     if let Some(v) = &m.variant {
         c.variant = match v.as_str() {
@@ -218,6 +271,19 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
             }
         };
     }
+    if let Some(v) = &m.traj_nll {
+        c.traj_nll = match v.as_str() {
+            "paper" => TrajNll::Paper,
+            "position" => TrajNll::Position,
+            other => {
+                return Err(format!(
+                    "{}: `model.traj_nll` is `{other}`, expected `paper` or `position`",
+                    path.display()
+                ))
+            }
+        };
+    }
+    c.cv_residual = m.cv_residual.unwrap_or(c.cv_residual);
     let t = &file.training;
     let tc = &mut s.training;
     tc.epochs = t.epochs.unwrap_or(tc.epochs);
@@ -246,6 +312,48 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         }
         s.max_minutes = Some(m);
     }
+    if t.max_steps == Some(0) {
+        return Err(format!(
+            "{}: `training.max_steps` must be positive",
+            path.display()
+        ));
+    }
+    tc.max_steps = t.max_steps.or(tc.max_steps);
+    let final_lr = t.final_lr.unwrap_or(tc.lr * 0.01);
+    if !(final_lr.is_finite() && final_lr >= 0.0) {
+        return Err(format!(
+            "{}: `training.final_lr` {final_lr} must be non-negative",
+            path.display()
+        ));
+    }
+    match t.lr_decay.as_deref() {
+        None | Some("inverse_sqrt") => {
+            if t.final_lr.is_some() {
+                return Err(format!(
+                    "{}: `training.final_lr` needs `lr_decay = \"cosine\"`",
+                    path.display()
+                ));
+            }
+        }
+        Some("cosine") => {
+            let total_steps = tc.max_steps.ok_or_else(|| {
+                format!(
+                    "{}: `lr_decay = \"cosine\"` needs `training.max_steps` (the length of the decay)",
+                    path.display()
+                )
+            })?;
+            tc.decay = Decay::Cosine {
+                total_steps,
+                final_lr,
+            };
+        }
+        Some(other) => {
+            return Err(format!(
+                "{}: `training.lr_decay` is `{other}`, expected `inverse_sqrt` or `cosine`",
+                path.display()
+            ))
+        }
+    }
     Ok(())
 }
 
@@ -265,6 +373,8 @@ fn settings(args: &TrainArgs, dataset: &Dataset) -> Result<Settings, String> {
         max_train_samples: None,
         max_val_samples: None,
         max_minutes: None,
+        model_keys: Vec::new(),
+        file_dropout: None,
     };
     if let Some(path) = &args.config {
         apply_file(path, &mut s)?;
@@ -313,22 +423,41 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     // One split in memory at a time, each dropped once its samples are built: the in-memory
     // windows are about 20 times the files, and the test split is never needed here.
     let load = |split: Split| Dataset::load_splits(&args.data, &[split]).map_err(|e| e.to_string());
-    let dataset = load(Split::Train)?;
-    let s = settings(args, &dataset)?;
+    let mut dataset = load(Split::Train)?;
+    let mut s = settings(args, &dataset)?;
     if dataset.train.is_empty() {
         return Err(format!(
             "{}: the training split holds no windows",
             args.data.display()
         ));
     }
+    let init = args
+        .init
+        .as_ref()
+        .map(|path| start_from(path, args, &mut s))
+        .transpose()?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
-    let statistics = dataset.statistics.clone();
+    // A fine-tuned model keeps its normalisation: the windows are normalised with the
+    // checkpoint's statistics, not the dataset's.
+    let statistics = match &init {
+        Some(ckpt) => {
+            let stats = statistics_of(&ckpt.normalisation, &args.init.clone().unwrap_or_default())?;
+            stats.normalise_inputs(&mut dataset.train);
+            stats
+        }
+        None => dataset.statistics.clone(),
+    };
     let stats = &statistics;
     let train = glue::training_samples(&dataset.train, stats, s.max_train_samples);
     let layout = dataset.train.select(&[]);
     drop(dataset);
-    let val = glue::training_samples(&load(Split::Val)?.val, stats, s.max_val_samples);
+    let mut val_split = load(Split::Val)?.val;
+    if init.is_some() {
+        stats.normalise_inputs(&mut val_split);
+    }
+    let val = glue::training_samples(&val_split, stats, s.max_val_samples);
+    drop(val_split);
     let resume_file = args.out.join("last.train.safetensors");
     let metrics_path = args.out.join("metrics.csv");
     let (mut trainer, mut csv_text) = if args.resume {
@@ -367,6 +496,15 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
             .map(|(_, line)| format!("{line}\n"))
             .collect();
         (trainer, text)
+    } else if let Some(ckpt) = &init {
+        glue::check_layout(&s.model, &layout)?;
+        let trainer = Trainer::from_store(
+            &s.model,
+            ckpt.normalisation.clone(),
+            s.training.clone(),
+            &ckpt.params,
+        );
+        (trainer, METRICS_HEADER.to_string())
     } else {
         let trainer = Trainer::new(&s.model, glue::normalisation(stats), s.training.clone())
             .map_err(|e| e.to_string())?;
@@ -414,6 +552,13 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     // lets the CLI stop on the clock between epochs.
     while trainer.state.epoch < epochs {
         let epoch = trainer.state.epoch;
+        if trainer.steps_exhausted() {
+            eprintln!(
+                "stopping: max_steps {} reached after {epoch} epochs",
+                trainer.step()
+            );
+            break;
+        }
         if let Some(m) = s.max_minutes {
             if started.elapsed().as_secs_f64() / 60.0 >= m {
                 eprintln!("stopping: --max-minutes {m} reached after {epoch} epochs");
@@ -474,6 +619,16 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         }
     }
     trainer.train_config.epochs = epochs;
+    if trainer.state.epoch == 0 {
+        // No epoch ran (--epochs 0): the starting weights are the run's last checkpoint.
+        mmntp_nn::save_checkpoint(
+            &args.out.join("last.safetensors"),
+            &trainer.model.config,
+            &trainer.normalisation,
+            &trainer.model.to_store(),
+        )
+        .map_err(|e| e.to_string())?;
+    }
     let best = trainer
         .state
         .best_val
@@ -489,6 +644,74 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         None => eprintln!("done: no validation windows, only last.safetensors is written"),
     }
     Ok(())
+}
+
+/// Loads the `--init` checkpoint and makes its architecture the run's: `[model]` keys of the
+/// config file (but `dropout`) and a `--modes` / `--loss` that disagree are errors.
+fn start_from(
+    path: &Path,
+    args: &TrainArgs,
+    s: &mut Settings,
+) -> Result<mmntp_nn::Checkpoint, String> {
+    let ckpt = mmntp_nn::load_checkpoint(path).map_err(|e| e.to_string())?;
+    if let Some(key) = s.model_keys.first() {
+        return Err(format!(
+            "--init {} takes the model from the checkpoint: remove `model.{key}` from the \
+             config file (only `model.dropout` may change)",
+            path.display()
+        ));
+    }
+    if args.modes.is_some_and(|n| n != ckpt.config.modes) {
+        return Err(format!(
+            "--modes {} disagrees with --init {} ({} modes)",
+            args.modes.unwrap_or(0),
+            path.display(),
+            ckpt.config.modes
+        ));
+    }
+    let variant = match args.loss {
+        Some(Loss::Mmp) => Some(Variant::Mmntp),
+        Some(Loss::Mtp) => Some(Variant::Mtp),
+        None => None,
+    };
+    if variant.is_some_and(|v| v != ckpt.config.variant) {
+        return Err(format!(
+            "--loss disagrees with --init {} (variant {:?})",
+            path.display(),
+            ckpt.config.variant
+        ));
+    }
+    s.model = ckpt.config.clone();
+    // The file's dropout, if it set one; otherwise the checkpoint's.
+    if let Some(p) = s.file_dropout {
+        s.model.dropout = p;
+    }
+    s.training.freeze = args
+        .freeze
+        .iter()
+        .flat_map(|f| f.prefixes().iter().map(|p| p.to_string()))
+        .collect();
+    Ok(ckpt)
+}
+
+/// The data crate's statistics holding a checkpoint's normalisation.
+fn statistics_of(norm: &mmntp_nn::Normalisation, path: &Path) -> Result<Statistics, String> {
+    let features = |v: &[f32]| -> Result<[f32; mmntp_data::FEATURES], String> {
+        v.try_into().map_err(|_| {
+            format!(
+                "{}: the normalisation has {} input statistics, the data has {} features",
+                path.display(),
+                v.len(),
+                mmntp_data::FEATURES
+            )
+        })
+    };
+    Ok(Statistics {
+        input_min: features(&norm.input_min)?,
+        input_max: features(&norm.input_max)?,
+        target_min: norm.target_min,
+        target_max: norm.target_max,
+    })
 }
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {

@@ -24,6 +24,25 @@ pub enum Variant {
     Mtp,
 }
 
+/// What the trajectory heads' Gaussians describe, how the decoder is fed, and the NLL that
+/// trains them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrajNll {
+    /// The paper's form (SPEC 2-4): step `t`'s Gaussian is over the displacement of step `t`;
+    /// training is teacher-forced (decoder input = the true previous displacement) with the
+    /// NLL of each displacement; inference feeds back its own means. Position Gaussians are
+    /// the running sums of the step Gaussians, as if the steps were independent.
+    #[default]
+    Paper,
+    /// **Deviation** (calibrated uncertainty): every decoder input is the last observed
+    /// displacement, in training and in inference alike (no teacher forcing, so no exposure
+    /// bias and no error accumulating unseen by the loss); step `t`'s mean is still a
+    /// displacement (positions are their running sum) but its sigmas and correlation are
+    /// those of the **position** at step `t`, and the NLL is taken on the positions.
+    Position,
+}
+
 /// Hyper-parameters of one MMnTP model. `Default` is the `paper` preset.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -53,6 +72,15 @@ pub struct ModelConfig {
     pub layer_norm_eps: f32,
     /// MMnTP or the MTP ablation.
     pub variant: Variant,
+    /// The trajectory output's form and loss (`paper` unless stated; checkpoints written
+    /// before the option existed are `paper`).
+    #[serde(default)]
+    pub traj_nll: TrajNll,
+    /// **Deviation** when set: each step's mean displacement is the decoder's input at that
+    /// step plus the head's output (a residual on constant velocity in `position` form, on the
+    /// previous displacement in `paper` form). Off in the paper.
+    #[serde(default)]
+    pub cv_residual: bool,
 }
 
 impl Default for ModelConfig {
@@ -78,6 +106,8 @@ impl ModelConfig {
             dropout: 0.1,
             layer_norm_eps: 1e-5,
             variant: Variant::Mmntp,
+            traj_nll: TrajNll::Paper,
+            cv_residual: false,
         }
     }
 

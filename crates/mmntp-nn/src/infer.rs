@@ -11,7 +11,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::Checkpoint;
-use crate::config::{ModelConfig, Variant, HEAD_OUTPUTS};
+use crate::config::{ModelConfig, TrajNll, Variant, HEAD_OUTPUTS};
 use crate::few_rows::{rows_times_kn, rows_times_nk, NkOperands, FEW_ROWS};
 use crate::kernels::{
     add_layer_norm, attention, linear, positional_encoding, relu, AttentionInputs,
@@ -41,8 +41,14 @@ pub struct ModePrediction {
     /// Positions `[lat, long]` in metres relative to the last observed position (road frame):
     /// the cumulative sum of the de-normalised mean displacements.
     pub positions_m: Vec<[f32; 2]>,
-    /// Per-step displacement sigmas `[lat, long]` in metres (normalised sigma times the range).
+    /// Per-step sigmas `[lat, long]` in metres (normalised sigma times the range): of the
+    /// step's displacement in the `paper` form, of the position in the `position` form.
     pub sigmas_m: Vec<[f32; 2]>,
+    /// The position Gaussian's spread at every step in metres, `[sigma_lat, sigma_long, rho]`:
+    /// the `position` form's own sigmas, or in the `paper` form the running sums of the step
+    /// Gaussians as if independent (SPEC 5: variances and covariances add).
+    #[serde(default)]
+    pub position_covariances_m: Vec<[f32; 3]>,
 }
 
 /// One target's prediction: its modes, most probable first.
@@ -518,7 +524,7 @@ impl Predictor {
                     let dm = modes_iter.next().expect("one decoded mode per row");
                     let g: Vec<StepGaussian> =
                         gaussians[r * c.pred_len..(r + 1) * c.pred_len].to_vec();
-                    let (positions_m, sigmas_m) = self.to_metres(&g);
+                    let (positions_m, sigmas_m, position_covariances_m) = self.to_metres(&g);
                     ModePrediction {
                         mode: m,
                         probability: dm.probability,
@@ -528,6 +534,7 @@ impl Predictor {
                         gaussians: g,
                         positions_m,
                         sigmas_m,
+                        position_covariances_m,
                     }
                 })
                 .collect();
@@ -537,20 +544,41 @@ impl Predictor {
         Ok(out)
     }
 
-    #[allow(clippy::needless_range_loop)]
-    fn to_metres(&self, g: &[StepGaussian]) -> (Vec<[f32; 2]>, Vec<[f32; 2]>) {
+    /// Positions, per-step sigmas and position spreads in metres (see [`ModePrediction`]).
+    #[allow(clippy::needless_range_loop, clippy::type_complexity)]
+    fn to_metres(&self, g: &[StepGaussian]) -> (Vec<[f32; 2]>, Vec<[f32; 2]>, Vec<[f32; 3]>) {
         let norm = &self.normalisation;
         let mut pos = [0.0f32; 2];
         let mut positions = Vec::with_capacity(g.len());
         let mut sigmas = Vec::with_capacity(g.len());
+        let mut spreads = Vec::with_capacity(g.len());
+        // Running variances and covariance (paper form), in f64.
+        let (mut var_lat, mut var_long, mut cov) = (0.0f64, 0.0f64, 0.0f64);
         for s in g {
             for ch in 0..2 {
                 pos[ch] += norm.denormalise_target(ch, s[ch]);
             }
             positions.push(pos);
-            sigmas.push([s[2] * norm.target_range(0), s[3] * norm.target_range(1)]);
+            let sigma = [s[2] * norm.target_range(0), s[3] * norm.target_range(1)];
+            sigmas.push(sigma);
+            spreads.push(match self.config.traj_nll {
+                TrajNll::Position => [sigma[0], sigma[1], s[4]],
+                TrajNll::Paper => {
+                    let (a, b) = (sigma[0] as f64, sigma[1] as f64);
+                    var_lat += a * a;
+                    var_long += b * b;
+                    cov += s[4] as f64 * a * b;
+                    let (sa, sb) = (var_lat.sqrt(), var_long.sqrt());
+                    let rho = if sa > 0.0 && sb > 0.0 {
+                        cov / (sa * sb)
+                    } else {
+                        0.0
+                    };
+                    [sa as f32, sb as f32, rho as f32]
+                }
+            });
         }
-        (positions, sigmas)
+        (positions, sigmas, spreads)
     }
 
     /// Encoder (eval mode) and manoeuvre generator: memory `[B*obs_len, d]`, raw manoeuvre
@@ -704,7 +732,8 @@ impl Predictor {
         let sorted_manoeuvres: Vec<u8> =
             order.iter().flat_map(|&r| manoeuvres(r)).copied().collect();
         // parts[i]: the first step at which sorted rows i - 1 and i are decoded apart (a row
-        // whose manoeuvres first differ at step j gets a different input at step j + 1).
+        // whose manoeuvres first differ at step j gets a different input at step j + 1; in
+        // the position form the inputs never differ).
         let parts: Vec<usize> = (0..rows)
             .map(|i| {
                 let (a, b) = (i.wrapping_sub(1), i);
@@ -714,6 +743,10 @@ impl Predictor {
                     || firsts[a].map(f32::to_bits) != firsts[b].map(f32::to_bits)
                 {
                     return 0;
+                }
+                if self.config.traj_nll == TrajNll::Position {
+                    // Every input is the first: the rows never part.
+                    return tp;
                 }
                 let (ma, mb) = (
                     &sorted_manoeuvres[a * tp..b * tp],
@@ -865,11 +898,21 @@ impl Predictor {
                 for (o, v) in head_out.iter_mut().enumerate() {
                     *v = crate::kernels::dot(&head.w[o * d..(o + 1) * d], last) + head.b[o];
                 }
-                let g = gaussian_from_head(&head_out);
+                let mut g = gaussian_from_head(&head_out);
+                let here = (r * tp + t) * 2;
+                if c.cv_residual {
+                    // The mean is an offset from this step's input.
+                    g[0] += tokens[here];
+                    g[1] += tokens[here + 1];
+                }
                 out[r * tp + t] = g;
                 if t + 1 < tp {
-                    tokens[(r * tp + t + 1) * 2] = g[0];
-                    tokens[(r * tp + t + 1) * 2 + 1] = g[1];
+                    // Paper: feed back the mean; position form: every input is the first.
+                    let next = match c.traj_nll {
+                        TrajNll::Paper => [g[0], g[1]],
+                        TrajNll::Position => [tokens[here], tokens[here + 1]],
+                    };
+                    tokens[here + 2..here + 4].copy_from_slice(&next);
                 }
             }
         }

@@ -1,9 +1,11 @@
-//! Teacher-forced losses (SPEC section 3): trajectory NLL with ground-truth head selection,
-//! the MMP manoeuvre loss with winner-takes-all, and the MTP ablation's loss.
+//! Training losses (SPEC section 3): trajectory NLL with ground-truth head selection, the MMP
+//! manoeuvre loss with winner-takes-all, and the MTP ablation's loss. The `paper` trajectory
+//! form is teacher-forced and scores each displacement; the `position` form feeds the last
+//! observed displacement at every step and scores the positions (see [`TrajNll`]).
 
 use mmntp_tensor::{Reduction, Tensor};
 
-use crate::config::{ModelConfig, Variant, HEAD_OUTPUTS, MANOEUVRE_CLASSES};
+use crate::config::{ModelConfig, TrajNll, Variant, HEAD_OUTPUTS, MANOEUVRE_CLASSES};
 use crate::layers::ForwardCtx;
 use crate::manoeuvre::ManoeuvreLayout;
 use crate::model::{gaussian_params, MmntpModel};
@@ -14,11 +16,15 @@ use crate::sample::TrainingSample;
 pub struct Batch {
     /// `[B, obs_len, features]`.
     pub inputs: Tensor,
-    /// Teacher forcing: `[B, pred_len, 2]`, the targets shifted by one step, the first being
-    /// the last observed displacement.
+    /// `[B, pred_len, 2]`. `paper` form (teacher forcing): the targets shifted by one step,
+    /// the first being the last observed displacement; `position` form: the last observed
+    /// displacement at every step.
     pub decoder_inputs: Tensor,
-    /// `[B, pred_len, 2]`.
+    /// `[B, pred_len, 2]` per-step displacements.
     pub targets: Tensor,
+    /// What the trajectory NLL scores, `[B, pred_len, 2]`: the displacements (`paper`) or
+    /// their running sums, the positions (`position`).
+    pub nll_targets: Tensor,
     /// `B * pred_len` per-step labels.
     pub labels: Vec<usize>,
     /// `B * (C + 1)` type targets.
@@ -40,8 +46,13 @@ impl Batch {
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for s in samples {
             inputs.extend_from_slice(&s.inputs);
-            dec.extend_from_slice(&s.history_last);
-            dec.extend_from_slice(&s.targets[..(tp - 1) * 2]);
+            match config.traj_nll {
+                TrajNll::Paper => {
+                    dec.extend_from_slice(&s.history_last);
+                    dec.extend_from_slice(&s.targets[..(tp - 1) * 2]);
+                }
+                TrajNll::Position => (0..tp).for_each(|_| dec.extend_from_slice(&s.history_last)),
+            }
             targets.extend_from_slice(&s.targets);
             labels.extend(s.labels.iter().map(|&l| l as usize));
             types.extend(s.man_types.iter().map(|&l| l as usize));
@@ -52,10 +63,15 @@ impl Batch {
             }
         }
         let c = config.change_periods;
+        let nll_targets = match config.traj_nll {
+            TrajNll::Paper => targets.clone(),
+            TrajNll::Position => running_sums(&targets, tp),
+        };
         Self {
             inputs: Tensor::new(inputs, &[b, config.obs_len, config.features]),
             decoder_inputs: Tensor::new(dec, &[b, tp, 2]),
             targets: Tensor::new(targets, &[b, tp, 2]),
+            nll_targets: Tensor::new(nll_targets, &[b, tp, 2]),
             labels,
             man_types: types,
             man_times: Tensor::new(times, &[b, c]),
@@ -72,6 +88,75 @@ impl Batch {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+}
+
+/// Running sums over the steps of `[B, tp, 2]` values (row-major).
+fn running_sums(values: &[f32], tp: usize) -> Vec<f32> {
+    let mut out = values.to_vec();
+    for row in out.chunks_exact_mut(tp * 2) {
+        for t in 1..tp {
+            for ch in 0..2 {
+                row[t * 2 + ch] += row[(t - 1) * 2 + ch];
+            }
+        }
+    }
+    out
+}
+
+/// Running sums along dimension 1 (the steps) of `x [B, T, ...]`: the product with a
+/// lower-triangular matrix of ones, differentiable through the existing ops.
+pub fn cumsum_steps(x: &Tensor) -> Tensor {
+    let shape = x.shape().to_vec();
+    let (r, t) = (shape.len(), shape[1]);
+    // Steps last: [B, rest..., T], flattened to rows of T.
+    let mut perm: Vec<usize> = (0..r).filter(|&d| d != 1).collect();
+    perm.push(1);
+    let moved = x.permute(&perm);
+    let moved_shape = moved.shape().to_vec();
+    let rows = moved.numel() / t;
+    let mut lower = vec![0.0f32; t * t];
+    for i in 0..t {
+        for j in 0..=i {
+            lower[i * t + j] = 1.0;
+        }
+    }
+    // out[row, i] = sum_j x[row, j] L[i, j] = sum_{j <= i} x[row, j].
+    let summed = moved
+        .reshape(&[rows, t])
+        .matmul_t(&Tensor::new(lower, &[t, t]))
+        .reshape(&moved_shape);
+    // Back: dimension r - 1 returns to position 1.
+    let mut back = vec![0usize; r];
+    back[0] = 0;
+    back[1] = r - 1;
+    for d in 2..r {
+        back[d] = d - 1;
+    }
+    summed.permute(&back)
+}
+
+/// The Gaussians the trajectory NLL scores, `[B, T, (modes,) 5]`, from the selected raw head
+/// outputs: [`gaussian_params`], plus the decoder inputs on the means with `cv_residual`,
+/// with the means summed over the steps into positions in the `position` form.
+pub fn trajectory_gaussians(config: &ModelConfig, raw: &Tensor, decoder_inputs: &Tensor) -> Tensor {
+    let g = gaussian_params(raw);
+    if !config.cv_residual && config.traj_nll == TrajNll::Paper {
+        return g;
+    }
+    let ax = g.rank() - 1;
+    let mut means = g.narrow(ax, 0, 2);
+    if config.cv_residual {
+        let inputs = if g.rank() == 4 {
+            decoder_inputs.unsqueeze(2)
+        } else {
+            decoder_inputs.clone()
+        };
+        means = means.add(&inputs);
+    }
+    if config.traj_nll == TrajNll::Position {
+        means = cumsum_steps(&means);
+    }
+    Tensor::cat(&[&means, &g.narrow(ax, 2, 3)], ax)
 }
 
 /// A loss and its parts (means over the batch).
@@ -110,8 +195,8 @@ pub fn mmp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     let (memory, man) = model.encode(&batch.inputs, ctx);
     let raw = model.decode(&memory, &batch.decoder_inputs, ctx);
     let selected = raw.gather(2, &batch.labels).reshape(&[b, tp, HEAD_OUTPUTS]);
-    let trajectory = gaussian_params(&selected)
-        .bivariate_nll(&batch.targets)
+    let trajectory = trajectory_gaussians(c, &selected, &batch.decoder_inputs)
+        .bivariate_nll(&batch.nll_targets)
         .mean_all();
 
     let lay = ManoeuvreLayout::new(c);
@@ -156,6 +241,8 @@ pub fn mmp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
 
 /// MTP: mode `n` is head `n` for every step; `n*` = the mode whose final position (sum of
 /// mean displacements) is closest in L1 to the truth; `L = CE(mode, n*) + NLL(n*)`.
+/// The Gaussians are [`trajectory_gaussians`], so in the `position` form the final position
+/// is the last step's mean.
 #[allow(clippy::needless_range_loop)]
 pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     let c = &model.config;
@@ -164,7 +251,8 @@ pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     let raw = model
         .decode(&memory, &batch.decoder_inputs, ctx)
         .narrow(2, 0, n);
-    let gauss = gaussian_params(&raw);
+    let gauss = trajectory_gaussians(c, &raw, &batch.decoder_inputs);
+    let summed = c.traj_nll == TrajNll::Paper;
     let (g, y) = (gauss.data(), batch.targets.data());
     let winners: Vec<usize> = (0..b)
         .map(|i| {
@@ -174,7 +262,12 @@ pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
                 for ch in 0..2 {
                     truth[ch] += y[(i * tp + t) * 2 + ch];
                     for (m, end) in ends.iter_mut().enumerate() {
-                        end[ch] += g[((i * tp + t) * n + m) * 5 + ch];
+                        let v = g[((i * tp + t) * n + m) * 5 + ch];
+                        if summed {
+                            end[ch] += v;
+                        } else {
+                            end[ch] = v;
+                        }
                     }
                 }
             }
@@ -192,7 +285,7 @@ pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     let trajectory = gauss
         .gather(2, &per_step)
         .reshape(&[b, tp, 5])
-        .bivariate_nll(&batch.targets)
+        .bivariate_nll(&batch.nll_targets)
         .mean_all();
     let manoeuvre = man
         .narrow(1, 0, n)

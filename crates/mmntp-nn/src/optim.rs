@@ -90,6 +90,18 @@ impl Adam {
         grads: &[Option<&[f32]>],
         lr: f32,
     ) {
+        self.update_selected(params, grads, &[], lr);
+    }
+
+    /// [`Self::update_all`] that leaves tensor `i` and its moments untouched where
+    /// `frozen[i]` (a shorter `frozen` freezes nothing past its end).
+    pub fn update_selected(
+        &mut self,
+        params: Vec<&mut mmntp_tensor::Tensor>,
+        grads: &[Option<&[f32]>],
+        frozen: &[bool],
+        lr: f32,
+    ) {
         use rayon::prelude::*;
         let (config, step) = (self.config, self.step);
         params
@@ -97,7 +109,9 @@ impl Adam {
             .zip(self.m.par_iter_mut())
             .zip(self.v.par_iter_mut())
             .zip(grads.par_iter())
-            .for_each(|(((p, m), v), g)| {
+            .enumerate()
+            .filter(|(i, _)| !frozen.get(*i).copied().unwrap_or(false))
+            .for_each(|(_, (((p, m), v), g))| {
                 let zeros;
                 let g = match g {
                     Some(g) => *g,
@@ -151,14 +165,33 @@ fn update_slices(
     }
 }
 
-/// Linear warm-up to `base_lr` over `warmup_steps`, then `base_lr * sqrt(warmup / step)`:
-/// both pieces give `base_lr` at `step = warmup`, so the rate is continuous there.
+/// How the learning rate falls after the warm-up.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Decay {
+    /// `base_lr * sqrt(warmup / step)` (SPEC 3).
+    #[default]
+    InverseSqrt,
+    /// Half a cosine from `base_lr` at the end of the warm-up to `final_lr` at `total_steps`,
+    /// then `final_lr`: a run of known length ends at a small rate.
+    Cosine {
+        /// Steps of the whole run, warm-up included.
+        total_steps: u64,
+        /// Rate at `total_steps` and after.
+        final_lr: f32,
+    },
+}
+
+/// Linear warm-up to `base_lr` over `warmup_steps`, then the [`Decay`]: every decay gives
+/// `base_lr` at `step = warmup`, so the rate is continuous there.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LrSchedule {
     /// Peak learning rate (1e-3).
     pub base_lr: f32,
     /// Warm-up length in optimiser steps.
     pub warmup_steps: u64,
+    /// What follows the warm-up.
+    pub decay: Decay,
 }
 
 impl LrSchedule {
@@ -166,8 +199,25 @@ impl LrSchedule {
     pub fn lr(&self, step: u64) -> f32 {
         let s = step.max(1) as f64;
         let w = self.warmup_steps.max(1) as f64;
-        let factor = if s <= w { s / w } else { (w / s).sqrt() };
-        (self.base_lr as f64 * factor) as f32
+        let base = self.base_lr as f64;
+        if s <= w {
+            return (base * s / w) as f32;
+        }
+        match self.decay {
+            Decay::InverseSqrt => (base * (w / s).sqrt()) as f32,
+            Decay::Cosine {
+                total_steps,
+                final_lr,
+            } => {
+                let total = total_steps as f64;
+                let end = final_lr as f64;
+                if s >= total || total <= w {
+                    return final_lr;
+                }
+                let progress = (s - w) / (total - w);
+                (end + (base - end) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())) as f32
+            }
+        }
     }
 }
 
@@ -204,11 +254,47 @@ mod tests {
         let s = LrSchedule {
             base_lr: 1e-3,
             warmup_steps: 100,
+            decay: Decay::InverseSqrt,
         };
         assert!((s.lr(1) - 1e-5).abs() < 1e-9);
         assert!((s.lr(50) - 5e-4).abs() < 1e-9);
         assert!((s.lr(100) - 1e-3).abs() < 1e-9);
         assert!((s.lr(101) - 1e-3 * (100f32 / 101.0).sqrt()).abs() < 1e-9);
         assert!((s.lr(400) - 5e-4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn cosine_falls_from_the_peak_to_the_final_rate() {
+        let s = LrSchedule {
+            base_lr: 1e-3,
+            warmup_steps: 10,
+            decay: Decay::Cosine {
+                total_steps: 110,
+                final_lr: 1e-5,
+            },
+        };
+        assert!((s.lr(5) - 5e-4).abs() < 1e-9);
+        assert!((s.lr(10) - 1e-3).abs() < 1e-9);
+        // Half way through the decay: the mean of the two ends.
+        assert!((s.lr(60) - (1e-3 + 1e-5) / 2.0).abs() < 1e-8);
+        // A quarter: end + (base - end) (1 + cos(pi / 4)) / 2.
+        let quarter = 1e-5 + (1e-3 - 1e-5) * 0.5 * (1.0 + std::f64::consts::FRAC_1_SQRT_2);
+        assert!((s.lr(35) as f64 - quarter).abs() < 1e-8);
+        assert_eq!(s.lr(110), 1e-5);
+        assert_eq!(s.lr(500), 1e-5);
+        assert!((11..110).all(|k| s.lr(k + 1) <= s.lr(k)));
+    }
+
+    #[test]
+    fn frozen_tensors_keep_their_values_and_moments() {
+        let mut adam = Adam::new(AdamConfig::default(), [2, 2]);
+        let mut a = mmntp_tensor::Tensor::new(vec![1.0, 2.0], &[2]);
+        let mut b = mmntp_tensor::Tensor::new(vec![3.0, 4.0], &[2]);
+        adam.begin_step();
+        let g: [&[f32]; 2] = [&[0.5, 0.5], &[0.5, 0.5]];
+        adam.update_selected(vec![&mut a, &mut b], &[Some(g[0]), Some(g[1])], &[true], 0.1);
+        assert_eq!(a.to_vec(), vec![1.0, 2.0]);
+        assert_eq!(adam.m[0], vec![0.0, 0.0]);
+        assert!((b.data()[0] - 2.9).abs() < 1e-6 && (b.data()[1] - 3.9).abs() < 1e-6);
     }
 }

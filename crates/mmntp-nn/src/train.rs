@@ -23,7 +23,7 @@ use crate::infer::Predictor;
 use crate::layers::{splitmix, ForwardCtx};
 use crate::loss::{loss, Batch};
 use crate::model::MmntpModel;
-use crate::optim::{Adam, AdamConfig, LrSchedule};
+use crate::optim::{Adam, AdamConfig, Decay, LrSchedule};
 use crate::params::ParamStore;
 use crate::sample::{Normalisation, TrainingSample};
 use crate::NnError;
@@ -49,6 +49,17 @@ pub struct TrainConfig {
     pub adam: AdamConfig,
     /// Where `best.safetensors`, `last.safetensors` and `last.train.safetensors` go.
     pub out_dir: Option<PathBuf>,
+    /// The learning rate after the warm-up (SPEC 3: inverse square root).
+    #[serde(default)]
+    pub decay: Decay,
+    /// Stop after this many optimiser steps in total (the epoch under way is validated and
+    /// counted as done).
+    #[serde(default)]
+    pub max_steps: Option<u64>,
+    /// Parameters whose names start with one of these prefixes are frozen: no Adam update
+    /// (e.g. `encoder_embedding` and `transformer_encoder` for `--freeze encoder`).
+    #[serde(default)]
+    pub freeze: Vec<String>,
 }
 
 impl Default for TrainConfig {
@@ -63,6 +74,9 @@ impl Default for TrainConfig {
             threads: 2,
             adam: AdamConfig::default(),
             out_dir: None,
+            decay: Decay::InverseSqrt,
+            max_steps: None,
+            freeze: Vec::new(),
         }
     }
 }
@@ -189,7 +203,25 @@ impl Trainer {
         LrSchedule {
             base_lr: self.train_config.lr,
             warmup_steps: self.train_config.warmup_steps,
+            decay: self.train_config.decay,
         }
+    }
+
+    /// Whether each parameter (in [`MmntpModel::params`] order) is frozen.
+    pub fn frozen(&self) -> Vec<bool> {
+        let prefixes = &self.train_config.freeze;
+        self.model
+            .params()
+            .iter()
+            .map(|(name, _)| prefixes.iter().any(|p| name.starts_with(p.as_str())))
+            .collect()
+    }
+
+    /// Whether the step budget (`max_steps`) is spent.
+    pub fn steps_exhausted(&self) -> bool {
+        self.train_config
+            .max_steps
+            .is_some_and(|m| self.adam.step >= m)
     }
 
     fn epoch_order(&self, n: usize, epoch: usize) -> Vec<usize> {
@@ -254,11 +286,16 @@ impl Trainer {
         }
         drop(params);
         let lr = self.schedule().lr(step);
+        let frozen = if self.train_config.freeze.is_empty() {
+            Vec::new()
+        } else {
+            self.frozen()
+        };
         self.adam.begin_step();
         let grad_data: Vec<Option<&[f32]>> =
             grads.iter().map(|g| g.as_ref().map(|g| g.data())).collect();
         self.adam
-            .update_all(self.model.params_mut(), &grad_data, lr);
+            .update_selected(self.model.params_mut(), &grad_data, &frozen, lr);
         Ok(loss_value)
     }
 
@@ -334,7 +371,7 @@ impl Trainer {
             .enumerate()
             .try_for_each(|(i, s)| s.validate(&self.model.config, i))?;
         let mut stopped_early = false;
-        while self.state.epoch < self.train_config.epochs {
+        while self.state.epoch < self.train_config.epochs && !self.steps_exhausted() {
             if self.state.epochs_since_best >= self.train_config.patience
                 && self.state.best_val.is_some()
             {
@@ -348,7 +385,7 @@ impl Trainer {
                     step: self.adam.step,
                     loss,
                 });
-                if finished {
+                if finished || self.steps_exhausted() {
                     break;
                 }
             }

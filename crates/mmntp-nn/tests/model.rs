@@ -7,7 +7,9 @@ use mmntp_nn::layers::ForwardCtx;
 use mmntp_nn::loss::{loss, Batch};
 use mmntp_nn::model::gaussian_params;
 use mmntp_nn::train::{TrainConfig, TrainEvent, Trainer};
-use mmntp_nn::{MmntpModel, ModelConfig, Normalisation, ParamStore, Predictor, Variant};
+use mmntp_nn::{
+    MmntpModel, ModelConfig, Normalisation, ParamStore, Predictor, TrajNll, Variant,
+};
 use mmntp_tensor::Tensor;
 
 fn tiny() -> ModelConfig {
@@ -312,4 +314,182 @@ fn fit_validates_keeps_the_best_and_stops_on_patience() {
     let best = mmntp_nn::load_checkpoint(&dir.path().join("best.safetensors")).unwrap();
     assert_eq!(best.params, t.model.to_store());
     assert!(dir.path().join("last.train.safetensors").exists());
+}
+
+/// The `position` form with the constant-velocity residual (the short runs' form).
+fn position_form(c: ModelConfig) -> ModelConfig {
+    ModelConfig {
+        traj_nll: TrajNll::Position,
+        cv_residual: true,
+        ..c
+    }
+}
+
+#[test]
+fn whole_model_gradient_check_position_form() {
+    gradient_check(position_form(tiny()));
+    gradient_check(ModelConfig {
+        cv_residual: true,
+        ..tiny()
+    });
+}
+
+#[test]
+fn whole_model_gradient_check_position_form_mtp() {
+    gradient_check(position_form(ModelConfig {
+        variant: Variant::Mtp,
+        layers: 1,
+        ..tiny()
+    }));
+}
+
+#[test]
+fn cumsum_steps_is_the_running_sum_over_steps() {
+    let (b, t, m) = (2, 4, 3);
+    let x: Vec<f32> = (0..b * t * m * 2).map(|i| common::value(i) - 0.5).collect();
+    let sums = mmntp_nn::loss::cumsum_steps(&Tensor::new(x.clone(), &[b, t, m, 2])).to_vec();
+    for i in 0..b {
+        for k in 0..m * 2 {
+            let mut acc = 0.0f32;
+            for s in 0..t {
+                let at = (i * t + s) * m * 2 + k;
+                acc += x[at];
+                assert!((sums[at] - acc).abs() < 1e-6, "[{i}, {s}, {k}]");
+            }
+        }
+    }
+}
+
+/// In the position form every decoder input is the last observed displacement, so the
+/// autograd decoder fed that sequence must give the predictor's Gaussians; with the residual
+/// the means are the input plus the head, and the predictor's position spreads are its own
+/// sigmas (not running sums).
+#[test]
+fn inference_kernel_matches_the_autograd_forward_in_the_position_form() {
+    let c = position_form(common::medium());
+    let store = ParamStore::init(&c, 4);
+    let model = MmntpModel::new(&c, &store);
+    let predictor = Predictor::from_parts(&c, &Normalisation::identity(18), &store, 2);
+    let samples = common::samples(&c, 3, 3);
+    let windows: Vec<f32> = samples.iter().flat_map(|s| s.inputs.clone()).collect();
+    let last: Vec<[f32; 2]> = samples.iter().map(|s| s.history_last).collect();
+    let preds = predictor.predict(&windows, &last).unwrap();
+    let mut worst = 0.0f32;
+    for (b, p) in preds.iter().enumerate() {
+        let x = Tensor::new(samples[b].inputs.clone(), &[1, c.obs_len, c.features]);
+        let (memory, _) = mmntp_tensor::no_grad(|| model.encode(&x, &ForwardCtx::eval()));
+        let y_in: Vec<f32> = (0..c.pred_len).flat_map(|_| last[b]).collect();
+        let y_in = Tensor::new(y_in, &[1, c.pred_len, 2]);
+        let raw = mmntp_tensor::no_grad(|| model.decode(&memory, &y_in, &ForwardCtx::eval()));
+        for m in &p.modes {
+            let idx: Vec<usize> = m.step_manoeuvres.iter().map(|&l| l as usize).collect();
+            let g = gaussian_params(&raw.gather(2, &idx)).to_vec();
+            let mut pos = [0.0f32; 2];
+            for (t, step) in m.gaussians.iter().enumerate() {
+                let expected = [
+                    g[t * 5] + last[b][0],
+                    g[t * 5 + 1] + last[b][1],
+                    g[t * 5 + 2],
+                    g[t * 5 + 3],
+                    g[t * 5 + 4],
+                ];
+                for k in 0..5 {
+                    worst = worst.max((step[k] - expected[k]).abs());
+                }
+                pos[0] += expected[0];
+                pos[1] += expected[1];
+                worst = worst.max((m.positions_m[t][0] - pos[0]).abs());
+                worst = worst.max((m.positions_m[t][1] - pos[1]).abs());
+                let spread = m.position_covariances_m[t];
+                worst = worst.max((spread[0] - expected[2]).abs());
+                worst = worst.max((spread[2] - expected[4]).abs());
+            }
+        }
+    }
+    assert!(worst < 1e-5, "max difference {worst}");
+}
+
+/// The paper form's position spreads are the running sums of the step Gaussians.
+#[test]
+fn paper_form_position_spreads_are_running_sums() {
+    let c = common::medium();
+    let store = ParamStore::init(&c, 5);
+    let predictor = Predictor::from_parts(&c, &Normalisation::identity(18), &store, 1);
+    let samples = common::samples(&c, 1, 8);
+    let p = predictor
+        .predict(&samples[0].inputs, &[samples[0].history_last])
+        .unwrap();
+    let m = &p[0].modes[0];
+    let (mut va, mut vb, mut cov) = (0.0f64, 0.0f64, 0.0f64);
+    for (g, s) in m.gaussians.iter().zip(&m.position_covariances_m) {
+        va += (g[2] as f64).powi(2);
+        vb += (g[3] as f64).powi(2);
+        cov += g[4] as f64 * g[2] as f64 * g[3] as f64;
+        assert!((s[0] as f64 - va.sqrt()).abs() < 1e-5);
+        assert!((s[1] as f64 - vb.sqrt()).abs() < 1e-5);
+        assert!((s[2] as f64 - cov / (va.sqrt() * vb.sqrt())).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn frozen_parameters_stay_bit_identical() {
+    let c = position_form(ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ff: 16,
+        man_hidden: 8,
+        ..ModelConfig::small()
+    });
+    let data = common::samples(&c, 12, 9);
+    let tc = TrainConfig {
+        batch_size: 4,
+        threads: 1,
+        freeze: vec!["encoder_embedding.".into(), "transformer_encoder.".into()],
+        ..TrainConfig::default()
+    };
+    let start = ParamStore::init(&c, 3);
+    let mut t = Trainer::from_store(&c, Normalisation::identity(18), tc, &start);
+    t.run_steps(&data, 3, &mut |_| {}).unwrap();
+    let after = t.model.to_store();
+    let (mut frozen, mut moved) = (0, 0);
+    for (a, b) in start.iter().zip(after.iter()) {
+        if a.name.starts_with("encoder_embedding.") || a.name.starts_with("transformer_encoder.")
+        {
+            assert_eq!(a.data, b.data, "{} changed", a.name);
+            frozen += 1;
+        } else if a.data != b.data {
+            moved += 1;
+        }
+    }
+    assert!(frozen >= 8, "{frozen} frozen tensors");
+    assert!(moved > 10, "only {moved} tensors trained");
+}
+
+#[test]
+fn max_steps_ends_the_run_and_cosine_reaches_the_final_rate() {
+    let c = position_form(ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ff: 16,
+        man_hidden: 8,
+        ..ModelConfig::small()
+    });
+    let (train, val) = (common::samples(&c, 16, 6), common::samples(&c, 4, 7));
+    let tc = TrainConfig {
+        batch_size: 4,
+        epochs: 10,
+        threads: 1,
+        warmup_steps: 2,
+        max_steps: Some(6),
+        decay: mmntp_nn::optim::Decay::Cosine {
+            total_steps: 6,
+            final_lr: 1e-5,
+        },
+        ..TrainConfig::default()
+    };
+    let mut t = Trainer::new(&c, Normalisation::identity(18), tc).unwrap();
+    let report = t.fit(&train, &val, &mut |_| {}).unwrap();
+    // 4 batches per epoch: epoch 0 whole, epoch 1 cut after 2 steps and validated.
+    assert_eq!((report.steps, report.epochs), (6, 2));
+    assert_eq!(t.schedule().lr(6), 1e-5);
 }
