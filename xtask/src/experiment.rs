@@ -77,17 +77,19 @@ stopping, so the default run takes about 10 minutes on 2 cores.
 Short-run protocol of the small preset (written to short-run.toml and passed to every
 `mmntp train`; --preset paper trains with the SPEC's settings instead, the paper's protocol;
 the SPEC's defaults are for long runs, these are for a few thousand CPU steps):
-  dropout 0        the runs under-fit, they do not over-fit; at d = 64, dropout on the
-                   decoder's input embedding blurs the last displacement that the decoder
-                   must reproduce to centimetres, and autoregressive decoding compounds
-                   the blur over 25 steps into metres at 5 s.
-  warm-up 30       the learning rate peaks at once and decays as 1/sqrt(step) (about 1e-4
-                   after 3000 steps): a high late learning rate leaves a small per-step
-                   bias in the displacements that decoding also compounds (with a 300-step
-                   warm-up, validation jumped between 1.5 and 5.6 m from epoch to epoch).
-  1000 val windows validation on a fixed, evenly spaced subset: cheap enough to run each
-                   epoch, the same windows every time.
-  patience 6       the clock, not the patience, ends these runs.
+  traj_nll position  every decoder input is the last observed displacement and each step's
+                   Gaussian is over the position, trained with the NLL of the positions
+                   (a deviation; the paper's teacher-forced per-step displacement NLL made
+                   sigmas of the next displacement given the true previous one, then summed
+                   them as if independent while autoregressive errors accumulate: meanNLL
+                   at 5 s 31-1786 nats, no truth inside the 1-sigma ellipse on real scenes).
+  cv_residual      each mean displacement is the last observed one plus the head's output.
+  dropout 0        the runs under-fit, they do not over-fit.
+  1500 steps       cosine decay from 1e-3 (after a 30-step warm-up) to 1e-5 at step 1500,
+                   so every run ends at a small rate: the inverse-sqrt schedule left a high
+                   late rate and validation jumped between 1.2 and 2.1 m from one epoch to
+                   the next; patience 50 (the step budget ends the run; --minutes is a cap).
+  1000 val windows validation on a fixed, evenly spaced subset, the same windows every time.
 The simulated default is prepared with `mmntp prepare --no-balance`: the synthetic highway
 changes lanes so often that the lane-change windows alone hold as many LK steps as LC steps,
 so the SPEC's balancing (item 1.2.10) would keep no pure lane-keep window and the model would
@@ -97,25 +99,28 @@ predict a lane change for nearly every vehicle of the (unbalanced) test split. R
 /// Settings for the short CPU runs; the reasons are in [`HELP`] and in the file itself, which
 /// sits beside the results.
 const SHORT_RUN_CONFIG: &str = "\
-# `cargo xtask train-and-evaluate`'s protocol for short CPU runs (a few thousand optimiser
-# steps per model; the SPEC's defaults are for the paper's long GPU runs). Measured on the
-# default synthetic highway with MMnTP-N1, d 64, about 2400 steps (see the xtask's --help).
+# `cargo xtask train-and-evaluate`'s protocol for short CPU runs (1500 optimiser steps per
+# model; the SPEC's defaults are for the paper's long GPU runs). See the xtask's --help.
 
 [model]
-# The runs under-fit rather than over-fit. At d = 64, dropout on the decoder's input embedding
-# blurs the last displacement the decoder must reproduce: teacher-forced one-step
-# longitudinal error 0.08 m with dropout 0.1, 0.025 m with 0 (copying the previous step:
-# 0.014 m); autoregressive decoding compounds it over 25 steps.
+# Deviation from the paper (its form: traj_nll = \"paper\"): every decoder input is the last
+# observed displacement, each step's Gaussian is over the position at that step and the NLL
+# is taken on positions, so the sigmas see the error that builds up over 5 s.
+traj_nll = \"position\"
+# Each mean displacement = the last observed displacement + the head's output.
+cv_residual = true
+# The runs under-fit rather than over-fit.
 dropout = 0.0
 
 [training]
-# Peak after 30 steps, then 1/sqrt(step): 2e-4 after 600 steps, 1e-4 after 3000. With a
-# 300-step warm-up (4e-4 after 1800 steps) validation minRMSE-1 at 5 s jumped between 1.5 and
-# 5.6 m from one epoch to the next: a high late rate leaves a per-step displacement bias
-# (0.035 m measured) that decoding compounds into metres.
+# Peak 1e-3 after 30 steps, then half a cosine down to 1e-5 at step 1500: the run ends at a
+# small rate instead of the inverse square root's 1e-4 and more.
 warmup_steps = 30
-# The clock (--max-minutes), not the patience, ends these runs.
-patience = 6
+max_steps = 1500
+lr_decay = \"cosine\"
+final_lr = 1e-5
+# The step budget, not the patience, ends these runs.
+patience = 50
 # A fixed, evenly spaced validation subset: cheap enough for every epoch, same windows each time.
 max_val_samples = 1000
 ";

@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! cargo run --release -p mmntp-cli --example calibration -- \
-//!     --data DATASET [--split test|val|train] [--ridge-from TRAIN_DATASET] [--max N] CK...
+//!     --data DATASET [--split test|val|train|all] [--ridge-from TRAIN_DATASET] [--max N] CK...
 //! ```
 //!
 //! Per model: cumulative minRMSE-1 and minRMSE-N (< 5 s, m), the mixture meanNLL at 5 s
@@ -126,7 +126,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn main() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
-    let (mut data, mut split, mut ridge_from, mut max) = (None, Split::Test, None, usize::MAX);
+    let (mut data, mut split, mut ridge_from, mut max) =
+        (None, Some(Split::Test), None, usize::MAX);
     let mut checkpoints = Vec::new();
     while let Some(a) = args.next() {
         let mut value = || args.next().ok_or_else(|| format!("{a} needs a value"));
@@ -136,30 +137,33 @@ fn main() -> Result<(), String> {
             "--max" => max = value()?.parse().map_err(|e| format!("--max: {e}"))?,
             "--split" => {
                 split = match value()?.as_str() {
-                    "train" => Split::Train,
-                    "val" => Split::Val,
-                    _ => Split::Test,
+                    "train" => Some(Split::Train),
+                    "val" => Some(Split::Val),
+                    "all" => None,
+                    _ => Some(Split::Test),
                 }
             }
             _ => checkpoints.push(PathBuf::from(a)),
         }
     }
     let data = data.ok_or("--data DATASET is required")?;
-    let ds = Dataset::load_splits(&data, &[split]).map_err(|e| e.to_string())?;
-    let windows = match split {
-        Split::Train => &ds.train,
-        Split::Val => &ds.val,
-        Split::Test => &ds.test,
+    let ds = Dataset::load_splits(&data, &split.map_or(Split::ALL.to_vec(), |s| vec![s]))
+        .map_err(|e| e.to_string())?;
+    let windows = &match split {
+        Some(Split::Train) => ds.train.clone(),
+        Some(Split::Val) => ds.val.clone(),
+        Some(Split::Test) => ds.test.clone(),
+        None => {
+            let mut all = ds.train.clone();
+            all.append(ds.val.clone());
+            all.append(ds.test.clone());
+            all
+        }
     };
     let idx = glue::subset(windows.len(), Some(max));
     let truths: Vec<Vec<[f64; 2]>> = idx.iter().map(|&w| truth_positions(windows, w)).collect();
     let tp = windows.predicted;
-    println!(
-        "{} windows of {} ({:?})",
-        idx.len(),
-        data.display(),
-        split
-    );
+    println!("{} windows of {} ({:?})", idx.len(), data.display(), split);
     println!(
         "{:<14} {:>7} {:>7} {:>8} | {:>17} {:>17} {:>17} | {:>8} {:>8} {:>8}",
         "model",
@@ -195,7 +199,10 @@ fn main() -> Result<(), String> {
         let ckpt = load_checkpoint(ck).map_err(|e| e.to_string())?;
         let stats = statistics(&ckpt.normalisation);
         first_norm.get_or_insert_with(|| stats.clone());
-        let raw: Vec<f32> = idx.iter().flat_map(|&w| windows.input(w).to_vec()).collect();
+        let raw: Vec<f32> = idx
+            .iter()
+            .flat_map(|&w| windows.input(w).to_vec())
+            .collect();
         let normalised = stats.normalised(&raw);
         let last: Vec<[f32; 2]> = idx
             .iter()
@@ -296,11 +303,7 @@ fn main() -> Result<(), String> {
                 .map(|s| {
                     let mut p = [0.0f64; 2];
                     for (ch, v) in p.iter_mut().enumerate() {
-                        *v = f
-                            .iter()
-                            .zip(&beta)
-                            .map(|(x, b)| x * b[s * 2 + ch])
-                            .sum();
+                        *v = f.iter().zip(&beta).map(|(x, b)| x * b[s * 2 + ch]).sum();
                     }
                     p
                 })

@@ -6,8 +6,8 @@ use std::time::Instant;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use mmntp_data::{Dataset, Split, Statistics};
-use mmntp_nn::train::FitReport;
 use mmntp_nn::optim::Decay;
+use mmntp_nn::train::FitReport;
 use mmntp_nn::{ModelConfig, TrainConfig, TrainEvent, Trainer, TrajNll, Variant};
 use serde::{Deserialize, Serialize};
 

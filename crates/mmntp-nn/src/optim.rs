@@ -292,7 +292,12 @@ mod tests {
         let mut b = mmntp_tensor::Tensor::new(vec![3.0, 4.0], &[2]);
         adam.begin_step();
         let g: [&[f32]; 2] = [&[0.5, 0.5], &[0.5, 0.5]];
-        adam.update_selected(vec![&mut a, &mut b], &[Some(g[0]), Some(g[1])], &[true], 0.1);
+        adam.update_selected(
+            vec![&mut a, &mut b],
+            &[Some(g[0]), Some(g[1])],
+            &[true],
+            0.1,
+        );
         assert_eq!(a.to_vec(), vec![1.0, 2.0]);
         assert_eq!(adam.m[0], vec![0.0, 0.0]);
         assert!((b.data()[0] - 2.9).abs() < 1e-6 && (b.data()[1] - 3.9).abs() < 1e-6);

@@ -7,9 +7,7 @@ use mmntp_nn::layers::ForwardCtx;
 use mmntp_nn::loss::{loss, Batch};
 use mmntp_nn::model::gaussian_params;
 use mmntp_nn::train::{TrainConfig, TrainEvent, Trainer};
-use mmntp_nn::{
-    MmntpModel, ModelConfig, Normalisation, ParamStore, Predictor, TrajNll, Variant,
-};
+use mmntp_nn::{MmntpModel, ModelConfig, Normalisation, ParamStore, Predictor, TrajNll, Variant};
 use mmntp_tensor::Tensor;
 
 fn tiny() -> ModelConfig {
@@ -453,8 +451,7 @@ fn frozen_parameters_stay_bit_identical() {
     let after = t.model.to_store();
     let (mut frozen, mut moved) = (0, 0);
     for (a, b) in start.iter().zip(after.iter()) {
-        if a.name.starts_with("encoder_embedding.") || a.name.starts_with("transformer_encoder.")
-        {
+        if a.name.starts_with("encoder_embedding.") || a.name.starts_with("transformer_encoder.") {
             assert_eq!(a.data, b.data, "{} changed", a.name);
             frozen += 1;
         } else if a.data != b.data {
