@@ -21,13 +21,17 @@ fn loss_of(config: &ModelConfig, store: &ParamStore, batch: &Batch) -> f32 {
 }
 
 fn gradient_check(config: ModelConfig) {
+    gradient_check_with(config, 3e-3);
+}
+
+/// [`gradient_check`] with central differences of step `eps`.
+fn gradient_check_with(config: ModelConfig, eps: f32) {
     let samples = common::samples(&config, 3, 0);
     let refs: Vec<_> = samples.iter().collect();
     let batch = Batch::new(&config, &refs);
     let store = ParamStore::init(&config, 21);
     let model = MmntpModel::new(&config, &store);
     let grads = loss(&model, &batch, &ForwardCtx::eval()).total.backward();
-    let eps = 3e-3f32;
     let mut checked = 0;
     for (i, (name, t)) in model.params().iter().enumerate() {
         let analytic = grads
@@ -325,7 +329,15 @@ fn position_form(c: ModelConfig) -> ModelConfig {
 
 #[test]
 fn whole_model_gradient_check_position_form() {
-    gradient_check(position_form(tiny()));
+    // 8 predicted steps: the position NLL sums the steps' means, and over 25 steps its
+    // curvature (the error of a central difference in f32) outgrows the check's tolerance.
+    gradient_check_with(
+        position_form(ModelConfig {
+            pred_len: 8,
+            ..tiny()
+        }),
+        2e-3,
+    );
     gradient_check(ModelConfig {
         cv_residual: true,
         ..tiny()
