@@ -126,12 +126,13 @@ pub fn cumsum_steps(x: &Tensor) -> Tensor {
         .matmul_t(&Tensor::new(lower, &[t, t]))
         .reshape(&moved_shape);
     // Back: dimension r - 1 returns to position 1.
-    let mut back = vec![0usize; r];
-    back[0] = 0;
-    back[1] = r - 1;
-    for d in 2..r {
-        back[d] = d - 1;
-    }
+    let back: Vec<usize> = (0..r)
+        .map(|d| match d {
+            0 => 0,
+            1 => r - 1,
+            _ => d - 1,
+        })
+        .collect();
     summed.permute(&back)
 }
 
