@@ -63,6 +63,7 @@ fn ridge_features(windows: &WindowSet, normalised: &[f32], w: usize) -> Vec<f64>
 }
 
 /// Solves `(X^T X + lambda I) B = X^T Y` by Cholesky; returns `B` `[features, outputs]`.
+#[allow(clippy::needless_range_loop)]
 fn ridge_fit(x: &[Vec<f64>], y: &[Vec<f64>], lambda: f64) -> Vec<Vec<f64>> {
     let (p, q) = (x[0].len(), y[0].len());
     let mut a = vec![vec![0.0f64; p]; p];

@@ -48,7 +48,7 @@ fn init_keeps_weights_and_normalisation_and_freeze_keeps_the_encoder() {
     let other = root.join("other");
     std::fs::create_dir_all(&other).unwrap();
     let (synthetic, _) = mmntp_data::write_synthetic(
-        &other.join("recordings"),
+        other.join("recordings"),
         "01",
         &SimulationConfig {
             seed: 12,
