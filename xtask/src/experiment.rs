@@ -174,7 +174,18 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
             let (format, input) = match &o.data {
                 Some((format, path)) => (format.clone(), path.clone()),
                 None => {
-                    mmntp(&["simulate", "--out", &out("recordings"), "--seed", &o.seed])?;
+                    // One recording of each traffic profile (see `mmntp simulate --help`).
+                    mmntp(&[
+                        "simulate",
+                        "--out",
+                        &out("recordings"),
+                        "--seed",
+                        &o.seed,
+                        "--recordings",
+                        "5",
+                        "--minutes",
+                        "2",
+                    ])?;
                     ("highd".to_string(), out("recordings"))
                 }
             };
@@ -235,6 +246,9 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
         "evaluate",
         "--data",
         &dataset,
+        // An evenly spaced subset keeps the scoring within the main job's budget.
+        "--max-samples",
+        "6000",
         "--out",
         &o.out.to_str().unwrap_or("."),
     ];
