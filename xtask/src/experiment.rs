@@ -1,9 +1,9 @@
 //! `cargo xtask train-and-evaluate`: the paper's experiment end to end through the `mmntp` CLI.
 //!
 //! simulate (or read real data) -> prepare -> train N = 1, 3, 6 and the MTP variant ->
-//! evaluate all with the constant-velocity baseline -> tables, curves and scene plots in one
-//! folder. Each step is a plain `mmntp` command, printed before it runs, so a user can repeat
-//! any of them by hand.
+//! evaluate all with the constant-velocity and linear baselines -> tables, curves and scene
+//! plots in one folder. Each step is a plain `mmntp` command, printed before it runs, so a
+//! user can repeat any of them by hand.
 
 use crate::{cargo, project_root, run};
 use std::path::{Path, PathBuf};
@@ -67,7 +67,9 @@ usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH | --datase
 
 With no argument: simulate the embedded synthetic highway, prepare it, train the `small`
 preset with N = 1, 3, 6 and the MTP variant, evaluate them beside the constant-velocity
-baseline and write tables, curves and scene plots to out/train-and-evaluate/.
+baseline (CV, from the recorded velocity) and the linear baseline (Linear, a ridge regression
+fitted on the training split by `mmntp train`, linear.json) and write tables, curves and scene
+plots to out/train-and-evaluate/.
 --data highd:DIR (or ngsim:, commonroad:, exid:) runs the same protocol on real recordings;
 --dataset DIR skips simulate and prepare and uses a prepared dataset directory.
 Each model trains for at most --minutes M wall-clock minutes (default 2 with the small
@@ -207,12 +209,22 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
         checkpoints.push(format!("{run_dir}/best.safetensors"));
     }
 
+    // Every run fits the same linear baseline on the same data (deterministic); the main
+    // job's folder keeps the first one's.
+    let linear = out("linear.json");
+    let fitted = o.out.join("runs").join(MODELS[0].0).join("linear.json");
+    let tmp = format!("{linear}.tmp");
+    std::fs::copy(&fitted, &tmp)
+        .and_then(|_| std::fs::rename(&tmp, &linear))
+        .map_err(|e| format!("cannot copy {} to {linear}: {e}", fitted.display()))?;
     let mut eval = vec![
         "evaluate",
         "--data",
         &dataset,
         "--out",
         &o.out.to_str().unwrap_or("."),
+        "--baseline",
+        &linear,
     ];
     eval.push("--checkpoint");
     eval.extend(checkpoints.iter().map(String::as_str));
@@ -243,6 +255,7 @@ fn report(out: &Path, seconds: f64) {
         "tables.txt",
         "tables.md",
         "results.json",
+        "linear.json",
         "scenes/",
         "runs/<model>/training.svg",
         "runs/<model>/best.safetensors",

@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use mmntp_data::{Dataset, WindowSet};
 use mmntp_metrics::{
-    balance_by_manoeuvre, evaluate, EvalConfig, Evaluation, GroundTruth, Prediction, Report,
+    balance_by_manoeuvre, evaluate, EvalConfig, Evaluation, GroundTruth, LinearBaseline,
+    Prediction, Report,
 };
 use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
 
@@ -17,7 +18,9 @@ use crate::train::{run_name, write_atomic};
 #[command(after_help = "\
 Prints Table I (minRMSE-K, both conventions), Table II (maxACC-K on a test set balanced by \
 manoeuvre), Table III (ablation over N: minRMSE-K and meanNLL), Table IV (minRMSE-1..3, div_2, \
-div_3, CollisionRate, OffroadRate) and the per-manoeuvre breakdown. With --out: tables.txt, \
+div_3, CollisionRate, OffroadRate), the per-manoeuvre breakdown, minADE/minFDE and the Coverage \
+table (calibration of the most probable mode). CV (from the recorded velocity where the format \
+has one) and, with --baseline, Linear are scored beside the checkpoints. With --out: tables.txt, \
 tables.md and results.json. Model names come from the run.json beside each checkpoint \
 (`mmntp train --name`), else from its configuration (MMnTP-N6, MMnTP-MTP-N3, ...).")]
 pub struct EvaluateArgs {
@@ -25,8 +28,12 @@ pub struct EvaluateArgs {
     #[arg(long)]
     data: PathBuf,
     /// One or more checkpoints (`.safetensors`).
-    #[arg(long, num_args = 1.., required = true)]
+    #[arg(long, num_args = 1.., required_unless_present = "baseline")]
     checkpoint: Vec<PathBuf>,
+    /// Linear-baseline files (`linear.json`, written by `mmntp train` into its run
+    /// directory) scored as the model `Linear`.
+    #[arg(long, num_args = 1..)]
+    baseline: Vec<PathBuf>,
     /// Directory for tables.txt, tables.md and results.json.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -69,6 +76,42 @@ pub fn load_for(path: &Path, dataset: &Dataset) -> Result<Checkpoint, String> {
     Ok(ckpt)
 }
 
+/// Loads linear-baseline files and checks they fit `windows`; names them `Linear`,
+/// `Linear#2`, ...
+pub fn load_baselines(
+    paths: &[PathBuf],
+    windows: &WindowSet,
+) -> Result<Vec<(String, LinearBaseline, PathBuf)>, String> {
+    paths
+        .iter()
+        .enumerate()
+        .map(|(i, path)| {
+            let baseline = LinearBaseline::load(path).map_err(|e| e.to_string())?;
+            baseline
+                .check_layout(windows.observed, mmntp_data::FEATURES, windows.predicted)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+            let name = match i {
+                0 => "Linear".to_string(),
+                _ => format!("Linear#{}", i + 1),
+            };
+            Ok((name, baseline, path.clone()))
+        })
+        .collect()
+}
+
+/// One line saying what a linear baseline is, for the tables.
+pub fn linear_note(name: &str, b: &LinearBaseline) -> String {
+    format!(
+        "{name} = ridge regression from the {} x {} raw inputs and the history ({}) to the \
+         future positions, lambda {:e} chosen on {} validation windows, fitted on {} training \
+         windows; its Gaussian is the per-step residual spread on the validation split",
+        b.layout.observed,
+        b.layout.features,
+        b.layout.history.name(),
+        b.lambda, b.n_val, b.n_train
+    )
+}
+
 pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     let dataset = Dataset::load(&args.data).map_err(|e| e.to_string())?;
     let test = &dataset.test;
@@ -88,6 +131,7 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         // Tables key rows by model name, so two checkpoints of the same configuration
         // (best and last, two seeds) get distinct names.
         while name == "CV"
+            || name == "Linear"
             || models
                 .iter()
                 .any(|(n, _): &(String, Checkpoint)| *n == name)
@@ -97,6 +141,7 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         }
         models.push((name, ckpt));
     }
+    let baselines = load_baselines(&args.baseline, test)?;
     let indices = glue::subset(test.len(), args.max_samples);
     let truths: Vec<GroundTruth> = indices
         .iter()
@@ -118,6 +163,18 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     let (cv_all, cv_bal) = score("CV", &cv)?;
     let mut evaluations = vec![cv_all];
     let mut balanced_evals = vec![cv_bal];
+    let mut notes = vec![glue::constant_velocity_note(test, &indices)];
+    for (name, baseline, path) in &baselines {
+        let preds = indices
+            .iter()
+            .map(|&w| glue::linear_prediction(baseline, test, w))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let (all, bal) = score(name, &preds)?;
+        evaluations.push(all);
+        balanced_evals.push(bal);
+        notes.push(linear_note(name, baseline));
+    }
     for (name, ckpt) in &models {
         let started = std::time::Instant::now();
         let preds = predict_windows(ckpt, test, &dataset.statistics, &indices, args.threads)?;
@@ -134,7 +191,9 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         evaluations.push(all);
         balanced_evals.push(bal);
     }
-    let report = Report::new(evaluations).with_balanced(balanced_evals);
+    let report = Report::new(evaluations)
+        .with_balanced(balanced_evals)
+        .with_notes(notes);
     let text = format!(
         "test split of {}: {} windows ({} in the manoeuvre-balanced subset: {} per class)\n\n{}",
         args.data.display(),

@@ -10,8 +10,9 @@
 
 use mmntp_data::{Statistics, WindowSet, FEATURES};
 use mmntp_metrics::{
-    constant_velocity_from_displacement, Covariance, GroundTruth, LateralBounds, Manoeuvre, Mode,
-    Position, Prediction, RoadBounds, StepGaussian, TimeGrid, VehicleBox, VehicleSize,
+    constant_velocity_from_displacement, Covariance, GroundTruth,
+    LateralBounds, LinearBaseline, LinearLayout, LinearSample, LinearWindow, Manoeuvre, Mode,
+    Position, Prediction, RoadBounds, StepGaussian, TimeGrid, VehicleBox, VehicleSize, Velocity,
 };
 use mmntp_nn::{ModelConfig, Normalisation, TrainingSample};
 
@@ -171,14 +172,83 @@ pub fn time_grid(windows: &WindowSet) -> TimeGrid {
     }
 }
 
-/// The constant-velocity baseline of window `w`.
+/// The constant-velocity baseline of window `w`: the recorded velocity at the last
+/// observed step where the recording's format has one, else the last observed displacement
+/// over one step.
 pub fn constant_velocity(windows: &WindowSet, w: usize) -> Prediction {
-    let [lat, long] = last_displacement(windows, w);
-    constant_velocity_from_displacement(
-        Position::new(lat as f64, long as f64),
-        STEP_S,
-        &time_grid(windows),
-    )
+    let time = time_grid(windows);
+    match windows.recorded_velocity(w) {
+        Some([lat, long]) => mmntp_metrics::constant_velocity(
+            Velocity {
+                lat: lat as f64,
+                long: long as f64,
+            },
+            &time,
+        ),
+        None => {
+            let [lat, long] = last_displacement(windows, w);
+            constant_velocity_from_displacement(
+                Position::new(lat as f64, long as f64),
+                STEP_S,
+                &time,
+            )
+        }
+    }
+}
+
+/// What CV's velocity comes from on windows `indices`, as a note for the tables.
+pub fn constant_velocity_note(windows: &WindowSet, indices: &[usize]) -> String {
+    let recorded = indices
+        .iter()
+        .filter(|&&w| windows.recorded_velocity(w).is_some())
+        .count();
+    if recorded == indices.len() {
+        "CV = constant velocity from the recorded velocity at the last observed step".into()
+    } else if recorded == 0 {
+        format!(
+            "CV = constant velocity from the last observed displacement over {STEP_S} s \
+             (the format records no velocity)"
+        )
+    } else {
+        format!(
+            "CV = constant velocity from the recorded velocity at the last observed step for \
+             {recorded} of {} windows, from the last observed displacement over {STEP_S} s \
+             for the others (formats without a recorded velocity)",
+            indices.len()
+        )
+    }
+}
+
+/// The linear baseline's layout for a window set (15 x 18 inputs, 25 steps).
+pub fn linear_layout(windows: &WindowSet) -> LinearLayout {
+    LinearLayout::new(windows.observed, FEATURES, windows.predicted)
+}
+
+/// Window `w`'s raw inputs as the linear baseline reads them.
+pub fn linear_window(windows: &WindowSet, w: usize) -> LinearWindow<'_> {
+    LinearWindow {
+        features: windows.input(w),
+        history: windows.history(w),
+    }
+}
+
+/// Window `w` with its targets, for fitting the linear baseline.
+pub fn linear_sample(windows: &WindowSet, w: usize) -> LinearSample<'_> {
+    LinearSample {
+        window: linear_window(windows, w),
+        targets: windows.target(w),
+    }
+}
+
+/// The linear baseline's prediction of window `w`.
+pub fn linear_prediction(
+    baseline: &LinearBaseline,
+    windows: &WindowSet,
+    w: usize,
+) -> Result<Prediction, String> {
+    baseline
+        .predict(linear_window(windows, w))
+        .map_err(|e| format!("window {w}: {e}"))
 }
 
 /// A model prediction in metres for the metrics: per-step displacement Gaussians (means and

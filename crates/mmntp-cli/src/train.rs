@@ -5,7 +5,8 @@ use std::time::Instant;
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use mmntp_data::{Dataset, Split};
+use mmntp_data::{Dataset, Split, WindowSet};
+use mmntp_metrics::{NormalEquations, DEFAULT_LAMBDAS};
 use mmntp_nn::train::FitReport;
 use mmntp_nn::{ModelConfig, TrainConfig, TrainEvent, Trainer, Variant};
 use serde::{Deserialize, Serialize};
@@ -32,6 +33,8 @@ pub enum Loss {
 #[command(after_help = "\
 Writes into RUN_DIR: best.safetensors (best validation minRMSE-1 at 5 s), last.safetensors \
 (after the last epoch), last.train.safetensors (weights + Adam state, for --resume), \
+linear.json (the linear baseline: a ridge regression fitted on the whole training split, lambda \
+chosen on the validation split, before training; `mmntp evaluate --baseline` scores it), \
 metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.json \
 (name, model and training configuration).
 
@@ -327,8 +330,21 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     let stats = &statistics;
     let train = glue::training_samples(&dataset.train, stats, s.max_train_samples);
     let layout = dataset.train.select(&[]);
+    let linear_path = args.out.join(LINEAR_FILE);
+    // The linear baseline beside the model (its normal equations from the whole training
+    // split, its lambda from the whole validation split); kept when resuming.
+    let linear = if args.resume && linear_path.is_file() {
+        None
+    } else {
+        Some(linear_normal_equations(&dataset.train)?)
+    };
     drop(dataset);
-    let val = glue::training_samples(&load(Split::Val)?.val, stats, s.max_val_samples);
+    let val_set = load(Split::Val)?;
+    if let Some(normal) = &linear {
+        fit_linear(normal, &val_set.val, &linear_path)?;
+    }
+    let val = glue::training_samples(&val_set.val, stats, s.max_val_samples);
+    drop(val_set);
     let resume_file = args.out.join("last.train.safetensors");
     let metrics_path = args.out.join("metrics.csv");
     let (mut trainer, mut csv_text) = if args.resume {
@@ -488,6 +504,39 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         ),
         None => eprintln!("done: no validation windows, only last.safetensors is written"),
     }
+    Ok(())
+}
+
+/// The linear baseline's file in a run directory.
+pub const LINEAR_FILE: &str = "linear.json";
+
+/// The linear baseline's normal equations over every window of `train`.
+fn linear_normal_equations(train: &WindowSet) -> Result<NormalEquations, String> {
+    NormalEquations::accumulate(glue::linear_layout(train), train.len(), |w| {
+        glue::linear_sample(train, w)
+    })
+    .map_err(|e| format!("training split: {e}"))
+}
+
+/// Chooses the linear baseline's lambda on `val`, writes it to `path` and says so.
+fn fit_linear(normal: &NormalEquations, val: &WindowSet, path: &Path) -> Result<(), String> {
+    let started = Instant::now();
+    let baseline = normal
+        .select(&DEFAULT_LAMBDAS, val.len(), |w| glue::linear_sample(val, w))
+        .map_err(|e| format!("validation split: {e}"))?;
+    baseline.save(path).map_err(|e| e.to_string())?;
+    let rmse = baseline
+        .validation
+        .iter()
+        .find(|s| s.lambda == baseline.lambda)
+        .map_or(f64::NAN, |s| s.rmse_m);
+    eprintln!(
+        "linear baseline: lambda {:e}, validation RMSE {rmse:.3} m over all steps, fitted on {} windows in {:.1} s; {}",
+        baseline.lambda,
+        baseline.n_train,
+        started.elapsed().as_secs_f64(),
+        path.display()
+    );
     Ok(())
 }
 

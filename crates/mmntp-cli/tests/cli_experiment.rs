@@ -7,7 +7,7 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 use mmntp_cli::glue;
-use mmntp_data::{prepare, Dataset, PrepareConfig, SimulationConfig};
+use mmntp_data::{prepare, Dataset, DrivingDirection, PrepareConfig, SimulationConfig, SourceFormat};
 
 mod common;
 use common::{mmntp, s, simulate_prepare_train};
@@ -87,6 +87,7 @@ fn train_writes_checkpoints_and_the_training_curve() {
         "last.train.safetensors",
         "metrics.csv",
         "run.json",
+        "linear.json",
     ] {
         assert!(f.run.join(file).is_file(), "{file} missing");
     }
@@ -520,6 +521,90 @@ fn bad_inputs_give_one_line_errors() {
     }
 }
 
+/// `evaluate --baseline` scores the linear baseline `mmntp train` wrote as the model
+/// `Linear`, with its residual Gaussian: meanNLL and Coverage rows, but no maxACC.
+#[test]
+fn evaluate_scores_the_linear_baseline_beside_cv() {
+    let f = fixture();
+    let out_dir = f.root.join("eval-linear");
+    let linear = f.run.join("linear.json");
+    let out = mmntp(&[
+        "evaluate",
+        "--data",
+        s(&f.dataset),
+        "--checkpoint",
+        s(&f.run.join("best.safetensors")),
+        "--baseline",
+        s(&linear),
+        "--out",
+        s(&out_dir),
+        "--max-samples",
+        "150",
+        "--threads",
+        "1",
+    ]);
+    ok(&out, "evaluate --baseline");
+    let text = std::fs::read_to_string(out_dir.join("tables.txt")).unwrap();
+    let block = text.split("cumulative:").nth(1).unwrap();
+    let block = block.split("\n\n").next().unwrap();
+    let rows: Vec<String> = block
+        .lines()
+        .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
+        .map(|l| l.split_whitespace().take(2).collect::<Vec<_>>().join(" "))
+        .collect();
+    assert_eq!(rows, ["1 CV", "1 Linear", "1 Tiny-N3", "2 Tiny-N3", "3 Tiny-N3"]);
+    assert!(text.contains("CV = constant velocity from the recorded velocity"));
+    assert!(text.contains("Linear = ridge regression"));
+    assert!(text.contains("Coverage (calibration)"));
+    let results = mmntp_metrics::Results::from_json(
+        &std::fs::read_to_string(out_dir.join("results.json")).unwrap(),
+    )
+    .unwrap();
+    let has = |table: &str, model: &str| {
+        results
+            .rows
+            .iter()
+            .any(|r| r.table == table && r.model == model)
+    };
+    assert!(has("minRMSE", "Linear") && has("meanNLL", "Linear"));
+    assert!(!has("maxACC", "Linear"), "Linear predicts no manoeuvres");
+    for model in ["Linear", "Tiny-N3"] {
+        for sigma in [1, 2] {
+            let row = results.find_coverage(model, sigma).unwrap();
+            assert_eq!(row.horizon_s, vec![1.0, 3.0, 5.0]);
+            assert!(row.value.iter().all(|v| (0.0..=100.0).contains(v)));
+        }
+    }
+    // The file's predictions are the ones scored: minRMSE-1 at 5 s recomputed here.
+    let baseline = mmntp_metrics::LinearBaseline::load(&linear).unwrap();
+    let dataset = Dataset::load(&f.dataset).unwrap();
+    let indices = glue::subset(dataset.test.len(), Some(150));
+    let mut sse = 0.0;
+    for &w in &indices {
+        let p = glue::linear_prediction(&baseline, &dataset.test, w).unwrap();
+        let t = glue::ground_truth(&dataset.test, w).unwrap();
+        sse += p.modes[0]
+            .positions
+            .iter()
+            .zip(&t.positions)
+            .map(|(a, b)| a.distance_sq(*b))
+            .sum::<f64>();
+    }
+    let rmse = (sse / (indices.len() * 25) as f64).sqrt();
+    let row = results
+        .find("minRMSE", "Linear", Some(1), Some(mmntp_metrics::Convention::Cumulative))
+        .unwrap();
+    assert!((row.value[4] - rmse).abs() < 1e-9, "{} vs {rmse}", row.value[4]);
+
+    // A missing or foreign baseline file is a one-line error naming it.
+    for bad in [f.root.join("absent.json"), f.run.join("run.json")] {
+        let out = mmntp(&["evaluate", "--data", s(&f.dataset), "--baseline", s(&bad)]);
+        assert!(!out.status.success());
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(e.contains(s(&bad)), "{e}");
+    }
+}
+
 /// The glue's frame conventions, checked against the recording itself: the ground truth
 /// (cumulative target displacements) mapped back with `to_image` lands on the TV's recorded
 /// box centre at every future step, and CV continues the last observed displacement.
@@ -556,13 +641,40 @@ fn ground_truth_positions_are_the_recorded_future_positions() {
         }
         // Travel is +long in the common frame: a highway vehicle moves forward 5 s ahead.
         assert!(truth.positions[24].long > 20.0);
+        // CV holds the velocity the recording gives at the last observed frame (the
+        // simulator records it), mapped to the common frame: long = -s vx, lat = s vy.
+        let cv = glue::constant_velocity(windows, w);
+        let row = track.row_of(windows.last_observed_frame[w]).unwrap();
+        let s = match track.direction {
+            DrivingDirection::Upper => 1.0,
+            DrivingDirection::Lower => -1.0,
+        };
+        let (v_lat, v_long) = (s * track.y_velocity[row], -s * track.x_velocity[row]);
+        for (t, p) in cv.modes[0].positions.iter().enumerate() {
+            let time = 0.2 * (t + 1) as f64;
+            assert!(
+                (p.lat - v_lat * time).abs() < 1e-4 && (p.long - v_long * time).abs() < 1e-4,
+                "window {w} step {t}: {p:?} vs velocity ({v_lat}, {v_long})"
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked > 0);
+    assert!(glue::constant_velocity_note(windows, &[0, 1]).contains("recorded velocity"));
+    // A format without a recorded velocity (NGSIM): CV continues the last displacement.
+    let mut ngsim_like = recording.clone();
+    ngsim_like.source = SourceFormat::Ngsim;
+    let without = prepare(std::slice::from_ref(&ngsim_like), &PrepareConfig::default()).unwrap();
+    let windows = &without.test;
+    for w in glue::subset(windows.len(), Some(20)) {
+        assert!(windows.recorded_velocity(w).is_none());
         let cv = glue::constant_velocity(windows, w);
         let d = glue::last_displacement(windows, w);
         let first = cv.modes[0].positions[0];
         assert!((first.lat - d[0] as f64).abs() < 1e-6 && (first.long - d[1] as f64).abs() < 1e-6);
-        checked += 1;
     }
-    assert!(checked > 0);
+    let note = glue::constant_velocity_note(windows, &[0, 1]);
+    assert!(note.contains("last observed displacement"), "{note}");
     // The trainer's sample holds the same targets, normalised with the dataset's statistics.
     let stats = &dataset.statistics;
     let sample = glue::training_sample(&dataset.train, stats, 0);

@@ -33,7 +33,9 @@ use crate::windows::{
 /// once, normalised inputs recomputed.
 /// 3: every `.bin` payload is a sequence of chunks, one per recording, so that preparation
 /// writes a recording's windows as soon as they are built.
-pub const FORMAT_VERSION: u32 = 3;
+/// 4: each window keeps the recorded velocity at its last observed step
+/// ([`WindowSet::last_velocity`], for the constant-velocity baseline).
+pub const FORMAT_VERSION: u32 = 4;
 const MAGIC: [u8; 8] = *b"MMNTPDS\0";
 const HEADER: usize = 8 + 4 + 8 + 8;
 pub const META_FILE: &str = "meta.json";

@@ -136,6 +136,7 @@ fn write_arrays<W: Write + Seek>(dataset: &Dataset, npz: &mut Npz<W>) -> std::io
         npz.array(&name("direction"), &[n], &set.direction)?;
         npz.array(&name("origin_x"), &[n], &set.origin_x)?;
         npz.array(&name("origin_y"), &[n], &set.origin_y)?;
+        npz.array(&name("last_velocity"), &[n, 2], &set.last_velocity)?;
     }
     Ok(())
 }

@@ -199,6 +199,15 @@ pub enum SourceFormat {
     Synthetic,
 }
 
+impl SourceFormat {
+    /// Whether the format records each vehicle's velocity (highD `xVelocity`/`yVelocity`,
+    /// CommonRoad velocity and orientation, exiD, the simulator's state). NGSIM has none
+    /// that the reader uses: it derives velocities from positions by central differences.
+    pub fn records_velocity(self) -> bool {
+        !matches!(self, SourceFormat::Ngsim)
+    }
+}
+
 /// One recording: every track plus the road geometry, in the highD model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Recording {

@@ -1,5 +1,5 @@
-//! The compact on-disk form of a [`WindowSet`] (dataset format versions 2 and 3; 3 stores
-//! one such form per recording).
+//! The compact on-disk form of a [`WindowSet`] (dataset format versions 2 to 4; 3 stores
+//! one such form per recording, 4 adds the recorded velocity at the last observed step).
 //!
 //! In memory a window holds everything the model and the metrics read directly, which repeats
 //! a lot: with stride 1 consecutive windows of a track share 14 of 15 feature rows and 39 of
@@ -303,6 +303,8 @@ pub(crate) struct StoredSplit {
     tv_length: Vec<f32>,
     #[serde(with = "bulk::f32s")]
     tv_width: Vec<f32>,
+    #[serde(with = "bulk::f32s")]
+    last_velocity: Vec<f32>,
     #[serde(with = "bulk::u8s")]
     man_types: Vec<u8>,
     #[serde(with = "bulk::f32s")]
@@ -395,6 +397,7 @@ impl StoredSplit {
             origin_y: set.origin_y.clone(),
             tv_length: set.tv_length.clone(),
             tv_width: set.tv_width.clone(),
+            last_velocity: set.last_velocity.clone(),
             man_types: set.man_types.clone(),
             man_times: set.man_times.clone(),
             sv_ids: set.sv_ids.clone(),
@@ -484,6 +487,7 @@ impl StoredSplit {
             origin_y: self.origin_y,
             tv_length: self.tv_length,
             tv_width: self.tv_width,
+            last_velocity: self.last_velocity,
             inputs: Vec::with_capacity(n * o * FEATURES),
             inputs_normalised: Vec::new(),
             history: Vec::with_capacity(n * o * 2),

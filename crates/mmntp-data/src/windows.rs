@@ -123,6 +123,13 @@ pub struct WindowSet {
     pub tv_length: Vec<f32>,
     #[serde(with = "bulk::f32s")]
     pub tv_width: Vec<f32>,
+    /// `2` per window: the TV's recorded velocity `[v_lat, v_long]` (m/s, common frame) at
+    /// the last observed step, as the recording gives it; NaN when the format has no
+    /// recorded velocity (NGSIM's reader derives it from positions by central differences,
+    /// which looks one frame ahead), see
+    /// [`crate::recording::SourceFormat::records_velocity`].
+    #[serde(with = "bulk::f32s")]
+    pub last_velocity: Vec<f32>,
     /// `observed * 18` raw features per window.
     #[serde(with = "bulk::f32s")]
     pub inputs: Vec<f32>,
@@ -183,6 +190,7 @@ impl WindowSet {
             origin_y: Vec::with_capacity(n),
             tv_length: Vec::with_capacity(n),
             tv_width: Vec::with_capacity(n),
+            last_velocity: Vec::with_capacity(n * 2),
             inputs: Vec::with_capacity(n * o * FEATURES),
             inputs_normalised: Vec::new(),
             history: Vec::with_capacity(n * o * 2),
@@ -266,6 +274,13 @@ impl WindowSet {
         [self.road_bounds[2 * w], self.road_bounds[2 * w + 1]]
     }
 
+    /// The recorded velocity `[v_lat, v_long]` (m/s) at the last observed step, if the
+    /// recording's format has one.
+    pub fn recorded_velocity(&self, w: usize) -> Option<[f32; 2]> {
+        let v = [self.last_velocity[2 * w], self.last_velocity[2 * w + 1]];
+        v.iter().all(|x| x.is_finite()).then_some(v)
+    }
+
     pub fn driving_direction(&self, w: usize) -> DrivingDirection {
         if self.direction[w] == 2 {
             DrivingDirection::Lower
@@ -307,6 +322,7 @@ impl WindowSet {
         copy(&mut self.origin_y, &other.origin_y, w, 1);
         copy(&mut self.tv_length, &other.tv_length, w, 1);
         copy(&mut self.tv_width, &other.tv_width, w, 1);
+        copy(&mut self.last_velocity, &other.last_velocity, w, 2);
         copy(&mut self.inputs, &other.inputs, w, o * FEATURES);
         copy(
             &mut self.inputs_normalised,
@@ -353,6 +369,7 @@ impl WindowSet {
         self.origin_y.extend(other.origin_y);
         self.tv_length.extend(other.tv_length);
         self.tv_width.extend(other.tv_width);
+        self.last_velocity.extend(other.last_velocity);
         self.inputs.extend(other.inputs);
         self.inputs_normalised.extend(other.inputs_normalised);
         self.history.extend(other.history);
@@ -378,7 +395,7 @@ impl WindowSet {
         if c == 0 || c > p {
             return Err(format!("{c} change periods for {p} predicted steps"));
         }
-        let expected: [(&str, usize, usize); 17] = [
+        let expected: [(&str, usize, usize); 18] = [
             ("recording", self.recording.len(), n),
             ("direction", self.direction.len(), n),
             ("last_observed_frame", self.last_observed_frame.len(), n),
@@ -386,6 +403,7 @@ impl WindowSet {
             ("origin_y", self.origin_y.len(), n),
             ("tv_length", self.tv_length.len(), n),
             ("tv_width", self.tv_width.len(), n),
+            ("last_velocity", self.last_velocity.len(), n * 2),
             ("inputs", self.inputs.len(), n * o * FEATURES),
             (
                 "inputs_normalised",
@@ -504,6 +522,7 @@ pub fn windows_from_samples(
     let direction = track.direction;
     let carriageway = index.carriageway_in_use(direction);
     let (road_right, road_left) = carriageway.bounds();
+    let recorded_velocity = index.recording.source.records_velocity();
     // Displacement into step `s` from step `s - 1`; the first step of a track has no
     // predecessor, so its displacement is the recorded velocity times one step.
     let displacement = |s: usize| -> [f32; 2] {
@@ -532,6 +551,12 @@ pub fn windows_from_samples(
         out.origin_y.push(cy);
         out.tv_length.push(track.length as f32);
         out.tv_width.push(track.width as f32);
+        if recorded_velocity {
+            out.last_velocity.push(steps.lat_velocity[last] as f32);
+            out.last_velocity.push(steps.long_velocity[last] as f32);
+        } else {
+            out.last_velocity.extend_from_slice(&[f32::NAN; 2]);
+        }
         for s in a..a + o {
             out.inputs.extend_from_slice(&samples.features[s]);
             out.history.extend_from_slice(&displacement(s));

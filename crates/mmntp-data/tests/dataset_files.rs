@@ -65,7 +65,10 @@ fn dataset_directory_round_trips_bit_exactly() {
         assert_eq!(bits(&a.inputs_normalised), bits(&b.inputs_normalised));
         assert_eq!(a.origin_x, b.origin_x);
         assert_eq!(a.labels, b.labels);
+        assert_eq!(bits(&a.last_velocity), bits(&b.last_velocity));
     }
+    // The fixture is highD-like, so every window keeps its recorded velocity.
+    assert!((0..data.test.len()).all(|w| data.test.recorded_velocity(w).is_some()));
     assert_eq!(back.statistics, data.statistics);
     assert_eq!(back.config, data.config);
     assert_eq!(back.recordings, data.recordings);

@@ -103,6 +103,26 @@ fn to_image_in_direction_1() {
     assert!((x - 310.0).abs() < 1e-9 && (y - 11.5).abs() < 1e-12);
     // Upper markings 8.5, 12.5, 16.5 are lat 8.5 .. 16.5; TV lat 10.5.
     assert_eq!(set.road_bounds(0), [-2.0, 6.0]);
+    // The recorded velocity at the last observed step: x velocity -30 m/s in direction 1
+    // (long = -x) is 30 m/s along travel.
+    assert_eq!(set.recorded_velocity(0), Some([0.0, 30.0]));
+}
+
+#[test]
+fn recorded_velocity_is_the_recordings_own_except_for_ngsim() {
+    // Direction 2 (long = +x, lat = -y): the track's recorded velocity (25, -1.5) m/s in
+    // image axes, unlike the positions' finite differences, is lat 1.5, long 25.
+    let mut tv = Vehicle::straight(1, Lower, 0, 45, 5.0, (10.0, 23.0), (30.0, 0.0));
+    tv.velocity = Some(vec![(25.0, -1.5); 45]);
+    let mut rec = recording("v", 5.0, &UPPER_2, &LOWER_2, vec![tv]);
+    let set = windows_of(std::slice::from_ref(&rec), &WindowConfig::default()).unwrap();
+    assert_eq!(set.recorded_velocity(0), Some([1.5, 25.0]));
+    assert_eq!(set.last_velocity, vec![1.5, 25.0]);
+    rec.source = mmntp_data::SourceFormat::Ngsim;
+    let set = windows_of(&[rec], &WindowConfig::default()).unwrap();
+    assert_eq!(set.recorded_velocity(0), None);
+    assert!(set.last_velocity.iter().all(|v| v.is_nan()));
+    set.check_layout().unwrap();
 }
 
 #[test]

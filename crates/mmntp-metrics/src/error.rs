@@ -140,6 +140,15 @@ pub enum MetricsError {
 
     #[error("results JSON: {0}")]
     Json(#[from] serde_json::Error),
+
+    /// Fitting or applying the linear baseline went wrong (no windows, a window of the wrong
+    /// size, a non-finite input).
+    #[error("linear baseline: {0}")]
+    Linear(String),
+
+    /// A linear-baseline file that cannot be read, is not one, or is inconsistent.
+    #[error("{path}: {reason}")]
+    LinearFile { path: PathBuf, reason: String },
 }
 
 pub type Result<T, E = MetricsError> = std::result::Result<T, E>;

@@ -152,6 +152,63 @@ pub struct ClassMetrics {
     pub displacement: Option<DisplacementMetrics>,
 }
 
+/// The share of a calibrated 2-D Gaussian inside its 1-sigma ellipse: `1 - exp(-1/2)`.
+pub const CALIBRATED_1_SIGMA: f64 = 0.393_469_340_287_366_6;
+/// The share inside the 2-sigma ellipse: `1 - exp(-2)`.
+pub const CALIBRATED_2_SIGMA: f64 = 0.864_664_716_763_387_3;
+/// The median squared Mahalanobis distance of a calibrated 2-D Gaussian: `2 ln 2`.
+pub const CALIBRATED_MEDIAN_MAHALANOBIS_SQ: f64 = std::f64::consts::LN_2 * 2.0;
+
+/// Calibration of the most probable mode's position Gaussian at each horizon: where the true
+/// position at exactly the horizon step falls, in squared Mahalanobis distance `d^2` (see
+/// [`Covariance::mahalanobis_sq`](crate::Covariance::mahalanobis_sq)). Fractions in [0, 1],
+/// indexed like the horizons.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Coverage {
+    /// Samples with `d^2 <= 1` (inside the 1-sigma ellipse); 0.393 when calibrated.
+    pub within_1_sigma: Vec<f64>,
+    /// Samples with `d^2 <= 4` (inside the 2-sigma ellipse); 0.865 when calibrated.
+    pub within_2_sigma: Vec<f64>,
+    /// The median of `d^2` over samples (the mean of the two middle values for an even
+    /// count); `2 ln 2 = 1.386` when calibrated.
+    pub median_mahalanobis_sq: Vec<f64>,
+}
+
+impl Coverage {
+    /// The shares inside the `sigma`-ellipse (1 or 2).
+    pub fn within(&self, sigma: u32) -> Option<&[f64]> {
+        match sigma {
+            1 => Some(&self.within_1_sigma),
+            2 => Some(&self.within_2_sigma),
+            _ => None,
+        }
+    }
+
+    /// From the `d^2` of every sample, `d2[sample * nh + horizon]`.
+    fn of(d2: &[f64], nh: usize) -> Self {
+        let n = d2.len() / nh;
+        let mut c = Coverage {
+            within_1_sigma: Vec::with_capacity(nh),
+            within_2_sigma: Vec::with_capacity(nh),
+            median_mahalanobis_sq: Vec::with_capacity(nh),
+        };
+        for j in 0..nh {
+            let mut v: Vec<f64> = (0..n).map(|s| d2[s * nh + j]).collect();
+            let share = |r2: f64| v.iter().filter(|&&d| d <= r2).count() as f64 / n as f64;
+            c.within_1_sigma.push(share(1.0));
+            c.within_2_sigma.push(share(4.0));
+            v.sort_by(f64::total_cmp);
+            let median = if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                (v[n / 2 - 1] + v[n / 2]) / 2.0
+            };
+            c.median_mahalanobis_sq.push(median);
+        }
+        c
+    }
+}
+
 /// Every metric of one model on one test set. Rates and accuracies are fractions in [0, 1]
 /// (tables and `results.json` show them in percent).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -164,6 +221,9 @@ pub struct Evaluation {
     pub displacement: DisplacementMetrics,
     /// Per horizon; `None` when the predictions carry no covariances.
     pub mean_nll: Option<Vec<f64>>,
+    /// Calibration of the most probable mode per horizon; `None` without covariances.
+    #[serde(default)]
+    pub coverage: Option<Coverage>,
     /// Indexed `[K - 1]`, over the whole predicted horizon; `None` without manoeuvre labels
     /// on both sides.
     pub max_acc: Option<Vec<f64>>,
@@ -272,6 +332,8 @@ struct Sums {
     by_class: [DisplacementSums; 3],
     div: Vec<f64>,
     nll: Vec<f64>,
+    /// Per sample, per horizon: the top mode's squared Mahalanobis distance.
+    mahalanobis_sq: Vec<f64>,
     acc: Vec<f64>,
     collided: Vec<usize>,
     offroad: Vec<usize>,
@@ -285,6 +347,7 @@ impl Sums {
             by_class: std::array::from_fn(|_| DisplacementSums::new(len)),
             div: vec![0.0; len],
             nll: vec![0.0; nh],
+            mahalanobis_sq: Vec::new(),
             acc: vec![0.0; n_modes],
             collided: vec![0; nh],
             offroad: vec![0; nh],
@@ -299,6 +362,7 @@ impl Sums {
         let add_f = |a: &mut Vec<f64>, b: &Vec<f64>| a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
         add_f(&mut self.div, &other.div);
         add_f(&mut self.nll, &other.nll);
+        self.mahalanobis_sq.extend_from_slice(&other.mahalanobis_sq);
         add_f(&mut self.acc, &other.acc);
         let add_u =
             |a: &mut Vec<usize>, b: &Vec<usize>| a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
@@ -408,6 +472,16 @@ fn score_sample(
                     sums.nll[j] += prefix / (t + 1) as f64;
                     j += 1;
                 }
+            }
+        }
+    }
+    if ctx.available.mean_nll() {
+        let top = ranked[0];
+        if let Some(covs) = &top.position_covariances {
+            for &h in &ctx.horizon_steps {
+                let t = h - 1;
+                sums.mahalanobis_sq
+                    .push(covs[t].mahalanobis_sq(top.positions[t], truth.positions[t]));
             }
         }
     }
@@ -527,6 +601,9 @@ pub fn evaluate(
         mean_nll: available
             .mean_nll()
             .then(|| total.nll.iter().map(|s| s / n).collect()),
+        coverage: available
+            .mean_nll()
+            .then(|| Coverage::of(&total.mahalanobis_sq, nh)),
         max_acc: available
             .max_acc()
             .then(|| total.acc.iter().map(|s| s / n).collect()),

@@ -11,6 +11,7 @@
 //!   CollisionRate, OffroadRate and a per-manoeuvre breakdown.
 //! - [`sample`]: the per-sample building blocks (overlap, collision, off-road, mixture NLL).
 //! - [`baseline`]: the constant-velocity predictor.
+//! - [`linear`]: the linear (ridge regression) baseline, fitted in closed form.
 //! - [`balance`]: a seeded manoeuvre-balanced subset for maxACC.
 //! - [`tables`], [`report`], [`results`]: the paper's Tables I-IV as text and Markdown, and
 //!   the `results.json` long form.
@@ -37,6 +38,7 @@ pub mod balance;
 pub mod baseline;
 pub mod error;
 pub mod evaluation;
+pub mod linear;
 pub mod report;
 pub mod results;
 pub mod sample;
@@ -48,7 +50,12 @@ pub use balance::{balance_by_manoeuvre, balance_classes, BalancedSubset};
 pub use baseline::{constant_velocity, constant_velocity_from_displacement};
 pub use error::{Location, MetricsError, Result};
 pub use evaluation::{
-    evaluate, ClassMetrics, Convention, DisplacementMetrics, EvalConfig, Evaluation, ModeChoice,
+    evaluate, ClassMetrics, Convention, Coverage, DisplacementMetrics, EvalConfig, Evaluation,
+    ModeChoice,
+};
+pub use linear::{
+    HistoryInput, LambdaScore, LinearBaseline, LinearLayout, LinearSample, LinearWindow,
+    NormalEquations, TargetKind, DEFAULT_LAMBDAS,
 };
 pub use report::{write_atomic, Report, WrittenFiles};
 pub use results::{ResultRow, Results};

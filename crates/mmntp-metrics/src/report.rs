@@ -11,7 +11,7 @@ use crate::error::{MetricsError, Result};
 use crate::evaluation::{Convention, Evaluation};
 use crate::results::Results;
 use crate::tables::{
-    ablation_table, displacement_table, max_acc_table, min_rmse_table, mode_comparison_table,
+    ablation_table, coverage_table, displacement_table, max_acc_table, min_rmse_table, mode_comparison_table,
     per_manoeuvre_table, Table,
 };
 
@@ -22,6 +22,10 @@ pub struct Report {
     /// The same models on a manoeuvre-balanced test set (see
     /// [`balance_by_manoeuvre`](crate::balance_by_manoeuvre)); when given, Table II uses them.
     pub balanced: Vec<Evaluation>,
+    /// Lines about the models or the test set (e.g. where CV's velocity comes from), shown
+    /// under the summary and under Table I.
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 /// The files [`Report::write_to_dir`] writes.
@@ -37,7 +41,13 @@ impl Report {
         Self {
             evaluations,
             balanced: Vec::new(),
+            notes: Vec::new(),
         }
+    }
+
+    pub fn with_notes(mut self, notes: Vec<String>) -> Self {
+        self.notes = notes;
+        self
     }
 
     pub fn with_balanced(mut self, balanced: Vec<Evaluation>) -> Self {
@@ -46,13 +56,17 @@ impl Report {
     }
 
     /// Table I in both conventions, Table II, Table III, Table IV, the per-manoeuvre
-    /// breakdown (K = 1 and K = the largest N, both conventions) and the displacement table.
+    /// breakdown (K = 1 and K = the largest N, both conventions), the displacement table and,
+    /// when some model has covariances, the Coverage (calibration) table.
     pub fn tables(&self) -> Vec<Table> {
         let e = &self.evaluations;
         let mut tables = vec![
             min_rmse_table(e, Convention::Cumulative),
             min_rmse_table(e, Convention::AtHorizon),
         ];
+        for t in &mut tables {
+            t.notes.extend(self.notes.iter().cloned());
+        }
         tables.push(if self.balanced.is_empty() {
             max_acc_table(e, false)
         } else {
@@ -71,6 +85,9 @@ impl Report {
             }
         }
         tables.push(displacement_table(e));
+        if e.iter().any(|e| e.coverage.is_some()) {
+            tables.push(coverage_table(e));
+        }
         tables
     }
 
@@ -95,6 +112,7 @@ impl Report {
                 e.model, e.n_samples
             )
         }));
+        lines.extend(self.notes.iter().cloned());
         lines
     }
 

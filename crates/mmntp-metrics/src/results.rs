@@ -8,9 +8,13 @@
 //! ```
 //!
 //! `table` names the metric (`minRMSE`, `minADE`, `minFDE`, `MissRate`, `meanNLL`, `maxACC`,
-//! `div`, `CollisionRate`, `OffroadRate`). Rates and accuracies are in percent, as in the
-//! tables. Absent keys: `convention` (metrics with one convention), `K` (metrics over all N
-//! modes: meanNLL, CollisionRate, OffroadRate), `manoeuvre` (rows over all samples),
+//! `div`, `CollisionRate`, `OffroadRate`, `Coverage`, `medianMahalanobisSq`). Rates and
+//! accuracies are in percent, as in the tables. `Coverage` rows (one per `sigma`, 1 or 2)
+//! give the share of true positions inside the most probable mode's `sigma`-ellipse at the
+//! horizons 1, 3 and 5 s (those evaluated), `medianMahalanobisSq` the median squared
+//! Mahalanobis distance there (see [`Coverage`](crate::Coverage)). Absent keys: `convention`
+//! (metrics with one convention), `K` (metrics over all N modes: meanNLL, CollisionRate,
+//! OffroadRate), `sigma` (all but Coverage), `manoeuvre` (rows over all samples),
 //! `test_set` (rows on the test set as given; `"balanced"` marks maxACC on the
 //! manoeuvre-balanced set). A non-finite value is written as `null` and read back as NaN.
 
@@ -29,6 +33,11 @@ pub const MAX_ACC: &str = "maxACC";
 pub const DIV: &str = "div";
 pub const COLLISION_RATE: &str = "CollisionRate";
 pub const OFFROAD_RATE: &str = "OffroadRate";
+pub const COVERAGE: &str = "Coverage";
+pub const MEDIAN_MAHALANOBIS_SQ: &str = "medianMahalanobisSq";
+
+/// The horizons (s) of the Coverage rows, where evaluated.
+pub const COVERAGE_HORIZONS_S: [f64; 3] = [1.0, 3.0, 5.0];
 
 /// The test-set tag of rows computed on a manoeuvre-balanced set.
 pub const BALANCED: &str = "balanced";
@@ -45,6 +54,9 @@ pub struct ResultRow {
     /// The model's number of modes.
     #[serde(rename = "N")]
     pub n_modes: usize,
+    /// The ellipse of a `Coverage` row: 1 or 2 standard deviations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma: Option<u32>,
     pub horizon_s: Vec<f64>,
     #[serde(with = "nullable_f64s")]
     pub value: Vec<f64>,
@@ -129,6 +141,18 @@ impl Results {
     }
 }
 
+impl Results {
+    /// The `Coverage` row of `model` for the `sigma`-ellipse (1 or 2).
+    pub fn find_coverage(&self, model: &str, sigma: u32) -> Option<&ResultRow> {
+        self.rows.iter().find(|r| {
+            r.table == COVERAGE
+                && r.model == model
+                && r.sigma == Some(sigma)
+                && r.test_set.is_none()
+        })
+    }
+}
+
 struct RowMaker<'a> {
     e: &'a Evaluation,
 }
@@ -148,6 +172,7 @@ impl RowMaker<'_> {
             model: self.e.model.clone(),
             k,
             n_modes: self.e.n_modes,
+            sigma: None,
             horizon_s: self.e.horizons_s().to_vec(),
             value,
             unit: unit.into(),
@@ -179,6 +204,32 @@ fn rows_of(e: &Evaluation) -> Vec<ResultRow> {
     }
     if let Some(nll) = &e.mean_nll {
         rows.push(maker.row(MEAN_NLL, None, None, nll.clone(), "nats"));
+    }
+    if let Some(c) = &e.coverage {
+        let at: Vec<(f64, usize)> = COVERAGE_HORIZONS_S
+            .iter()
+            .filter_map(|&h| Some((h, e.horizon_index(h)?)))
+            .collect();
+        if !at.is_empty() {
+            let pick = |v: &[f64], scale: f64| at.iter().map(|&(_, j)| scale * v[j]).collect();
+            let horizons: Vec<f64> = at.iter().map(|&(h, _)| h).collect();
+            for sigma in [1, 2] {
+                let values = c.within(sigma).unwrap_or_default();
+                let mut row = maker.row(COVERAGE, None, None, pick(values, 100.0), "%");
+                row.sigma = Some(sigma);
+                row.horizon_s = horizons.clone();
+                rows.push(row);
+            }
+            let mut row = maker.row(
+                MEDIAN_MAHALANOBIS_SQ,
+                None,
+                None,
+                pick(&c.median_mahalanobis_sq, 1.0),
+                "ratio",
+            );
+            row.horizon_s = horizons;
+            rows.push(row);
+        }
     }
     if let Some(acc) = &e.max_acc {
         for (i, a) in acc.iter().enumerate() {

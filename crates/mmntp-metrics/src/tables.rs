@@ -6,7 +6,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::evaluation::{Convention, Evaluation};
+use crate::evaluation::{
+    Convention, Evaluation, CALIBRATED_1_SIGMA, CALIBRATED_2_SIGMA,
+    CALIBRATED_MEDIAN_MAHALANOBIS_SQ,
+};
+use crate::results::COVERAGE_HORIZONS_S;
 use crate::types::Manoeuvre;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -364,6 +368,54 @@ pub fn displacement_table(evaluations: &[Evaluation]) -> Table {
         rows,
         decimals: 2,
         notes: thresholds,
+    }
+}
+
+/// Coverage (calibration): for every model with covariances, the share (%) of true
+/// positions inside the most probable mode's 1-sigma and 2-sigma ellipses and the median
+/// squared Mahalanobis distance at 1, 3 and 5 s (those evaluated), beside meanNLL.
+pub fn coverage_table(evaluations: &[Evaluation]) -> Table {
+    let all = horizons(evaluations);
+    let mut columns: Vec<f64> = COVERAGE_HORIZONS_S
+        .iter()
+        .copied()
+        .filter(|h| all.iter().any(|a| (a - h).abs() < 1e-9))
+        .collect();
+    if columns.is_empty() {
+        columns = all;
+    }
+    let mut rows = Vec::new();
+    for e in evaluations.iter().filter(|e| e.coverage.is_some()) {
+        let c = e.coverage.as_ref().expect("filtered");
+        let metrics: [(&str, Option<&[f64]>, f64); 4] = [
+            ("in 1-sigma (%)", Some(&c.within_1_sigma), 100.0),
+            ("in 2-sigma (%)", Some(&c.within_2_sigma), 100.0),
+            ("median d^2", Some(&c.median_mahalanobis_sq), 1.0),
+            ("meanNLL (nats)", e.mean_nll.as_deref(), 1.0),
+        ];
+        for (name, values, scale) in metrics {
+            rows.push(TableRow {
+                labels: vec![e.model.clone(), name.into()],
+                values: align(e, values, &columns, scale),
+            });
+        }
+    }
+    Table {
+        id: "coverage".into(),
+        title: "Coverage (calibration) of the most probable mode at each horizon".into(),
+        label_columns: vec!["Model".into(), "Metric".into()],
+        value_columns: columns.iter().map(|&h| format!("@ {h} s")).collect(),
+        rows,
+        decimals: 2,
+        notes: vec![
+            format!(
+                "share of true positions at the horizon step inside the top mode's 1-sigma                  (d^2 <= 1) and 2-sigma (d^2 <= 4) ellipses, d = Mahalanobis distance; a                  calibrated Gaussian gives {:.1} % and {:.1} %, median d^2 {:.2}",
+                100.0 * CALIBRATED_1_SIGMA,
+                100.0 * CALIBRATED_2_SIGMA,
+                CALIBRATED_MEDIAN_MAHALANOBIS_SQ
+            ),
+            "meanNLL: the mixture over all modes, mean over the steps up to the horizon".into(),
+        ],
     }
 }
 

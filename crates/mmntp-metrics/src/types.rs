@@ -128,6 +128,15 @@ impl Covariance {
         }
     }
 
+    /// The squared Mahalanobis distance of `x` from `mean`: `z / (1 - rho^2)` with `z` as in
+    /// [`Covariance::log_density`]. For a calibrated Gaussian it is chi-squared with 2
+    /// degrees of freedom, so `P(d^2 <= r^2) = 1 - exp(-r^2 / 2)`.
+    pub fn mahalanobis_sq(&self, mean: Position, x: Position) -> f64 {
+        let dx = (x.lat - mean.lat) / self.sigma_lat;
+        let dy = (x.long - mean.long) / self.sigma_long;
+        (dx * dx + dy * dy - 2.0 * self.rho * dx * dy) / (1.0 - self.rho * self.rho)
+    }
+
     /// Natural log of the bivariate normal density at `x` for a Gaussian centred at `mean`:
     /// `-log(2 pi sx sy sqrt(1 - rho^2)) - z / (2 (1 - rho^2))` with
     /// `z = dx^2/sx^2 + dy^2/sy^2 - 2 rho dx dy / (sx sy)`.

@@ -230,6 +230,7 @@ fn non_finite_values_are_written_as_null() {
         model: "m".into(),
         k: None,
         n_modes: 1,
+        sigma: None,
         horizon_s: vec![1.0, 2.0],
         value: vec![f64::INFINITY, 1.5],
         unit: "nats".into(),
