@@ -193,6 +193,12 @@ impl Coverage {
             median_mahalanobis_sq: Vec::with_capacity(nh),
         };
         for j in 0..nh {
+            if n == 0 {
+                c.within_1_sigma.push(f64::NAN);
+                c.within_2_sigma.push(f64::NAN);
+                c.median_mahalanobis_sq.push(f64::NAN);
+                continue;
+            }
             let mut v: Vec<f64> = (0..n).map(|s| d2[s * nh + j]).collect();
             let share = |r2: f64| v.iter().filter(|&&d| d <= r2).count() as f64 / n as f64;
             c.within_1_sigma.push(share(1.0));

@@ -51,7 +51,7 @@ pub use baseline::{constant_velocity, constant_velocity_from_displacement};
 pub use error::{Location, MetricsError, Result};
 pub use evaluation::{
     evaluate, ClassMetrics, Convention, Coverage, DisplacementMetrics, EvalConfig, Evaluation,
-    ModeChoice,
+    ModeChoice, CALIBRATED_1_SIGMA, CALIBRATED_2_SIGMA, CALIBRATED_MEDIAN_MAHALANOBIS_SQ,
 };
 pub use linear::{
     HistoryInput, LambdaScore, LinearBaseline, LinearLayout, LinearSample, LinearWindow,

@@ -735,13 +735,13 @@ impl LinearBaseline {
                 return Err(format!("{name} has {found} values, the layout needs {wanted}"));
             }
         }
-        let numbers = self
+        let mut numbers = self
             .input_mean
             .iter()
             .chain(&self.input_scale)
             .chain(&self.output_mean)
             .chain(&self.weights);
-        if numbers.clone().any(|v| !v.is_finite()) || self.input_scale.iter().any(|&s| s < 0.0) {
+        if numbers.any(|v| !v.is_finite()) || self.input_scale.iter().any(|&s| s < 0.0) {
             return Err("a weight or statistic is not a finite number (or a scale < 0)".into());
         }
         if let Some(t) = self.residual.iter().position(|c| {

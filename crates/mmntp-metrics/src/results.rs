@@ -211,7 +211,9 @@ fn rows_of(e: &Evaluation) -> Vec<ResultRow> {
             .filter_map(|&h| Some((h, e.horizon_index(h)?)))
             .collect();
         if !at.is_empty() {
-            let pick = |v: &[f64], scale: f64| at.iter().map(|&(_, j)| scale * v[j]).collect();
+            let pick = |v: &[f64], scale: f64| -> Vec<f64> {
+                at.iter().map(|&(_, j)| scale * v[j]).collect()
+            };
             let horizons: Vec<f64> = at.iter().map(|&(h, _)| h).collect();
             for sigma in [1, 2] {
                 let values = c.within(sigma).unwrap_or_default();

@@ -409,7 +409,9 @@ pub fn coverage_table(evaluations: &[Evaluation]) -> Table {
         decimals: 2,
         notes: vec![
             format!(
-                "share of true positions at the horizon step inside the top mode's 1-sigma                  (d^2 <= 1) and 2-sigma (d^2 <= 4) ellipses, d = Mahalanobis distance; a                  calibrated Gaussian gives {:.1} % and {:.1} %, median d^2 {:.2}",
+                "share of true positions at the horizon step inside the top mode's 1-sigma \
+                 (d^2 <= 1) and 2-sigma (d^2 <= 4) ellipses, d = Mahalanobis distance; a \
+                 calibrated Gaussian gives {:.1} % and {:.1} %, median d^2 {:.2}",
                 100.0 * CALIBRATED_1_SIGMA,
                 100.0 * CALIBRATED_2_SIGMA,
                 CALIBRATED_MEDIAN_MAHALANOBIS_SQ

@@ -200,7 +200,8 @@ fn results_json_round_trips_and_has_the_long_form() {
         .filter(|r| r.model == "MMnTP-N3" && r.manoeuvre.is_none() && r.test_set.is_none())
         .count();
     // minRMSE 2 conventions x 3 K + (ADE, FDE, Miss) x 3 K + NLL + maxACC x 3 + div x 2 + CR + OR
-    assert_eq!(n3, 6 + 9 + 1 + 3 + 2 + 1 + 1);
+    // + Coverage x 2 sigma + median d^2
+    assert_eq!(n3, 6 + 9 + 1 + 3 + 2 + 1 + 1 + 2 + 1);
     let balanced = results
         .rows
         .iter()
