@@ -108,7 +108,9 @@ pub fn linear_note(name: &str, b: &LinearBaseline) -> String {
         b.layout.observed,
         b.layout.features,
         b.layout.history.name(),
-        b.lambda, b.n_val, b.n_train
+        b.lambda,
+        b.n_val,
+        b.n_train
     )
 }
 

@@ -10,9 +10,9 @@
 
 use mmntp_data::{Statistics, WindowSet, FEATURES};
 use mmntp_metrics::{
-    constant_velocity_from_displacement, Covariance, GroundTruth,
-    LateralBounds, LinearBaseline, LinearLayout, LinearSample, LinearWindow, Manoeuvre, Mode,
-    Position, Prediction, RoadBounds, StepGaussian, TimeGrid, VehicleBox, VehicleSize, Velocity,
+    constant_velocity_from_displacement, Covariance, GroundTruth, LateralBounds, LinearBaseline,
+    LinearLayout, LinearSample, LinearWindow, Manoeuvre, Mode, Position, Prediction, RoadBounds,
+    StepGaussian, TimeGrid, VehicleBox, VehicleSize, Velocity,
 };
 use mmntp_nn::{ModelConfig, Normalisation, TrainingSample};
 

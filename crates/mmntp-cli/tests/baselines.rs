@@ -64,6 +64,9 @@ fn linear_beats_constant_velocity_on_the_synthetic_test_split() {
     // The residual Gaussian comes from the validation split, so on the test split its
     // 2-sigma ellipse holds most truths (heavy tails from lane changes allowed for).
     let coverage = l.coverage.as_ref().unwrap();
-    assert!(coverage.within_2_sigma.iter().all(|&s| s > 0.6), "{coverage:?}");
+    assert!(
+        coverage.within_2_sigma.iter().all(|&s| s > 0.6),
+        "{coverage:?}"
+    );
     assert!(l.mean_nll.as_ref().unwrap().iter().all(|v| v.is_finite()));
 }

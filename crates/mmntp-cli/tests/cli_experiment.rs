@@ -7,7 +7,9 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 use mmntp_cli::glue;
-use mmntp_data::{prepare, Dataset, DrivingDirection, PrepareConfig, SimulationConfig, SourceFormat};
+use mmntp_data::{
+    prepare, Dataset, DrivingDirection, PrepareConfig, SimulationConfig, SourceFormat,
+};
 
 mod common;
 use common::{mmntp, s, simulate_prepare_train};
@@ -552,7 +554,10 @@ fn evaluate_scores_the_linear_baseline_beside_cv() {
         .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
         .map(|l| l.split_whitespace().take(2).collect::<Vec<_>>().join(" "))
         .collect();
-    assert_eq!(rows, ["1 CV", "1 Linear", "1 Tiny-N3", "2 Tiny-N3", "3 Tiny-N3"]);
+    assert_eq!(
+        rows,
+        ["1 CV", "1 Linear", "1 Tiny-N3", "2 Tiny-N3", "3 Tiny-N3"]
+    );
     assert!(text.contains("CV = constant velocity from the recorded velocity"));
     assert!(text.contains("Linear = ridge regression"));
     assert!(text.contains("Coverage (calibration)"));
@@ -592,9 +597,18 @@ fn evaluate_scores_the_linear_baseline_beside_cv() {
     }
     let rmse = (sse / (indices.len() * 25) as f64).sqrt();
     let row = results
-        .find("minRMSE", "Linear", Some(1), Some(mmntp_metrics::Convention::Cumulative))
+        .find(
+            "minRMSE",
+            "Linear",
+            Some(1),
+            Some(mmntp_metrics::Convention::Cumulative),
+        )
         .unwrap();
-    assert!((row.value[4] - rmse).abs() < 1e-9, "{} vs {rmse}", row.value[4]);
+    assert!(
+        (row.value[4] - rmse).abs() < 1e-9,
+        "{} vs {rmse}",
+        row.value[4]
+    );
 
     // A missing or foreign baseline file is a one-line error naming it.
     for bad in [f.root.join("absent.json"), f.run.join("run.json")] {

@@ -495,7 +495,8 @@ impl NormalEquations {
                 let mut v = 0.0;
                 for r in 0..ni {
                     let wa = weights[r * no + a];
-                    v += wa * gw[r * no + b] - wa * self.cross[r * no + b]
+                    v += wa * gw[r * no + b]
+                        - wa * self.cross[r * no + b]
                         - self.cross[r * no + a] * weights[r * no + b];
                 }
                 res[a * no + b] += v;
@@ -732,7 +733,9 @@ impl LinearBaseline {
             ("residual", self.residual.len(), l.predicted),
         ] {
             if found != wanted {
-                return Err(format!("{name} has {found} values, the layout needs {wanted}"));
+                return Err(format!(
+                    "{name} has {found} values, the layout needs {wanted}"
+                ));
             }
         }
         let mut numbers = self

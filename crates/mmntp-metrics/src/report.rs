@@ -11,8 +11,8 @@ use crate::error::{MetricsError, Result};
 use crate::evaluation::{Convention, Evaluation};
 use crate::results::Results;
 use crate::tables::{
-    ablation_table, coverage_table, displacement_table, max_acc_table, min_rmse_table, mode_comparison_table,
-    per_manoeuvre_table, Table,
+    ablation_table, coverage_table, displacement_table, max_acc_table, min_rmse_table,
+    mode_comparison_table, per_manoeuvre_table, Table,
 };
 
 /// The evaluations to report, in row order (put CV first to match the paper's Table I).

@@ -67,9 +67,9 @@ fn truths_at_known_distances_give_the_exact_shares() {
     // every one of them differently.
     let cov = Covariance::new(1.0, 2.0, 0.6);
     let offsets = [
-        (0.8, 1.6, 0.8),   // (0.64 + 0.64 - 0.768) / 0.64; without rho 1.28
-        (0.8, -1.6, 3.2),  // (1.28 + 0.768) / 0.64;        without rho 1.28
-        (1.2, -2.4, 7.2),  // (2.88 + 1.728) / 0.64;        without rho 2.88
+        (0.8, 1.6, 0.8),  // (0.64 + 0.64 - 0.768) / 0.64; without rho 1.28
+        (0.8, -1.6, 3.2), // (1.28 + 0.768) / 0.64;        without rho 1.28
+        (1.2, -2.4, 7.2), // (2.88 + 1.728) / 0.64;        without rho 2.88
     ];
     for &(dl, dg, d2) in &offsets {
         let m = cov.mahalanobis_sq(Position::ORIGIN, Position::new(dl, dg));
@@ -81,7 +81,10 @@ fn truths_at_known_distances_give_the_exact_shares() {
     let c = e.coverage.unwrap();
     assert_eq!(c.within_1_sigma, vec![1.0 / 3.0; 5]);
     assert_eq!(c.within_2_sigma, vec![2.0 / 3.0; 5]);
-    assert!(c.median_mahalanobis_sq.iter().all(|m| (m - 3.2).abs() < 1e-12));
+    assert!(c
+        .median_mahalanobis_sq
+        .iter()
+        .all(|m| (m - 3.2).abs() < 1e-12));
 }
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
@@ -193,7 +196,13 @@ fn truths_drawn_from_the_predicted_gaussians_are_covered_as_a_chi_squared_says()
 
 #[test]
 fn models_without_covariances_have_no_coverage() {
-    let cv = constant_velocity(Velocity { lat: 0.0, long: 30.0 }, &TimeGrid::default());
+    let cv = constant_velocity(
+        Velocity {
+            lat: 0.0,
+            long: 30.0,
+        },
+        &TimeGrid::default(),
+    );
     let t = truth(0.0, 0.0);
     let e = evaluate("CV", &[cv], &[t], &EvalConfig::default()).unwrap();
     assert!(e.coverage.is_none());

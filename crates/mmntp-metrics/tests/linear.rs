@@ -173,13 +173,12 @@ fn a_known_linear_map_plus_noise_is_recovered() {
     for i in 0..fresh.len() {
         let predicted = b.predict_positions(fresh.window(i)).unwrap();
         let row = raw_row(&fresh, i);
-        for (o, p) in predicted
-            .iter()
-            .flat_map(|p| [p.lat, p.long])
-            .enumerate()
-        {
+        for (o, p) in predicted.iter().flat_map(|p| [p.lat, p.long]).enumerate() {
             let truth = bias[o] + (0..ni).map(|r| map[o * ni + r] * row[r]).sum::<f64>();
-            assert!((p - truth).abs() < 0.02, "window {i} output {o}: {p} vs {truth}");
+            assert!(
+                (p - truth).abs() < 0.02,
+                "window {i} output {o}: {p} vs {truth}"
+            );
         }
     }
     // The residual Gaussian is the noise's: sigma per coordinate, uncorrelated.
@@ -260,7 +259,10 @@ fn lambda_zero_is_ordinary_least_squares_by_qr() {
             .flat_map(|p| [p.lat, p.long])
             .collect();
         for (o, v) in ours.iter().enumerate() {
-            let qr = beta[o] + (0..x.len()).map(|c| beta[(c + 1) * m + o] * x[c]).sum::<f64>();
+            let qr = beta[o]
+                + (0..x.len())
+                    .map(|c| beta[(c + 1) * m + o] * x[c])
+                    .sum::<f64>();
             assert!(
                 (v - qr).abs() < 1e-6 * (1.0 + qr.abs()),
                 "window {i} output {o}: ridge(0) {v} vs QR {qr}"
@@ -271,7 +273,10 @@ fn lambda_zero_is_ordinary_least_squares_by_qr() {
     let shrunk = fit(LAYOUT, &[0.5], &train, &val).unwrap();
     let a = b.predict_positions(fresh.window(0)).unwrap();
     let s = shrunk.predict_positions(fresh.window(0)).unwrap();
-    assert!(a.iter().zip(&s).any(|(a, s)| (a.long - s.long).abs() > 1e-3));
+    assert!(a
+        .iter()
+        .zip(&s)
+        .any(|(a, s)| (a.long - s.long).abs() > 1e-3));
 }
 
 #[test]
@@ -335,8 +340,14 @@ fn without_validation_the_spread_is_the_training_residuals() {
             for (t, c) in b.residual.iter().enumerate() {
                 let (sl, sg) = ((m[t][0] / n).sqrt(), (m[t][1] / n).sqrt());
                 let rho = m[t][2] / n / (sl * sg);
-                assert!((c.sigma_lat - sl).abs() < 1e-9 * (1.0 + sl), "{targets:?} step {t}");
-                assert!((c.sigma_long - sg).abs() < 1e-9 * (1.0 + sg), "{targets:?} step {t}");
+                assert!(
+                    (c.sigma_lat - sl).abs() < 1e-9 * (1.0 + sl),
+                    "{targets:?} step {t}"
+                );
+                assert!(
+                    (c.sigma_long - sg).abs() < 1e-9 * (1.0 + sg),
+                    "{targets:?} step {t}"
+                );
                 assert!((c.rho - rho).abs() < 1e-7, "{targets:?} step {t}");
             }
         }
