@@ -202,7 +202,7 @@ impl LinearLayout {
     }
 
     /// Regression outputs to positions, in place.
-    fn to_positions(&self, out: &mut [f64]) {
+    fn outputs_to_positions(&self, out: &mut [f64]) {
         if self.targets == TargetKind::Displacements {
             let (mut lat, mut long) = (0.0, 0.0);
             for o in out.chunks_exact_mut(2) {
@@ -667,7 +667,7 @@ impl LinearBaseline {
                 *o += z * w;
             }
         }
-        self.layout.to_positions(out);
+        self.layout.outputs_to_positions(out);
     }
 
     /// The predicted future positions of one window, `[lat, long]` per step.

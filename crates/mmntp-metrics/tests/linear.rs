@@ -215,8 +215,9 @@ fn least_squares_qr(rows: &[Vec<f64>], ys: &[Vec<f64>]) -> Vec<f64> {
         for p in 0..c {
             let d: f64 = (0..n).map(|i| q[p][i] * q[c][i]).sum();
             r[p * k + c] = d;
-            for i in 0..n {
-                q[c][i] -= d * q[p][i];
+            let qp = q[p].clone();
+            for (v, u) in q[c].iter_mut().zip(&qp) {
+                *v -= d * u;
             }
         }
         let norm = (0..n).map(|i| q[c][i] * q[c][i]).sum::<f64>().sqrt();
