@@ -272,7 +272,16 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
         let label = set_label(format, path, &labels);
         let dir = out(&format!("eval-sets/{}", file_safe(&label)));
         let mut args = vec![
-            "evaluate", "--format", format, path, "--set", &label, "--out", &dir,
+            "evaluate",
+            "--format",
+            format,
+            path,
+            "--set",
+            &label,
+            "--out",
+            &dir,
+            "--baseline",
+            &linear,
         ];
         args.push("--checkpoint");
         args.extend(checkpoints.iter().map(String::as_str));

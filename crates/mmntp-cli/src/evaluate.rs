@@ -187,7 +187,6 @@ pub fn linear_note(name: &str, b: &LinearBaseline) -> String {
     )
 }
 
-
 /// results.json with `"set": name` in every row.
 fn label_rows(json: &str, set: &str) -> Result<String, String> {
     let mut value: serde_json::Value = serde_json::from_str(json).map_err(|e| e.to_string())?;
