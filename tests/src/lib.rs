@@ -17,13 +17,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// The fuzz targets, in the order `cargo xtask fuzz` runs them.
-pub const TARGETS: [&str; 6] = [
+pub const TARGETS: [&str; 7] = [
     "highd",
     "ngsim",
     "exid",
     "commonroad",
     "checkpoint",
     "dataset",
+    "dataset-checksummed",
 ];
 
 /// Cells a file should never contain, or contains only at its limits.
@@ -144,7 +145,7 @@ pub fn seeds(target: &str, scratch: &Path) -> Result<Vec<Seed>, String> {
                 files: vec![("model.safetensors".into(), read(&path)?)],
             }])
         }
-        "dataset" => {
+        "dataset" | "dataset-checksummed" => {
             let config = mmntp_data::SimulationConfig {
                 seed: 3,
                 minutes: 0.5,
@@ -196,10 +197,46 @@ pub fn run_reader(target: &str, dir: &Path) -> Result<bool, String> {
                 Err(_) => false,
             }
         }
-        "dataset" => mmntp_data::Dataset::load(dir).is_ok(),
+        "dataset" | "dataset-checksummed" => mmntp_data::Dataset::load(dir).is_ok(),
         other => return Err(format!("unknown fuzz target `{other}`")),
     };
     Ok(accepted)
+}
+
+/// After a mutation, makes the mutant's checksums right again where `target` asks for it, so
+/// that the mutation reaches the decoder instead of stopping at the checksum:
+/// `dataset-checksummed` rewrites a mutated `.bin` file's header (payload length and
+/// checksum) and its entry in `meta.json`'s file list.
+pub fn fix_up(target: &str, dir: &Path, victim: &str) -> Result<(), String> {
+    if target != "dataset-checksummed" || !victim.ends_with(".bin") {
+        return Ok(());
+    }
+    const HEADER: usize = 28;
+    let path = dir.join(victim);
+    let mut bytes = std::fs::read(&path).map_err(|e| e.to_string())?;
+    if bytes.len() < HEADER {
+        return Ok(());
+    }
+    let payload_len = (bytes.len() - HEADER) as u64;
+    let sum = mmntp_data::dataset::checksum(&bytes[HEADER..]);
+    bytes[12..20].copy_from_slice(&payload_len.to_le_bytes());
+    bytes[20..28].copy_from_slice(&sum.to_le_bytes());
+    std::fs::write(&path, &bytes).map_err(|e| e.to_string())?;
+    let meta_path = dir.join(mmntp_data::dataset::META_FILE);
+    let text = std::fs::read(&meta_path).map_err(|e| e.to_string())?;
+    let Ok(mut meta) = serde_json::from_slice::<serde_json::Value>(&text) else {
+        return Ok(());
+    };
+    if let Some(files) = meta.get_mut("files").and_then(|f| f.as_array_mut()) {
+        for file in files {
+            if file.get("name").and_then(|n| n.as_str()) == Some(victim) {
+                file["bytes"] = serde_json::json!(bytes.len());
+                file["checksum"] = serde_json::json!(sum);
+            }
+        }
+    }
+    let text = serde_json::to_vec_pretty(&meta).map_err(|e| e.to_string())?;
+    std::fs::write(&meta_path, text).map_err(|e| e.to_string())
 }
 
 /// One random mutation of `bytes`.
@@ -304,6 +341,7 @@ pub fn fuzz(
             }
             std::fs::write(work.join(name), bytes).map_err(|e| e.to_string())?;
         }
+        fix_up(target, &work, &seed.files[victim].0)?;
         report.iterations += 1;
         match catch_unwind(AssertUnwindSafe(|| run_reader(target, &work))) {
             Ok(Ok(true)) => report.accepted += 1,

@@ -161,3 +161,13 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     }
     Ok(())
 }
+
+impl EvaluateArgs {
+    /// What the command reads: the dataset and the checkpoints.
+    pub fn inputs(&self) -> Vec<PathBuf> {
+        std::iter::once(self.data.as_path())
+            .chain(self.checkpoint.iter().map(PathBuf::as_path))
+            .map(Path::to_path_buf)
+            .collect()
+    }
+}

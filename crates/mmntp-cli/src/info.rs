@@ -90,3 +90,10 @@ pub fn run(args: &InfoArgs) -> Result<(), String> {
     crate::output::emit(&out)?;
     Ok(())
 }
+
+impl InfoArgs {
+    /// What the command reads.
+    pub fn inputs(&self) -> Vec<PathBuf> {
+        vec![self.checkpoint.clone()]
+    }
+}

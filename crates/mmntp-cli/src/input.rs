@@ -67,6 +67,22 @@ pub enum Unit {
 }
 
 impl Unit {
+    /// Registers the unit's files as inputs no output of this command may overwrite
+    /// ([`mmntp_io::protect`]): a file, or every `ID_*` file of a recording's directory.
+    pub fn protect(&self) {
+        match self {
+            Unit::File(path) => mmntp_io::protect(path),
+            Unit::Recording { dir, id } => {
+                let prefix = format!("{id}_");
+                for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+                    if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                        mmntp_io::protect(&entry.path());
+                    }
+                }
+            }
+        }
+    }
+
     pub fn label(&self) -> String {
         match self {
             Unit::Recording { dir, id } => {
@@ -128,6 +144,9 @@ pub fn units(
     let mut units = Vec::new();
     for input in inputs {
         units.extend(expand(format, input)?);
+    }
+    for unit in &units {
+        unit.protect();
     }
     Ok(units)
 }

@@ -46,8 +46,25 @@ enum Command {
     Info(info::InfoArgs),
 }
 
+/// The files (or directories of files) a command reads besides recordings.
+fn inputs(command: &Command) -> Vec<std::path::PathBuf> {
+    match command {
+        Command::Simulate(_) | Command::Inspect(_) | Command::Prepare(_) => Vec::new(),
+        Command::Train(args) => args.inputs(),
+        Command::Evaluate(args) => args.inputs(),
+        Command::Predict(args) => args.inputs(),
+        Command::Plot(args) => args.inputs(),
+        Command::Info(args) => args.inputs(),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Outputs never overwrite the command's inputs (`mmntp_io::protect`); recordings are
+    // registered where they are expanded (`input::units`).
+    for path in inputs(&cli.command) {
+        mmntp_io::protect(&path);
+    }
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(&args),
         Command::Inspect(args) => inspect::run(&args),

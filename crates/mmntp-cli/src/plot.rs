@@ -50,7 +50,7 @@ struct SceneArgs {
     index: Option<usize>,
     /// Draw this many windows, evenly spread over the test windows with a lane change
     /// (all windows when none has one).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
     count: Option<usize>,
     /// An `.svg` file (one scene) or a directory (scene_<index>.svg per scene).
     #[arg(long)]
@@ -473,4 +473,21 @@ fn scenes(args: &SceneArgs) -> Result<(), String> {
         eprintln!("wrote {}", path.display());
     }
     Ok(())
+}
+
+impl PlotArgs {
+    /// What the command reads: a run directory's files (its SVGs aside), or the dataset and
+    /// the checkpoint of a scene.
+    pub fn inputs(&self) -> Vec<PathBuf> {
+        match &self.figure {
+            Figure::Training(a) => std::fs::read_dir(&a.run_dir)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .map(|e| e.path())
+                .filter(|p| p.extension().is_none_or(|e| e != "svg"))
+                .collect(),
+            Figure::Scene(a) => vec![a.data.clone(), a.checkpoint.clone()],
+        }
+    }
 }

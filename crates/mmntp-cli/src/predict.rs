@@ -247,6 +247,44 @@ fn eligible_frames(track: &mmntp_data::Track, dec: i64, obs: usize) -> Option<(i
     (start <= last_step).then_some((start, last_step))
 }
 
+/// The frame on the `dec` grid in `[a, b]` (from `a` rounded down to the grid) inside the
+/// most `ranges`, nearest `mid` among those (the earlier on ties), as `(count, distance,
+/// frame)`. The count changes only where a range starts or ends, so each stretch between
+/// two such frames is looked at once: the time depends on the number of tracks, not on the
+/// span of the recording's frame numbers (which a hostile file can make 10^12 wide).
+fn busiest_frame(ranges: &[(u32, i64, i64)], a: i64, b: i64, mid: i64, dec: i64) -> (usize, i64, i64) {
+    let down = |f: i64| f.div_euclid(dec) * dec;
+    let up = |f: i64| down(f) + if f.rem_euclid(dec) == 0 { 0 } else { dec };
+    let first = down(a);
+    let mut starts: Vec<i64> = std::iter::once(first)
+        .chain(ranges.iter().flat_map(|&(_, s, e)| [up(s), down(e).saturating_add(dec)]))
+        .filter(|&f| f >= first && f <= b)
+        .collect();
+    starts.sort_unstable();
+    starts.dedup();
+    let mut best = (0usize, i64::MAX, mid);
+    for (k, &p) in starts.iter().enumerate() {
+        let last = starts.get(k + 1).map_or(down(b), |&next| next - dec).min(down(b));
+        if last < p {
+            continue;
+        }
+        let n = ranges
+            .iter()
+            .filter(|(_, s, e)| (*s..=*e).contains(&p))
+            .count();
+        let near = down(mid).clamp(p, last);
+        let f = [near, (near + dec).min(last)]
+            .into_iter()
+            .min_by_key(|&f| ((f - mid).abs(), f))
+            .unwrap_or(near);
+        let key = (n, -(f - mid).abs());
+        if key > (best.0, -best.1) {
+            best = (n, (f - mid).abs(), f);
+        }
+    }
+    best
+}
+
 pub fn predict_recording(
     args: &PredictArgs,
     checkpoint: &Checkpoint,
@@ -257,7 +295,7 @@ pub fn predict_recording(
     if config.features != FEATURES {
         return Err(format!(
             "{}: the model takes {} features, the pipeline makes {FEATURES}",
-            args.out().display(),
+            args.checkpoint_path().display(),
             config.features
         ));
     }
@@ -293,19 +331,7 @@ pub fn predict_recording(
             };
             let mid = (lo + hi) / 2;
             let (a, b) = (lo + (hi - lo) / 4, lo + 3 * (hi - lo) / 4);
-            let mut best = (0usize, i64::MAX, mid);
-            let mut f = a.div_euclid(dec) * dec;
-            while f <= b {
-                let n = ranges
-                    .iter()
-                    .filter(|(_, s, e)| (*s..=*e).contains(&f))
-                    .count();
-                let key = (n, -(f - mid).abs());
-                if key > (best.0, -best.1) {
-                    best = (n, (f - mid).abs(), f);
-                }
-                f += dec;
-            }
+            let best = busiest_frame(&ranges, a, b, mid, dec);
             (
                 best.2,
                 "most vehicles with 3 s of history between 25 % and 75 % of the recording",
@@ -445,4 +471,14 @@ pub fn predict_recording(
 
 fn args_checkpoint_name(args: &PredictArgs) -> String {
     args.checkpoint_path().display().to_string()
+}
+
+impl PredictArgs {
+    /// What the command reads besides the recording: the checkpoint, the windows file.
+    pub fn inputs(&self) -> Vec<PathBuf> {
+        std::iter::once(self.checkpoint.as_path())
+            .chain(self.windows.as_deref())
+            .map(Path::to_path_buf)
+            .collect()
+    }
 }

@@ -33,6 +33,10 @@ pub struct SimulateArgs {
     /// Standard deviation of Gaussian noise on the written x and y, metres.
     #[arg(long, default_value_t = 0.0, value_name = "STD")]
     pub noise: f64,
+    /// Write into a directory that already holds highD recordings, replacing those with the
+    /// same ids.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The seed of recording `index` (0-based): SplitMix64 of the master seed and the index, so
@@ -53,6 +57,25 @@ pub fn run(args: &SimulateArgs) -> Result<(), String> {
             "--recordings must be between 1 and 99 (highD ids are two digits), got {}",
             args.recordings
         ));
+    }
+    if !args.force {
+        let existing = std::fs::read_dir(&args.out)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .find(|n| {
+                ["_tracks.csv", "_tracksMeta.csv", "_recordingMeta.csv"]
+                    .iter()
+                    .any(|s| n.ends_with(s))
+            });
+        if let Some(name) = existing {
+            return Err(format!(
+                "{} already holds recordings ({name}); use --force to replace them or choose \
+                 another --out",
+                args.out.display()
+            ));
+        }
     }
     for index in 0..args.recordings {
         let name = format!("{:02}", index + 1);

@@ -68,6 +68,9 @@ pub struct TrainArgs {
     /// Continue the run in RUN_DIR from last.train.safetensors.
     #[arg(long)]
     resume: bool,
+    /// Start a new run in a RUN_DIR that already holds one, replacing its files.
+    #[arg(long, conflicts_with = "resume")]
+    force: bool,
     /// Name of the model in tables (default from the configuration, e.g. MMnTP-N6).
     #[arg(long)]
     name: Option<String>,
@@ -281,6 +284,9 @@ fn settings(args: &TrainArgs, dataset: &Dataset) -> Result<Settings, String> {
         None => {}
     }
     if let Some(e) = args.epochs {
+        if e == 0 {
+            return Err("--epochs must be positive".into());
+        }
         s.training.epochs = e;
     }
     if let Some(seed) = args.seed {
@@ -306,10 +312,61 @@ fn settings(args: &TrainArgs, dataset: &Dataset) -> Result<Settings, String> {
     Ok(s)
 }
 
+/// The lock file `train` holds in its run directory.
+pub const RUN_LOCK: &str = "train.lock";
+/// Files whose presence means a run directory already holds a run.
+const RUN_FILES: [&str; 4] = [
+    "run.json",
+    "last.safetensors",
+    "best.safetensors",
+    "last.train.safetensors",
+];
+
+/// Options of a resumed run must not contradict the run: the model and its normalisation
+/// stay as stored, so another dataset, mode count or loss is refused instead of ignored.
+fn check_resume(
+    args: &TrainArgs,
+    trainer: &Trainer,
+    normalisation: &mmntp_nn::Normalisation,
+    state: &Path,
+) -> Result<(), String> {
+    let config = &trainer.model.config;
+    if let Some(n) = args.modes.filter(|&n| n != config.modes) {
+        return Err(format!(
+            "--resume --modes {n}: the run in {} has {} modes; a resumed run keeps its model",
+            state.display(),
+            config.modes
+        ));
+    }
+    let variant = args.loss.map(|l| match l {
+        Loss::Mmp => Variant::Mmntp,
+        Loss::Mtp => Variant::Mtp,
+    });
+    if variant.is_some_and(|v| v != config.variant) {
+        return Err(format!(
+            "--resume --loss: the run in {} was trained with the other loss",
+            state.display()
+        ));
+    }
+    if trainer.normalisation != *normalisation {
+        return Err(format!(
+            "--resume --data {}: this is not the dataset the run in {} was trained on (its \
+             normalisation statistics differ)",
+            args.data.display(),
+            state.display()
+        ));
+    }
+    Ok(())
+}
+
 const METRICS_HEADER: &str = "epoch,step,train_loss,val_min_rmse_1_5s_m,lr,seconds\n";
 
 pub fn run(args: &TrainArgs) -> Result<(), String> {
     let started = Instant::now();
+    mmntp_io::protect(&args.data);
+    if let Some(config) = &args.config {
+        mmntp_io::protect(config);
+    }
     // One split in memory at a time, each dropped once its samples are built: the in-memory
     // windows are about 20 times the files, and the test split is never needed here.
     let load = |split: Split| Dataset::load_splits(&args.data, &[split]).map_err(|e| e.to_string());
@@ -323,17 +380,42 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
+    // One process per run directory; the kernel drops the lock of a killed one.
+    let _lock = mmntp_io::RunLock::acquire(&args.out, RUN_LOCK)
+        .map_err(|e| format!("{}: {e}", args.out.display()))?;
+    if !args.resume && !args.force {
+        if let Some(file) = RUN_FILES.iter().find(|f| args.out.join(f).exists()) {
+            return Err(format!(
+                "{} already holds a run ({file}); continue it with --resume, replace it with \
+                 --force, or choose another --out",
+                args.out.display()
+            ));
+        }
+    }
+    if args.force {
+        // The old run's files go, so that none of them (a best.safetensors the new run never
+        // beats) is mistaken for the new run's.
+        for file in RUN_FILES.iter().chain(&["metrics.csv"]) {
+            let path = args.out.join(file);
+            if std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_file()) {
+                std::fs::remove_file(&path)
+                    .map_err(|e| format!("cannot remove {}: {e}", path.display()))?;
+            }
+        }
+    }
     let statistics = dataset.statistics.clone();
     let stats = &statistics;
     let train = glue::training_samples(&dataset.train, stats, s.max_train_samples);
     let layout = dataset.train.select(&[]);
     drop(dataset);
     let val = glue::training_samples(&load(Split::Val)?.val, stats, s.max_val_samples);
+    let val_windows = val.len();
     let resume_file = args.out.join("last.train.safetensors");
     let metrics_path = args.out.join("metrics.csv");
     let (mut trainer, mut csv_text) = if args.resume {
         let mut trainer = Trainer::resume(&resume_file).map_err(|e| e.to_string())?;
         glue::check_layout(&trainer.model.config, &layout)?;
+        check_resume(args, &trainer, &glue::normalisation(stats), &resume_file)?;
         // Options given now extend or shorten the resumed run; the model stays as it was.
         // The stored state's `epochs` is the one-epoch limit of the `fit` call that wrote it
         // (see the loop below), so the run's own total comes from its run.json.
@@ -486,11 +568,31 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
             e + 1,
             args.out.display()
         ),
-        None => eprintln!("done: no validation windows, only last.safetensors is written"),
+        None if val_windows == 0 => {
+            eprintln!("done: no validation windows, only last.safetensors is written")
+        }
+        None => {
+            return Err(format!(
+                "the validation minRMSE-1 @5s was never finite on the {val_windows} validation \
+                 windows (the model diverged or the data holds extreme values); only \
+                 last.safetensors is written, see {}",
+                metrics_path.display()
+            ))
+        }
     }
     Ok(())
 }
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
     mmntp_nn::checkpoint::write_atomically(path, bytes).map_err(|e| e.to_string())
+}
+
+impl TrainArgs {
+    /// What the command reads: the dataset and the config file (the run directory is its own).
+    pub fn inputs(&self) -> Vec<PathBuf> {
+        std::iter::once(self.data.as_path())
+            .chain(self.config.as_deref())
+            .map(Path::to_path_buf)
+            .collect()
+    }
 }

@@ -82,16 +82,64 @@ impl Cell<'_> {
     }
 }
 
+/// Reads a whole recording file through the project's one input layer
+/// ([`mmntp_io::read_input_bytes`]: a regular file up to its length, a pipe once, binary
+/// streams refused) and turns old-Mac line ends (CR only, no LF anywhere) into LF, so every
+/// reader sees lines.
+pub(crate) fn read_bytes(path: &Path) -> Result<Vec<u8>> {
+    let mut bytes = mmntp_io::read_input_bytes(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if !bytes.contains(&b'\n') && bytes.contains(&b'\r') {
+        for b in &mut bytes {
+            if *b == b'\r' {
+                *b = b'\n';
+            }
+        }
+    }
+    Ok(bytes)
+}
+
+/// [`read_bytes`] as UTF-8 text.
+pub(crate) fn read_text(path: &Path) -> Result<String> {
+    String::from_utf8(read_bytes(path)?).map_err(|_| DataError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            "stream did not contain valid UTF-8",
+        ),
+    })
+}
+
+/// Refuses a header naming a column twice (compared as the readers look names up: BOM and
+/// surrounding blanks stripped, ASCII case ignored); empty cells are ignored.
+pub(crate) fn check_unique_header(path: &Path, header: &csv::ByteRecord) -> Result<()> {
+    let key = |h: &[u8]| {
+        let h = h.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(h);
+        h.trim_ascii().to_ascii_lowercase()
+    };
+    let mut names: Vec<Vec<u8>> = header.iter().map(key).filter(|k| !k.is_empty()).collect();
+    names.sort_unstable();
+    if let Some(pair) = names.windows(2).find(|p| p[0] == p[1]) {
+        return Err(DataError::DuplicateColumn {
+            path: path.to_path_buf(),
+            column: String::from_utf8_lossy(&pair[0]).into_owned(),
+        });
+    }
+    Ok(())
+}
+
 /// A headed CSV file read row by row, columns looked up by name.
 pub(crate) struct CsvTable {
     pub path: std::path::PathBuf,
     header: csv::ByteRecord,
-    reader: csv::Reader<std::fs::File>,
+    reader: csv::Reader<mmntp_io::Input>,
 }
 
 impl CsvTable {
     pub fn open(path: &Path) -> Result<Self> {
-        let file = std::fs::File::open(path).map_err(|source| DataError::Io {
+        let file = mmntp_io::open_input(path).map_err(|source| DataError::Io {
             path: path.to_path_buf(),
             source,
         })?;
@@ -108,6 +156,7 @@ impl CsvTable {
                 path: path.to_path_buf(),
             });
         }
+        check_unique_header(path, &header)?;
         Ok(CsvTable {
             path: path.to_path_buf(),
             header,

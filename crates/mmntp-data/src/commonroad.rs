@@ -76,13 +76,67 @@ pub enum Side {
     Right,
 }
 
+/// Deepest element nesting accepted; a CommonRoad scenario nests about 6 deep. roxmltree
+/// parses recursively, so a document nested 100,000 deep would overflow the stack: the
+/// depth is bounded on the raw text before it is parsed.
+pub const MAX_XML_DEPTH: usize = 256;
+
+/// Refuses `text` when its elements nest deeper than [`MAX_XML_DEPTH`] (a conservative scan:
+/// open tags count up, closing and self-closing tags down; comments, CDATA, declarations
+/// and processing instructions are skipped).
+pub(crate) fn check_depth(path: &Path, text: &str) -> Result<()> {
+    let bytes = text.as_bytes();
+    let mut depth = 0usize;
+    let mut i = 0;
+    let mut line = 1;
+    while let Some(off) = bytes[i..].iter().position(|&b| b == b'<') {
+        line += bytes[i..i + off].iter().filter(|&&b| b == b'\n').count();
+        i += off;
+        let rest = &bytes[i..];
+        let skip_to = |end: &[u8]| {
+            rest.windows(end.len())
+                .position(|w| w == end)
+                .map_or(rest.len(), |p| p + end.len())
+        };
+        let len = if rest.starts_with(b"<!--") {
+            skip_to(b"-->")
+        } else if rest.starts_with(b"<![CDATA[") {
+            skip_to(b"]]>")
+        } else if rest.starts_with(b"<?") {
+            skip_to(b"?>")
+        } else if rest.starts_with(b"<!") {
+            skip_to(b">")
+        } else {
+            let end = skip_to(b">");
+            if rest.starts_with(b"</") {
+                depth = depth.saturating_sub(1);
+            } else if !rest[..end].ends_with(b"/>") {
+                depth += 1;
+                if depth > MAX_XML_DEPTH {
+                    return Err(DataError::Xml {
+                        path: path.to_path_buf(),
+                        line: line as u32,
+                        column: 1,
+                        message: format!(
+                            "elements nest deeper than {MAX_XML_DEPTH} levels; a scenario \
+                             nests a few"
+                        ),
+                    });
+                }
+            }
+            end
+        };
+        line += rest[..len].iter().filter(|&&b| b == b'\n').count();
+        i += len;
+    }
+    Ok(())
+}
+
 /// Reads one scenario file.
 pub fn read_commonroad(path: impl AsRef<Path>) -> Result<CommonRoadReading> {
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = crate::cells::read_text(path)?;
+    check_depth(path, &text)?;
     let doc = Document::parse(&text).map_err(|e| {
         let pos = e.pos();
         DataError::Xml {

@@ -33,7 +33,8 @@ use crate::windows::{
 /// once, normalised inputs recomputed.
 /// 3: every `.bin` payload is a sequence of chunks, one per recording, so that preparation
 /// writes a recording's windows as soon as they are built.
-pub const FORMAT_VERSION: u32 = 3;
+/// 4: `meta.json` lists every `.bin` file's length and checksum (the directory is one unit).
+pub const FORMAT_VERSION: u32 = 4;
 const MAGIC: [u8; 8] = *b"MMNTPDS\0";
 const HEADER: usize = 8 + 4 + 8 + 8;
 pub const META_FILE: &str = "meta.json";
@@ -104,6 +105,31 @@ pub struct DatasetMeta {
     pub feature_names: Vec<String>,
     pub statistics: Statistics,
     pub counts: Vec<SplitCounts>,
+    /// Every `.bin` file of the directory with its length and checksum: ties each file to
+    /// this dataset and to its split (a file swapped with another split's or copied from
+    /// another dataset does not load).
+    pub files: Vec<DatasetFile>,
+}
+
+/// One `.bin` file as `meta.json` lists it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DatasetFile {
+    pub name: String,
+    pub bytes: u64,
+    /// The checksum in the file's header (of its payload).
+    pub checksum: u64,
+}
+
+/// The names a dataset directory may hold: what [`mmntp_io::OutputDir`] may replace.
+pub fn is_dataset_file(name: &str) -> bool {
+    name == META_FILE
+        || name == SURROUNDINGS_FILE
+        || Split::ALL.iter().any(|s| name == format!("{}.bin", s.name()))
+}
+
+/// A directory output error as a [`DataError`].
+pub(crate) fn dir_error(dir: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
+    io_error(dir)
 }
 
 /// A prepared dataset: three splits of windows with normalised inputs and the training
@@ -289,34 +315,10 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
     }
 }
 
-/// A temporary file in `dir` for an atomic write, created with the permissions `File::create`
-/// would give (0666 less the umask) rather than tempfile's private 0600, so the renamed file
-/// is readable like any other output.
-pub(crate) fn temp_file_in(dir: &Path) -> std::io::Result<tempfile::NamedTempFile> {
-    let mut builder = tempfile::Builder::new();
-    builder.prefix(".mmntp-").suffix(".tmp");
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o666));
-    }
-    builder.tempfile_in(dir)
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
+/// Writes `bytes` to `path` through the project's one output module
+/// ([`mmntp_io::write_file`]: a temporary file in the same directory and a rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let mut file = temp_file_in(dir).map_err(io_error(path))?;
-    file.write_all(bytes).map_err(io_error(path))?;
-    file.as_file().sync_all().map_err(io_error(path))?;
-    file.persist(path).map_err(|e| DataError::Io {
-        path: path.to_owned(),
-        source: e.error,
-    })?;
-    Ok(())
+    mmntp_io::write_file(path, bytes).map_err(io_error(path))
 }
 
 fn bincode_config() -> bincode::config::Configuration {
@@ -510,16 +512,12 @@ pub fn encode_surroundings(dataset: &Dataset) -> Result<Vec<u8>, String> {
 #[derive(Debug)]
 pub(crate) struct ChunkFile {
     path: PathBuf,
-    writer: Checksummed<std::io::BufWriter<tempfile::NamedTempFile>>,
+    writer: Checksummed<std::io::BufWriter<mmntp_io::OutputFile>>,
 }
 
 impl ChunkFile {
     pub(crate) fn create(path: &Path) -> Result<ChunkFile, DataError> {
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let file = temp_file_in(dir).map_err(io_error(path))?;
+        let file = mmntp_io::OutputFile::create(path).map_err(io_error(path))?;
         let mut inner = std::io::BufWriter::with_capacity(1 << 20, file);
         inner.write_all(&[0u8; HEADER]).map_err(io_error(path))?;
         Ok(ChunkFile {
@@ -535,10 +533,19 @@ impl ChunkFile {
         encode_chunk(chunk, &mut self.writer).map_err(io_error(&self.path))
     }
 
-    pub(crate) fn finish(self) -> Result<(), DataError> {
+    /// Writes the header and commits the file; returns its manifest entry.
+    pub(crate) fn finish(self) -> Result<DatasetFile, DataError> {
         use std::io::{Seek, SeekFrom};
         let ChunkFile { path, writer } = self;
         let header = header(&writer.sum);
+        let entry = DatasetFile {
+            name: path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            bytes: (HEADER as u64) + writer.sum.len(),
+            checksum: writer.sum.finish(),
+        };
         let mut file = writer
             .inner
             .into_inner()
@@ -546,12 +553,8 @@ impl ChunkFile {
             .map_err(io_error(&path))?;
         file.seek(SeekFrom::Start(0)).map_err(io_error(&path))?;
         file.write_all(&header).map_err(io_error(&path))?;
-        file.as_file().sync_all().map_err(io_error(&path))?;
-        file.persist(&path).map_err(|e| DataError::Io {
-            path: path.clone(),
-            source: e.error,
-        })?;
-        Ok(())
+        file.commit().map_err(io_error(&path))?;
+        Ok(entry)
     }
 }
 
@@ -598,6 +601,53 @@ fn checked_payload<'a>(path: &Path, bytes: &'a [u8]) -> Result<&'a [u8], DataErr
         return Err(corrupt("checksum mismatch".to_owned()));
     }
     Ok(payload)
+}
+
+/// Writes `meta.json` into the temporary directory `tmp` of the dataset `dir`.
+pub(crate) fn write_meta(tmp: &Path, dir: &Path, meta: &DatasetMeta) -> Result<(), DataError> {
+    let shown = dir.join(META_FILE);
+    let json = serde_json::to_vec_pretty(meta).map_err(|source| DataError::Json {
+        path: shown.clone(),
+        source,
+    })?;
+    std::fs::write(tmp.join(META_FILE), json).map_err(io_error(&shown))
+}
+
+/// The manifest entry of a `.bin` file's bytes (its header must be complete).
+pub(crate) fn file_entry(name: &str, bytes: &[u8]) -> DatasetFile {
+    let mut w = [0u8; 8];
+    if bytes.len() >= HEADER {
+        w.copy_from_slice(&bytes[20..28]);
+    }
+    DatasetFile {
+        name: name.to_owned(),
+        bytes: bytes.len() as u64,
+        checksum: u64::from_le_bytes(w),
+    }
+}
+
+/// Checks that `bytes`, read from `path`, are the file `meta` lists under `name`.
+fn check_listed(
+    path: &Path,
+    name: &str,
+    bytes: &[u8],
+    meta: &DatasetMeta,
+) -> Result<(), DataError> {
+    let found = file_entry(name, bytes);
+    match meta.files.iter().find(|f| f.name == name) {
+        Some(listed) if *listed == found => Ok(()),
+        Some(_) => Err(DataError::CorruptDataset {
+            path: path.to_owned(),
+            reason: format!(
+                "is not the {name} that meta.json lists (another split's file, a file from \
+                 another dataset or a mix of two preparations); prepare the dataset again"
+            ),
+        }),
+        None => Err(DataError::CorruptDataset {
+            path: path.to_owned(),
+            reason: "meta.json does not list this file".to_owned(),
+        }),
+    }
 }
 
 /// Decodes a checked payload, all of it, chunk by chunk.
@@ -685,6 +735,84 @@ pub fn decode_split(
     Ok(windows)
 }
 
+/// Reads a dataset file whose length must be the one `meta.json` lists (checked before the
+/// file is read, so a huge or endless file is never loaded) and checks its checksum entry.
+fn read_listed(path: &Path, meta: &DatasetMeta) -> Result<Vec<u8>, DataError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let length = mmntp_io::regular_input(path, "a dataset file").map_err(io_error(path))?;
+    let listed = meta.files.iter().find(|f| f.name == name);
+    if listed.is_some_and(|f| f.bytes != length) {
+        return Err(DataError::CorruptDataset {
+            path: path.to_owned(),
+            reason: format!(
+                "{length} bytes, but meta.json lists {} (truncated, replaced or from another \
+                 preparation)",
+                listed.map_or(0, |f| f.bytes)
+            ),
+        });
+    }
+    let bytes = mmntp_io::read_input(path, length).map_err(io_error(path))?;
+    check_listed(path, &name, &bytes, meta)?;
+    Ok(bytes)
+}
+
+impl DatasetMeta {
+    /// Checks what `meta.json` (at `path`) says before anything is built from it: one count
+    /// per split, statistics finite with every minimum at most its maximum, a file list.
+    pub fn validate(&self, path: &Path) -> Result<(), DataError> {
+        let bad = |reason: String| DataError::CorruptDataset {
+            path: path.to_owned(),
+            reason,
+        };
+        self.config
+            .validate()
+            .map_err(|e| bad(format!("configuration: {e}")))?;
+        for split in Split::ALL {
+            if self.counts.iter().filter(|c| c.split == split).count() != 1 {
+                return Err(bad(format!("needs one count of the {} split", split.name())));
+            }
+        }
+        let st = &self.statistics;
+        let pairs = st
+            .input_min
+            .iter()
+            .zip(&st.input_max)
+            .enumerate()
+            .map(|(k, p)| (FEATURE_NAMES.get(k).copied().unwrap_or("input"), p))
+            .chain(
+                ["target lateral", "target longitudinal"]
+                    .into_iter()
+                    .zip(st.target_min.iter().zip(&st.target_max)),
+            );
+        for (name, (&lo, &hi)) in pairs {
+            if !lo.is_finite() || !hi.is_finite() || lo > hi {
+                return Err(bad(format!(
+                    "statistics of `{name}`: minimum {lo} and maximum {hi} are not a finite \
+                     range"
+                )));
+            }
+        }
+        if self.feature_names.len() != FEATURE_NAMES.len() {
+            return Err(bad(format!(
+                "{} feature names, this build has {}",
+                self.feature_names.len(),
+                FEATURE_NAMES.len()
+            )));
+        }
+        for name in std::iter::once(SURROUNDINGS_FILE.to_owned())
+            .chain(Split::ALL.iter().map(|s| format!("{}.bin", s.name())))
+        {
+            if !self.files.iter().any(|f| f.name == name) {
+                return Err(bad(format!("does not list {name}")));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Dataset {
     pub fn split(&self, split: Split) -> &WindowSet {
         match split {
@@ -694,8 +822,11 @@ impl Dataset {
         }
     }
 
+    /// The dataset's `meta.json` content; `files` is left empty ([`Dataset::save`] fills it
+    /// with the files it writes).
     pub fn meta(&self) -> DatasetMeta {
         DatasetMeta {
+            files: Vec::new(),
             format_version: FORMAT_VERSION,
             config: self.config.clone(),
             recordings: self.recordings.clone(),
@@ -713,33 +844,43 @@ impl Dataset {
         dir.join(format!("{}.bin", split.name()))
     }
 
-    /// Writes the dataset directory (created if needed), each file atomically and
-    /// `meta.json` last. The `.bin` files are encoded and written in parallel.
+    /// Writes the dataset directory as one unit: every file into a fresh temporary directory
+    /// beside `dir`, `meta.json` (listing the others) last, then the directory swapped into
+    /// place ([`mmntp_io::OutputDir`]). An existing `dir` may hold only dataset files. The
+    /// `.bin` files are encoded and written in parallel.
     pub fn save(&self, dir: &Path) -> Result<(), DataError> {
-        fs::create_dir_all(dir).map_err(io_error(dir))?;
-        let mut files: Vec<(PathBuf, Option<Split>)> = vec![(dir.join(SURROUNDINGS_FILE), None)];
+        let out = mmntp_io::OutputDir::create(dir, is_dataset_file).map_err(io_error(dir))?;
+        let tmp = out.path();
+        let mut files: Vec<(PathBuf, Option<Split>)> = vec![(tmp.join(SURROUNDINGS_FILE), None)];
         files.extend(
             Split::ALL
                 .iter()
-                .map(|&s| (Self::split_path(dir, s), Some(s))),
+                .map(|&s| (Self::split_path(tmp, s), Some(s))),
         );
-        files.par_iter().try_for_each(|(path, split)| {
-            let bytes = match split {
-                Some(split) => encode_split(self, *split),
-                None => encode_surroundings(self),
-            }
-            .map_err(|reason| DataError::CorruptDataset {
-                path: path.clone(),
-                reason: format!("cannot be written: {reason}"),
-            })?;
-            write_atomic(path, &bytes)
-        })?;
-        let path = dir.join(META_FILE);
-        let json = serde_json::to_vec_pretty(&self.meta()).map_err(|source| DataError::Json {
-            path: path.clone(),
-            source,
-        })?;
-        write_atomic(&path, &json)
+        let entries = files
+            .par_iter()
+            .map(|(path, split)| {
+                let name = path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let shown = dir.join(&name);
+                let bytes = match split {
+                    Some(split) => encode_split(self, *split),
+                    None => encode_surroundings(self),
+                }
+                .map_err(|reason| DataError::CorruptDataset {
+                    path: shown.clone(),
+                    reason: format!("cannot be written: {reason}"),
+                })?;
+                std::fs::write(path, &bytes).map_err(io_error(&shown))?;
+                Ok(file_entry(&name, &bytes))
+            })
+            .collect::<Result<Vec<_>, DataError>>()?;
+        let mut meta = self.meta();
+        meta.files = entries;
+        write_meta(tmp, dir, &meta)?;
+        out.commit().map_err(io_error(dir))
     }
 
     /// Reads `meta.json` of a dataset directory, checking its format version first.
@@ -770,7 +911,9 @@ impl Dataset {
                 })
             }
         }
-        serde_json::from_value(value).map_err(json_error)
+        let meta: DatasetMeta = serde_json::from_value(value).map_err(json_error)?;
+        meta.validate(&path)?;
+        Ok(meta)
     }
 
     /// Reads a dataset directory written by [`Dataset::save`], bit-exactly.
@@ -785,12 +928,12 @@ impl Dataset {
     pub fn load_splits(dir: &Path, splits: &[Split]) -> Result<Dataset, DataError> {
         let meta = Self::load_meta(dir)?;
         let path = dir.join(SURROUNDINGS_FILE);
-        let bytes = fs::read(&path).map_err(io_error(&path))?;
+        let bytes = read_listed(&path, &meta)?;
         let surroundings = decode_surroundings(&path, &bytes)?;
         drop(bytes);
         let read = |split: Split| -> Result<WindowSet, DataError> {
             let path = Self::split_path(dir, split);
-            let bytes = fs::read(&path).map_err(io_error(&path))?;
+            let bytes = read_listed(&path, &meta)?;
             let set = decode_split(
                 &path,
                 &bytes,
@@ -810,6 +953,16 @@ impl Dataset {
                 return Err(DataError::CorruptDataset {
                     path,
                     reason: "does not match meta.json (window layout or recording list)".to_owned(),
+                });
+            }
+            let counts = SplitCounts::of(split, &set);
+            if meta.counts.iter().find(|c| c.split == split) != Some(&counts) {
+                return Err(DataError::CorruptDataset {
+                    path,
+                    reason: format!(
+                        "holds {} windows of {} tracks, which is not what meta.json counts",
+                        counts.windows, counts.tracks
+                    ),
                 });
             }
             Ok(set)

@@ -28,6 +28,10 @@ pub enum DataError {
     #[error("{}: missing column `{column}`", path.display())]
     MissingColumn { path: PathBuf, column: String },
 
+    /// Two header cells name the same column: which one is meant is unknowable.
+    #[error("{}: column `{column}` appears twice in the header", path.display())]
+    DuplicateColumn { path: PathBuf, column: String },
+
     /// A row with fewer (or, for positional formats, more) cells than the layout needs.
     #[error("{}, row {row}: expected {expected} columns, found {found}{}", path.display(),
         if *.positional { " (the headerless NGSIM text layout is positional: Vehicle_ID, Frame_ID, ..., Time_Headway)" } else { "" })]

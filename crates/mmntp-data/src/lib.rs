@@ -24,7 +24,10 @@ pub mod synthetic;
 pub mod windows;
 
 pub use commonroad::{read_commonroad, CommonRoadReading, LaneletMove};
-pub use dataset::{prepare, Dataset, DatasetMeta, PrepareConfig, SplitCounts, FORMAT_VERSION};
+pub use dataset::{
+    is_dataset_file, prepare, Dataset, DatasetFile, DatasetMeta, PrepareConfig, SplitCounts,
+    FORMAT_VERSION,
+};
 pub use error::DataError;
 pub use exid::{
     read_exid, read_exid_files, ExidNeighbours, ExidOptions, ExidReading, ExidReference,

@@ -106,7 +106,7 @@ pub struct NgsimPeriod {
 /// Reads either layout: a first line starting with `Vehicle_ID` means the portal CSV.
 pub fn read_ngsim(path: impl AsRef<Path>, options: &NgsimOptions) -> Result<NgsimReading> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| io_error(path, source))?;
+    let bytes = crate::cells::read_bytes(path)?;
     let first = bytes.split(|&b| b == b'\n').next().unwrap_or(&[]);
     let trimmed = first.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(first);
     // Some mirrors give the whitespace layout a header line: no comma means text.
@@ -120,7 +120,7 @@ pub fn read_ngsim(path: impl AsRef<Path>, options: &NgsimOptions) -> Result<Ngsi
 /// Reads an original 18-column whitespace-separated trajectory file.
 pub fn read_ngsim_text(path: impl AsRef<Path>, options: &NgsimOptions) -> Result<NgsimReading> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| io_error(path, source))?;
+    let bytes = crate::cells::read_bytes(path)?;
     text_from_bytes(path, &bytes, options)
 }
 
@@ -130,7 +130,7 @@ pub fn read_ngsim_portal_csv(
     options: &NgsimOptions,
 ) -> Result<NgsimReading> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| io_error(path, source))?;
+    let bytes = crate::cells::read_bytes(path)?;
     portal_from_bytes(path, &bytes, options)
 }
 
@@ -349,6 +349,7 @@ fn portal_from_bytes(path: &Path, bytes: &[u8], options: &NgsimOptions) -> Resul
             path: path.to_path_buf(),
         });
     }
+    crate::cells::check_unique_header(path, &header)?;
     let find = |name: &str| -> Result<usize> {
         header
             .iter()

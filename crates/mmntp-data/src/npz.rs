@@ -85,19 +85,14 @@ pub fn export_npz(dataset: &Dataset, path: &Path) -> Result<(), DataError> {
         path: path.to_owned(),
         source,
     };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let file = crate::dataset::temp_file_in(dir).map_err(io)?;
+    let file = mmntp_io::OutputFile::create(path).map_err(io)?;
     let mut npz = Npz {
         zip: zip::ZipWriter::new(std::io::BufWriter::new(file)),
     };
     write_arrays(dataset, &mut npz).map_err(io)?;
     let buffered = npz.zip.finish().map_err(|e| io(std::io::Error::other(e)))?;
     let file = buffered.into_inner().map_err(|e| io(e.into_error()))?;
-    file.as_file().sync_all().map_err(io)?;
-    file.persist(path).map_err(|e| io(e.error))?;
+    file.commit().map_err(io)?;
     Ok(())
 }
 

@@ -17,7 +17,6 @@
 //! [`crate::prepare`]'s result: the normalised inputs are not stored but recomputed on load
 //! from the final statistics, so nothing written needs them.
 
-use std::fs;
 use std::path::{Path, PathBuf};
 
 use rand::seq::SliceRandom;
@@ -26,8 +25,8 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::dataset::{
-    balance_seed, write_atomic, Checksum, ChunkFile, Dataset, DatasetMeta, PrepareConfig,
-    SplitCounts, FORMAT_VERSION, META_FILE, SURROUNDINGS_FILE,
+    balance_seed, dir_error, is_dataset_file, write_meta, Checksum, ChunkFile, Dataset,
+    DatasetMeta, PrepareConfig, SplitCounts, FORMAT_VERSION, SURROUNDINGS_FILE,
 };
 use crate::error::DataError;
 use crate::features::{RecordingIndex, FEATURE_NAMES};
@@ -61,6 +60,20 @@ fn fingerprint(recording: &Recording) -> u64 {
     sum.finish()
 }
 
+/// A hash of every track's id, frames and positions, not of the recording's name.
+fn content_fingerprint(recording: &Recording) -> u64 {
+    let mut sum = Checksum::default();
+    for track in &recording.tracks {
+        sum.update(&track.id.to_le_bytes());
+        for i in 0..track.len() {
+            sum.update(&track.frame[i].to_le_bytes());
+            sum.update(&track.x[i].to_le_bytes());
+            sum.update(&track.y[i].to_le_bytes());
+        }
+    }
+    sum.finish()
+}
+
 /// One target vehicle as the survey saw it.
 #[derive(Debug, Clone)]
 struct SurveyedVehicle {
@@ -76,6 +89,9 @@ struct SurveyedVehicle {
 struct SurveyedRecording {
     name: String,
     fingerprint: u64,
+    /// Every frame and position of every track, the name left out: equal for the same
+    /// recording given twice under two names.
+    content: u64,
     vehicles: Vec<SurveyedVehicle>,
 }
 
@@ -112,6 +128,20 @@ impl DatasetBuilder {
     pub fn survey(&mut self, recording: &Recording) -> Result<(), DataError> {
         let wc = &self.config.windows;
         let index = RecordingIndex::new(recording, wc.step_rate)?;
+        let content = content_fingerprint(recording);
+        if let Some(other) = self
+            .recordings
+            .iter()
+            .find(|r| r.content == content && !recording.tracks.is_empty())
+        {
+            return Err(DataError::InvalidConfig {
+                reason: format!(
+                    "recording {} holds the same vehicles as recording {} (the same recording \
+                     given twice?); its tracks would land in more than one split",
+                    recording.name, other.name
+                ),
+            });
+        }
         let (o, p, stride) = (wc.observed, wc.predicted, wc.stride);
         let vehicles: Vec<SurveyedVehicle> = recording
             .tracks
@@ -145,6 +175,7 @@ impl DatasetBuilder {
         self.recordings.push(SurveyedRecording {
             name: recording.name.clone(),
             fingerprint: fingerprint(recording),
+            content,
             vehicles,
         });
         Ok(())
@@ -335,23 +366,21 @@ impl DatasetPlan {
         self.longest_track_steps
     }
 
-    /// Starts writing the dataset directory `dir` (created if needed). Nothing in it is
-    /// replaced before [`DatasetWriter::finish`]: the files grow as temporary files, deleted
-    /// (with the directory, if this created it) when the writer is dropped unfinished.
+    /// Starts writing the dataset directory `dir` as one unit ([`mmntp_io::OutputDir`]):
+    /// the files grow in a fresh temporary directory beside `dir`, swapped into place by
+    /// [`DatasetWriter::finish`] and deleted when the writer is dropped unfinished. An
+    /// existing `dir` may hold only dataset files.
     pub fn write_to(self, dir: &Path) -> Result<DatasetWriter, DataError> {
-        let created = !dir.exists();
-        fs::create_dir_all(dir).map_err(|source| DataError::Io {
-            path: dir.to_owned(),
-            source,
-        })?;
+        let out = mmntp_io::OutputDir::create(dir, is_dataset_file).map_err(dir_error(dir))?;
+        let tmp = out.path().to_owned();
         let files = [Split::Train, Split::Val, Split::Test]
-            .map(|s| ChunkFile::create(&Dataset::split_path(dir, s)));
+            .map(|s| ChunkFile::create(&Dataset::split_path(&tmp, s)));
         let [train, val, test] = files;
         Ok(DatasetWriter {
             dir: dir.to_owned(),
-            created,
+            out: Some(out),
             splits: vec![train?, val?, test?],
-            surroundings: Some(ChunkFile::create(&dir.join(SURROUNDINGS_FILE))?),
+            surroundings: Some(ChunkFile::create(&tmp.join(SURROUNDINGS_FILE))?),
             statistics: None,
             counts: Split::ALL.map(|split| SplitCounts {
                 split,
@@ -370,8 +399,8 @@ impl DatasetPlan {
 #[derive(Debug)]
 pub struct DatasetWriter {
     dir: PathBuf,
-    /// Whether [`DatasetPlan::write_to`] created `dir` (removed again if unfinished).
-    created: bool,
+    /// The directory being written; taken by `finish`.
+    out: Option<mmntp_io::OutputDir>,
     plan: DatasetPlan,
     /// Train, val, test; empty once finished.
     splits: Vec<ChunkFile>,
@@ -514,34 +543,33 @@ impl DatasetWriter {
             feature_names: FEATURE_NAMES.iter().map(|s| (*s).to_owned()).collect(),
             statistics,
             counts: self.counts.to_vec(),
+            files: Vec::new(),
         };
-        // From here on the directory holds (some of) the new files: keep it.
-        self.created = false;
+        let mut files = Vec::new();
         if let Some(file) = self.surroundings.take() {
-            file.finish()?;
+            files.push(file.finish()?);
         }
         for file in std::mem::take(&mut self.splits) {
-            file.finish()?;
+            files.push(file.finish()?);
         }
-        let path = self.dir.join(META_FILE);
-        let json = serde_json::to_vec_pretty(&meta).map_err(|source| DataError::Json {
-            path: path.clone(),
-            source,
-        })?;
-        write_atomic(&path, &json)?;
+        let meta = DatasetMeta { files, ..meta };
+        let Some(out) = self.out.take() else {
+            return Err(DataError::InvalidConfig {
+                reason: "the dataset was already written".to_owned(),
+            });
+        };
+        write_meta(out.path(), &self.dir, &meta)?;
+        out.commit().map_err(dir_error(&self.dir))?;
         Ok(meta)
     }
 }
 
 impl Drop for DatasetWriter {
     fn drop(&mut self) {
-        // The temporary files go first, so that a directory this writer made is empty.
+        // The temporary files go first, then the temporary directory (if unfinished).
         self.splits.clear();
         self.surroundings = None;
-        if self.created {
-            // Fails harmlessly if something else was put there meanwhile.
-            let _ = fs::remove_dir(&self.dir);
-        }
+        self.out = None;
     }
 }
 

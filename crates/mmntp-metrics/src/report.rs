@@ -143,27 +143,10 @@ impl Report {
 }
 
 /// Writes `contents` to `path` so that readers see the old file or the whole new one, never a
-/// truncated one: a temporary file in the same directory, flushed, then renamed over `path`.
+/// truncated one, through the project's one output module ([`mmntp_io::write_file`]).
 pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
-    let io = |source| MetricsError::Io {
+    mmntp_io::write_file(path, contents).map_err(|source| MetricsError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    // tempfile's default is a private 0600; ask for what `File::create` gives (0666 less the
-    // umask) so the renamed report is readable like any other output.
-    let mut builder = tempfile::Builder::new();
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o666));
-    }
-    let mut tmp = builder.tempfile_in(dir).map_err(io)?;
-    tmp.write_all(contents).map_err(io)?;
-    tmp.as_file().sync_all().map_err(io)?;
-    tmp.persist(path).map_err(|e| io(e.error))?;
-    Ok(())
+    })
 }

@@ -34,31 +34,13 @@ pub struct Checkpoint {
     pub params: ParamStore,
 }
 
-/// Writes `bytes` to `path` atomically: a temp file in the same directory, synced, renamed.
+/// Writes `bytes` to `path` through the project's one output module ([`mmntp_io::write_file`]:
+/// atomic for a regular file, through a device or FIFO, never over a link or an input).
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
-    let io = |source| NnError::Io {
+    mmntp_io::write_file(path, bytes).map_err(|source| NnError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
+    })
 }
 
 pub(crate) fn f32_bytes(data: &[f32]) -> Vec<u8> {
@@ -104,11 +86,76 @@ pub fn save_checkpoint(
     write_atomically(path, &serialise(&tensors, metadata)?)
 }
 
+/// Largest safetensors JSON header read (the header of the paper model is a few KB).
+const MAX_HEADER: u64 = 16 << 20;
+
+/// Reads a checkpoint or resume state, bounded by what its own header says: the file must
+/// be a regular file, and before the tensors are read the JSON header is read on its own and
+/// the model configuration in it validated ([`ModelConfig::validate`]'s limits), so a file
+/// much longer than such a model needs (weights plus two Adam moments) is refused without
+/// being read. Files whose header cannot be read that way are read whole only up to
+/// `MAX_HEADER`, for [`parse`] to report what is wrong with them.
 pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, NnError> {
-    std::fs::read(path).map_err(|source| NnError::Io {
+    use std::io::Read;
+    let io = |source| NnError::Io {
         path: path.to_path_buf(),
         source,
-    })
+    };
+    let corrupt = |reason: String| NnError::CorruptCheckpoint {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let len = mmntp_io::regular_input(path, "a checkpoint").map_err(io)?;
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let limit = match header_config(&mut file, len) {
+        Some(Ok(config)) => {
+            let params = config.check_parameter_count().map_err(|e| NnError::Metadata {
+                path: path.to_path_buf(),
+                key: CONFIG_KEY.into(),
+                reason: e.to_string(),
+            })? as u64;
+            // Weights and two Adam moments (a resume state), plus the header and slack.
+            8 + MAX_HEADER + 3 * 4 * params + (1 << 16)
+        }
+        Some(Err(reason)) => {
+            return Err(NnError::Metadata {
+                path: path.to_path_buf(),
+                key: CONFIG_KEY.into(),
+                reason,
+            })
+        }
+        None => MAX_HEADER,
+    };
+    if len > limit {
+        return Err(corrupt(format!(
+            "the file is {len} bytes, more than the {limit} bytes a checkpoint of its \
+             header's configuration can hold"
+        )));
+    }
+    std::io::Seek::seek(&mut file, std::io::SeekFrom::Start(0)).map_err(io)?;
+    mmntp_io::read_limited(&mut file, len).map_err(io)
+}
+
+/// The model configuration in a safetensors header, read from the start of `file` without
+/// reading the tensors: `None` when there is no readable header with one (the full parse
+/// then says why), `Some(Err)` when the configuration is there but invalid.
+fn header_config(file: &mut std::fs::File, len: u64) -> Option<Result<ModelConfig, String>> {
+    use std::io::Read;
+    let mut word = [0u8; 8];
+    file.read_exact(&mut word).ok()?;
+    let n = u64::from_le_bytes(word);
+    if n > MAX_HEADER || n > len.saturating_sub(8) {
+        return None;
+    }
+    let mut header = vec![0u8; n as usize];
+    file.read_exact(&mut header).ok()?;
+    let value: serde_json::Value = serde_json::from_slice(&header).ok()?;
+    let text = value.get("__metadata__")?.get(CONFIG_KEY)?.as_str()?;
+    Some(
+        serde_json::from_str::<ModelConfig>(text)
+            .map_err(|e| e.to_string())
+            .and_then(|c| c.validate().map(|()| c).map_err(|e| e.to_string())),
+    )
 }
 
 pub(crate) fn parse<'a>(

@@ -24,6 +24,35 @@ pub enum Variant {
     Mtp,
 }
 
+/// Upper bounds on a model's sizes: far above any useful model (the paper's is d 512,
+/// N 6, 5.4 M parameters) and small enough that nothing a config or a checkpoint's
+/// metadata asks for can exhaust memory or overflow a size computation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    pub d_model: usize,
+    pub heads: usize,
+    pub ff: usize,
+    pub layers: usize,
+    pub modes: usize,
+    pub features: usize,
+    /// Observed or predicted steps.
+    pub steps: usize,
+    /// Total parameters (4 bytes each).
+    pub parameters: usize,
+}
+
+/// The limits [`ModelConfig::validate`] enforces.
+pub const LIMITS: Limits = Limits {
+    d_model: 4096,
+    heads: 64,
+    ff: 16384,
+    layers: 48,
+    modes: 64,
+    features: 256,
+    steps: 1000,
+    parameters: 1 << 30,
+};
+
 /// Hyper-parameters of one MMnTP model. `Default` is the `paper` preset.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -106,6 +135,31 @@ impl ModelConfig {
     /// Checks the invariants the model relies on.
     pub fn validate(&self) -> Result<(), NnError> {
         let fail = |why: String| Err(NnError::Config(why));
+        // Sizes are checked against sane limits first, so that a hostile config (or
+        // checkpoint metadata) is refused before anything is allocated for it.
+        for (name, value, limit) in [
+            ("d_model", self.d_model, LIMITS.d_model),
+            ("heads", self.heads, LIMITS.heads),
+            ("ff", self.ff, LIMITS.ff),
+            ("layers", self.layers, LIMITS.layers),
+            ("modes", self.modes, LIMITS.modes),
+            ("features", self.features, LIMITS.features),
+            ("obs_len", self.obs_len, LIMITS.steps),
+            ("pred_len", self.pred_len, LIMITS.steps),
+            ("change_periods", self.change_periods, LIMITS.steps),
+            ("man_hidden", self.man_hidden, LIMITS.ff),
+        ] {
+            if value > limit {
+                return fail(format!("{name} {value} is larger than the limit {limit}"));
+            }
+        }
+        if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0 && self.layer_norm_eps < 1.0)
+        {
+            return fail(format!(
+                "layer_norm_eps {} must be in (0, 1)",
+                self.layer_norm_eps
+            ));
+        }
         if self.d_model == 0 || self.heads == 0 || self.d_model % self.heads != 0 {
             return fail(format!(
                 "d_model {} must be a positive multiple of heads {}",
@@ -145,6 +199,19 @@ impl ModelConfig {
             ));
         }
         Ok(())
+    }
+
+    /// Parameters, checked against [`Limits::parameters`] (after [`Self::validate`]'s
+    /// per-size limits, so the count cannot overflow).
+    pub fn check_parameter_count(&self) -> Result<usize, NnError> {
+        let n = self.parameter_count();
+        if n > LIMITS.parameters {
+            return Err(NnError::Config(format!(
+                "{n} parameters, more than the limit {}",
+                LIMITS.parameters
+            )));
+        }
+        Ok(n)
     }
 
     /// Per-head width `d / h`.

@@ -45,6 +45,40 @@ pub struct ModePrediction {
     pub sigmas_m: Vec<[f32; 2]>,
 }
 
+/// A non-finite output (probability, change time, Gaussian, position or sigma) is an error
+/// naming the target, never a `null` in a file: it comes from weights or inputs far out of
+/// range, and no downstream number computed from it would mean anything.
+pub fn check_finite(predictions: &[Prediction]) -> Result<(), NnError> {
+    for (index, p) in predictions.iter().enumerate() {
+        for m in &p.modes {
+            let what = if !m.probability.is_finite() {
+                Some("mode probability")
+            } else if m.manoeuvre.change_times.iter().any(|v| !v.is_finite()) {
+                Some("manoeuvre change time")
+            } else if m.gaussians.iter().flatten().any(|v| !v.is_finite()) {
+                Some("Gaussian parameter")
+            } else if m.positions_m.iter().flatten().any(|v| !v.is_finite()) {
+                Some("position")
+            } else if m.sigmas_m.iter().flatten().any(|v| !v.is_finite()) {
+                Some("position sigma")
+            } else {
+                None
+            };
+            if let Some(what) = what {
+                return Err(NnError::InvalidSample {
+                    index,
+                    reason: format!(
+                        "the model's output is not finite (a {what} of mode {}): the \
+                         checkpoint's weights or the inputs are far out of range",
+                        m.mode
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 /// One target's prediction: its modes, most probable first.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Prediction {
@@ -437,7 +471,9 @@ impl Predictor {
         windows: &[f32],
         last_displacements: &[[f32; 2]],
     ) -> Result<Vec<Prediction>, NnError> {
-        self.predict_with(windows, last_displacements, Decoding::KvCache)
+        let predictions = self.predict_with(windows, last_displacements, Decoding::KvCache)?;
+        check_finite(&predictions)?;
+        Ok(predictions)
     }
 
     /// [`Self::predict`] with a chosen decoding strategy.

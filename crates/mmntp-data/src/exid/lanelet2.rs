@@ -20,10 +20,8 @@ pub struct MapLanelet {
 /// Reads every `relation` tagged `type=lanelet`. Nodes are projected with UTM zone `zone`
 /// (32 for exiD) and shifted by `utm_origin` (`xUtmOrigin`, `yUtmOrigin`).
 pub fn read_lanelet2_map(path: &Path, utm_origin: (f64, f64), zone: u8) -> Result<Vec<MapLanelet>> {
-    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = crate::cells::read_text(path)?;
+    crate::commonroad::check_depth(path, &text)?;
     let doc = Document::parse(&text).map_err(|e| DataError::Xml {
         path: path.to_path_buf(),
         line: e.pos().row,

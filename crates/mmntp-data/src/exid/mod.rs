@@ -580,6 +580,14 @@ fn read_tracks(
         let lane_width = first_of_list(&record[cols[9]])
             .map(|v| cell(9).real(v))
             .transpose()?;
+        if let Some(w) = lane_width.filter(|&w| !(w > 0.0 && w < 20.0)) {
+            return Err(DataError::InvalidValue {
+                path: path.to_path_buf(),
+                row,
+                column: "laneWidth".into(),
+                message: format!("lane width {w} m is not between 0 and 20 m"),
+            });
+        }
         let mut ids = [-1i64; 8];
         if neighbours == ExidNeighbours::FromFile {
             for (k, slot) in ids.iter_mut().enumerate() {

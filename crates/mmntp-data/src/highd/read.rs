@@ -112,10 +112,7 @@ fn empty_header(headers: &ByteRecord) -> bool {
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    crate::cells::read_bytes(path)
 }
 
 impl Table {
@@ -135,6 +132,7 @@ impl Table {
                 path: path.to_path_buf(),
             });
         }
+        crate::cells::check_unique_header(path, &headers)?;
         Ok(Table {
             columns: Columns {
                 path: path.to_path_buf(),

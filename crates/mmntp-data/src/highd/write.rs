@@ -192,21 +192,19 @@ fn validate(recording: &Recording, path: &Path) -> Result<()> {
 
 fn write_atomically(
     path: &Path,
-    contents: impl FnOnce(&mut BufWriter<&File>) -> io::Result<()>,
+    contents: impl FnOnce(&mut BufWriter<&mut File>) -> io::Result<()>,
 ) -> Result<()> {
     let io = |source| DataError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let temp = crate::dataset::temp_file_in(dir).map_err(io)?;
+    let mut output = mmntp_io::OutputFile::create(path).map_err(io)?;
     {
-        let mut out = BufWriter::with_capacity(1 << 20, temp.as_file());
+        let mut out = BufWriter::with_capacity(1 << 20, output.file());
         contents(&mut out).map_err(io)?;
         out.flush().map_err(io)?;
     }
-    temp.as_file().sync_all().map_err(io)?;
-    temp.persist(path).map_err(|e| io(e.error))?;
+    output.commit().map_err(io)?;
     Ok(())
 }
 
