@@ -34,4 +34,4 @@ as NaN, 1e400 or i64::MIN) and runs each reader on them for S seconds per target
 accepted, rejected with an error, or panicked on; inputs that panic are kept in
 target/fuzz-findings/. Exit code 1 when anything panicked.
 
-targets: highd ngsim exid commonroad checkpoint dataset (default: all)";
+targets: highd ngsim exid commonroad checkpoint dataset dataset-checksummed (default: all)";

@@ -506,9 +506,9 @@ pub fn encode_surroundings(dataset: &Dataset) -> Result<Vec<u8>, String> {
     encode_file(dataset.surroundings.per_recording()).map_err(|e| e.to_string())
 }
 
-/// A `.bin` file written chunk by chunk: a temporary file in the target's directory whose
-/// header is filled in (seek back) once the payload's length and checksum are known, then
-/// renamed onto the target. Dropped unfinished, the temporary file is deleted.
+/// A `.bin` file written chunk by chunk (an [`mmntp_io::OutputFile`]) whose header is filled
+/// in (seek back) once the payload's length and checksum are known, then committed. Dropped
+/// unfinished, the temporary file is deleted.
 #[derive(Debug)]
 pub(crate) struct ChunkFile {
     path: PathBuf,
@@ -516,12 +516,14 @@ pub(crate) struct ChunkFile {
 }
 
 impl ChunkFile {
-    pub(crate) fn create(path: &Path) -> Result<ChunkFile, DataError> {
-        let file = mmntp_io::OutputFile::create(path).map_err(io_error(path))?;
+    /// A chunk file at `path`; errors name `shown` (the file's place in the finished
+    /// dataset directory rather than in the temporary one).
+    pub(crate) fn create(path: &Path, shown: &Path) -> Result<ChunkFile, DataError> {
+        let file = mmntp_io::OutputFile::create(path).map_err(io_error(shown))?;
         let mut inner = std::io::BufWriter::with_capacity(1 << 20, file);
-        inner.write_all(&[0u8; HEADER]).map_err(io_error(path))?;
+        inner.write_all(&[0u8; HEADER]).map_err(io_error(shown))?;
         Ok(ChunkFile {
-            path: path.to_owned(),
+            path: shown.to_owned(),
             writer: Checksummed {
                 inner,
                 sum: Checksum::default(),

@@ -374,13 +374,16 @@ impl DatasetPlan {
         let out = mmntp_io::OutputDir::create(dir, is_dataset_file).map_err(dir_error(dir))?;
         let tmp = out.path().to_owned();
         let files = [Split::Train, Split::Val, Split::Test]
-            .map(|s| ChunkFile::create(&Dataset::split_path(&tmp, s)));
+            .map(|s| ChunkFile::create(&Dataset::split_path(&tmp, s), &Dataset::split_path(dir, s)));
         let [train, val, test] = files;
         Ok(DatasetWriter {
             dir: dir.to_owned(),
             out: Some(out),
             splits: vec![train?, val?, test?],
-            surroundings: Some(ChunkFile::create(&tmp.join(SURROUNDINGS_FILE))?),
+            surroundings: Some(ChunkFile::create(
+                &tmp.join(SURROUNDINGS_FILE),
+                &dir.join(SURROUNDINGS_FILE),
+            )?),
             statistics: None,
             counts: Split::ALL.map(|split| SplitCounts {
                 split,
