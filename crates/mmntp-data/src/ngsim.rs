@@ -134,12 +134,6 @@ pub fn read_ngsim_portal_csv(
     portal_from_bytes(path, &bytes, options)
 }
 
-fn io_error(path: &Path, source: std::io::Error) -> DataError {
-    DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
 
 /// The columns a row contributes, still in NGSIM units (feet).
 #[derive(Debug, Clone, Copy)]

@@ -616,8 +616,10 @@ mod tests {
 
     #[test]
     fn a_protected_input_is_never_written() {
-        let dir = tempfile::tempdir().unwrap();
-        let input = dir.path().join("input.csv");
+        // Kept, so that its inode is not reused by another test's file while this process
+        // runs (a command's inputs exist for the whole command).
+        let dir = tempfile::tempdir().unwrap().keep();
+        let input = dir.join("input.csv");
         fs::write(&input, b"data").unwrap();
         protect(&input);
         let err = write_file(&input, b"x").unwrap_err();
