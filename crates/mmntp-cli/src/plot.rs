@@ -50,7 +50,10 @@ struct SceneArgs {
     index: Option<usize>,
     /// Draw this many windows, evenly spread over the test windows with a lane change
     /// (all windows when none has one).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..).map(|v| v as usize))]
+    #[arg(long, value_parser = clap::builder::TypedValueParser::map(
+        clap::value_parser!(u64).range(1..),
+        |v| v as usize,
+    ))]
     count: Option<usize>,
     /// An `.svg` file (one scene) or a directory (scene_<index>.svg per scene).
     #[arg(long)]

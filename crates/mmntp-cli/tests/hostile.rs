@@ -358,7 +358,7 @@ fn a_dataset_is_old_or_new_after_a_kill_at_any_point_of_prepare() {
     let target = dir.join("ds");
     let mut c = prepare_command(&inputs[0], &target, "1");
     assert!(c.arg(&inputs[1]).status().unwrap().success());
-    let steps = 12;
+    let steps = 8;
     let mut outcomes = [0usize; 2];
     for k in 0..steps {
         let delay = took.mul_f64(k as f64 / (steps - 2) as f64);

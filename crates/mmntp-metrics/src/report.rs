@@ -2,7 +2,6 @@
 //! `results.json` long form, with the same numbers in all three. Files are written
 //! atomically (a temporary file in the target directory, then a rename).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};

@@ -6,8 +6,7 @@
 //! file (see [`crate::train`]) so that model files stay loadable by PyTorch unchanged.
 
 use std::collections::{HashMap, HashSet};
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
@@ -96,7 +95,6 @@ const MAX_HEADER: u64 = 16 << 20;
 /// being read. Files whose header cannot be read that way are read whole only up to
 /// `MAX_HEADER`, for [`parse`] to report what is wrong with them.
 pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, NnError> {
-    use std::io::Read;
     let io = |source| NnError::Io {
         path: path.to_path_buf(),
         source,
