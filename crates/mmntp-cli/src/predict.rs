@@ -252,19 +252,32 @@ fn eligible_frames(track: &mmntp_data::Track, dec: i64, obs: usize) -> Option<(i
 /// frame)`. The count changes only where a range starts or ends, so each stretch between
 /// two such frames is looked at once: the time depends on the number of tracks, not on the
 /// span of the recording's frame numbers (which a hostile file can make 10^12 wide).
-fn busiest_frame(ranges: &[(u32, i64, i64)], a: i64, b: i64, mid: i64, dec: i64) -> (usize, i64, i64) {
+fn busiest_frame(
+    ranges: &[(u32, i64, i64)],
+    a: i64,
+    b: i64,
+    mid: i64,
+    dec: i64,
+) -> (usize, i64, i64) {
     let down = |f: i64| f.div_euclid(dec) * dec;
     let up = |f: i64| down(f) + if f.rem_euclid(dec) == 0 { 0 } else { dec };
     let first = down(a);
     let mut starts: Vec<i64> = std::iter::once(first)
-        .chain(ranges.iter().flat_map(|&(_, s, e)| [up(s), down(e).saturating_add(dec)]))
+        .chain(
+            ranges
+                .iter()
+                .flat_map(|&(_, s, e)| [up(s), down(e).saturating_add(dec)]),
+        )
         .filter(|&f| f >= first && f <= b)
         .collect();
     starts.sort_unstable();
     starts.dedup();
     let mut best = (0usize, i64::MAX, mid);
     for (k, &p) in starts.iter().enumerate() {
-        let last = starts.get(k + 1).map_or(down(b), |&next| next - dec).min(down(b));
+        let last = starts
+            .get(k + 1)
+            .map_or(down(b), |&next| next - dec)
+            .min(down(b));
         if last < p {
             continue;
         }

@@ -70,7 +70,10 @@ fn fails_naming(out: &Output, case: &str, names: &[&str]) {
     let e = err(out);
     assert_eq!(out.status.code(), Some(1), "{case}: {e}");
     assert!(!e.contains("panicked"), "{case}: {e}");
-    assert!(e.trim().lines().last().unwrap_or("").starts_with("error: "), "{case}: {e}");
+    assert!(
+        e.trim().lines().last().unwrap_or("").starts_with("error: "),
+        "{case}: {e}"
+    );
     for name in names {
         assert!(e.contains(name), "{case}: `{name}` not in: {e}");
     }
@@ -134,24 +137,38 @@ fn outputs_go_through_devices_fifos_and_stdout_and_never_replace_links() {
     let out = predict_to("-");
     ok(&out, "--out -");
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
-    assert!(!json["predictions"].as_array().unwrap().is_empty());
+    assert!(!json["vehicles"].as_array().unwrap().is_empty(), "{json}");
     // A FIFO is written through: its reader gets the JSON and the FIFO stays a FIFO.
     let fifo = dir.join("fifo");
     mkfifo(&fifo);
-    let reader = Command::new("cat").arg(&fifo).stdout(Stdio::piped()).spawn().unwrap();
+    let reader = Command::new("cat")
+        .arg(&fifo)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     ok(&predict_to(s(&fifo)), "--out FIFO");
     let read = reader.wait_with_output().unwrap();
     let via_fifo: serde_json::Value = serde_json::from_slice(&read.stdout).unwrap();
     assert_eq!(via_fifo, json);
-    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    assert!(std::fs::symlink_metadata(&fifo)
+        .unwrap()
+        .file_type()
+        .is_fifo());
     // A symbolic link is never replaced nor followed to a regular file.
     let target = dir.join("precious.json");
     std::fs::write(&target, b"keep me").unwrap();
     let link = dir.join("link.json");
     std::os::unix::fs::symlink(&target, &link).unwrap();
-    fails_naming(&predict_to(s(&link)), "--out symlink", &["link.json", "symbolic link"]);
+    fails_naming(
+        &predict_to(s(&link)),
+        "--out symlink",
+        &["link.json", "symbolic link"],
+    );
     assert_eq!(std::fs::read(&target).unwrap(), b"keep me");
-    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
     // A 250-byte output name works: the temporary name is short.
     let long = dir.join(format!("{}.json", "p".repeat(245)));
     ok(&predict_to(s(&long)), "250-byte name");
@@ -168,7 +185,11 @@ fn an_output_that_is_one_of_the_inputs_is_refused_and_the_input_kept() {
     let f = fixture();
     let tracks = f.highd.join("01_tracks.csv");
     let before = std::fs::read(&tracks).unwrap();
-    fails_naming(&predict_to(s(&tracks)), "predict --out recording", &["input"]);
+    fails_naming(
+        &predict_to(s(&tracks)),
+        "predict --out recording",
+        &["input"],
+    );
     let npz_case = mmntp(&[
         "prepare",
         "--format",
@@ -197,7 +218,14 @@ fn an_output_that_is_one_of_the_inputs_is_refused_and_the_input_kept() {
     fails_naming(&plot, "plot training --out last.safetensors", &["input"]);
     assert_eq!(std::fs::read(&checkpoint).unwrap(), weights);
     // prepare --out on the recordings' own directory: it holds files prepare did not write.
-    let prepare = mmntp(&["prepare", "--format", "highd", s(&f.highd), "--out", s(&f.highd)]);
+    let prepare = mmntp(&[
+        "prepare",
+        "--format",
+        "highd",
+        s(&f.highd),
+        "--out",
+        s(&f.highd),
+    ]);
     fails_naming(&prepare, "prepare --out on the input directory", &["01_"]);
     assert_eq!(std::fs::read(&tracks).unwrap(), before);
 }
@@ -224,10 +252,20 @@ fn finished_outputs_are_replaced_only_with_force() {
         args.extend_from_slice(extra);
         mmntp(&args)
     };
-    fails_naming(&simulate(&[]), "simulate into recordings", &["--force", "01_"]);
-    assert_eq!(std::fs::read(recordings.join("01_tracks.csv")).unwrap(), before);
+    fails_naming(
+        &simulate(&[]),
+        "simulate into recordings",
+        &["--force", "01_"],
+    );
+    assert_eq!(
+        std::fs::read(recordings.join("01_tracks.csv")).unwrap(),
+        before
+    );
     ok(&simulate(&["--force"]), "simulate --force");
-    assert_ne!(std::fs::read(recordings.join("01_tracks.csv")).unwrap(), before);
+    assert_ne!(
+        std::fs::read(recordings.join("01_tracks.csv")).unwrap(),
+        before
+    );
 
     let run = dir.join("run");
     copy_dir(&f.run, &run);
@@ -245,7 +283,11 @@ fn finished_outputs_are_replaced_only_with_force() {
         args.extend_from_slice(extra);
         mmntp(&args)
     };
-    fails_naming(&train(&[]), "train into a finished run", &["--resume", "--force"]);
+    fails_naming(
+        &train(&[]),
+        "train into a finished run",
+        &["--resume", "--force"],
+    );
     assert_eq!(std::fs::read(run.join("last.safetensors")).unwrap(), model);
     fails_naming(&train(&["--epochs", "0"]), "--epochs 0", &["--epochs"]);
     ok(&train(&["--force", "--seed", "3"]), "train --force");
@@ -272,7 +314,11 @@ fn resume_refuses_options_that_contradict_the_run() {
         args.extend_from_slice(extra);
         mmntp(&args)
     };
-    fails_naming(&resume(&f.dataset, &["--modes", "3"]), "--resume --modes", &["--modes", "2 modes"]);
+    fails_naming(
+        &resume(&f.dataset, &["--modes", "3"]),
+        "--resume --modes",
+        &["--modes", "2 modes"],
+    );
     // Another dataset: another recording, so other normalisation statistics.
     let other_rec = dir.join("other");
     let config = SimulationConfig {
@@ -284,10 +330,21 @@ fn resume_refuses_options_that_contradict_the_run() {
     write_synthetic(&other_rec, "01", &config).unwrap();
     let other = dir.join("other-ds");
     ok(
-        &mmntp(&["prepare", "--format", "highd", s(&other_rec), "--out", s(&other)]),
+        &mmntp(&[
+            "prepare",
+            "--format",
+            "highd",
+            s(&other_rec),
+            "--out",
+            s(&other),
+        ]),
         "prepare other",
     );
-    fails_naming(&resume(&other, &[]), "--resume --data OTHER", &["not the dataset"]);
+    fails_naming(
+        &resume(&other, &[]),
+        "--resume --data OTHER",
+        &["not the dataset"],
+    );
 }
 
 #[test]
@@ -296,9 +353,21 @@ fn two_trains_on_one_run_directory_do_not_mix() {
     let dir = case_dir("lock");
     let run = dir.join("run");
     let long_config = dir.join("long.toml");
-    std::fs::write(&long_config, TINY_CONFIG.replace("epochs = 1", "epochs = 100000")).unwrap();
+    std::fs::write(
+        &long_config,
+        TINY_CONFIG.replace("epochs = 1", "epochs = 100000"),
+    )
+    .unwrap();
     let mut first = Command::new(env!("CARGO_BIN_EXE_mmntp"))
-        .args(["train", "--data", s(&f.dataset), "--out", s(&run), "--config", s(&long_config)])
+        .args([
+            "train",
+            "--data",
+            s(&f.dataset),
+            "--out",
+            s(&run),
+            "--config",
+            s(&long_config),
+        ])
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
@@ -308,14 +377,36 @@ fn two_trains_on_one_run_directory_do_not_mix() {
         assert!(started.elapsed() < Duration::from_secs(60), "no lock file");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let second = mmntp(&["train", "--data", s(&f.dataset), "--out", s(&run), "--config", s(&f.config), "--force"]);
-    fails_naming(&second, "second train", &["in use", &first.id().to_string()]);
+    let second = mmntp(&[
+        "train",
+        "--data",
+        s(&f.dataset),
+        "--out",
+        s(&run),
+        "--config",
+        s(&f.config),
+        "--force",
+    ]);
+    fails_naming(
+        &second,
+        "second train",
+        &["in use", &first.id().to_string()],
+    );
     first.kill().unwrap();
     first.wait().unwrap();
     // The killed process's lock file is left behind, but its lock went with it.
     assert!(lock.exists());
     ok(
-        &mmntp(&["train", "--data", s(&f.dataset), "--out", s(&run), "--config", s(&f.config), "--force"]),
+        &mmntp(&[
+            "train",
+            "--data",
+            s(&f.dataset),
+            "--out",
+            s(&run),
+            "--config",
+            s(&f.config),
+            "--force",
+        ]),
         "train after a killed one",
     );
 }
@@ -324,7 +415,16 @@ fn two_trains_on_one_run_directory_do_not_mix() {
 fn prepare_command(recordings: &Path, out: &Path, seed: &str) -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_mmntp"));
     command
-        .args(["prepare", "--format", "highd", s(recordings), "--out", s(out), "--seed", seed])
+        .args([
+            "prepare",
+            "--format",
+            "highd",
+            s(recordings),
+            "--out",
+            s(out),
+            "--seed",
+            seed,
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::null());
     command
@@ -350,7 +450,10 @@ fn a_dataset_is_old_or_new_after_a_kill_at_any_point_of_prepare() {
         c.arg(&inputs[1]);
         let started = Instant::now();
         assert!(c.status().unwrap().success());
-        (std::fs::read(out.join("meta.json")).unwrap(), started.elapsed())
+        (
+            std::fs::read(out.join("meta.json")).unwrap(),
+            started.elapsed(),
+        )
     };
     let (old, _) = reference("1");
     let (new, took) = reference("2");
@@ -369,7 +472,10 @@ fn a_dataset_is_old_or_new_after_a_kill_at_any_point_of_prepare() {
         child.wait().unwrap();
         let meta = std::fs::read(target.join("meta.json")).unwrap();
         let is_new = meta == new;
-        assert!(is_new || meta == old, "kill after {delay:?}: meta.json is neither version");
+        assert!(
+            is_new || meta == old,
+            "kill after {delay:?}: meta.json is neither version"
+        );
         // Whatever version it is, every file belongs to it: the dataset loads.
         if let Err(e) = mmntp_data::Dataset::load(&target) {
             panic!("kill after {delay:?}: the dataset does not load: {e}");
@@ -381,12 +487,16 @@ fn a_dataset_is_old_or_new_after_a_kill_at_any_point_of_prepare() {
             assert!(c.arg(&inputs[1]).status().unwrap().success());
         }
     }
-    assert!(outcomes[0] > 0, "no kill landed before the end: {outcomes:?}");
+    assert!(
+        outcomes[0] > 0,
+        "no kill landed before the end: {outcomes:?}"
+    );
     // Nothing but the dataset and at most temporary directories is left beside it.
     for entry in std::fs::read_dir(&dir).unwrap() {
         let name = entry.unwrap().file_name().to_string_lossy().into_owned();
         assert!(
-            ["recordings", "ref-1", "ref-2", "ds"].contains(&name.as_str()) || name.starts_with(".mmntp-"),
+            ["recordings", "ref-1", "ref-2", "ds"].contains(&name.as_str())
+                || name.starts_with(".mmntp-"),
             "{name}"
         );
     }
@@ -437,7 +547,11 @@ fn dataset_files_are_tied_to_their_dataset_and_split() {
     std::fs::rename(swapped.join("train.bin"), swapped.join("tmp")).unwrap();
     std::fs::rename(swapped.join("val.bin"), swapped.join("train.bin")).unwrap();
     std::fs::rename(swapped.join("tmp"), swapped.join("val.bin")).unwrap();
-    fails_naming(&train(&swapped), "swapped splits", &["train.bin", "meta.json"]);
+    fails_naming(
+        &train(&swapped),
+        "swapped splits",
+        &["train.bin", "meta.json"],
+    );
 
     let other_rec = dir.join("other-rec");
     let config = SimulationConfig {
@@ -449,7 +563,14 @@ fn dataset_files_are_tied_to_their_dataset_and_split() {
     write_synthetic(&other_rec, "01", &config).unwrap();
     let other = dir.join("other");
     ok(
-        &mmntp(&["prepare", "--format", "highd", s(&other_rec), "--out", s(&other)]),
+        &mmntp(&[
+            "prepare",
+            "--format",
+            "highd",
+            s(&other_rec),
+            "--out",
+            s(&other),
+        ]),
         "prepare other",
     );
     let mixed = dir.join("mixed");
@@ -464,7 +585,11 @@ fn dataset_files_are_tied_to_their_dataset_and_split() {
         serde_json::from_slice(&std::fs::read(&meta_path).unwrap()).unwrap();
     meta["statistics"]["input_min"][0] = serde_json::json!(1000.0);
     std::fs::write(&meta_path, serde_json::to_vec(&meta).unwrap()).unwrap();
-    fails_naming(&train(&bad_stats), "input_min > input_max", &["meta.json", "minimum"]);
+    fails_naming(
+        &train(&bad_stats),
+        "input_min > input_max",
+        &["meta.json", "minimum"],
+    );
 
     let bad_counts = dir.join("counts");
     copy_dir(&f.dataset, &bad_counts);
@@ -474,7 +599,11 @@ fn dataset_files_are_tied_to_their_dataset_and_split() {
     let windows = meta["counts"][0]["windows"].as_u64().unwrap();
     meta["counts"][0]["windows"] = serde_json::json!(windows + 1);
     std::fs::write(&meta_path, serde_json::to_vec(&meta).unwrap()).unwrap();
-    fails_naming(&train(&bad_counts), "window count", &["train.bin", "windows"]);
+    fails_naming(
+        &train(&bad_counts),
+        "window count",
+        &["train.bin", "windows"],
+    );
 }
 
 /// The checkpoint's safetensors header (JSON) and the tensor bytes after it.
@@ -517,11 +646,19 @@ fn sizes_in_configs_and_headers_are_bounded_before_anything_is_allocated() {
     ] {
         let path = checkpoint_with(name, |c| c[key] = serde_json::json!(value));
         let started = Instant::now();
-        fails_naming(&mmntp(&["info", s(&path)]), name, &["model.safetensors", key]);
+        fails_naming(
+            &mmntp(&["info", s(&path)]),
+            name,
+            &["model.safetensors", key],
+        );
         assert!(started.elapsed() < Duration::from_secs(10), "{name}");
     }
     let eps = checkpoint_with("eps", |c| c["layer_norm_eps"] = serde_json::json!(-1e-5));
-    fails_naming(&mmntp(&["info", s(&eps)]), "negative eps", &["layer_norm_eps"]);
+    fails_naming(
+        &mmntp(&["info", s(&eps)]),
+        "negative eps",
+        &["layer_norm_eps"],
+    );
     // A 2.5 GB file (sparse) whose header is a valid checkpoint's.
     let big = case_dir("big").join("big.safetensors");
     std::fs::copy(f.run.join("last.safetensors"), &big).unwrap();
@@ -532,7 +669,11 @@ fn sizes_in_configs_and_headers_are_bounded_before_anything_is_allocated() {
         .set_len(2_500_000_000)
         .unwrap();
     let started = Instant::now();
-    fails_naming(&mmntp(&["info", s(&big)]), "2.5 GB checkpoint", &["big.safetensors", "bytes"]);
+    fails_naming(
+        &mmntp(&["info", s(&big)]),
+        "2.5 GB checkpoint",
+        &["big.safetensors", "bytes"],
+    );
     assert!(started.elapsed() < Duration::from_secs(10));
     // Config files.
     let dir = case_dir("configs");
@@ -570,10 +711,18 @@ fn sizes_in_configs_and_headers_are_bounded_before_anything_is_allocated() {
 fn devices_fifos_and_endless_streams_are_refused_quickly() {
     let dir = case_dir("devices");
     let started = Instant::now();
-    fails_naming(&mmntp(&["info", "/dev/zero"]), "info /dev/zero", &["/dev/zero", "regular file"]);
+    fails_naming(
+        &mmntp(&["info", "/dev/zero"]),
+        "info /dev/zero",
+        &["/dev/zero", "regular file"],
+    );
     let fifo = dir.join("fifo");
     mkfifo(&fifo);
-    fails_naming(&mmntp(&["info", s(&fifo)]), "info FIFO", &["fifo", "regular file"]);
+    fails_naming(
+        &mmntp(&["info", s(&fifo)]),
+        "info FIFO",
+        &["fifo", "regular file"],
+    );
     fails_naming(
         &mmntp(&["inspect", "--format", "ngsim", "/dev/urandom"]),
         "inspect /dev/urandom",
@@ -609,7 +758,14 @@ fn ngsim_fixture() -> PathBuf {
 fn a_pipe_input_is_read_once_and_prepares_as_its_file_does() {
     let dir = case_dir("pipe");
     let file = ngsim_fixture();
-    let direct = mmntp(&["prepare", "--format", "ngsim", s(&file), "--out", s(&dir.join("a"))]);
+    let direct = mmntp(&[
+        "prepare",
+        "--format",
+        "ngsim",
+        s(&file),
+        "--out",
+        s(&dir.join("a")),
+    ]);
     let script = format!(
         "exec '{}' prepare --format ngsim /dev/stdin --out '{}' < /dev/stdin",
         env!("CARGO_BIN_EXE_mmntp"),
@@ -630,12 +786,24 @@ fn a_pipe_input_is_read_once_and_prepares_as_its_file_does() {
         })
         .unwrap();
     assert_eq!(piped.status.code(), direct.status.code(), "{}", err(&piped));
-    let strip = |o: &Output| err(o).replace(s(&file), "INPUT").replace("/dev/stdin", "INPUT");
+    let strip = |o: &Output| {
+        err(o)
+            .replace(s(&file), "INPUT")
+            .replace("/dev/stdin", "INPUT")
+    };
     assert!(!err(&piped).contains("no data rows"), "{}", err(&piped));
     assert_eq!(strip(&piped), strip(&direct));
     // CR-only line ends read like LF ones.
     let cr = dir.join("cr.txt");
-    std::fs::write(&cr, std::fs::read(&file).unwrap().iter().map(|&b| if b == b'\n' { b'\r' } else { b }).collect::<Vec<_>>()).unwrap();
+    std::fs::write(
+        &cr,
+        std::fs::read(&file)
+            .unwrap()
+            .iter()
+            .map(|&b| if b == b'\n' { b'\r' } else { b })
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
     let lf = mmntp(&["inspect", "--format", "ngsim", s(&file), "--json"]);
     let crs = mmntp(&["inspect", "--format", "ngsim", s(&cr), "--json"]);
     ok(&crs, "CR-only line ends");
@@ -681,7 +849,14 @@ fn bad_recordings_are_refused_with_the_reason() {
         lines[100] = cells.join(",");
         lines.join("\n") + "\n"
     });
-    let out = mmntp(&["prepare", "--format", "highd", s(&glitch), "--out", s(&case_dir("glitch-ds"))]);
+    let out = mmntp(&[
+        "prepare",
+        "--format",
+        "highd",
+        s(&glitch),
+        "--out",
+        s(&case_dir("glitch-ds")),
+    ]);
     fails_naming(&out, "1e30 m glitch", &["jumps", "m/s"]);
     // The same recording twice under two ids.
     let twice = case_dir("twice");
@@ -690,7 +865,14 @@ fn bad_recordings_are_refused_with_the_reason() {
         let text = std::fs::read_to_string(f.highd.join(format!("01_{file}.csv"))).unwrap();
         std::fs::write(twice.join(format!("02_{file}.csv")), text).unwrap();
     }
-    let out = mmntp(&["prepare", "--format", "highd", s(&twice), "--out", s(&case_dir("twice-ds"))]);
+    let out = mmntp(&[
+        "prepare",
+        "--format",
+        "highd",
+        s(&twice),
+        "--out",
+        s(&case_dir("twice-ds")),
+    ]);
     fails_naming(&out, "a recording twice", &["same vehicles"]);
     // plot scene --count 0 draws nothing, so it is refused (a usage error).
     let out = mmntp(&[

@@ -124,7 +124,9 @@ pub struct DatasetFile {
 pub fn is_dataset_file(name: &str) -> bool {
     name == META_FILE
         || name == SURROUNDINGS_FILE
-        || Split::ALL.iter().any(|s| name == format!("{}.bin", s.name()))
+        || Split::ALL
+            .iter()
+            .any(|s| name == format!("{}.bin", s.name()))
 }
 
 /// A directory output error as a [`DataError`].
@@ -774,7 +776,10 @@ impl DatasetMeta {
             .map_err(|e| bad(format!("configuration: {e}")))?;
         for split in Split::ALL {
             if self.counts.iter().filter(|c| c.split == split).count() != 1 {
-                return Err(bad(format!("needs one count of the {} split", split.name())));
+                return Err(bad(format!(
+                    "needs one count of the {} split",
+                    split.name()
+                )));
             }
         }
         let st = &self.statistics;

@@ -134,7 +134,6 @@ pub fn read_ngsim_portal_csv(
     portal_from_bytes(path, &bytes, options)
 }
 
-
 /// The columns a row contributes, still in NGSIM units (feet).
 #[derive(Debug, Clone, Copy)]
 struct RawRow {

@@ -373,8 +373,9 @@ impl DatasetPlan {
     pub fn write_to(self, dir: &Path) -> Result<DatasetWriter, DataError> {
         let out = mmntp_io::OutputDir::create(dir, is_dataset_file).map_err(dir_error(dir))?;
         let tmp = out.path().to_owned();
-        let files = [Split::Train, Split::Val, Split::Test]
-            .map(|s| ChunkFile::create(&Dataset::split_path(&tmp, s), &Dataset::split_path(dir, s)));
+        let files = [Split::Train, Split::Val, Split::Test].map(|s| {
+            ChunkFile::create(&Dataset::split_path(&tmp, s), &Dataset::split_path(dir, s))
+        });
         let [train, val, test] = files;
         Ok(DatasetWriter {
             dir: dir.to_owned(),

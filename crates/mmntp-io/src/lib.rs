@@ -306,7 +306,9 @@ impl OutputDir {
                     "is a symbolic link; a directory output never replaces one".to_owned(),
                 ))
             }
-            Ok(m) if !m.is_dir() => return Err(refused("exists and is not a directory".to_owned())),
+            Ok(m) if !m.is_dir() => {
+                return Err(refused("exists and is not a directory".to_owned()))
+            }
             Ok(_) => {
                 for entry in fs::read_dir(target)? {
                     let entry = entry?;
@@ -477,7 +479,10 @@ pub fn regular_input(path: &Path, what: &str) -> io::Result<u64> {
 /// Reads all of `reader`, failing once more than `limit` bytes have come.
 pub fn read_limited(mut reader: impl Read, limit: u64) -> io::Result<Vec<u8>> {
     let mut bytes = Vec::new();
-    reader.by_ref().take(limit.saturating_add(1)).read_to_end(&mut bytes)?;
+    reader
+        .by_ref()
+        .take(limit.saturating_add(1))
+        .read_to_end(&mut bytes)?;
     if bytes.len() as u64 > limit {
         return Err(refused(format!(
             "is larger than the {limit} bytes it may hold"
@@ -540,8 +545,8 @@ pub fn open_input(path: &Path) -> io::Result<Input> {
 /// Refuses bytes that cannot be the start of a text file: a NUL byte or invalid UTF-8
 /// (an incomplete character at the very end is allowed: the sample may cut one).
 fn check_text(sample: &[u8]) -> io::Result<()> {
-    let bad = sample.contains(&0)
-        || std::str::from_utf8(sample).is_err_and(|e| e.error_len().is_some());
+    let bad =
+        sample.contains(&0) || std::str::from_utf8(sample).is_err_and(|e| e.error_len().is_some());
     if bad {
         return Err(refused(
             "is not a text file (its first bytes hold NUL or invalid UTF-8); recordings are text"
@@ -609,7 +614,10 @@ mod tests {
         let err = write_file(&link, b"x").unwrap_err();
         assert!(err.to_string().contains("symbolic link"), "{err}");
         assert_eq!(fs::read(&real).unwrap(), b"keep");
-        assert!(fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+        assert!(fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
         write_file(Path::new("/dev/null"), b"gone").unwrap();
         assert!(!fs::metadata("/dev/null").unwrap().is_file());
     }
@@ -644,7 +652,11 @@ mod tests {
             .collect();
         names.sort();
         assert_eq!(names, ["b.bin"]);
-        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1, "no temp dir left");
+        assert_eq!(
+            fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temp dir left"
+        );
         fs::write(target.join("notes.txt"), b"mine").unwrap();
         let err = OutputDir::create(&target, ok).unwrap_err();
         assert!(err.to_string().contains("notes.txt"), "{err}");

@@ -107,11 +107,13 @@ pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, NnError> {
     let mut file = std::fs::File::open(path).map_err(io)?;
     let limit = match header_config(&mut file, len) {
         Some(Ok(config)) => {
-            let params = config.check_parameter_count().map_err(|e| NnError::Metadata {
-                path: path.to_path_buf(),
-                key: CONFIG_KEY.into(),
-                reason: e.to_string(),
-            })? as u64;
+            let params = config
+                .check_parameter_count()
+                .map_err(|e| NnError::Metadata {
+                    path: path.to_path_buf(),
+                    key: CONFIG_KEY.into(),
+                    reason: e.to_string(),
+                })? as u64;
             // Weights and two Adam moments (a resume state), plus the header and slack.
             8 + MAX_HEADER + 3 * 4 * params + (1 << 16)
         }

@@ -153,7 +153,9 @@ impl ModelConfig {
                 return fail(format!("{name} {value} is larger than the limit {limit}"));
             }
         }
-        if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0 && self.layer_norm_eps < 1.0)
+        if !(self.layer_norm_eps.is_finite()
+            && self.layer_norm_eps > 0.0
+            && self.layer_norm_eps < 1.0)
         {
             return fail(format!(
                 "layer_norm_eps {} must be in (0, 1)",

@@ -832,6 +832,7 @@ fn parse_tracks_file(
             path: path.to_path_buf(),
         });
     }
+    crate::cells::check_unique_header(path, &headers)?;
     let columns = Columns {
         path: path.to_path_buf(),
         headers,
