@@ -749,6 +749,16 @@ fn read_listed(path: &Path, meta: &DatasetMeta) -> Result<Vec<u8>, DataError> {
     let length = mmntp_io::regular_input(path, "a dataset file").map_err(io_error(path))?;
     let listed = meta.files.iter().find(|f| f.name == name);
     if listed.is_some_and(|f| f.bytes != length) {
+        let mut magic = [0u8; MAGIC.len()];
+        let is_dataset_file = fs::File::open(path)
+            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
+            .is_ok()
+            && magic == MAGIC;
+        if !is_dataset_file {
+            return Err(DataError::NotADataset {
+                path: path.to_owned(),
+            });
+        }
         return Err(DataError::CorruptDataset {
             path: path.to_owned(),
             reason: format!(
