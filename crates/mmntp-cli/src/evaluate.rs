@@ -187,7 +187,6 @@ pub fn linear_note(name: &str, b: &LinearBaseline) -> String {
     )
 }
 
-
 /// results.json with `"set": name` in every row.
 fn label_rows(json: &str, set: &str) -> Result<String, String> {
     let mut value: serde_json::Value = serde_json::from_str(json).map_err(|e| e.to_string())?;
@@ -311,11 +310,14 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
 }
 
 impl EvaluateArgs {
-    /// What the command reads: the dataset and the checkpoints.
+    /// What the command reads: the dataset or the recordings, the checkpoints and baselines.
     pub fn inputs(&self) -> Vec<PathBuf> {
-        std::iter::once(self.data.as_path())
-            .chain(self.checkpoint.iter().map(PathBuf::as_path))
-            .map(Path::to_path_buf)
+        self.data
+            .iter()
+            .chain(&self.inputs)
+            .chain(&self.checkpoint)
+            .chain(&self.baseline)
+            .cloned()
             .collect()
     }
 }

@@ -397,8 +397,13 @@ fn settings(args: &TrainArgs, dataset: &Dataset) -> Result<Settings, String> {
         None => {}
     }
     if let Some(e) = args.epochs {
-        if e == 0 {
-            return Err("--epochs must be positive".into());
+        // With --init, no epoch is meaningful: the starting model becomes the run's checkpoint
+        // (with the run's files), which is how a fine-tuning is checked against its start.
+        if e == 0 && args.init.is_none() {
+            return Err(
+                "--epochs must be positive (0 only with --init: the starting model as the run's checkpoint)"
+                    .into(),
+            );
         }
         s.training.epochs = e;
     }
@@ -740,6 +745,10 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         None if val_windows == 0 => {
             eprintln!("done: no validation windows, only last.safetensors is written")
         }
+        None if epochs == 0 => eprintln!(
+            "done: no epoch (--epochs 0), last.safetensors is the starting model; {}",
+            args.out.display()
+        ),
         None => {
             return Err(format!(
                 "the validation minRMSE-1 @5s was never finite on the {val_windows} validation \

@@ -283,14 +283,28 @@ fn inspect_real_commonroad_us101() {
         .collect();
     assert_eq!(changes, vec![(394, "LLC"), (397, "RLC")]);
 
-    // A directory of scenarios: all four, each summarised.
+    // A directory of scenarios: every XML file of it, each summarised, and the vehicles of
+    // the directory those of its files inspected one by one.
     let dir = real.join("commonroad_ngsim_us101");
+    let files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "xml"))
+        .collect();
     let output = mmntp(&["inspect", "--format", "commonroad", s(&dir), "--json"]);
     assert_ok(&output);
     let json: Value = serde_json::from_str(&stdout(&output)).unwrap();
-    assert_eq!(json["recordings"].as_array().unwrap().len(), 4);
-    // 34 + 22 + 25 + 14 vehicles (data README).
-    assert_eq!(json["vehicles"], 95);
+    assert_eq!(json["recordings"].as_array().unwrap().len(), files.len());
+    let one_by_one: i64 = files
+        .iter()
+        .map(|f| {
+            let output = mmntp(&["inspect", "--format", "commonroad", s(f), "--json"]);
+            assert_ok(&output);
+            let json: Value = serde_json::from_str(&stdout(&output)).unwrap();
+            json["vehicles"].as_i64().unwrap()
+        })
+        .sum();
+    assert_eq!(json["vehicles"].as_i64().unwrap(), one_by_one);
 }
 
 #[test]

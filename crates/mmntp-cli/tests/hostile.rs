@@ -141,14 +141,18 @@ fn outputs_go_through_devices_fifos_and_stdout_and_never_replace_links() {
     // A FIFO is written through: its reader gets the JSON and the FIFO stays a FIFO.
     let fifo = dir.join("fifo");
     mkfifo(&fifo);
-    let reader = Command::new("cat")
+    // The reader drains the FIFO into a file (a piped stdout that nobody reads while
+    // predict runs would fill up and block both).
+    let drained = dir.join("drained.json");
+    let mut reader = Command::new("cat")
         .arg(&fifo)
-        .stdout(Stdio::piped())
+        .stdout(std::fs::File::create(&drained).unwrap())
         .spawn()
         .unwrap();
     ok(&predict_to(s(&fifo)), "--out FIFO");
-    let read = reader.wait_with_output().unwrap();
-    let via_fifo: serde_json::Value = serde_json::from_slice(&read.stdout).unwrap();
+    assert!(reader.wait().unwrap().success());
+    let via_fifo: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&drained).unwrap()).unwrap();
     assert_eq!(via_fifo, json);
     assert!(std::fs::symlink_metadata(&fifo)
         .unwrap()

@@ -584,7 +584,7 @@ fn check_motion(recording: &Recording, track: &Track) -> Result<(), DataError> {
     for i in 1..track.len() {
         let (dx, dy) = (track.x[i] - track.x[i - 1], track.y[i] - track.y[i - 1]);
         let speed = dx.hypot(dy) * rate;
-        if !(speed <= MAX_SPEED_M_S) {
+        if speed.is_nan() || speed > MAX_SPEED_M_S {
             return Err(invalid(
                 recording,
                 track,
@@ -598,9 +598,10 @@ fn check_motion(recording: &Recording, track: &Track) -> Result<(), DataError> {
             ));
         }
     }
-    if let Some(i) = (0..track.len())
-        .find(|&i| !(track.x_velocity[i].hypot(track.y_velocity[i]) <= MAX_SPEED_M_S))
-    {
+    if let Some(i) = (0..track.len()).find(|&i| {
+        let speed = track.x_velocity[i].hypot(track.y_velocity[i]);
+        speed.is_nan() || speed > MAX_SPEED_M_S
+    }) {
         return Err(invalid(
             recording,
             track,

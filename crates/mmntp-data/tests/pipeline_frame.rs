@@ -82,7 +82,7 @@ fn lane_changer(id: u32, dir: DrivingDirection, ys: &[f64]) -> Vehicle {
     let centres: Vec<(f64, f64)> = ys
         .iter()
         .enumerate()
-        .map(|(i, &y)| (200.0 + sx * 6.0 * i as f64, y))
+        .map(|(i, &y)| (200.0 + sx * 1.2 * i as f64, y))
         .collect();
     Vehicle::new(id, dir, 0, &centres)
 }

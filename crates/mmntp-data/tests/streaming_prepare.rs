@@ -57,7 +57,11 @@ fn assert_same_as_in_memory(recs: &[Recording], config: &PrepareConfig) {
         &dir.path().join("stream"),
     )
     .unwrap();
-    assert_eq!(meta, in_memory.meta());
+    // The streaming writer also lists every file's length and checksum; the rest is equal.
+    assert!(!meta.files.is_empty());
+    let mut without_files = meta.clone();
+    without_files.files.clear();
+    assert_eq!(without_files, in_memory.meta());
     let (memory, stream) = (
         files(&dir.path().join("memory")),
         files(&dir.path().join("stream")),
@@ -179,17 +183,25 @@ fn every_surveyed_recording_must_be_added_and_names_must_differ() {
     // The directory existed before: it stays, without a trace of the attempt.
     assert!(files(dir.path()).is_empty());
 
+    // The same recording twice, under any name, would put its vehicles in several splits.
     let mut builder = DatasetBuilder::new(&PrepareConfig::default()).unwrap();
     builder.survey(&recs[0]).unwrap();
+    assert!(matches!(
+        builder.survey(&recs[0]),
+        Err(DataError::InvalidConfig { .. })
+    ));
+    // Two recordings under one name are refused too; under two names they plan.
+    let mut builder = DatasetBuilder::new(&PrepareConfig::default()).unwrap();
     builder.survey(&recs[0]).unwrap();
+    builder.survey(&recs[1]).unwrap();
+    builder.rename(1, recs[0].name.clone());
     assert!(matches!(
         builder.plan(),
         Err(DataError::InvalidConfig { .. })
     ));
     let mut builder = DatasetBuilder::new(&PrepareConfig::default()).unwrap();
     builder.survey(&recs[0]).unwrap();
-    builder.survey(&recs[0]).unwrap();
-    builder.rename(1, "01 again".to_owned());
+    builder.survey(&recs[1]).unwrap();
     assert!(builder.plan().is_ok());
 }
 

@@ -530,14 +530,11 @@ fn append_meta_column(path: &Path, column: &str, value: &str) -> Result<()> {
             message: "a recordingMeta file needs a header and one row".into(),
         });
     };
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let mut temp = crate::dataset::temp_file_in(dir).map_err(io)?;
-    {
-        use std::io::Write;
-        writeln!(temp, "{header},{column}\n{row},{value}").map_err(io)?;
-        temp.as_file().sync_all().map_err(io)?;
-    }
-    temp.persist(path).map_err(|e| io(e.error))?;
+    mmntp_io::write_file(
+        path,
+        format!("{header},{column}\n{row},{value}\n").as_bytes(),
+    )
+    .map_err(io)?;
     Ok(())
 }
 
