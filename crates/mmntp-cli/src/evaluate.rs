@@ -308,3 +308,16 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     }
     Ok(())
 }
+
+impl EvaluateArgs {
+    /// What the command reads: the dataset or the recordings, the checkpoints and baselines.
+    pub fn inputs(&self) -> Vec<PathBuf> {
+        self.data
+            .iter()
+            .chain(&self.inputs)
+            .chain(&self.checkpoint)
+            .chain(&self.baseline)
+            .cloned()
+            .collect()
+    }
+}
