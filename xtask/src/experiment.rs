@@ -18,6 +18,7 @@ struct Options {
     minutes: Option<String>,
     epochs: Option<String>,
     seed: String,
+    force: bool,
     /// Extra evaluation sets (`--eval FORMAT:PATH`), in the order given.
     evals: Vec<(String, String)>,
 }
@@ -31,6 +32,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
         minutes: None,
         epochs: None,
         seed: "1".into(),
+        force: false,
         evals: Vec::new(),
     };
     let mut it = args.iter();
@@ -61,6 +63,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
             "--preset" => o.preset = value()?,
             "--epochs" => o.epochs = Some(value()?),
             "--seed" => o.seed = value()?,
+            "--force" => o.force = true,
             "-h" | "--help" => {
                 println!("{HELP}");
                 std::process::exit(0);
@@ -74,7 +77,10 @@ fn parse(args: &[String]) -> Result<Options, String> {
 const HELP: &str = "\
 usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH | --dataset DIR]
                                       [--preset small|paper] [--epochs E] [--minutes M] [--seed S]
-                                      [--eval FORMAT:PATH]...
+                                      [--eval FORMAT:PATH]... [--force]
+
+--force replaces the recordings and runs of an earlier run in the same --out (without it,
+`mmntp simulate` and `mmntp train` refuse to overwrite finished work).
 
 With no argument: simulate the embedded synthetic highway, prepare it, train the `small`
 preset with N = 1, 3, 6 and the MTP variant, evaluate them beside the constant-velocity
@@ -177,17 +183,22 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
                 Some((format, path)) => (format.clone(), path.clone()),
                 None => {
                     // One recording of each traffic profile (see `mmntp simulate --help`).
-                    mmntp(&[
+                    let recordings = out("recordings");
+                    let mut simulate = vec![
                         "simulate",
                         "--out",
-                        &out("recordings"),
+                        &recordings,
                         "--seed",
                         &o.seed,
                         "--recordings",
                         "5",
                         "--minutes",
                         "2",
-                    ])?;
+                    ];
+                    if o.force {
+                        simulate.push("--force");
+                    }
+                    mmntp(&simulate)?;
                     ("highd".to_string(), out("recordings"))
                 }
             };
@@ -233,6 +244,9 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
             args.extend_from_slice(&["--max-minutes", m]);
         }
         args.extend_from_slice(extra);
+        if o.force {
+            args.push("--force");
+        }
         mmntp(&args)?;
         mmntp(&[
             "plot",
