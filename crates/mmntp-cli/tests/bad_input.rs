@@ -9,23 +9,7 @@ use std::sync::OnceLock;
 use mmntp_data::{write_synthetic, SimulationConfig};
 
 mod common;
-use common::{mmntp, s, simulate_prepare_train};
-
-const TINY_CONFIG: &str = "\
-[model]
-d_model = 8
-heads = 2
-ff = 8
-layers = 1
-modes = 2
-man_hidden = 8
-[training]
-epochs = 1
-batch_size = 16
-max_train_samples = 32
-max_val_samples = 8
-threads = 1
-";
+use common::{mmntp, s, simulate_prepare_train, TINY_CONFIG};
 
 struct Fixture {
     _dir: tempfile::TempDir,

@@ -4,6 +4,24 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
+/// The smallest model and training run the bad-input and hostile-input fixtures train: one
+/// epoch of a d 8 model on at most 32 windows.
+pub const TINY_CONFIG: &str = "\
+[model]
+d_model = 8
+heads = 2
+ff = 8
+layers = 1
+modes = 2
+man_hidden = 8
+[training]
+epochs = 1
+batch_size = 16
+max_train_samples = 32
+max_val_samples = 8
+threads = 1
+";
+
 /// Runs the built `mmntp` binary with `args` and collects its output.
 pub fn mmntp(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mmntp"))
