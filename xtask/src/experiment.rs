@@ -108,7 +108,11 @@ the SPEC's defaults are for long runs, these are for a few thousand CPU steps):
                    sigmas of the next displacement given the true previous one, then summed
                    them as if independent while autoregressive errors accumulate: meanNLL
                    at 5 s 31-1786 nats, no truth inside the 1-sigma ellipse on real scenes).
-  cv_residual      each mean displacement is the last observed one plus the head's output.
+  cv_residual      each mean displacement is the decoder input plus the head's output.
+  anchor velocity  the decoder input is the recorded velocity times 0.2 s where the format
+                   records one (the last observed displacement carries the position jitter:
+                   as a constant velocity it scores 0.65 m < 1 s on the synthetic test split,
+                   the recorded velocity 0.31 m).
   dropout 0        the runs under-fit, they do not over-fit.
   1500 steps       cosine decay from 1e-3 (after a 30-step warm-up) to 1e-5 at step 1500,
                    so every run ends at a small rate: the inverse-sqrt schedule left a high
@@ -132,8 +136,11 @@ const SHORT_RUN_CONFIG: &str = "\
 # observed displacement, each step's Gaussian is over the position at that step and the NLL
 # is taken on positions, so the sigmas see the error that builds up over 5 s.
 traj_nll = \"position\"
-# Each mean displacement = the last observed displacement + the head's output.
+# Each mean displacement = the decoder input (the anchor below) + the head's output.
 cv_residual = true
+# Deviation: the decoder input is the recorded velocity times 0.2 s where the format records
+# one, not the last observed displacement, which carries the tracker's position jitter.
+anchor = \"velocity\"
 # The runs under-fit rather than over-fit.
 dropout = 0.0
 

@@ -84,7 +84,12 @@ pub fn predict_windows(
     let predictor = Predictor::new(checkpoint, threads.max(1));
     let mut out = Vec::with_capacity(indices.len());
     for chunk in indices.chunks(512) {
-        let (flat, last) = glue::model_inputs(windows, &checkpoint.normalisation, chunk)?;
+        let (flat, last) = glue::model_inputs(
+            windows,
+            &checkpoint.normalisation,
+            checkpoint.config.anchor,
+            chunk,
+        )?;
         out.extend(predictor.predict(&flat, &last).map_err(|e| e.to_string())?);
     }
     Ok(out)

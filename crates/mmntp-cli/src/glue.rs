@@ -14,7 +14,7 @@ use mmntp_metrics::{
     LinearLayout, LinearSample, LinearWindow, Manoeuvre, Mode, Position, Prediction, RoadBounds,
     StepGaussian, TimeGrid, VehicleBox, VehicleSize, Velocity,
 };
-use mmntp_nn::{ModelConfig, Normalisation, TrainingSample};
+use mmntp_nn::{Anchor, ModelConfig, Normalisation, TrainingSample};
 
 /// Seconds per step after decimation to 5 Hz (SPEC 1.2).
 pub const STEP_S: f64 = 0.2;
@@ -93,11 +93,31 @@ pub fn last_displacement(windows: &WindowSet, w: usize) -> [f32; 2] {
     [h[h.len() - 2], h[h.len() - 1]]
 }
 
+/// The decoder's first input of window `w` in metres, by the model's [`Anchor`]: the last
+/// observed displacement, or the recorded velocity times one step where the format has one.
+pub fn anchor_displacement(anchor: Anchor, windows: &WindowSet, w: usize) -> [f32; 2] {
+    match (anchor, windows.recorded_velocity(w)) {
+        (Anchor::Velocity, Some([lat, long])) => {
+            [(lat as f64 * STEP_S) as f32, (long as f64 * STEP_S) as f32]
+        }
+        _ => last_displacement(windows, w),
+    }
+}
+
 /// The trainer's sample of window `w`: its raw inputs normalised with `stats` (when training
-/// starts, the training split's statistics, which the checkpoint then stores).
-pub fn training_sample(windows: &WindowSet, stats: &Statistics, w: usize) -> TrainingSample {
-    let (inputs, history_last) =
-        normalise_observation(stats, windows.input(w), last_displacement(windows, w));
+/// starts, the training split's statistics, which the checkpoint then stores), its decoder
+/// input by `anchor`.
+pub fn training_sample(
+    windows: &WindowSet,
+    stats: &Statistics,
+    anchor: Anchor,
+    w: usize,
+) -> TrainingSample {
+    let (inputs, history_last) = normalise_observation(
+        stats,
+        windows.input(w),
+        anchor_displacement(anchor, windows, w),
+    );
     TrainingSample {
         inputs,
         history_last,
@@ -116,11 +136,12 @@ pub fn training_sample(windows: &WindowSet, stats: &Statistics, w: usize) -> Tra
 pub fn training_samples(
     windows: &WindowSet,
     stats: &Statistics,
+    anchor: Anchor,
     limit: Option<usize>,
 ) -> Vec<TrainingSample> {
     subset(windows.len(), limit)
         .into_iter()
-        .map(|w| training_sample(windows, stats, w))
+        .map(|w| training_sample(windows, stats, anchor, w))
         .collect()
 }
 
@@ -132,21 +153,25 @@ pub fn subset(n: usize, limit: Option<usize>) -> Vec<usize> {
     }
 }
 
-/// The model inputs and last displacements of windows `indices`, as
+/// The model inputs and decoder inputs of windows `indices`, as
 /// [`mmntp_nn::Predictor::predict`] takes them: the windows' raw inputs normalised with the
 /// checkpoint's statistics `norm` (never the dataset's: a dataset prepared from other
-/// recordings has other statistics).
+/// recordings has other statistics), the decoder input by the checkpoint's `anchor`.
 pub fn model_inputs(
     windows: &WindowSet,
     norm: &Normalisation,
+    anchor: Anchor,
     indices: &[usize],
 ) -> Result<(Vec<f32>, Vec<[f32; 2]>), String> {
     let stats = checkpoint_statistics(norm)?;
     let mut flat = Vec::with_capacity(indices.len() * windows.observed * FEATURES);
     let mut last = Vec::with_capacity(indices.len());
     for &w in indices {
-        let (inputs, l) =
-            normalise_observation(&stats, windows.input(w), last_displacement(windows, w));
+        let (inputs, l) = normalise_observation(
+            &stats,
+            windows.input(w),
+            anchor_displacement(anchor, windows, w),
+        );
         flat.extend_from_slice(&inputs);
         last.push(l);
     }

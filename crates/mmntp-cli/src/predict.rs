@@ -54,6 +54,8 @@ pub struct PredictArgs {
     #[arg(long)]
     vehicle: Option<u32>,
     /// Input JSON: `{"windows": [[[features] x obs_len], ...], "last_displacements": [[d_lat, d_long], ...]}`.
+    /// `last_displacements` are the decoder inputs in metres: the last observed displacement,
+    /// or for a checkpoint with `anchor = "velocity"` the recorded velocity times 0.2 s.
     #[arg(long, required_unless_present = "format")]
     windows: Option<PathBuf>,
     /// Inputs are already normalised model inputs and outputs stay normalised; without it,
@@ -398,12 +400,16 @@ pub fn predict_recording(
         for features in &samples.features[a..=s] {
             flat.extend_from_slice(features);
         }
-        // The same displacement rule as the data crate's windows: into step s from s - 1,
-        // or the recorded velocity times one step at a track's first step.
-        last.push(if s == 0 {
+        // The same rules as the data crate's windows and the glue's anchor: the recorded
+        // velocity times one step for a velocity-anchored model where the format records
+        // one; else the displacement into step s from s - 1, or the recorded velocity times
+        // one step at a track's first step.
+        let velocity_anchor = config.anchor == mmntp_nn::Anchor::Velocity
+            && index.recording.source.records_velocity();
+        last.push(if s == 0 || velocity_anchor {
             [
-                (steps.lat_velocity[0] * glue::STEP_S) as f32,
-                (steps.long_velocity[0] * glue::STEP_S) as f32,
+                (steps.lat_velocity[s] * glue::STEP_S) as f32,
+                (steps.long_velocity[s] * glue::STEP_S) as f32,
             ]
         } else {
             [

@@ -9,7 +9,7 @@ use mmntp_data::{Dataset, Split, Statistics, WindowSet};
 use mmntp_metrics::{NormalEquations, DEFAULT_LAMBDAS};
 use mmntp_nn::optim::Decay;
 use mmntp_nn::train::FitReport;
-use mmntp_nn::{ModelConfig, TrainConfig, TrainEvent, Trainer, TrajNll, Variant};
+use mmntp_nn::{Anchor, ModelConfig, TrainConfig, TrainEvent, Trainer, TrajNll, Variant};
 use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
@@ -44,7 +44,9 @@ metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.
              traj_nll (\"paper\": per-step displacement Gaussians, teacher forcing;
                \"position\": every decoder input is the last observed displacement and the
                Gaussians are over positions), cv_residual (true: each mean displacement is
-               the decoder input plus the head's output)
+               the decoder input plus the head's output), anchor (\"displacement\": the decoder
+               input is the last observed displacement; \"velocity\": the recorded velocity
+               times 0.2 s where the format has one)
   [training] epochs, batch_size, lr, warmup_steps, patience, seed, threads,
              max_train_samples, max_val_samples, max_minutes, max_steps,
              lr_decay (\"inverse_sqrt\" | \"cosine\": to final_lr at max_steps), final_lr
@@ -133,6 +135,7 @@ struct ModelSection {
     variant: Option<String>,
     traj_nll: Option<String>,
     cv_residual: Option<bool>,
+    anchor: Option<String>,
 }
 
 /// `[training]` of the config file.
@@ -238,6 +241,7 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         ("variant", m.variant.is_some()),
         ("traj_nll", m.traj_nll.is_some()),
         ("cv_residual", m.cv_residual.is_some()),
+        ("anchor", m.anchor.is_some()),
     ];
     s.model_keys = given.iter().filter(|(_, g)| *g).map(|(k, _)| *k).collect();
     let c = &mut s.model;
@@ -290,6 +294,18 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         };
     }
     c.cv_residual = m.cv_residual.unwrap_or(c.cv_residual);
+    if let Some(v) = &m.anchor {
+        c.anchor = match v.as_str() {
+            "displacement" => Anchor::Displacement,
+            "velocity" => Anchor::Velocity,
+            other => {
+                return Err(format!(
+                    "{}: `model.anchor` is `{other}`, expected `displacement` or `velocity`",
+                    path.display()
+                ))
+            }
+        };
+    }
     let t = &file.training;
     let tc = &mut s.training;
     tc.epochs = t.epochs.unwrap_or(tc.epochs);
@@ -537,7 +553,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         None => dataset.statistics.clone(),
     };
     let stats = &statistics;
-    let train = glue::training_samples(&dataset.train, stats, s.max_train_samples);
+    let train = glue::training_samples(&dataset.train, stats, s.model.anchor, s.max_train_samples);
     let layout = dataset.train.select(&[]);
     let linear_path = args.out.join(LINEAR_FILE);
     // The linear baseline beside the model (its normal equations from the whole training
@@ -555,7 +571,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     if init.is_some() {
         stats.normalise_inputs(&mut val_split);
     }
-    let val = glue::training_samples(&val_split, stats, s.max_val_samples);
+    let val = glue::training_samples(&val_split, stats, s.model.anchor, s.max_val_samples);
     let val_windows = val.len();
     drop(val_split);
     let resume_file = args.out.join("last.train.safetensors");

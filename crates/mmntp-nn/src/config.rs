@@ -43,6 +43,22 @@ pub enum TrajNll {
     Position,
 }
 
+/// What the decoder's first input (and, with `cv_residual`, the base of every mean
+/// displacement) is: the target's motion over one step at the last observed step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Anchor {
+    /// The last observed displacement (the paper's decoder input). Video-tracked positions
+    /// jitter, so on a noisy track this one-step difference is a noisy velocity.
+    #[default]
+    Displacement,
+    /// **Deviation**: the recorded velocity at the last observed step times one step, where
+    /// the recording's format has a velocity (highD, CommonRoad, exiD, the synthetic
+    /// highway); the last observed displacement where it has none (NGSIM). Datasets smooth
+    /// their velocities, so this is the motion the target keeps without the jitter.
+    Velocity,
+}
+
 /// Upper bounds on a model's sizes: far above any useful model (the paper's is d 512,
 /// N 6, 5.4 M parameters) and small enough that nothing a config or a checkpoint's
 /// metadata asks for can exhaust memory or overflow a size computation.
@@ -110,6 +126,10 @@ pub struct ModelConfig {
     /// previous displacement in `paper` form). Off in the paper.
     #[serde(default)]
     pub cv_residual: bool,
+    /// The decoder's first input ([`Anchor`]); `displacement` in the paper and in checkpoints
+    /// written before the option existed. Only the code that builds the model's inputs reads it.
+    #[serde(default)]
+    pub anchor: Anchor,
 }
 
 impl Default for ModelConfig {
@@ -137,6 +157,7 @@ impl ModelConfig {
             variant: Variant::Mmntp,
             traj_nll: TrajNll::Paper,
             cv_residual: false,
+            anchor: Anchor::Displacement,
         }
     }
 

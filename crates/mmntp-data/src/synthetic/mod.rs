@@ -196,9 +196,13 @@ pub struct SimulationConfig {
     /// Fraction of arrivals that are trucks.
     pub truck_share: f64,
     /// Standard deviation of Gaussian noise added to the written `x` and `y`, m (0 = none).
-    /// Velocities, accelerations, lane ids and neighbours stay noise-free, as highD's
-    /// smoothed columns are.
+    /// Velocities, lane ids and neighbours stay noise-free, as highD's smoothed columns are.
     pub noise_std: f64,
+    /// Standard deviation of the noise on the written `xAcceleration` and `yAcceleration`,
+    /// m/s^2 (0 = none), with the jitter's correlation time: accelerations differentiated from
+    /// tracked positions are rough (real US-101 in CommonRoad: 1.6 m/s^2 longitudinal and
+    /// 1.0 m/s^2 lateral spread, against 0.7 and 0.25 in the noise-free simulation).
+    pub acceleration_noise_std: f64,
     /// Correlation time of that noise, s (0 = white), see [`MeasurementNoise`].
     pub noise_correlation_time: f64,
     /// Relative noise on each track's written box length and width (0 = exact).
@@ -235,6 +239,7 @@ impl Default for SimulationConfig {
             flow_per_direction: 1500.0,
             truck_share: 0.15,
             noise_std: 0.0,
+            acceleration_noise_std: 0.0,
             noise_correlation_time: 0.0,
             box_noise_std: 0.0,
             lane_change_duration: (3.0, 7.0),
@@ -379,6 +384,15 @@ impl SimulationConfig {
             return bad(
                 "noise_std",
                 format!("{} is not a standard deviation", self.noise_std),
+            );
+        }
+        if !(self.acceleration_noise_std.is_finite() && self.acceleration_noise_std >= 0.0) {
+            return bad(
+                "acceleration_noise_std",
+                format!(
+                    "{} is not a standard deviation",
+                    self.acceleration_noise_std
+                ),
             );
         }
         let (lo, hi) = self.lane_change_duration;

@@ -57,6 +57,8 @@ pub struct ProfileSpec {
     pub exit_length: f64,
     /// Position jitter std (m), its correlation time (s) and the relative box-size noise.
     pub position_noise: (f64, f64),
+    /// Acceleration noise std (m/s^2), see [`SimulationConfig::acceleration_noise_std`].
+    pub acceleration_noise: (f64, f64),
     pub noise_correlation_time: (f64, f64),
     pub box_noise: f64,
 }
@@ -150,6 +152,7 @@ impl Profile {
             warm_up_seconds: 60.0,
             exit_length: 100.0,
             position_noise: (0.05, 0.25),
+            acceleration_noise: (0.3, 1.5),
             noise_correlation_time: (0.2, 1.0),
             box_noise: 0.04,
         };
@@ -164,6 +167,7 @@ impl Profile {
                 cars: DriverPopulation::cars(),
                 trucks: DriverPopulation::trucks(),
                 position_noise: (0.0, 0.08),
+                acceleration_noise: (0.0, 0.5),
                 noise_correlation_time: (0.1, 0.5),
                 box_noise: 0.02,
                 ..us
@@ -271,6 +275,7 @@ impl ProfileSpec {
             .collect();
         let noise_std = uniform(&mut rng, self.position_noise);
         let noise_correlation_time = uniform(&mut rng, self.noise_correlation_time);
+        let acceleration_noise_std = uniform(&mut rng, self.acceleration_noise);
         SimulationConfig {
             profile,
             seed,
@@ -282,6 +287,7 @@ impl ProfileSpec {
             flow_per_direction,
             truck_share: self.truck_share,
             noise_std,
+            acceleration_noise_std,
             noise_correlation_time,
             box_noise_std: self.box_noise,
             lane_width,

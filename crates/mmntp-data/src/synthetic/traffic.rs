@@ -238,18 +238,23 @@ pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, Simulati
 /// error of the box size, each from its own random stream, so the traffic is the same with
 /// and without noise. The box centre keeps its (jittered) place when the box size changes.
 fn add_measurement_noise(config: &SimulationConfig, tracks: &mut [Track]) {
-    if config.noise_std > 0.0 {
+    let rho = if config.noise_correlation_time > 0.0 {
+        (-1.0 / (config.frame_rate * config.noise_correlation_time)).exp()
+    } else {
+        0.0
+    };
+    // One stationary AR(1) process of unit variance per track and axis, scaled by `std`.
+    let add_ar1 = |stream: u64,
+                   std: f64,
+                   tracks: &mut [Track],
+                   pick: fn(&mut Track) -> (&mut [f64], &mut [f64])| {
         let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
-        noise.set_stream(1);
-        let rho = if config.noise_correlation_time > 0.0 {
-            (-1.0 / (config.frame_rate * config.noise_correlation_time)).exp()
-        } else {
-            0.0
-        };
+        noise.set_stream(stream);
         let innovation = (1.0 - rho * rho).sqrt();
         for track in tracks.iter_mut() {
+            let (xs, ys) = pick(track);
             let (mut ex, mut ey) = (0.0, 0.0);
-            for i in 0..track.len() {
+            for i in 0..xs.len() {
                 let (zx, zy): (f64, f64) =
                     (noise.sample(StandardNormal), noise.sample(StandardNormal));
                 if i == 0 {
@@ -258,10 +263,23 @@ fn add_measurement_noise(config: &SimulationConfig, tracks: &mut [Track]) {
                     ex = rho * ex + innovation * zx;
                     ey = rho * ey + innovation * zy;
                 }
-                track.x[i] += config.noise_std * ex;
-                track.y[i] += config.noise_std * ey;
+                xs[i] += std * ex;
+                ys[i] += std * ey;
             }
         }
+    };
+    if config.noise_std > 0.0 {
+        add_ar1(1, config.noise_std, tracks, |t| {
+            (t.x.as_mut_slice(), t.y.as_mut_slice())
+        });
+    }
+    if config.acceleration_noise_std > 0.0 {
+        add_ar1(4, config.acceleration_noise_std, tracks, |t| {
+            (
+                t.x_acceleration.as_mut_slice(),
+                t.y_acceleration.as_mut_slice(),
+            )
+        });
     }
     if config.box_noise_std > 0.0 {
         let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
