@@ -380,3 +380,121 @@ fn predict_at_a_window_equals_the_prediction_of_that_window() {
     }
     assert!(checked >= 3, "{checked} windows checked");
 }
+
+/// A checkpoint with `anchor = "velocity"`: its decoder input is the recorded velocity at the
+/// last observed step times 0.2 s, read here from the highD file itself (`xVelocity` and
+/// `yVelocity` of that vehicle at that frame; the simulated carriageway drives towards +x or
+/// -x, so the longitudinal speed is |xVelocity| and the lateral one `yVelocity` with the
+/// driving direction's sign), not from the data crate. `predict --frame --vehicle`,
+/// `evaluate`'s inputs and the trainer's samples must all use it.
+#[test]
+fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
+    let f = fixture();
+    let config = mmntp_nn::ModelConfig {
+        anchor: mmntp_nn::Anchor::Velocity,
+        ..f.ckpt.config.clone()
+    };
+    let path = f.root.join("velocity_anchor.safetensors");
+    save_checkpoint(&path, &config, &f.ckpt.normalisation, &f.ckpt.params).unwrap();
+    let ckpt = mmntp_nn::load_checkpoint(&path).unwrap();
+    assert_eq!(ckpt.config.anchor, mmntp_nn::Anchor::Velocity);
+    let norm = &ckpt.normalisation;
+    let predictor = Predictor::new(&ckpt, 1);
+    let test = &f.other.test;
+    // The highD file's own velocity columns, by (id, frame).
+    let text = std::fs::read_to_string(f.other_recordings.join("01_tracks.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (fc, ic, vx, vy) = (col("frame"), col("id"), col("xVelocity"), col("yVelocity"));
+    let velocity = |id: u32, frame: i64| -> [f64; 2] {
+        let line = text
+            .lines()
+            .skip(1)
+            .find(|l| {
+                let c: Vec<&str> = l.split(',').collect();
+                c[ic].parse::<u32>().unwrap() == id && c[fc].parse::<i64>().unwrap() == frame
+            })
+            .unwrap();
+        let c: Vec<&str> = line.split(',').collect();
+        [c[vx].parse().unwrap(), c[vy].parse().unwrap()]
+    };
+    let _ = lines;
+    let mut checked = 0;
+    let mut differs = 0;
+    for w in scored(test.len()).into_iter().step_by(20) {
+        let (vehicle, frame) = (test.track_id[w], test.last_observed_frame[w]);
+        let [x_velocity, y_velocity] = velocity(vehicle, frame);
+        // Towards +x the driver's left is -y (highD's y points down), towards -x it is +y.
+        let sign = if x_velocity > 0.0 { -1.0 } else { 1.0 };
+        let anchor = [
+            (sign * y_velocity * 0.2) as f32,
+            (x_velocity.abs() * 0.2) as f32,
+        ];
+        let (x, displacement) = inputs_by_hand(test, w, norm);
+        let last = [
+            by_hand(anchor[0], norm.target_min[0], norm.target_max[0]),
+            by_hand(anchor[1], norm.target_min[1], norm.target_max[1]),
+        ];
+        if (last[1] - displacement[1]).abs() > 1e-4 || (last[0] - displacement[0]).abs() > 1e-4
+        {
+            differs += 1;
+        }
+        // The trainer's sample.
+        let sample = glue::training_sample(
+            test,
+            &glue::checkpoint_statistics(norm).unwrap(),
+            mmntp_nn::Anchor::Velocity,
+            w,
+        );
+        for c in 0..2 {
+            assert!(
+                (sample.history_last[c] - last[c]).abs() < 2e-4,
+                "window {w}: trainer's anchor {:?} vs the file's velocity {last:?}",
+                sample.history_last
+            );
+        }
+        // evaluate's inputs.
+        let (_, model_last) = glue::model_inputs(test, norm, ckpt.config.anchor, &[w]).unwrap();
+        assert!((model_last[0][1] - last[1]).abs() < 2e-4);
+        // predict from the recording.
+        let file = f.root.join(format!("predict_velocity_{w}.json"));
+        let out = mmntp(&[
+            "predict",
+            "--checkpoint",
+            s(&path),
+            "--format",
+            "highd",
+            s(&f.other_recordings),
+            "--frame",
+            &frame.to_string(),
+            "--vehicle",
+            &vehicle.to_string(),
+            "--out",
+            s(&file),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+        let got = &json["vehicles"][0]["modes"][0]["positions_road_m"];
+        let want = &predictor.predict(&x, &[last]).unwrap()[0];
+        let top = &want.modes[0].positions_m;
+        let got: Vec<[f64; 2]> = got
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()])
+            .collect();
+        assert_eq!(got.len(), top.len());
+        for (a, b) in got.iter().zip(top) {
+            for c in 0..2 {
+                let b = b[c] as f64;
+                assert!((a[c] - b).abs() < 1e-3 * (1.0 + b.abs()), "window {w}: {a:?} vs {b}");
+            }
+        }
+        checked += 1;
+    }
+    assert!(checked >= 3, "{checked} windows checked");
+    // The test can fail: the velocity differs from the last displacement somewhere.
+    assert!(differs > 0, "the anchors never differ: the test could not tell them apart");
+}
