@@ -113,7 +113,9 @@ the SPEC's defaults are for long runs, these are for a few thousand CPU steps):
                    records one (the last observed displacement carries the position jitter:
                    as a constant velocity it scores 0.65 m < 1 s on the synthetic test split,
                    the recorded velocity 0.31 m).
-  dropout 0        the runs under-fit, they do not over-fit.
+  distances proximity  the longitudinal gaps as 10 / (10 + d) before normalisation.
+  dropout 0        the runs under-fit, they do not over-fit (0.1 gave 3.05 m against 2.65 m
+                   validation minRMSE-1 at 5 s after 1500 steps).
   1500 steps       cosine decay from 1e-3 (after a 30-step warm-up) to 1e-5 at step 1500,
                    so every run ends at a small rate: the inverse-sqrt schedule left a high
                    late rate and validation jumped between 1.2 and 2.1 m from one epoch to
@@ -141,6 +143,9 @@ cv_residual = true
 # Deviation: the decoder input is the recorded velocity times 0.2 s where the format records
 # one, not the last observed displacement, which carries the tracker's position jitter.
 anchor = \"velocity\"
+# Deviation: the longitudinal gaps enter as the proximity 10 / (10 + d): in metres, with absent
+# vehicles at 400 m, the gaps a driver reacts to span a tenth of the normalised range.
+distances = \"proximity\"
 # The runs under-fit rather than over-fit.
 dropout = 0.0
 

@@ -17,12 +17,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let checkpoint = load_checkpoint(checkpoint.as_ref())?;
     let (windows, w) = (&dataset.test, 0); // the first test window: one target vehicle
                                            // The window's raw inputs, normalised with the checkpoint's statistics.
-    let (inputs, last) = glue::model_inputs(
-        windows,
-        &checkpoint.normalisation,
-        checkpoint.config.anchor,
-        &[w],
-    )?;
+    let (inputs, last) =
+        glue::model_inputs(windows, &checkpoint.normalisation, &checkpoint.config, &[w])?;
     let predictor = Predictor::new(&checkpoint, 1);
     let prediction = &predictor.predict(&inputs, &last)?[0];
     for mode in &prediction.modes {

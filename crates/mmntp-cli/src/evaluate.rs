@@ -87,7 +87,7 @@ pub fn predict_windows(
         let (flat, last) = glue::model_inputs(
             windows,
             &checkpoint.normalisation,
-            checkpoint.config.anchor,
+            &checkpoint.config,
             chunk,
         )?;
         out.extend(predictor.predict(&flat, &last).map_err(|e| e.to_string())?);

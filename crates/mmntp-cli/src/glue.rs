@@ -14,7 +14,7 @@ use mmntp_metrics::{
     LinearLayout, LinearSample, LinearWindow, Manoeuvre, Mode, Position, Prediction, RoadBounds,
     StepGaussian, TimeGrid, VehicleBox, VehicleSize, Velocity,
 };
-use mmntp_nn::{Anchor, ModelConfig, Normalisation, TrainingSample};
+use mmntp_nn::{Anchor, Distances, ModelConfig, Normalisation, TrainingSample};
 
 /// Seconds per step after decimation to 5 Hz (SPEC 1.2).
 pub const STEP_S: f64 = 0.2;
@@ -73,17 +73,51 @@ pub fn checkpoint_statistics(norm: &Normalisation) -> Result<Statistics, String>
     })
 }
 
-/// The model inputs of one observation: `raw` features (`18` per step, physical units) and
-/// the last observed displacement `[d_lat, d_long]` in metres, normalised with `stats` (the
-/// checkpoint's, see [`checkpoint_statistics`]). Every path that feeds a model (train,
-/// evaluate, predict, plot) normalises here.
+/// The proximity scale of [`Distances::Proximity`], m: a gap of this size is 0.5.
+pub const PROXIMITY_M: f32 = 10.0;
+
+/// The proximity `10 / (10 + d)` of a distance `d` in metres (negative distances count as 0).
+pub fn proximity(d: f32) -> f32 {
+    PROXIMITY_M / (PROXIMITY_M + d.max(0.0))
+}
+
+/// The features that are longitudinal distances (`long_dist_*`).
+fn long_distance_features() -> impl Iterator<Item = usize> {
+    mmntp_data::FEATURE_NAMES
+        .iter()
+        .enumerate()
+        .filter(|(_, name)| name.starts_with("long_dist"))
+        .map(|(f, _)| f)
+}
+
+/// The model inputs of one observation for a model configured as `model`: `raw` features
+/// (`18` per step, physical units) normalised with `stats` (the checkpoint's, see
+/// [`checkpoint_statistics`]), the longitudinal distances as proximities first where the model
+/// takes them so ([`Distances`]), and the decoder input `last` (`[d_lat, d_long]` in metres,
+/// see [`anchor_displacement`]). Every path that feeds a model (train, evaluate, predict,
+/// plot) normalises here.
 pub fn normalise_observation(
     stats: &Statistics,
+    model: &ModelConfig,
     raw: &[f32],
     last: [f32; 2],
 ) -> (Vec<f32>, [f32; 2]) {
     let v = stats.normalise_targets(&last);
-    (stats.normalised(raw), [v[0], v[1]])
+    let mut inputs = stats.normalised(raw);
+    if model.distances == Distances::Proximity {
+        for f in long_distance_features() {
+            // Proximity falls as the distance grows: the largest distance is the smallest.
+            let (lo, hi) = (proximity(stats.input_max[f]), proximity(stats.input_min[f]));
+            for (x, &d) in inputs.iter_mut().zip(raw).skip(f).step_by(FEATURES) {
+                *x = if hi > lo {
+                    (proximity(d) - lo) / (hi - lo)
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+    (inputs, [v[0], v[1]])
 }
 
 /// The last observed displacement of window `w` in metres: the decoder's first input and the
@@ -104,19 +138,20 @@ pub fn anchor_displacement(anchor: Anchor, windows: &WindowSet, w: usize) -> [f3
     }
 }
 
-/// The trainer's sample of window `w`: its raw inputs normalised with `stats` (when training
-/// starts, the training split's statistics, which the checkpoint then stores), its decoder
-/// input by `anchor`.
+/// The trainer's sample of window `w` for a model configured as `model`: its raw inputs
+/// normalised with `stats` (when training starts, the training split's statistics, which the
+/// checkpoint then stores), its decoder input by the model's anchor.
 pub fn training_sample(
     windows: &WindowSet,
     stats: &Statistics,
-    anchor: Anchor,
+    model: &ModelConfig,
     w: usize,
 ) -> TrainingSample {
     let (inputs, history_last) = normalise_observation(
         stats,
+        model,
         windows.input(w),
-        anchor_displacement(anchor, windows, w),
+        anchor_displacement(model.anchor, windows, w),
     );
     TrainingSample {
         inputs,
@@ -136,12 +171,12 @@ pub fn training_sample(
 pub fn training_samples(
     windows: &WindowSet,
     stats: &Statistics,
-    anchor: Anchor,
+    model: &ModelConfig,
     limit: Option<usize>,
 ) -> Vec<TrainingSample> {
     subset(windows.len(), limit)
         .into_iter()
-        .map(|w| training_sample(windows, stats, anchor, w))
+        .map(|w| training_sample(windows, stats, model, w))
         .collect()
 }
 
@@ -156,11 +191,11 @@ pub fn subset(n: usize, limit: Option<usize>) -> Vec<usize> {
 /// The model inputs and decoder inputs of windows `indices`, as
 /// [`mmntp_nn::Predictor::predict`] takes them: the windows' raw inputs normalised with the
 /// checkpoint's statistics `norm` (never the dataset's: a dataset prepared from other
-/// recordings has other statistics), the decoder input by the checkpoint's `anchor`.
+/// recordings has other statistics), as the checkpoint's `model` takes them.
 pub fn model_inputs(
     windows: &WindowSet,
     norm: &Normalisation,
-    anchor: Anchor,
+    model: &ModelConfig,
     indices: &[usize],
 ) -> Result<(Vec<f32>, Vec<[f32; 2]>), String> {
     let stats = checkpoint_statistics(norm)?;
@@ -169,8 +204,9 @@ pub fn model_inputs(
     for &w in indices {
         let (inputs, l) = normalise_observation(
             &stats,
+            model,
             windows.input(w),
-            anchor_displacement(anchor, windows, w),
+            anchor_displacement(model.anchor, windows, w),
         );
         flat.extend_from_slice(&inputs);
         last.push(l);

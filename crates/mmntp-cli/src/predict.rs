@@ -154,7 +154,7 @@ fn predict_windows_file(
     }
     let mut last = input.last_displacements.clone();
     if !args.raw {
-        (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)?;
+        (flat, last) = normalise(&checkpoint.normalisation, &checkpoint.config, &flat, &last)?;
     }
     let predictor = Predictor::new(checkpoint, args.threads);
     let predictions = predictor
@@ -173,6 +173,7 @@ fn predict_windows_file(
 /// checkpoint's statistics through the glue's one normalisation.
 pub fn normalise(
     norm: &Normalisation,
+    model: &mmntp_nn::ModelConfig,
     windows: &[f32],
     last: &[[f32; 2]],
 ) -> Result<(Vec<f32>, Vec<[f32; 2]>), String> {
@@ -181,7 +182,7 @@ pub fn normalise(
     let mut flat = Vec::with_capacity(windows.len());
     let mut out = Vec::with_capacity(last.len());
     for (raw, &l) in windows.chunks(per_window.max(1)).zip(last) {
-        let (inputs, l) = glue::normalise_observation(&stats, raw, l);
+        let (inputs, l) = glue::normalise_observation(&stats, model, raw, l);
         flat.extend(inputs);
         out.push(l);
     }
@@ -419,7 +420,7 @@ pub fn predict_recording(
         });
         meta.push((track, track.centre(steps.row[s]), steps.row[a..=s].to_vec()));
     }
-    let (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)?;
+    let (flat, last) = normalise(&checkpoint.normalisation, &checkpoint.config, &flat, &last)?;
     let predictor = Predictor::new(checkpoint, args.threads());
     let predictions = predictor
         .predict(&flat, &last)

@@ -5,11 +5,13 @@ use std::time::Instant;
 
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use mmntp_data::{Dataset, Split, Statistics, WindowSet};
+use mmntp_data::{Dataset, Split, WindowSet};
 use mmntp_metrics::{NormalEquations, DEFAULT_LAMBDAS};
 use mmntp_nn::optim::Decay;
 use mmntp_nn::train::FitReport;
-use mmntp_nn::{Anchor, ModelConfig, TrainConfig, TrainEvent, Trainer, TrajNll, Variant};
+use mmntp_nn::{
+    Anchor, Distances, ModelConfig, TrainConfig, TrainEvent, Trainer, TrajNll, Variant,
+};
 use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
@@ -46,7 +48,8 @@ metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.
                Gaussians are over positions), cv_residual (true: each mean displacement is
                the decoder input plus the head's output), anchor (\"displacement\": the decoder
                input is the last observed displacement; \"velocity\": the recorded velocity
-               times 0.2 s where the format has one)
+               times 0.2 s where the format has one), distances (\"metres\" | \"proximity\":
+               the longitudinal gaps as 10 / (10 + d))
   [training] epochs, batch_size, lr, warmup_steps, patience, seed, threads,
              max_train_samples, max_val_samples, max_minutes, max_steps,
              lr_decay (\"inverse_sqrt\" | \"cosine\": to final_lr at max_steps), final_lr
@@ -136,6 +139,7 @@ struct ModelSection {
     traj_nll: Option<String>,
     cv_residual: Option<bool>,
     anchor: Option<String>,
+    distances: Option<String>,
 }
 
 /// `[training]` of the config file.
@@ -242,6 +246,7 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         ("traj_nll", m.traj_nll.is_some()),
         ("cv_residual", m.cv_residual.is_some()),
         ("anchor", m.anchor.is_some()),
+        ("distances", m.distances.is_some()),
     ];
     s.model_keys = given.iter().filter(|(_, g)| *g).map(|(k, _)| *k).collect();
     let c = &mut s.model;
@@ -301,6 +306,18 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
             other => {
                 return Err(format!(
                     "{}: `model.anchor` is `{other}`, expected `displacement` or `velocity`",
+                    path.display()
+                ))
+            }
+        };
+    }
+    if let Some(v) = &m.distances {
+        c.distances = match v.as_str() {
+            "metres" => Distances::Metres,
+            "proximity" => Distances::Proximity,
+            other => {
+                return Err(format!(
+                    "{}: `model.distances` is `{other}`, expected `metres` or `proximity`",
                     path.display()
                 ))
             }
@@ -546,14 +563,15 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     // checkpoint's statistics, not the dataset's.
     let statistics = match &init {
         Some(ckpt) => {
-            let stats = statistics_of(&ckpt.normalisation, &args.init.clone().unwrap_or_default())?;
+            let stats = glue::checkpoint_statistics(&ckpt.normalisation)
+                .map_err(|e| format!("{}: {e}", args.init.clone().unwrap_or_default().display()))?;
             stats.normalise_inputs(&mut dataset.train);
             stats
         }
         None => dataset.statistics.clone(),
     };
     let stats = &statistics;
-    let train = glue::training_samples(&dataset.train, stats, s.model.anchor, s.max_train_samples);
+    let train = glue::training_samples(&dataset.train, stats, &s.model, s.max_train_samples);
     let layout = dataset.train.select(&[]);
     let linear_path = args.out.join(LINEAR_FILE);
     // The linear baseline beside the model (its normal equations from the whole training
@@ -571,7 +589,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     if init.is_some() {
         stats.normalise_inputs(&mut val_split);
     }
-    let val = glue::training_samples(&val_split, stats, s.model.anchor, s.max_val_samples);
+    let val = glue::training_samples(&val_split, stats, &s.model, s.max_val_samples);
     let val_windows = val.len();
     drop(val_split);
     let resume_file = args.out.join("last.train.safetensors");
@@ -823,26 +841,6 @@ fn start_from(
         .flat_map(|f| f.prefixes().iter().map(|p| p.to_string()))
         .collect();
     Ok(ckpt)
-}
-
-/// The data crate's statistics holding a checkpoint's normalisation.
-fn statistics_of(norm: &mmntp_nn::Normalisation, path: &Path) -> Result<Statistics, String> {
-    let features = |v: &[f32]| -> Result<[f32; mmntp_data::FEATURES], String> {
-        v.try_into().map_err(|_| {
-            format!(
-                "{}: the normalisation has {} input statistics, the data has {} features",
-                path.display(),
-                v.len(),
-                mmntp_data::FEATURES
-            )
-        })
-    };
-    Ok(Statistics {
-        input_min: features(&norm.input_min)?,
-        input_max: features(&norm.input_max)?,
-        target_min: norm.target_min,
-        target_max: norm.target_max,
-    })
 }
 
 /// The linear baseline's file in a run directory.

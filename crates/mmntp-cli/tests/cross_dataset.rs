@@ -436,15 +436,14 @@ fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
             by_hand(anchor[0], norm.target_min[0], norm.target_max[0]),
             by_hand(anchor[1], norm.target_min[1], norm.target_max[1]),
         ];
-        if (last[1] - displacement[1]).abs() > 1e-4 || (last[0] - displacement[0]).abs() > 1e-4
-        {
+        if (last[1] - displacement[1]).abs() > 1e-4 || (last[0] - displacement[0]).abs() > 1e-4 {
             differs += 1;
         }
         // The trainer's sample.
         let sample = glue::training_sample(
             test,
             &glue::checkpoint_statistics(norm).unwrap(),
-            mmntp_nn::Anchor::Velocity,
+            &ckpt.config,
             w,
         );
         for c in 0..2 {
@@ -455,7 +454,7 @@ fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
             );
         }
         // evaluate's inputs.
-        let (_, model_last) = glue::model_inputs(test, norm, ckpt.config.anchor, &[w]).unwrap();
+        let (_, model_last) = glue::model_inputs(test, norm, &ckpt.config, &[w]).unwrap();
         assert!((model_last[0][1] - last[1]).abs() < 2e-4);
         // predict from the recording.
         let file = f.root.join(format!("predict_velocity_{w}.json"));
@@ -473,7 +472,11 @@ fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
             "--out",
             s(&file),
         ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
         let got = &json["vehicles"][0]["modes"][0]["positions_road_m"];
@@ -489,12 +492,78 @@ fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
         for (a, b) in got.iter().zip(top) {
             for c in 0..2 {
                 let b = b[c] as f64;
-                assert!((a[c] - b).abs() < 1e-3 * (1.0 + b.abs()), "window {w}: {a:?} vs {b}");
+                assert!(
+                    (a[c] - b).abs() < 1e-3 * (1.0 + b.abs()),
+                    "window {w}: {a:?} vs {b}"
+                );
             }
         }
         checked += 1;
     }
     assert!(checked >= 3, "{checked} windows checked");
     // The test can fail: the velocity differs from the last displacement somewhere.
-    assert!(differs > 0, "the anchors never differ: the test could not tell them apart");
+    assert!(
+        differs > 0,
+        "the anchors never differ: the test could not tell them apart"
+    );
+}
+
+/// `distances = "proximity"`: the three longitudinal gaps enter as `10 / (10 + d)`, min-max
+/// normalised over the proximities of the checkpoint's range (written out here); every other
+/// feature as before. The trainer's samples and evaluate's inputs agree with it.
+#[test]
+fn proximity_distances_are_normalised_proximities_of_the_gaps() {
+    let f = fixture();
+    let config = mmntp_nn::ModelConfig {
+        distances: mmntp_nn::Distances::Proximity,
+        ..f.ckpt.config.clone()
+    };
+    let norm = &f.ckpt.normalisation;
+    let stats = glue::checkpoint_statistics(norm).unwrap();
+    let test = &f.other.test;
+    let long_gaps = [3, 4, 5]; // long_dist_pv, long_dist_rpv, long_dist_fv (SPEC's order)
+    for (i, name) in mmntp_data::FEATURE_NAMES.iter().enumerate() {
+        assert_eq!(
+            name.starts_with("long_dist"),
+            long_gaps.contains(&i),
+            "{name}"
+        );
+    }
+    let p = |d: f32| 10.0 / (10.0 + d.max(0.0));
+    let mut changed = 0;
+    for w in scored(test.len()).into_iter().step_by(10) {
+        let (plain, _) = inputs_by_hand(test, w, norm);
+        let raw = test.input(w);
+        let want: Vec<f32> = plain
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| {
+                let feature = i % FEATURES;
+                if long_gaps.contains(&feature) {
+                    let (lo, hi) = (p(norm.input_max[feature]), p(norm.input_min[feature]));
+                    by_hand(p(raw[i]), lo, hi)
+                } else {
+                    x
+                }
+            })
+            .collect();
+        changed += want
+            .iter()
+            .zip(&plain)
+            .filter(|(a, b)| (*a - *b).abs() > 1e-3)
+            .count();
+        let sample = glue::training_sample(test, &stats, &config, w);
+        let (inputs, _) = glue::model_inputs(test, norm, &config, &[w]).unwrap();
+        assert_eq!(sample.inputs.len(), want.len());
+        for (k, ((a, b), c)) in sample.inputs.iter().zip(&inputs).zip(&want).enumerate() {
+            assert!(
+                (a - c).abs() < 1e-5 && (b - c).abs() < 1e-5,
+                "window {w} input {k}: {a} {b} vs {c}"
+            );
+        }
+    }
+    assert!(
+        changed > 0,
+        "proximity never changed an input: the test could not fail"
+    );
 }

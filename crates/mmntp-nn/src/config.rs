@@ -59,6 +59,21 @@ pub enum Anchor {
     Velocity,
 }
 
+/// How the longitudinal distances to the surrounding vehicles (features 3-5, 400 m when the
+/// vehicle is absent) enter the model.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Distances {
+    /// In metres, min-max normalised like every feature (the paper's inputs). With absent
+    /// vehicles at 400 m, the gaps that matter (5-50 m) span a tenth of the range.
+    #[default]
+    Metres,
+    /// **Deviation**: as the proximity `10 / (10 + d)` (d in metres), min-max normalised
+    /// over the proximities of the checkpoint's distance range: a 5 m gap is 0.67, 25 m 0.29,
+    /// an absent vehicle 0.02, so the model resolves the gaps a driver reacts to.
+    Proximity,
+}
+
 /// Upper bounds on a model's sizes: far above any useful model (the paper's is d 512,
 /// N 6, 5.4 M parameters) and small enough that nothing a config or a checkpoint's
 /// metadata asks for can exhaust memory or overflow a size computation.
@@ -130,6 +145,10 @@ pub struct ModelConfig {
     /// written before the option existed. Only the code that builds the model's inputs reads it.
     #[serde(default)]
     pub anchor: Anchor,
+    /// How the longitudinal distances enter the model ([`Distances`]); `metres` in the
+    /// paper and in checkpoints written before the option existed.
+    #[serde(default)]
+    pub distances: Distances,
 }
 
 impl Default for ModelConfig {
@@ -158,6 +177,7 @@ impl ModelConfig {
             traj_nll: TrajNll::Paper,
             cv_residual: false,
             anchor: Anchor::Displacement,
+            distances: Distances::Metres,
         }
     }
 

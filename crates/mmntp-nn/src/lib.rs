@@ -19,7 +19,7 @@ pub mod sample;
 pub mod train;
 
 pub use checkpoint::{load_checkpoint, load_checkpoint_for, save_checkpoint, Checkpoint};
-pub use config::{Anchor, ModelConfig, TrajNll, Variant};
+pub use config::{Anchor, Distances, ModelConfig, TrajNll, Variant};
 pub use error::NnError;
 pub use infer::{Decoding, ModePrediction, Prediction, Predictor};
 pub use manoeuvre::{DecodedMode, ManoeuvreVector};

@@ -460,8 +460,9 @@ impl SimulationConfig {
             if !(p.keep_right_bias.is_finite() && p.lane_change_threshold.is_finite()) {
                 return bad(field, "keep-right bias and threshold must be finite".into());
             }
-            // Side by side in adjacent lanes, boxes must not touch even with a lateral offset.
-            if p.width.1 + 2.0 * traffic::MAX_LANE_OFFSET + 0.5 > self.lane_width {
+            // Side by side in adjacent lanes, boxes must not touch even with a lateral offset
+            // (two of the widest vehicles need `width + 2 * offset`; 0.3 m more to spare).
+            if p.width.1 + 2.0 * traffic::MAX_LANE_OFFSET + 0.3 > self.lane_width {
                 return bad(
                     "lane_width",
                     format!(

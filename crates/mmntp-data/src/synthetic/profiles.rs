@@ -12,7 +12,7 @@ use super::{Bottleneck, DriverPopulation, SideLane, SideLaneEnd, SimulationConfi
 pub enum Profile {
     /// A German motorway without a speed limit, 2-3 lanes, free flow (highD).
     Motorway,
-    /// A US freeway: 65 mph limit, 4-6 lanes of 3.2-3.8 m (US-101 in CommonRoad measures 3.3-3.8 m), heavy demand against a bottleneck
+    /// A US freeway: 65 mph limit, 4-6 lanes of 3.3-3.8 m (US-101 in CommonRoad measures 3.3-3.8 m), heavy demand against a bottleneck
     /// downstream of the section, so traffic breaks down into stop-and-go waves (NGSIM US-101).
     UsFreeway,
     /// An on-ramp whose vehicles enter on an acceleration lane and must merge before it ends.
@@ -140,7 +140,7 @@ impl Profile {
     pub fn spec(self) -> ProfileSpec {
         let us = ProfileSpec {
             lanes: (4, 6),
-            lane_width: (3.2, 3.8),
+            lane_width: (3.3, 3.8),
             flow_per_lane: (1000.0, 1500.0),
             truck_share: 0.06,
             speed_limit: Some(MPH_65),
