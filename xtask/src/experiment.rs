@@ -102,7 +102,7 @@ stopping, so the default run takes about 10 minutes on 2 cores.
 Short-run protocol of the small preset (written to short-run.toml and passed to every
 `mmntp train`; --preset paper trains with the SPEC's settings instead, the paper's protocol;
 the SPEC's defaults are for long runs, these are for a few thousand CPU steps):
-  traj_nll position  every decoder input is the last observed displacement and each step's
+  traj_nll position  every decoder input is the anchor (below) and each step's
                    Gaussian is over the position, trained with the NLL of the positions
                    (a deviation; the paper's teacher-forced per-step displacement NLL made
                    sigmas of the next displacement given the true previous one, then summed
