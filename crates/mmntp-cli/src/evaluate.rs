@@ -45,6 +45,11 @@ pub struct EvaluateArgs {
     /// NGSIM location to read from a portal CSV holding several (with --format ngsim).
     #[arg(long, requires = "format")]
     location: Option<String>,
+    /// With --format: mend isolated motion glitches (and, for highD, rows with missing values,
+    /// unsorted or repeated rows, short gaps) instead of refusing the recording; what was
+    /// repaired goes to stderr.
+    #[arg(long, requires = "format")]
+    repair: bool,
     /// Name of the scored set: heads the tables and is written as `"set"` in every row of
     /// results.json.
     #[arg(long)]
@@ -116,9 +121,10 @@ fn scored_windows(args: &EvaluateArgs) -> Result<(WindowSet, String), String> {
         (None, Some(format)) => {
             let options = ReadOptions {
                 location: args.location.clone(),
-                repair: false,
+                repair: args.repair,
             };
             let recordings = read_inputs(format, &args.inputs, &options)?;
+            eprint!("{}", crate::input::repair_report(&recordings));
             let recordings: Vec<mmntp_data::Recording> =
                 recordings.into_iter().map(|r| r.recording).collect();
             let windows = mmntp_data::dataset::windows_of(&recordings, &WindowConfig::default())
@@ -287,13 +293,18 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         balanced.per_class,
         report.render_text()
     );
-    crate::output::emit(&text)?;
+    if args.json.as_deref() == Some(Path::new("-")) {
+        // Standard output carries the JSON; the tables go to stderr.
+        eprint!("{text}");
+    } else {
+        crate::output::emit(&text)?;
+    }
     let mut json = report.results().to_json().map_err(|e| e.to_string())?;
     if let Some(set) = &args.set {
         json = label_rows(&json, set)?;
     }
     if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir)
+        mmntp_io::create_dir(dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
         write_atomic(&dir.join("tables.txt"), text.as_bytes())?;
         write_atomic(&dir.join("tables.md"), report.render_markdown().as_bytes())?;

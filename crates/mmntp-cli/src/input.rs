@@ -6,8 +6,8 @@ use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use mmntp_data::highd::{read_highd_with, FrameRepair, FrameRepairs, HighdReadOptions};
 use mmntp_data::{
-    find_highd_recordings, read_commonroad, read_exid, read_ngsim, ExidOptions, NgsimOptions,
-    Recording,
+    check_motion, find_highd_recordings, read_commonroad, read_exid, read_ngsim, repair_motion,
+    ExidOptions, MotionRepairs, NgsimOptions, Recording,
 };
 
 /// The dataset formats the CLI reads.
@@ -162,8 +162,11 @@ pub struct InputRecording {
     /// Per track, the vehicle id as the source file writes it (NGSIM `Vehicle_ID`, exiD
     /// `trackId`); the model's track ids differ where a reader had to renumber.
     pub source_ids: Vec<i64>,
-    /// What `--repair` changed (highD only; `None` when repair was not asked for).
+    /// What `--repair` changed in the highD tracks file's rows (`None` when repair was not
+    /// asked for or the format is not highD).
     pub repairs: Option<FrameRepairs>,
+    /// What `--repair` changed in impossible motion, any format (`None` without `--repair`).
+    pub motion: Option<MotionRepairs>,
 }
 
 impl InputRecording {
@@ -216,8 +219,9 @@ impl Unit {
 pub struct ReadOptions {
     /// NGSIM location (portal CSV with several locations).
     pub location: Option<String>,
-    /// Sort unsorted rows, drop repeated frames and interpolate short gaps instead of
-    /// rejecting the file (highD only: the other readers have no repair).
+    /// Mend isolated motion glitches (every format, [`mmntp_data::motion`]); highD also:
+    /// drop rows with missing values, sort unsorted rows, drop repeated frames and
+    /// interpolate short gaps instead of rejecting the file.
     pub repair: bool,
 }
 
@@ -243,22 +247,39 @@ pub fn repair_report(recordings: &[InputRecording]) -> String {
                 r.frames_interpolated
             ));
         }
+        if let Some(m) = input.motion.filter(|m| !m.is_empty()) {
+            text.push_str(&format!(
+                "{}: repaired impossible motion in {} tracks ({} glitch frames interpolated, {} \
+                 dropped at a track's start or end)\n",
+                input.path.display(),
+                m.tracks_repaired,
+                m.frames_interpolated,
+                m.frames_dropped
+            ));
+        }
     }
     text
 }
 
-/// The recordings (or files of recordings) the inputs stand for, in reading order.
-pub fn units(
-    format: InputFormat,
-    inputs: &[PathBuf],
-    options: &ReadOptions,
-) -> Result<Vec<Unit>, String> {
-    if options.repair && format != InputFormat::Highd {
-        return Err(format!(
-            "--repair: only the highD reader repairs frames; the {} reader rejects bad rows",
-            format.name()
-        ));
+/// What `--repair` says it does with impossible motion, for errors and `--help`.
+pub const MOTION_REPAIR_HINT: &str = "with --repair, glitches of up to 5 consecutive frames \
+     between plausible ones are interpolated (dropped at a track's start or end)";
+
+/// The one motion check (or, with `--repair`, repair) every format's recordings go through.
+fn check_or_repair_motion(input: &mut InputRecording, repair: bool) -> Result<(), String> {
+    let path = input.path.display();
+    if repair {
+        let repairs =
+            repair_motion(&mut input.recording).map_err(|e| format!("{path}: {e}"))?;
+        input.motion = Some(repairs);
+        Ok(())
+    } else {
+        check_motion(&input.recording).map_err(|e| format!("{path}: {e} ({MOTION_REPAIR_HINT})"))
     }
+}
+
+/// The recordings (or files of recordings) the inputs stand for, in reading order.
+pub fn units(format: InputFormat, inputs: &[PathBuf]) -> Result<Vec<Unit>, String> {
     let mut units = Vec::new();
     for input in inputs {
         units.extend(expand(format, input)?);
@@ -295,7 +316,7 @@ pub fn read_inputs(
     inputs: &[PathBuf],
     options: &ReadOptions,
 ) -> Result<Vec<InputRecording>, String> {
-    let units = units(format, inputs, options)?;
+    let units = units(format, inputs)?;
     let progress = recording_bar(units.len(), "recordings")?;
     let mut recordings = Vec::new();
     for unit in &units {
@@ -438,6 +459,18 @@ pub fn read_unit(
     unit: &Unit,
     options: &ReadOptions,
 ) -> Result<Vec<InputRecording>, String> {
+    let mut read = read_unit_as_is(format, unit, options)?;
+    for input in &mut read {
+        check_or_repair_motion(input, options.repair)?;
+    }
+    Ok(read)
+}
+
+fn read_unit_as_is(
+    format: InputFormat,
+    unit: &Unit,
+    options: &ReadOptions,
+) -> Result<Vec<InputRecording>, String> {
     let message = |e: mmntp_data::DataError| e.to_string();
     let path = PathBuf::from(unit.label());
     match (format, unit) {
@@ -458,6 +491,7 @@ pub fn read_unit(
                 path,
                 source_ids,
                 repairs: options.repair.then_some(read.repairs),
+                motion: None,
             }])
         }
         (InputFormat::Exid, Unit::Recording { dir, id }) => {
@@ -469,6 +503,7 @@ pub fn read_unit(
                 path,
                 source_ids: reading.track_ids,
                 repairs: None,
+                motion: None,
             }])
         }
         (InputFormat::Ngsim, Unit::File(file)) => {
@@ -487,6 +522,7 @@ pub fn read_unit(
                     path: path.clone(),
                     source_ids: period.vehicle_ids.iter().map(|&id| i64::from(id)).collect(),
                     repairs: None,
+                motion: None,
                 })
                 .collect())
         }
@@ -508,6 +544,7 @@ pub fn read_unit(
                 path,
                 source_ids,
                 repairs: None,
+                motion: None,
             }])
         }
         // `expand` gives recording ids for highD/exiD and files for the others.
@@ -543,8 +580,12 @@ pub fn read_one(
     format: InputFormat,
     input: &Path,
     recording: Option<&str>,
+    repair: bool,
 ) -> Result<InputRecording, String> {
-    let options = ReadOptions::default();
+    let options = ReadOptions {
+        repair,
+        ..ReadOptions::default()
+    };
     let input = match format {
         InputFormat::Highd | InputFormat::Exid if input.is_dir() => {
             let id = match recording {

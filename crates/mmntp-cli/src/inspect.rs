@@ -27,8 +27,10 @@ pub struct InspectArgs {
     /// NGSIM location to read from a portal CSV holding several (e.g. us-101, i-80).
     #[arg(long, value_name = "L")]
     pub location: Option<String>,
-    /// highD: sort rows that are out of frame order, drop repeated frames and interpolate
-    /// gaps of up to 5 s instead of rejecting the file; what was repaired goes to stderr.
+    /// Every format: mend isolated motion glitches (up to 5 consecutive frames faster than
+    /// 100 m/s, interpolated); highD also: drop rows with missing values, sort rows that are
+    /// out of frame order, drop repeated frames and interpolate gaps of up to 5 s, instead of
+    /// rejecting the file. What was repaired goes to stderr.
     #[arg(long)]
     pub repair: bool,
 }

@@ -53,6 +53,11 @@ pub struct PredictArgs {
     /// Only this vehicle (track id).
     #[arg(long)]
     vehicle: Option<u32>,
+    /// Mend isolated motion glitches in the recording (and, for highD, rows with missing
+    /// values, unsorted or repeated rows, short gaps) instead of refusing it; what was
+    /// repaired goes to stderr.
+    #[arg(long, requires = "input")]
+    repair: bool,
     /// Input JSON: `{"windows": [[[features] x obs_len], ...], "last_displacements": [[d_lat, d_long], ...]}`.
     #[arg(long, required_unless_present = "format")]
     windows: Option<PathBuf>,
@@ -152,7 +157,8 @@ fn predict_windows_file(
     }
     let mut last = input.last_displacements.clone();
     if !args.raw {
-        (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)?;
+        (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)
+            .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
     }
     let predictor = Predictor::new(checkpoint, args.threads);
     let predictions = predictor
@@ -323,7 +329,8 @@ pub fn predict_recording(
             config.features
         ));
     }
-    let read = read_one(format, input, args.recording())?;
+    let read = read_one(format, input, args.recording(), args.repair)?;
+    eprint!("{}", crate::input::repair_report(std::slice::from_ref(&read)));
     let (recording, file_frame) = (&read.recording, read.frame);
     let window = WindowConfig {
         observed: config.obs_len,
@@ -357,10 +364,20 @@ pub fn predict_recording(
             let mid = (lo + hi) / 2;
             let (a, b) = (lo + (hi - lo) / 4, lo + 3 * (hi - lo) / 4);
             let best = busiest_frame(&ranges, a, b, mid, dec);
-            (
-                best.2,
-                "most vehicles with 3 s of history between 25 % and 75 % of the recording",
-            )
+            if best.0 > 0 {
+                (
+                    best.2,
+                    "most vehicles with 3 s of history between 25 % and 75 % of the recording",
+                )
+            } else {
+                // The middle half is empty (one track's frames far from the others'): the
+                // busiest frame of the whole recording.
+                (
+                    busiest_frame(&ranges, lo, hi, mid, dec).2,
+                    "most vehicles with 3 s of history in the recording (none between 25 % \
+                     and 75 % of its frame span)",
+                )
+            }
         }
     };
     if frame.rem_euclid(dec) != 0 {

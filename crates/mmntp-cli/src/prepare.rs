@@ -42,8 +42,10 @@ pub struct PrepareArgs {
     /// lane-keep window at all and the model never sees a vehicle keep its lane for 5 s.
     #[arg(long)]
     pub no_balance: bool,
-    /// highD: sort rows that are out of frame order, drop repeated frames and interpolate
-    /// gaps of up to 5 s instead of rejecting the file; what was repaired goes to stderr.
+    /// Every format: mend isolated motion glitches (up to 5 consecutive frames faster than
+    /// 100 m/s, interpolated); highD also: drop rows with missing values, sort rows that are
+    /// out of frame order, drop repeated frames and interpolate gaps of up to 5 s, instead of
+    /// rejecting the file. What was repaired goes to stderr.
     #[arg(long)]
     pub repair: bool,
 }
@@ -85,7 +87,7 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         },
         ..PrepareConfig::default()
     };
-    let units = units(args.format, &args.inputs, &options)?;
+    let units = units(args.format, &args.inputs)?;
     let mut builder = DatasetBuilder::new(&config).map_err(|e| e.to_string())?;
     let mut paths = Vec::new();
     let progress = recording_bar(units.len(), "recordings labelled")?;
@@ -182,5 +184,11 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         export_npz(&dataset, npz).map_err(|e| e.to_string())?;
         outln!(report, "wrote {}", npz.display());
     }
-    emit(&report)
+    if args.export_npz.as_deref() == Some(Path::new("-")) {
+        // Standard output carries the archive; the report goes to stderr.
+        eprint!("{report}");
+        Ok(())
+    } else {
+        emit(&report)
+    }
 }

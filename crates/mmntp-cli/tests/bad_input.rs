@@ -9,40 +9,11 @@ use std::sync::OnceLock;
 use mmntp_data::{write_synthetic, SimulationConfig};
 
 mod common;
-use common::{mmntp, s, simulate_prepare_train, TINY_CONFIG};
+use common::{mmntp, s, tiny_run, TinyRun};
 
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-    /// A clean highD recording `01` (one simulated minute).
-    highd: PathBuf,
-    dataset: PathBuf,
-    checkpoint: PathBuf,
-    config: PathBuf,
-}
-
-fn fixture() -> &'static Fixture {
-    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
-    FIXTURE.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
-        let highd = root.join("highd");
-        let config = SimulationConfig {
-            seed: 11,
-            minutes: 1.0,
-            lanes_per_direction: 2,
-            ..SimulationConfig::default()
-        };
-        let trained = simulate_prepare_train(&root, &highd, &config, TINY_CONFIG, &[]);
-        Fixture {
-            _dir: dir,
-            root,
-            highd,
-            dataset: trained.dataset_dir,
-            checkpoint: trained.run.join("last.safetensors"),
-            config: trained.config_file,
-        }
-    })
+fn fixture() -> &'static TinyRun {
+    static FIXTURE: OnceLock<TinyRun> = OnceLock::new();
+    FIXTURE.get_or_init(|| tiny_run(11))
 }
 
 /// Exit 1, one line `error: ...` holding every one of `names`, no panic.
@@ -286,13 +257,13 @@ fn repair_is_opt_in_and_counted() {
         err.contains("repaired 1 tracks (0 rows with missing values dropped, 1 rows out of order, 0 duplicate rows dropped, 0 frames interpolated)"),
         "{err}"
     );
-    // Only the highD reader repairs; asking another reader is an error, not silence.
+    // Other readers repair only impossible motion: a short row stays an error.
     let ngsim = fixture().root.join("x.txt");
     std::fs::write(&ngsim, "1 2 3\n").unwrap();
     fails_naming(
         &mmntp(&["inspect", "--format", "ngsim", "--repair", s(&ngsim)]),
         "repair NGSIM",
-        &["--repair", "NGSIM"],
+        &["x.txt", "row 1", "expected"],
     );
 }
 

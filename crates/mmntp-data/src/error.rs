@@ -205,6 +205,14 @@ pub enum DataError {
         track: u32,
         reason: String,
     },
+    /// Motion no vehicle can make (see [`crate::motion`]).
+    #[error("recording {recording}, track {track}, frame {frame}: {reason}")]
+    ImpossibleMotion {
+        recording: String,
+        track: u32,
+        frame: i64,
+        reason: String,
+    },
     #[error(
         "the training split has no windows: too few or too short tracks, or (with balancing) \
          no lane changes to balance with"

@@ -569,49 +569,8 @@ fn validate_track(recording: &Recording, track: &Track) -> Result<(), DataError>
             ));
         }
     }
-    check_motion(recording, track)
+    crate::motion::check_track(recording, track)
 }
 
-/// Fastest plausible road vehicle, m/s (360 km/h): anything faster is a glitch in the
-/// recording (a position off by hundreds of metres for one frame, a unit error), and it
-/// would set the normalisation ranges of every window.
-pub const MAX_SPEED_M_S: f64 = 100.0;
-
-/// Refuses a track that moves faster than [`MAX_SPEED_M_S`] between two frames, or whose
-/// velocity columns say it does.
-fn check_motion(recording: &Recording, track: &Track) -> Result<(), DataError> {
-    let rate = recording.frame_rate;
-    for i in 1..track.len() {
-        let (dx, dy) = (track.x[i] - track.x[i - 1], track.y[i] - track.y[i - 1]);
-        let speed = dx.hypot(dy) * rate;
-        if speed.is_nan() || speed > MAX_SPEED_M_S {
-            return Err(invalid(
-                recording,
-                track,
-                &format!(
-                    "jumps {:.1} m from frame {} to {} ({speed:.0} m/s, more than the \
-                     {MAX_SPEED_M_S} m/s any vehicle drives): a glitch in the recording",
-                    dx.hypot(dy),
-                    track.frame[i - 1],
-                    track.frame[i]
-                ),
-            ));
-        }
-    }
-    if let Some(i) = (0..track.len()).find(|&i| {
-        let speed = track.x_velocity[i].hypot(track.y_velocity[i]);
-        speed.is_nan() || speed > MAX_SPEED_M_S
-    }) {
-        return Err(invalid(
-            recording,
-            track,
-            &format!(
-                "velocity {:.0} m/s at frame {} is more than the {MAX_SPEED_M_S} m/s any \
-                 vehicle drives",
-                track.x_velocity[i].hypot(track.y_velocity[i]),
-                track.frame[i]
-            ),
-        ));
-    }
-    Ok(())
-}
+/// Fastest plausible road vehicle, m/s: see [`crate::motion`].
+pub use crate::motion::MAX_SPEED_M_S;

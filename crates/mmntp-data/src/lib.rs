@@ -13,6 +13,7 @@ pub mod features;
 pub mod geometry;
 pub mod highd;
 pub mod labels;
+pub mod motion;
 pub mod neighbours;
 pub mod ngsim;
 pub mod npz;
@@ -35,6 +36,7 @@ pub use exid::{
 pub use features::{Carriageway, RecordingIndex, SvSlot, TrackSteps, FEATURES, FEATURE_NAMES};
 pub use highd::{find_highd_recordings, read_highd, write_highd};
 pub use labels::{ManoeuvreVector, LK, LLC, RLC};
+pub use motion::{check_motion, repair_motion, MotionRepairs};
 pub use neighbours::fill_neighbours;
 pub use ngsim::{
     read_ngsim, read_ngsim_portal_csv, read_ngsim_text, NgsimOptions, NgsimPeriod, NgsimReading,
