@@ -443,13 +443,23 @@ fn scenes(args: &SceneArgs) -> Result<(), String> {
                 .collect()
         }
     };
+    let stream = mmntp_io::is_stream(&args.out);
+    if stream && chosen.len() > 1 {
+        return Err(format!(
+            "--out {}: standard output or a device takes one scene, not {}; give --index, \
+             --count 1, or a directory",
+            args.out.display(),
+            chosen.len()
+        ));
+    }
     let single_file = chosen.len() == 1
-        && args
-            .out
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+        && (stream
+            || args
+                .out
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("svg")));
     if !single_file {
-        std::fs::create_dir_all(&args.out)
+        mmntp_io::create_dir(&args.out)
             .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
     }
     let preds = predict_windows(&ckpt, test, &chosen, 1)?;

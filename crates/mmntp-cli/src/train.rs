@@ -501,7 +501,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         .as_ref()
         .map(|path| start_from(path, args, &mut s))
         .transpose()?;
-    std::fs::create_dir_all(&args.out)
+    mmntp_io::create_dir(&args.out)
         .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
     // One process per run directory; the kernel drops the lock of a killed one.
     let _lock = mmntp_io::RunLock::acquire(&args.out, RUN_LOCK)

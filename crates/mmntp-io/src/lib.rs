@@ -156,6 +156,27 @@ fn target(path: &Path) -> io::Result<Target> {
     Ok(Target::Replace)
 }
 
+/// Whether an output at `path` is a stream that takes one file's bytes and is written through,
+/// never replaced: `-` (standard output), or a device, FIFO or socket (also through a
+/// symbolic link). Commands that could write one file or a directory of them use it to know
+/// that `path` is one file.
+pub fn is_stream(path: &Path) -> bool {
+    path.as_os_str() == "-" || fs::metadata(path).is_ok_and(|m| is_special(&m))
+}
+
+/// Creates the output directory `path` (and its parents) unless it is one already; a path that
+/// exists as anything else (a file, a device such as `/dev/null`, a FIFO) is refused, never
+/// touched.
+pub fn create_dir(path: &Path) -> io::Result<()> {
+    match fs::metadata(path) {
+        Ok(m) if m.is_dir() => Ok(()),
+        Ok(_) => Err(refused(
+            "is not a directory, and this output is a directory of files".to_owned(),
+        )),
+        Err(_) => fs::create_dir_all(path),
+    }
+}
+
 /// The directory a new file `path` goes in.
 fn parent_of(path: &Path) -> &Path {
     match path.parent() {

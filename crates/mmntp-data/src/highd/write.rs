@@ -76,7 +76,7 @@ pub fn write_highd_with(
     let dir = dir.as_ref();
     let paths = HighdPaths::new(dir, &recording.name);
     validate(recording, &paths.tracks)?;
-    std::fs::create_dir_all(dir).map_err(|source| DataError::Io {
+    mmntp_io::create_dir(dir).map_err(|source| DataError::Io {
         path: dir.to_path_buf(),
         source,
     })?;
