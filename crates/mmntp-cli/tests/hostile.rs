@@ -10,39 +10,11 @@ use std::time::{Duration, Instant};
 use mmntp_data::{write_synthetic, SimulationConfig};
 
 mod common;
-use common::{mmntp, s, simulate_prepare_train, TINY_CONFIG};
+use common::{mmntp, s, tiny_run, TinyRun, TINY_CONFIG};
 
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-    highd: PathBuf,
-    dataset: PathBuf,
-    run: PathBuf,
-    config: PathBuf,
-}
-
-fn fixture() -> &'static Fixture {
-    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
-    FIXTURE.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
-        let highd = root.join("highd");
-        let config = SimulationConfig {
-            seed: 5,
-            minutes: 1.0,
-            lanes_per_direction: 2,
-            ..SimulationConfig::default()
-        };
-        let trained = simulate_prepare_train(&root, &highd, &config, TINY_CONFIG, &[]);
-        Fixture {
-            _dir: dir,
-            root,
-            highd,
-            dataset: trained.dataset_dir,
-            run: trained.run,
-            config: trained.config_file,
-        }
-    })
+fn fixture() -> &'static TinyRun {
+    static FIXTURE: OnceLock<TinyRun> = OnceLock::new();
+    FIXTURE.get_or_init(|| tiny_run(5))
 }
 
 fn err(out: &Output) -> String {
@@ -157,10 +129,29 @@ fn outputs_go_through_devices_fifos_and_stdout_and_never_replace_links() {
         .unwrap()
         .file_type()
         .is_symlink());
-    // A 250-byte output name works: the temporary name is short.
-    let long = dir.join(format!("{}.json", "p".repeat(245)));
-    ok(&predict_to(s(&long)), "250-byte name");
-    assert!(long.is_file());
+    // Output names of 245 to 255 bytes work (the temporary name is short): files, and a
+    // dataset directory with its NPZ export.
+    for n in [245, 250, 255] {
+        let long = dir.join(format!("{}.json", "p".repeat(n - 5)));
+        ok(&predict_to(s(&long)), &format!("{n}-byte name"));
+        assert!(long.is_file());
+    }
+    let dataset = dir.join("d".repeat(255));
+    let npz = dir.join(format!("{}.npz", "n".repeat(251)));
+    ok(
+        &mmntp(&[
+            "prepare",
+            "--format",
+            "highd",
+            s(&fixture().highd),
+            "--out",
+            s(&dataset),
+            "--export-npz",
+            s(&npz),
+        ]),
+        "255-byte dataset and NPZ names",
+    );
+    assert!(dataset.join("meta.json").is_file() && npz.is_file());
     let names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -282,6 +273,33 @@ fn finished_outputs_are_replaced_only_with_force() {
     assert_ne!(std::fs::read(run.join("last.safetensors")).unwrap(), model);
 }
 
+/// Another dataset, prepared once through the binary from another simulated recording (so
+/// other normalisation statistics and other split files than the fixture's).
+fn other_dataset() -> &'static Path {
+    static OTHER: OnceLock<PathBuf> = OnceLock::new();
+    OTHER.get_or_init(|| {
+        let dir = case_dir("other-dataset");
+        let config = SimulationConfig {
+            seed: 77,
+            minutes: 1.0,
+            lanes_per_direction: 2,
+            ..SimulationConfig::default()
+        };
+        write_synthetic(&dir.join("recording"), "01", &config).unwrap();
+        let other = dir.join("dataset");
+        let out = mmntp(&[
+            "prepare",
+            "--format",
+            "highd",
+            s(&dir.join("recording")),
+            "--out",
+            s(&other),
+        ]);
+        ok(&out, "prepare another dataset");
+        other
+    })
+}
+
 #[test]
 fn resume_refuses_options_that_contradict_the_run() {
     let f = fixture();
@@ -308,26 +326,7 @@ fn resume_refuses_options_that_contradict_the_run() {
         &["--modes", "2 modes"],
     );
     // Another dataset: another recording, so other normalisation statistics.
-    let other_rec = dir.join("other");
-    let config = SimulationConfig {
-        seed: 77,
-        minutes: 1.0,
-        lanes_per_direction: 2,
-        ..SimulationConfig::default()
-    };
-    write_synthetic(&other_rec, "01", &config).unwrap();
-    let other = dir.join("other-ds");
-    ok(
-        &mmntp(&[
-            "prepare",
-            "--format",
-            "highd",
-            s(&other_rec),
-            "--out",
-            s(&other),
-        ]),
-        "prepare other",
-    );
+    let other = other_dataset();
     fails_naming(
         &resume(&other, &[]),
         "--resume --data OTHER",
@@ -541,26 +540,7 @@ fn dataset_files_are_tied_to_their_dataset_and_split() {
         &["train.bin", "meta.json"],
     );
 
-    let other_rec = dir.join("other-rec");
-    let config = SimulationConfig {
-        seed: 8,
-        minutes: 1.0,
-        lanes_per_direction: 2,
-        ..SimulationConfig::default()
-    };
-    write_synthetic(&other_rec, "01", &config).unwrap();
-    let other = dir.join("other");
-    ok(
-        &mmntp(&[
-            "prepare",
-            "--format",
-            "highd",
-            s(&other_rec),
-            "--out",
-            s(&other),
-        ]),
-        "prepare other",
-    );
+    let other = other_dataset();
     let mixed = dir.join("mixed");
     copy_dir(&f.dataset, &mixed);
     std::fs::copy(other.join("val.bin"), mixed.join("val.bin")).unwrap();
@@ -903,4 +883,449 @@ fn non_finite_predictions_are_errors_not_nulls() {
     ]);
     fails_naming(&out, "huge weights", &["not finite"]);
     assert!(!out_file.exists());
+}
+
+/// `01_tracks.csv`'s data row `row` (1-based) of the fixture edited by `edit(cells, column)`,
+/// with the track id and frame of that row.
+fn highd_row_edited(
+    name: &str,
+    rows: std::ops::Range<usize>,
+    edit: impl Fn(&mut Vec<String>, &dyn Fn(&str) -> usize),
+) -> (PathBuf, String, String) {
+    let text = std::fs::read_to_string(fixture().highd.join("01_tracks.csv")).unwrap();
+    let header: Vec<String> = text.lines().next().unwrap().split(',').map(str::to_owned).collect();
+    let column = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let first: Vec<String> = text.lines().nth(rows.start).unwrap().split(',').map(str::to_owned).collect();
+    let (id, frame) = (first[column("id")].clone(), first[column("frame")].clone());
+    let dir = highd_edited(name, |t| {
+        let mut lines: Vec<String> = t.lines().map(str::to_owned).collect();
+        for row in rows.clone() {
+            let mut cells: Vec<String> = lines[row].split(',').map(str::to_owned).collect();
+            // Only rows of the same track are edited.
+            if cells[column("id")] == id {
+                edit(&mut cells, &column);
+            }
+            lines[row] = cells.join(",");
+        }
+        lines.join("\n") + "\n"
+    });
+    (dir, id, frame)
+}
+
+fn shift_x(cells: &mut Vec<String>, column: &dyn Fn(&str) -> usize, by: f64) {
+    let x = column("x");
+    cells[x] = (cells[x].parse::<f64>().unwrap() + by).to_string();
+}
+
+#[test]
+fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repair() {
+    let f = fixture();
+    // A vehicle that jumps 914 m for one frame: `predict` refuses it, naming the file, the
+    // track, the frame and `--repair`...
+    let (jump, id, frame) = highd_row_edited("jump", 100..101, &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
+        shift_x(c, col, 914.0)
+    });
+    let out_file = case_dir("jump-out").join("p.json");
+    let predict = |extra: &[&str]| {
+        let mut args = vec![
+            "predict",
+            "--checkpoint",
+            s(&f.checkpoint),
+            "--format",
+            "highd",
+            s(&jump),
+            "--out",
+            s(&out_file),
+        ];
+        args.extend_from_slice(extra);
+        mmntp(&args)
+    };
+    fails_naming(
+        &predict(&[]),
+        "914 m jump",
+        &["01_tracks.csv", &format!("track {id}, frame {frame}"), "jumps", "--repair"],
+    );
+    assert!(!out_file.exists());
+    // ...and `--repair` interpolates the frame, says so, and predicts finite positions.
+    let out = predict(&["--repair"]);
+    ok(&out, "914 m jump --repair");
+    assert!(
+        err(&out).contains("01_tracks.csv: repaired impossible motion in 1 tracks (1 glitch frames interpolated, 0 dropped"),
+        "{}",
+        err(&out)
+    );
+    let written = std::fs::read_to_string(&out_file).unwrap();
+    assert!(
+        !written.contains("null") && written.contains("\"vehicles\":[{"),
+        "no finite predictions in {}",
+        out_file.display()
+    );
+
+    // A 1e30 m position on one row: the dataset `prepare --repair` makes has the statistics of
+    // the clean recording's (the glitch sets no normalisation range).
+    let (glitch, ..) = highd_row_edited("glitch-1e30", 200..201, &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
+        c[col("x")] = "1e30".into();
+    });
+    let prepare = |input: &Path, out: &Path, extra: &[&str]| {
+        let mut args = vec!["prepare", "--format", "highd", s(input), "--out", s(out)];
+        args.extend_from_slice(extra);
+        mmntp(&args)
+    };
+    let dir = case_dir("glitch-1e30-ds");
+    fails_naming(
+        &prepare(&glitch, &dir.join("ds"), &[]),
+        "1e30 glitch",
+        &["01_tracks.csv", "jumps", "--repair"],
+    );
+    ok(&prepare(&glitch, &dir.join("ds"), &["--repair"]), "1e30 --repair");
+    ok(&prepare(&f.highd, &dir.join("clean"), &[]), "clean");
+    let stats = |d: &Path| {
+        let meta: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(d.join("meta.json")).unwrap()).unwrap();
+        let values = |key: &str| -> Vec<f64> {
+            meta["statistics"][key]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect()
+        };
+        [values("input_min"), values("input_max"), values("target_min"), values("target_max")]
+    };
+    let (repaired, clean) = (stats(&dir.join("ds")), stats(&dir.join("clean")));
+    for (r, c) in repaired.iter().flatten().zip(clean.iter().flatten()) {
+        assert!((r - c).abs() <= 0.05 * c.abs().max(1.0), "{repaired:?} vs {clean:?}");
+    }
+
+    // A vehicle 914 m off from some frame on is no glitch: refused with --repair too.
+    let (moved, id, frame) = highd_row_edited("moved", 100..usize::MAX.min(100 + 60), &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
+        shift_x(c, col, 914.0)
+    });
+    fails_naming(
+        &prepare(&moved, &case_dir("moved-ds").join("ds"), &["--repair"]),
+        "permanent jump",
+        &[&format!("track {id}, frame {frame}"), "not repairable"],
+    );
+
+    // The same mechanism for another format: an NGSIM vehicle 3000 ft ahead for one frame.
+    let fixture_rows = std::fs::read_to_string(ngsim_fixture()).unwrap();
+    let mut ngsim = String::new();
+    for line in fixture_rows.lines().filter(|l| l.split_whitespace().nth(1) == Some("100")) {
+        let c: Vec<f64> = line.split_whitespace().map(|v| v.parse().unwrap()).collect();
+        for k in 0..40 {
+            let mut row = c.clone();
+            row[1] += k as f64;
+            row[2] = 40.0;
+            row[3] += 100.0 * k as f64;
+            row[5] += 3.0 * k as f64 + if c[0] == 1.0 && k == 20 { 3000.0 } else { 0.0 };
+            let cells: Vec<String> = row.iter().map(|v| v.to_string()).collect();
+            ngsim.push_str(&cells.join(" "));
+            ngsim.push('\n');
+        }
+    }
+    let path = case_dir("ngsim-jump").join("jump.txt");
+    std::fs::write(&path, ngsim).unwrap();
+    fails_naming(
+        &mmntp(&["inspect", "--format", "ngsim", s(&path)]),
+        "NGSIM jump",
+        &["jump.txt", "frame 120", "--repair"],
+    );
+    let out = mmntp(&["inspect", "--format", "ngsim", s(&path), "--repair"]);
+    ok(&out, "NGSIM jump --repair");
+    assert!(err(&out).contains("jump.txt: repaired impossible motion in 1 tracks"), "{}", err(&out));
+}
+
+/// The recording's columns as a table: header cells and rows of cells.
+fn csv_table(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let split = |l: &str| l.split(',').map(str::to_owned).collect::<Vec<_>>();
+    let header = split(lines.next().unwrap());
+    (header, lines.map(split).collect())
+}
+
+fn write_csv_table(path: &Path, header: &[String], rows: &[Vec<String>]) {
+    let mut text = header.join(",") + "\n";
+    for row in rows {
+        text.push_str(&row.join(","));
+        text.push('\n');
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn predict_without_frame_is_quick_and_right_when_one_track_is_10_12_frames_away() {
+    let f = fixture();
+    let dir = case_dir("far-frames");
+    copy_dir(&f.highd, &dir);
+    const FAR: i64 = 1_000_000_000_000;
+    // The last track lives 10^12 frames later; no other track names it as a neighbour.
+    let (header, mut rows) = csv_table(&dir.join("01_tracks.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let far_id = rows.last().unwrap()[col("id")].clone();
+    let neighbour_columns: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.ends_with("Id") && *h != "laneId")
+        .map(|(k, _)| k)
+        .collect();
+    for row in &mut rows {
+        if row[col("id")] == far_id {
+            row[col("frame")] = (row[col("frame")].parse::<i64>().unwrap() + FAR).to_string();
+        }
+        for &k in &neighbour_columns {
+            if row[k] == far_id {
+                row[k] = "0".into();
+            }
+        }
+    }
+    write_csv_table(&dir.join("01_tracks.csv"), &header, &rows);
+    let (meta_header, mut meta) = csv_table(&dir.join("01_tracksMeta.csv"));
+    let mcol = |name: &str| meta_header.iter().position(|h| h == name).unwrap();
+    for row in &mut meta {
+        if row[mcol("id")] == far_id {
+            for c in ["initialFrame", "finalFrame"] {
+                row[mcol(c)] = (row[mcol(c)].parse::<i64>().unwrap() + FAR).to_string();
+            }
+        }
+    }
+    write_csv_table(&dir.join("01_tracksMeta.csv"), &meta_header, &meta);
+
+    let out_file = case_dir("far-frames-out").join("p.json");
+    let start = Instant::now();
+    let out = mmntp(&[
+        "predict",
+        "--checkpoint",
+        s(&f.run.join("last.safetensors")),
+        "--format",
+        "highd",
+        s(&dir),
+        "--out",
+        s(&out_file),
+    ]);
+    ok(&out, "far frames");
+    assert!(start.elapsed() < Duration::from_secs(60), "{:?}", start.elapsed());
+    let far: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&out_file).unwrap()).unwrap();
+    // The same model on the untouched recording: the frame chosen with the far track must hold
+    // at least as many vehicles, less the one track moved away.
+    let clean_file = case_dir("far-frames-clean").join("p.json");
+    ok(&predict_to(s(&clean_file)), "clean");
+    let clean: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&clean_file).unwrap()).unwrap();
+    let vehicles = |v: &serde_json::Value| v["vehicles"].as_array().unwrap().len();
+    assert!(far["frame"].as_i64().unwrap() < FAR, "{}", far["frame"]);
+    assert!(vehicles(&far) >= 1 && vehicles(&far) + 1 >= vehicles(&clean), "{far} vs {clean}");
+    assert!(far["vehicles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|v| v["vehicle"].to_string() != far_id));
+}
+
+/// The fixture's checkpoint turned into a consistent 17-feature model: the embedding's last
+/// input column and the last feature's normalisation dropped, the configuration saying 17.
+fn seventeen_feature_checkpoint() -> PathBuf {
+    let bytes = std::fs::read(fixture().run.join("last.safetensors")).unwrap();
+    let (mut header, body) = split_checkpoint(&bytes);
+    let mut tensors: Vec<(String, usize, usize)> = header
+        .iter()
+        .filter(|(k, _)| *k != "__metadata__")
+        .map(|(k, v)| {
+            let o = v["data_offsets"].as_array().unwrap();
+            (k.clone(), o[0].as_u64().unwrap() as usize, o[1].as_u64().unwrap() as usize)
+        })
+        .collect();
+    tensors.sort_by_key(|t| t.1);
+    let mut new_body = Vec::new();
+    for (name, a, b) in tensors {
+        let entry = header.get_mut(&name).unwrap();
+        let mut data = body[a..b].to_vec();
+        if name == "encoder_embedding.weight" {
+            let rows = entry["shape"][0].as_u64().unwrap() as usize;
+            assert_eq!(entry["shape"][1], 18);
+            data = data
+                .chunks_exact(18 * 4)
+                .flat_map(|row| row[..17 * 4].to_vec())
+                .collect();
+            entry["shape"] = serde_json::json!([rows, 17]);
+        }
+        let start = new_body.len();
+        new_body.extend_from_slice(&data);
+        entry["data_offsets"] = serde_json::json!([start, new_body.len()]);
+    }
+    let meta = header.get_mut("__metadata__").unwrap();
+    let mut config: serde_json::Value =
+        serde_json::from_str(meta["mmntp.config"].as_str().unwrap()).unwrap();
+    config["features"] = serde_json::json!(17);
+    meta["mmntp.config"] = serde_json::json!(config.to_string());
+    let mut norm: serde_json::Value =
+        serde_json::from_str(meta["mmntp.normalisation"].as_str().unwrap()).unwrap();
+    for key in ["input_min", "input_max"] {
+        norm[key].as_array_mut().unwrap().truncate(17);
+    }
+    meta["mmntp.normalisation"] = serde_json::json!(norm.to_string());
+    let path = case_dir("seventeen").join("model17.safetensors");
+    std::fs::write(&path, join_checkpoint(&header, &new_body)).unwrap();
+    path
+}
+
+#[test]
+fn a_17_feature_checkpoint_is_refused_naming_the_checkpoint() {
+    let f = fixture();
+    let model = seventeen_feature_checkpoint();
+    ok(&mmntp(&["info", s(&model)]), "info on a 17-feature checkpoint");
+    let dir = case_dir("seventeen-out");
+    let out = |name: &str| dir.join(name).to_str().unwrap().to_owned();
+    let windows = dir.join("windows.json");
+    let window = vec![vec![0.5f32; 17]; 15];
+    std::fs::write(
+        &windows,
+        serde_json::json!({"windows": [window], "last_displacements": [[0.0, 1.0]]}).to_string(),
+    )
+    .unwrap();
+    let cases: Vec<(&str, Vec<String>, String)> = vec![
+        (
+            "predict a recording",
+            vec!["predict".into(), "--checkpoint".into(), s(&model).into(), "--format".into(), "highd".into(), s(&f.highd).into(), "--out".into(), out("p.json")],
+            out("p.json"),
+        ),
+        (
+            "predict --windows",
+            vec!["predict".into(), "--checkpoint".into(), s(&model).into(), "--windows".into(), s(&windows).into(), "--out".into(), out("w.json")],
+            out("w.json"),
+        ),
+        (
+            "evaluate",
+            vec!["evaluate".into(), "--data".into(), s(&f.dataset).into(), "--checkpoint".into(), s(&model).into(), "--json".into(), out("e.json")],
+            out("e.json"),
+        ),
+        (
+            "plot scene",
+            vec!["plot".into(), "scene".into(), "--data".into(), s(&f.dataset).into(), "--checkpoint".into(), s(&model).into(), "--out".into(), out("scene.svg")],
+            out("scene.svg"),
+        ),
+    ];
+    for (case, args, output) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = mmntp(&args);
+        fails_naming(&o, case, &["model17.safetensors", "17"]);
+        let last = err(&o).trim().lines().last().unwrap().to_owned();
+        assert!(!last.contains(&output), "{case}: names the output: {last}");
+        assert!(!Path::new(&output).exists(), "{case}");
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn every_out_option_writes_through_dev_null_and_to_stdout() {
+    use std::os::unix::fs::FileTypeExt;
+    let f = fixture();
+    let scratch = case_dir("streams");
+    let is_null_a_device = || {
+        std::fs::metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device()
+    };
+    for (k, target) in ["/dev/null", "-"].into_iter().enumerate() {
+        let stdout = target == "-";
+        let out = predict_to(target);
+        ok(&out, &format!("predict --out {target}"));
+        if stdout {
+            let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            assert!(!json["vehicles"].as_array().unwrap().is_empty());
+        }
+        let out = mmntp(&[
+            "evaluate",
+            "--data",
+            s(&f.dataset),
+            "--checkpoint",
+            s(&f.checkpoint),
+            "--json",
+            target,
+        ]);
+        ok(&out, &format!("evaluate --json {target}"));
+        if stdout {
+            let json: serde_json::Value = serde_json::from_slice(&out.stdout)
+                .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));
+            assert!(!json["rows"].as_array().unwrap().is_empty(), "{json}");
+            assert!(err(&out).contains("windows"), "the tables go to stderr");
+        }
+        let out = mmntp(&["plot", "training", s(&f.run), "--out", target]);
+        ok(&out, &format!("plot training --out {target}"));
+        if stdout {
+            assert!(String::from_utf8_lossy(&out.stdout).contains("<svg"));
+        }
+        let out = mmntp(&[
+            "plot",
+            "scene",
+            "--data",
+            s(&f.dataset),
+            "--checkpoint",
+            s(&f.checkpoint),
+            "--index",
+            "0",
+            "--out",
+            target,
+        ]);
+        ok(&out, &format!("plot scene --out {target}"));
+        if stdout {
+            assert!(String::from_utf8_lossy(&out.stdout).contains("<svg"));
+        }
+        let out = mmntp(&[
+            "prepare",
+            "--format",
+            "highd",
+            s(&f.highd),
+            "--out",
+            s(&scratch.join(format!("ds{k}"))),
+            "--export-npz",
+            target,
+        ]);
+        ok(&out, &format!("prepare --export-npz {target}"));
+        if stdout {
+            assert!(out.stdout.starts_with(b"PK"), "an NPZ (zip) on stdout");
+        }
+        assert!(is_null_a_device(), "after {target}");
+    }
+    // Several scenes do not fit one stream.
+    let out = mmntp(&[
+        "plot",
+        "scene",
+        "--data",
+        s(&f.dataset),
+        "--checkpoint",
+        s(&f.checkpoint),
+        "--count",
+        "2",
+        "--out",
+        "-",
+    ]);
+    fails_naming(&out, "plot scene --count 2 --out -", &["one scene"]);
+    // Commands whose --out is a directory refuse a device, and leave it one.
+    for args in [
+        vec!["simulate", "--out", "/dev/null", "--minutes", "0.2"],
+        vec![
+            "train",
+            "--data",
+            s(&f.dataset),
+            "--out",
+            "/dev/null",
+            "--config",
+            s(&f.config),
+        ],
+        vec![
+            "evaluate",
+            "--data",
+            s(&f.dataset),
+            "--checkpoint",
+            s(&f.checkpoint),
+            "--out",
+            "/dev/null",
+        ],
+    ] {
+        fails_naming(&mmntp(&args), args[0], &["/dev/null", "directory"]);
+        assert!(is_null_a_device(), "after {}", args[0]);
+    }
 }

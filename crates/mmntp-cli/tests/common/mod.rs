@@ -90,3 +90,42 @@ pub fn simulate_prepare_train(
         run,
     }
 }
+
+/// The tiny trained fixture the bad-input and hostile-input suites share: a simulated minute
+/// of highD recording `01` (2 lanes a direction, simulation seed `seed`), its dataset, the
+/// [`TINY_CONFIG`] file and a run trained on it through the binary, all in one temporary
+/// directory that lives as long as the value.
+pub struct TinyRun {
+    pub _dir: tempfile::TempDir,
+    pub root: std::path::PathBuf,
+    /// The clean highD recording `01`.
+    pub highd: std::path::PathBuf,
+    pub dataset: std::path::PathBuf,
+    pub run: std::path::PathBuf,
+    /// `run/last.safetensors`.
+    pub checkpoint: std::path::PathBuf,
+    pub config: std::path::PathBuf,
+}
+
+/// Simulates, prepares and trains a [`TinyRun`] (a few seconds).
+pub fn tiny_run(seed: u64) -> TinyRun {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().to_path_buf();
+    let highd = root.join("highd");
+    let simulation = mmntp_data::SimulationConfig {
+        seed,
+        minutes: 1.0,
+        lanes_per_direction: 2,
+        ..mmntp_data::SimulationConfig::default()
+    };
+    let trained = simulate_prepare_train(&root, &highd, &simulation, TINY_CONFIG, &[]);
+    TinyRun {
+        _dir: dir,
+        root,
+        highd,
+        dataset: trained.dataset_dir,
+        checkpoint: trained.run.join("last.safetensors"),
+        run: trained.run,
+        config: trained.config_file,
+    }
+}
