@@ -3,7 +3,7 @@
 //!
 //! Every result is also written to `target/bench/<name>.json` so a run can be quoted later.
 
-use crate::{cargo, flat_json, project_root};
+use crate::{cargo, flat_json, project_root, write_atomic};
 use std::fs;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -64,9 +64,9 @@ fn capture_json(mut cmd: Command) -> Result<String, String> {
 fn save(name: &str, json: &str) {
     let dir = project_root().join("target").join("bench");
     if fs::create_dir_all(&dir).is_ok() {
-        let tmp = dir.join(format!("{name}.json.tmp"));
-        if fs::write(&tmp, format!("{json}\n")).is_ok() {
-            let _ = fs::rename(&tmp, dir.join(format!("{name}.json")));
+        // A result that cannot be saved is still printed; the run goes on.
+        if let Err(e) = write_atomic(&dir.join(format!("{name}.json")), &format!("{json}\n")) {
+            eprintln!("xtask: {e}");
         }
         // Where the figure came from, for `cargo xtask docs --record-bench`.
         let command = format!(
@@ -74,9 +74,9 @@ fn save(name: &str, json: &str) {
             std::env::args().skip(1).collect::<Vec<_>>().join(" ")
         );
         let provenance = crate::provenance::now(&command).to_string();
-        let tmp = dir.join(format!("{name}.provenance.json.tmp"));
-        if fs::write(&tmp, format!("{provenance}\n")).is_ok() {
-            let _ = fs::rename(&tmp, dir.join(format!("{name}.provenance.json")));
+        let path = dir.join(format!("{name}.provenance.json"));
+        if let Err(e) = write_atomic(&path, &format!("{provenance}\n")) {
+            eprintln!("xtask: {e}");
         }
     }
 }

@@ -5,7 +5,7 @@
 //! plots in one folder. Each step is a plain `mmntp` command, printed before it runs, so a
 //! user can repeat any of them by hand.
 
-use crate::{cargo, project_root, run, write_atomic};
+use crate::{cargo, copy_atomic, project_root, run, write_atomic};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -219,10 +219,7 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
     let short_run = o.preset == "small";
     let config_file = out("short-run.toml");
     if short_run {
-        let tmp = format!("{config_file}.tmp");
-        std::fs::write(&tmp, SHORT_RUN_CONFIG)
-            .and_then(|()| std::fs::rename(&tmp, &config_file))
-            .map_err(|e| format!("cannot write {config_file}: {e}"))?;
+        write_atomic(Path::new(&config_file), SHORT_RUN_CONFIG)?;
     }
     let minutes = o
         .minutes
@@ -262,10 +259,7 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
     // job's folder keeps the first one's.
     let linear = out("linear.json");
     let fitted = o.out.join("runs").join(MODELS[0].0).join("linear.json");
-    let tmp = format!("{linear}.tmp");
-    std::fs::copy(&fitted, &tmp)
-        .and_then(|_| std::fs::rename(&tmp, &linear))
-        .map_err(|e| format!("cannot copy {} to {linear}: {e}", fitted.display()))?;
+    copy_atomic(&fitted, Path::new(&linear))?;
     let mut eval = vec![
         "evaluate",
         "--data",

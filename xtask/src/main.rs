@@ -76,12 +76,18 @@ pub(crate) fn project_root() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("."))
 }
 
-/// Writes `text` to a temporary file beside `path`, then renames it over `path`.
+/// Writes `text` to `path` through `mmntp_io::write_file`, as every mmntp output: a temporary
+/// file beside it renamed over it, a device or FIFO written through, a symbolic link or a
+/// directory never replaced.
 pub(crate) fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), String> {
-    let tmp = path.with_extension("tmp-xtask");
-    std::fs::write(&tmp, text)
-        .and_then(|()| std::fs::rename(&tmp, path))
+    mmntp_io::write_file(path, text.as_bytes())
         .map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+/// Copies `from` to `to` with [`write_atomic`]'s rules.
+pub(crate) fn copy_atomic(from: &std::path::Path, to: &std::path::Path) -> Result<(), String> {
+    let bytes = std::fs::read(from).map_err(|e| format!("cannot read {}: {e}", from.display()))?;
+    mmntp_io::write_file(to, &bytes).map_err(|e| format!("cannot write {}: {e}", to.display()))
 }
 
 pub(crate) fn run(mut cmd: Command) -> Result<(), String> {
@@ -117,4 +123,54 @@ fn test() -> Result<(), String> {
     let mut t = cargo();
     t.args(["test", "--workspace"]);
     run(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{copy_atomic, write_atomic};
+
+    #[cfg(unix)]
+    #[test]
+    fn xtask_writers_replace_files_atomically_and_never_links_or_devices() {
+        use std::os::unix::fs::FileTypeExt;
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("bench.json");
+        std::fs::write(&file, "old").unwrap();
+        write_atomic(&file, "new").unwrap();
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "new");
+        copy_atomic(&file, &dir.path().join("copy.json")).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("copy.json")).unwrap(),
+            "new"
+        );
+        // A symbolic link is neither replaced nor followed: its target keeps its bytes.
+        let precious = dir.path().join("precious.json");
+        std::fs::write(&precious, "keep").unwrap();
+        let link = dir.path().join("link.json");
+        std::os::unix::fs::symlink(&precious, &link).unwrap();
+        let e = write_atomic(&link, "x").unwrap_err();
+        assert!(e.contains("link.json"), "{e}");
+        assert!(copy_atomic(&file, &link).is_err());
+        assert_eq!(std::fs::read_to_string(&precious).unwrap(), "keep");
+        assert!(std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        // A directory is not replaced; a device is written through and stays one.
+        let sub = dir.path().join("sub");
+        std::fs::create_dir(&sub).unwrap();
+        assert!(write_atomic(&sub, "x").is_err());
+        assert!(sub.is_dir());
+        write_atomic(std::path::Path::new("/dev/null"), "through").unwrap();
+        assert!(std::fs::metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device());
+        // No temporary file is left behind.
+        let names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(!names.iter().any(|n| n.contains("tmp")), "{names:?}");
+    }
 }
