@@ -1329,3 +1329,23 @@ fn every_out_option_writes_through_dev_null_and_to_stdout() {
         assert!(is_null_a_device(), "after {}", args[0]);
     }
 }
+
+#[test]
+fn a_negative_exid_lane_width_is_refused_naming_file_row_and_column() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("../mmntp-data/tests/fixtures/exid");
+    let dir = case_dir("exid-lane-width");
+    copy_dir(&fixture, &dir);
+    let (header, mut rows) = csv_table(&dir.join("01_tracks.csv"));
+    let width = header.iter().position(|h| h == "laneWidth").unwrap();
+    rows[2][width] = "-3.5".into();
+    write_csv_table(&dir.join("01_tracks.csv"), &header, &rows);
+    ok(
+        &mmntp(&["inspect", "--format", "exid", s(&fixture)]),
+        "the clean exiD fixture",
+    );
+    fails_naming(
+        &mmntp(&["inspect", "--format", "exid", s(&dir)]),
+        "negative laneWidth",
+        &["01_tracks.csv", "row 4", "laneWidth", "-3.5"],
+    );
+}
