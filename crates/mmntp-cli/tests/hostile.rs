@@ -1349,3 +1349,29 @@ fn a_negative_exid_lane_width_is_refused_naming_file_row_and_column() {
         &["01_tracks.csv", "row 4", "laneWidth", "-3.5"],
     );
 }
+
+#[test]
+fn window_sizes_in_a_dataset_are_bounded_before_anything_is_allocated() {
+    let f = fixture();
+    for (key, value) in [("observed", 1_000_000u64), ("predicted", 1 << 61)] {
+        let dir = case_dir(&format!("huge-{key}"));
+        copy_dir(&f.dataset, &dir);
+        let meta_path = dir.join("meta.json");
+        let mut meta: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&meta_path).unwrap()).unwrap();
+        meta["config"]["windows"][key] = serde_json::json!(value);
+        std::fs::write(&meta_path, meta.to_string()).unwrap();
+        let started = Instant::now();
+        let out = mmntp(&[
+            "train",
+            "--data",
+            s(&dir),
+            "--out",
+            s(&dir.join("run")),
+            "--config",
+            s(&f.config),
+        ]);
+        fails_naming(&out, key, &["train.bin", "meta.json"]);
+        assert!(started.elapsed() < Duration::from_secs(10), "{key}");
+    }
+}
