@@ -304,8 +304,7 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         json = label_rows(&json, set)?;
     }
     if let Some(dir) = &args.out {
-        mmntp_io::create_dir(dir)
-            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        mmntp_io::create_dir(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
         write_atomic(&dir.join("tables.txt"), text.as_bytes())?;
         write_atomic(&dir.join("tables.md"), report.render_markdown().as_bytes())?;
         write_atomic(&dir.join("results.json"), json.as_bytes())?;

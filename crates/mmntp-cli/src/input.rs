@@ -269,8 +269,7 @@ pub const MOTION_REPAIR_HINT: &str = "with --repair, glitches of up to 5 consecu
 fn check_or_repair_motion(input: &mut InputRecording, repair: bool) -> Result<(), String> {
     let path = input.path.display();
     if repair {
-        let repairs =
-            repair_motion(&mut input.recording).map_err(|e| format!("{path}: {e}"))?;
+        let repairs = repair_motion(&mut input.recording).map_err(|e| format!("{path}: {e}"))?;
         input.motion = Some(repairs);
         Ok(())
     } else {
@@ -522,7 +521,7 @@ fn read_unit_as_is(
                     path: path.clone(),
                     source_ids: period.vehicle_ids.iter().map(|&id| i64::from(id)).collect(),
                     repairs: None,
-                motion: None,
+                    motion: None,
                 })
                 .collect())
         }

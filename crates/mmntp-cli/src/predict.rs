@@ -330,7 +330,10 @@ pub fn predict_recording(
         ));
     }
     let read = read_one(format, input, args.recording(), args.repair)?;
-    eprint!("{}", crate::input::repair_report(std::slice::from_ref(&read)));
+    eprint!(
+        "{}",
+        crate::input::repair_report(std::slice::from_ref(&read))
+    );
     let (recording, file_frame) = (&read.recording, read.frame);
     let window = WindowConfig {
         observed: config.obs_len,

@@ -893,9 +893,21 @@ fn highd_row_edited(
     edit: impl Fn(&mut Vec<String>, &dyn Fn(&str) -> usize),
 ) -> (PathBuf, String, String) {
     let text = std::fs::read_to_string(fixture().highd.join("01_tracks.csv")).unwrap();
-    let header: Vec<String> = text.lines().next().unwrap().split(',').map(str::to_owned).collect();
+    let header: Vec<String> = text
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_owned)
+        .collect();
     let column = |name: &str| header.iter().position(|h| h == name).unwrap();
-    let first: Vec<String> = text.lines().nth(rows.start).unwrap().split(',').map(str::to_owned).collect();
+    let first: Vec<String> = text
+        .lines()
+        .nth(rows.start)
+        .unwrap()
+        .split(',')
+        .map(str::to_owned)
+        .collect();
     let (id, frame) = (first[column("id")].clone(), first[column("frame")].clone());
     let dir = highd_edited(name, |t| {
         let mut lines: Vec<String> = t.lines().map(str::to_owned).collect();
@@ -922,9 +934,11 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
     let f = fixture();
     // A vehicle that jumps 914 m for one frame: `predict` refuses it, naming the file, the
     // track, the frame and `--repair`...
-    let (jump, id, frame) = highd_row_edited("jump", 100..101, &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
-        shift_x(c, col, 914.0)
-    });
+    let (jump, id, frame) = highd_row_edited(
+        "jump",
+        100..101,
+        &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| shift_x(c, col, 914.0),
+    );
     let out_file = case_dir("jump-out").join("p.json");
     let predict = |extra: &[&str]| {
         let mut args = vec![
@@ -943,7 +957,12 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
     fails_naming(
         &predict(&[]),
         "914 m jump",
-        &["01_tracks.csv", &format!("track {id}, frame {frame}"), "jumps", "--repair"],
+        &[
+            "01_tracks.csv",
+            &format!("track {id}, frame {frame}"),
+            "jumps",
+            "--repair",
+        ],
     );
     assert!(!out_file.exists());
     // ...and `--repair` interpolates the frame, says so, and predicts finite positions.
@@ -963,9 +982,13 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
 
     // A 1e30 m position on one row: the dataset `prepare --repair` makes has the statistics of
     // the clean recording's (the glitch sets no normalisation range).
-    let (glitch, ..) = highd_row_edited("glitch-1e30", 200..201, &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
-        c[col("x")] = "1e30".into();
-    });
+    let (glitch, ..) = highd_row_edited(
+        "glitch-1e30",
+        200..201,
+        &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
+            c[col("x")] = "1e30".into();
+        },
+    );
     let prepare = |input: &Path, out: &Path, extra: &[&str]| {
         let mut args = vec!["prepare", "--format", "highd", s(input), "--out", s(out)];
         args.extend_from_slice(extra);
@@ -977,7 +1000,10 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
         "1e30 glitch",
         &["01_tracks.csv", "jumps", "--repair"],
     );
-    ok(&prepare(&glitch, &dir.join("ds"), &["--repair"]), "1e30 --repair");
+    ok(
+        &prepare(&glitch, &dir.join("ds"), &["--repair"]),
+        "1e30 --repair",
+    );
     ok(&prepare(&f.highd, &dir.join("clean"), &[]), "clean");
     let stats = |d: &Path| {
         let meta: serde_json::Value =
@@ -990,17 +1016,27 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
                 .map(|v| v.as_f64().unwrap())
                 .collect()
         };
-        [values("input_min"), values("input_max"), values("target_min"), values("target_max")]
+        [
+            values("input_min"),
+            values("input_max"),
+            values("target_min"),
+            values("target_max"),
+        ]
     };
     let (repaired, clean) = (stats(&dir.join("ds")), stats(&dir.join("clean")));
     for (r, c) in repaired.iter().flatten().zip(clean.iter().flatten()) {
-        assert!((r - c).abs() <= 0.05 * c.abs().max(1.0), "{repaired:?} vs {clean:?}");
+        assert!(
+            (r - c).abs() <= 0.05 * c.abs().max(1.0),
+            "{repaired:?} vs {clean:?}"
+        );
     }
 
     // A vehicle 914 m off from some frame on is no glitch: refused with --repair too.
-    let (moved, id, frame) = highd_row_edited("moved", 100..usize::MAX.min(100 + 60), &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
-        shift_x(c, col, 914.0)
-    });
+    let (moved, id, frame) = highd_row_edited(
+        "moved",
+        100..usize::MAX.min(100 + 60),
+        &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| shift_x(c, col, 914.0),
+    );
     fails_naming(
         &prepare(&moved, &case_dir("moved-ds").join("ds"), &["--repair"]),
         "permanent jump",
@@ -1010,8 +1046,14 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
     // The same mechanism for another format: an NGSIM vehicle 3000 ft ahead for one frame.
     let fixture_rows = std::fs::read_to_string(ngsim_fixture()).unwrap();
     let mut ngsim = String::new();
-    for line in fixture_rows.lines().filter(|l| l.split_whitespace().nth(1) == Some("100")) {
-        let c: Vec<f64> = line.split_whitespace().map(|v| v.parse().unwrap()).collect();
+    for line in fixture_rows
+        .lines()
+        .filter(|l| l.split_whitespace().nth(1) == Some("100"))
+    {
+        let c: Vec<f64> = line
+            .split_whitespace()
+            .map(|v| v.parse().unwrap())
+            .collect();
         for k in 0..40 {
             let mut row = c.clone();
             row[1] += k as f64;
@@ -1032,7 +1074,11 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
     );
     let out = mmntp(&["inspect", "--format", "ngsim", s(&path), "--repair"]);
     ok(&out, "NGSIM jump --repair");
-    assert!(err(&out).contains("jump.txt: repaired impossible motion in 1 tracks"), "{}", err(&out));
+    assert!(
+        err(&out).contains("jump.txt: repaired impossible motion in 1 tracks"),
+        "{}",
+        err(&out)
+    );
 }
 
 /// The recording's columns as a table: header cells and rows of cells.
@@ -1104,7 +1150,11 @@ fn predict_without_frame_is_quick_and_right_when_one_track_is_10_12_frames_away(
         s(&out_file),
     ]);
     ok(&out, "far frames");
-    assert!(start.elapsed() < Duration::from_secs(60), "{:?}", start.elapsed());
+    assert!(
+        start.elapsed() < Duration::from_secs(60),
+        "{:?}",
+        start.elapsed()
+    );
     let far: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&out_file).unwrap()).unwrap();
     // The same model on the untouched recording: the frame chosen with the far track must hold
@@ -1115,7 +1165,10 @@ fn predict_without_frame_is_quick_and_right_when_one_track_is_10_12_frames_away(
         serde_json::from_slice(&std::fs::read(&clean_file).unwrap()).unwrap();
     let vehicles = |v: &serde_json::Value| v["vehicles"].as_array().unwrap().len();
     assert!(far["frame"].as_i64().unwrap() < FAR, "{}", far["frame"]);
-    assert!(vehicles(&far) >= 1 && vehicles(&far) + 1 >= vehicles(&clean), "{far} vs {clean}");
+    assert!(
+        vehicles(&far) >= 1 && vehicles(&far) + 1 >= vehicles(&clean),
+        "{far} vs {clean}"
+    );
     assert!(far["vehicles"]
         .as_array()
         .unwrap()
@@ -1133,7 +1186,11 @@ fn seventeen_feature_checkpoint() -> PathBuf {
         .filter(|(k, _)| *k != "__metadata__")
         .map(|(k, v)| {
             let o = v["data_offsets"].as_array().unwrap();
-            (k.clone(), o[0].as_u64().unwrap() as usize, o[1].as_u64().unwrap() as usize)
+            (
+                k.clone(),
+                o[0].as_u64().unwrap() as usize,
+                o[1].as_u64().unwrap() as usize,
+            )
         })
         .collect();
     tensors.sort_by_key(|t| t.1);
@@ -1174,7 +1231,10 @@ fn seventeen_feature_checkpoint() -> PathBuf {
 fn a_17_feature_checkpoint_is_refused_naming_the_checkpoint() {
     let f = fixture();
     let model = seventeen_feature_checkpoint();
-    ok(&mmntp(&["info", s(&model)]), "info on a 17-feature checkpoint");
+    ok(
+        &mmntp(&["info", s(&model)]),
+        "info on a 17-feature checkpoint",
+    );
     let dir = case_dir("seventeen-out");
     let out = |name: &str| dir.join(name).to_str().unwrap().to_owned();
     let windows = dir.join("windows.json");
@@ -1187,22 +1247,56 @@ fn a_17_feature_checkpoint_is_refused_naming_the_checkpoint() {
     let cases: Vec<(&str, Vec<String>, String)> = vec![
         (
             "predict a recording",
-            vec!["predict".into(), "--checkpoint".into(), s(&model).into(), "--format".into(), "highd".into(), s(&f.highd).into(), "--out".into(), out("p.json")],
+            vec![
+                "predict".into(),
+                "--checkpoint".into(),
+                s(&model).into(),
+                "--format".into(),
+                "highd".into(),
+                s(&f.highd).into(),
+                "--out".into(),
+                out("p.json"),
+            ],
             out("p.json"),
         ),
         (
             "predict --windows",
-            vec!["predict".into(), "--checkpoint".into(), s(&model).into(), "--windows".into(), s(&windows).into(), "--out".into(), out("w.json")],
+            vec![
+                "predict".into(),
+                "--checkpoint".into(),
+                s(&model).into(),
+                "--windows".into(),
+                s(&windows).into(),
+                "--out".into(),
+                out("w.json"),
+            ],
             out("w.json"),
         ),
         (
             "evaluate",
-            vec!["evaluate".into(), "--data".into(), s(&f.dataset).into(), "--checkpoint".into(), s(&model).into(), "--json".into(), out("e.json")],
+            vec![
+                "evaluate".into(),
+                "--data".into(),
+                s(&f.dataset).into(),
+                "--checkpoint".into(),
+                s(&model).into(),
+                "--json".into(),
+                out("e.json"),
+            ],
             out("e.json"),
         ),
         (
             "plot scene",
-            vec!["plot".into(), "scene".into(), "--data".into(), s(&f.dataset).into(), "--checkpoint".into(), s(&model).into(), "--out".into(), out("scene.svg")],
+            vec![
+                "plot".into(),
+                "scene".into(),
+                "--data".into(),
+                s(&f.dataset).into(),
+                "--checkpoint".into(),
+                s(&model).into(),
+                "--out".into(),
+                out("scene.svg"),
+            ],
             out("scene.svg"),
         ),
     ];

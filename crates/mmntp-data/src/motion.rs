@@ -254,7 +254,10 @@ mod tests {
         let mut r = clean.clone();
         r.tracks[0].x[8] += 914.0;
         let e = check_motion(&r).unwrap_err().to_string();
-        assert!(e.contains("track 7, frame 108") && e.contains("915.2 m"), "{e}");
+        assert!(
+            e.contains("track 7, frame 108") && e.contains("915.2 m"),
+            "{e}"
+        );
         let repairs = repair_motion(&mut r).unwrap();
         assert_eq!(
             repairs,
@@ -292,7 +295,10 @@ mod tests {
         }
         let before = r.clone();
         let e = repair_motion(&mut r).unwrap_err().to_string();
-        assert!(e.contains("frame 110") && e.contains("not repairable"), "{e}");
+        assert!(
+            e.contains("frame 110") && e.contains("not repairable"),
+            "{e}"
+        );
         assert_eq!(r, before);
         let mut r = cruising(40);
         for x in &mut r.tracks[0].x[10..10 + MAX_GLITCH_FRAMES + 1] {
