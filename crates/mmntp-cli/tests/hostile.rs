@@ -285,7 +285,7 @@ fn other_dataset() -> &'static Path {
             lanes_per_direction: 2,
             ..SimulationConfig::default()
         };
-        write_synthetic(&dir.join("recording"), "01", &config).unwrap();
+        write_synthetic(dir.join("recording"), "01", &config).unwrap();
         let other = dir.join("dataset");
         let out = mmntp(&[
             "prepare",
@@ -328,7 +328,7 @@ fn resume_refuses_options_that_contradict_the_run() {
     // Another dataset: another recording, so other normalisation statistics.
     let other = other_dataset();
     fails_naming(
-        &resume(&other, &[]),
+        &resume(other, &[]),
         "--resume --data OTHER",
         &["not the dataset"],
     );
@@ -890,7 +890,7 @@ fn non_finite_predictions_are_errors_not_nulls() {
 fn highd_row_edited(
     name: &str,
     rows: std::ops::Range<usize>,
-    edit: impl Fn(&mut Vec<String>, &dyn Fn(&str) -> usize),
+    edit: impl Fn(&mut [String], &dyn Fn(&str) -> usize),
 ) -> (PathBuf, String, String) {
     let text = std::fs::read_to_string(fixture().highd.join("01_tracks.csv")).unwrap();
     let header: Vec<String> = text
@@ -924,7 +924,7 @@ fn highd_row_edited(
     (dir, id, frame)
 }
 
-fn shift_x(cells: &mut Vec<String>, column: &dyn Fn(&str) -> usize, by: f64) {
+fn shift_x(cells: &mut [String], column: &dyn Fn(&str) -> usize, by: f64) {
     let x = column("x");
     cells[x] = (cells[x].parse::<f64>().unwrap() + by).to_string();
 }
@@ -937,7 +937,7 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
     let (jump, id, frame) = highd_row_edited(
         "jump",
         100..101,
-        &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| shift_x(c, col, 914.0),
+        |c: &mut [String], col: &dyn Fn(&str) -> usize| shift_x(c, col, 914.0),
     );
     let out_file = case_dir("jump-out").join("p.json");
     let predict = |extra: &[&str]| {
@@ -985,7 +985,7 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
     let (glitch, ..) = highd_row_edited(
         "glitch-1e30",
         200..201,
-        &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| {
+        |c: &mut [String], col: &dyn Fn(&str) -> usize| {
             c[col("x")] = "1e30".into();
         },
     );
@@ -1034,8 +1034,8 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
     // A vehicle 914 m off from some frame on is no glitch: refused with --repair too.
     let (moved, id, frame) = highd_row_edited(
         "moved",
-        100..usize::MAX.min(100 + 60),
-        &|c: &mut Vec<String>, col: &dyn Fn(&str) -> usize| shift_x(c, col, 914.0),
+        100..160,
+        |c: &mut [String], col: &dyn Fn(&str) -> usize| shift_x(c, col, 914.0),
     );
     fails_naming(
         &prepare(&moved, &case_dir("moved-ds").join("ds"), &["--repair"]),
@@ -1173,7 +1173,7 @@ fn predict_without_frame_is_quick_and_right_when_one_track_is_10_12_frames_away(
         .as_array()
         .unwrap()
         .iter()
-        .all(|v| v["vehicle"].to_string() != far_id));
+        .all(|v| v["vehicle"].as_u64() != far_id.parse().ok()));
 }
 
 /// The fixture's checkpoint turned into a consistent 17-feature model: the embedding's last

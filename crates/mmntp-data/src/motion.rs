@@ -53,7 +53,7 @@ pub fn check_track(recording: &Recording, track: &Track) -> Result<(), DataError
     for i in 1..track.len() {
         let (dx, dy) = (track.x[i] - track.x[i - 1], track.y[i] - track.y[i - 1]);
         let speed = dx.hypot(dy) * rate;
-        if !(speed <= MAX_SPEED_M_S) {
+        if speed.is_nan() || speed > MAX_SPEED_M_S {
             return Err(impossible(
                 recording,
                 track,
