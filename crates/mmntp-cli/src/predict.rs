@@ -161,9 +161,13 @@ fn predict_windows_file(
             .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
     }
     let predictor = Predictor::new(checkpoint, args.threads);
-    let predictions = predictor
-        .predict(&flat, &last)
-        .map_err(|e| format!("{}: {e}", windows.display()))?;
+    let predictions = predictor.predict(&flat, &last).map_err(|e| {
+        format!(
+            "{} on {}: {e}",
+            args.checkpoint_path().display(),
+            windows.display()
+        )
+    })?;
     let out = OutputFile {
         predictions: predictions
             .iter()
@@ -433,11 +437,24 @@ pub fn predict_recording(
         });
         meta.push((track, track.centre(steps.row[s]), steps.row[a..=s].to_vec()));
     }
-    let (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)?;
+    let (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)
+        .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
     let predictor = Predictor::new(checkpoint, args.threads());
-    let predictions = predictor
-        .predict(&flat, &last)
-        .map_err(|e| format!("{}: {e}", args.out().display()))?;
+    // Sample k is target k: a failure names the checkpoint, the recording and the vehicle.
+    let predictions = predictor.predict(&flat, &last).map_err(|e| {
+        let at = format!(
+            "{} on {} at frame {frame}",
+            args.checkpoint_path().display(),
+            read.path.display()
+        );
+        match e {
+            mmntp_nn::NnError::InvalidSample { index, reason } => match targets.get(index) {
+                Some(vehicle) => format!("{at}, vehicle {vehicle}: {reason}"),
+                None => format!("{at}, sample {index}: {reason}"),
+            },
+            other => format!("{at}: {other}"),
+        }
+    })?;
     let mut vehicles = Vec::with_capacity(targets.len());
     for (p, (track, (ox, oy), rows)) in predictions.iter().zip(meta) {
         let sign = mmntp_data::features::direction_sign(track.direction);

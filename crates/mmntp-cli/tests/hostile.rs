@@ -881,7 +881,13 @@ fn non_finite_predictions_are_errors_not_nulls() {
         "--out",
         s(&out_file),
     ]);
-    fails_naming(&out, "huge weights", &["not finite"]);
+    // The error names the checkpoint, the recording and the vehicle, not the output file.
+    fails_naming(
+        &out,
+        "huge weights",
+        &["huge.safetensors", "01_tracks.csv", "vehicle", "not finite"],
+    );
+    assert!(!err(&out).contains("p.json"), "{}", err(&out));
     assert!(!out_file.exists());
 }
 
