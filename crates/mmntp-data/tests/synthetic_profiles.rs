@@ -119,7 +119,8 @@ fn every_profile_is_deterministic_and_names_itself_in_the_meta() {
     let widths: Vec<f64> = (0..8)
         .map(|s| Profile::UsFreeway.config(s, 1.0).lane_width)
         .collect();
-    assert!(widths.iter().all(|w| (3.5..=3.8).contains(w)), "{widths:?}");
+    let (lo, hi) = Profile::UsFreeway.spec().lane_width;
+    assert!(widths.iter().all(|w| (lo..=hi).contains(w)), "{widths:?}");
     assert!(widths.windows(2).any(|w| w[0] != w[1]));
     let rates: Vec<f64> = (0..8)
         .map(|s| Profile::UsFreeway.config(s, 1.0).frame_rate)
