@@ -1,4 +1,4 @@
-//! `cargo xtask bench [tensor|data|model] [ARGS]`: run the benchmark binaries, and for the model
+//! `cargo xtask bench [tensor|data|plan|model] [ARGS]`: run the benchmark binaries, and for the model
 //! the PyTorch peer side by side, then print one JSON object per benchmark (the model's last).
 //!
 //! Every result is also written to `target/bench/<name>.json` so a run can be quoted later.
@@ -21,16 +21,22 @@ pub fn run(args: &[String]) -> Result<(), String> {
             bench_target("mmntp-data", "end_to_end", rest).map(drop)
         }
         "model" => model(rest),
+        // `--json` is accepted for symmetry with the command: the JSON object is always printed.
+        "plan" => {
+            let rest: Vec<String> = rest.iter().filter(|a| *a != "--json").cloned().collect();
+            bench_target("mmntp-plan", "plan", &rest).map(drop)
+        }
         "all" => {
             bench_target("mmntp-tensor", "tensor", &[])?;
             bench_target("mmntp-data", "simulate_read", &[])?;
             bench_target("mmntp-data", "prepare", &[])?;
             bench_target("mmntp-data", "end_to_end", &[])?;
+            bench_target("mmntp-plan", "plan", &[])?;
             model(&["--preset".into(), "small".into()])?;
             model(&["--preset".into(), "paper".into()])
         }
         other => Err(format!(
-            "unknown benchmark `{other}`: expected tensor, data or model"
+            "unknown benchmark `{other}`: expected tensor, data, plan or model"
         )),
     }
 }

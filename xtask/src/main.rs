@@ -53,6 +53,8 @@ tasks:
   bench [WHAT] [ARGS]     benchmarks, JSON on stdout; WHAT is one of
                             tensor          matmul GFLOP/s against direct faer, per-op overhead
                             data            simulation, reading and preparation throughput
+                            plan [--json]   contingency-planner solve time (median, p95, max)
+                                            for N = 1, 3, 6 target modes (MMNTP_BENCH_PLANS)
                             model [--preset paper|small] [--d D --heads H --ff F] [--rounds R] [--json]
                                             training and inference speed, side by side with
                                             the PyTorch peer (../shared/bench/torch_mmntp.py)

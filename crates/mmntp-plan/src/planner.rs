@@ -286,7 +286,21 @@ fn run_candidate(data: &ProblemData, start: Vec<Vec<[f64; 2]>>, side: f64, topol
             let branches: Vec<Branch> = parts
                 .into_iter()
                 .zip(data.branches)
-                .map(|((inputs, states, slack), spec)| Branch {
+                .map(|((inputs, states, slack), spec)| {
+                    // Rows left out by screening, or a linearisation that ended inside an
+                    // ellipse: count the depth of any mean overlap as slack.
+                    let overlap: f64 = spec
+                        .tracks
+                        .iter()
+                        .flat_map(|tr| {
+                            states.iter().zip(&tr.means).map(|(x, mu)| {
+                                (1.0 - crate::collision::ellipse_value([x[ix::S], x[ix::D]], *mu, tr.alpha)).max(0.0)
+                            })
+                        })
+                        .sum();
+                    (inputs, states, slack + overlap, spec)
+                })
+                .map(|(inputs, states, slack, spec)| Branch {
                     probability: spec.weight,
                     mode: spec.mode,
                     cost: branch_cost(prm, &states, &inputs, data.v_ref, data.d_ref, slack),

@@ -47,21 +47,31 @@ pub(crate) struct Layout {
     pub h: usize,
     pub kb: usize,
     pub offsets: Vec<usize>,
-    pub n_tracks: Vec<usize>,
+    /// Per branch, per `t * H + (k - 1)`: the slack column of a collision row that is kept.
+    pub slacks: Vec<Vec<Option<usize>>>,
     pub n: usize,
 }
 
 impl Layout {
-    fn new(h: usize, kb: usize, branches: &[BranchSpec]) -> Layout {
-        let mut offsets = Vec::with_capacity(branches.len());
+    fn new(h: usize, kb: usize, active: &[Vec<bool>]) -> Layout {
+        let mut offsets = Vec::with_capacity(active.len());
+        let mut slacks = Vec::with_capacity(active.len());
         let mut n = 2 * kb;
-        let mut n_tracks = Vec::new();
-        for b in branches {
+        for act in active {
             offsets.push(n);
-            n += 2 * (h - kb) + 6 * h + b.tracks.len() * h;
-            n_tracks.push(b.tracks.len());
+            n += 2 * (h - kb) + 6 * h;
+            slacks.push(
+                act.iter()
+                    .map(|&a| {
+                        a.then(|| {
+                            n += 1;
+                            n - 1
+                        })
+                    })
+                    .collect(),
+            );
         }
-        Layout { h, kb, offsets, n_tracks, n }
+        Layout { h, kb, offsets, slacks, n }
     }
     /// Column of input component `j` at step `k` (0-based) of branch `i`.
     pub fn input(&self, i: usize, k: usize, j: usize) -> usize {
@@ -75,11 +85,16 @@ impl Layout {
     pub fn state(&self, i: usize, k: usize, c: usize) -> usize {
         self.offsets[i] + 2 * (self.h - self.kb) + 6 * (k - 1) + c
     }
-    /// Column of the slack of track `t` at step `k` in 1..=H.
-    pub fn slack(&self, i: usize, t: usize, k: usize) -> usize {
-        self.offsets[i] + 2 * (self.h - self.kb) + 6 * self.h + t * self.h + (k - 1)
+    /// Column of the slack of track `t` at step `k` in 1..=H, if that row is kept.
+    pub fn slack(&self, i: usize, t: usize, k: usize) -> Option<usize> {
+        self.slacks[i][t * self.h + (k - 1)]
     }
 }
+
+/// Collision rows whose linearisation point lies this many ellipse radii (in the ellipse's
+/// own scaling) from the obstacle are left out: one SCP step cannot get there. The final
+/// answer is checked against the left-out rows by the SCP loop's next iteration.
+pub(crate) const SCREEN_RADII: f64 = 3.0;
 
 /// The assembled QP, also the form exported for the OSQP peer.
 #[derive(Debug, Clone, Serialize)]
@@ -119,7 +134,23 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
     let h = prm.horizon;
     let kb = prm.shared_prefix;
     let step = prm.step_s;
-    let lay = Layout::new(h, kb, data.branches);
+    let active: Vec<Vec<bool>> = data
+        .branches
+        .iter()
+        .enumerate()
+        .map(|(i, br)| {
+            br.tracks
+                .iter()
+                .flat_map(|tr| {
+                    (1..=h).map(move |k| {
+                        crate::collision::ellipse_value(p_bar[i][k - 1], tr.means[k - 1], tr.alpha)
+                            <= SCREEN_RADII * SCREEN_RADII
+                    })
+                })
+                .collect()
+        })
+        .collect();
+    let lay = Layout::new(h, kb, &active);
     let w = &prm.weights;
     let bd = &prm.bounds;
     let a1 = axis_a(step);
@@ -147,7 +178,9 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
             quad(&mut pd, &mut q, lay.input(i, ks, 0), p * w.jerk_lon, 0.0);
             quad(&mut pd, &mut q, lay.input(i, ks, 1), p * w.jerk_lat, 0.0);
             for t in 0..br.tracks.len() {
-                q[lay.slack(i, t, k)] += p * w.slack;
+                if let Some(c) = lay.slack(i, t, k) {
+                    q[c] += p * w.slack;
+                }
             }
         }
     }
@@ -209,6 +242,7 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
             le.row(&[(c(ix::VD), 1.0), (c(ix::V), -tan)], 0.0);
             le.row(&[(c(ix::VD), -1.0), (c(ix::V), -tan)], 0.0);
             for (t, tr) in br.tracks.iter().enumerate() {
+                let Some(sl) = lay.slack(i, t, k) else { continue };
                 let hp = half_plane(
                     p_bar[i][k - 1],
                     tr.means[k - 1],
@@ -218,7 +252,6 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
                     col.tightening_cap,
                     side,
                 );
-                let sl = lay.slack(i, t, k);
                 le.row(&[(sl, -1.0)], 0.0);
                 le.row(
                     &[(c(ix::S), -hp.normal[0]), (c(ix::D), -hp.normal[1]), (sl, -1.0)],
@@ -254,7 +287,14 @@ pub(crate) fn solve(qp: &QpData) -> QpSolution {
     let p = CscMatrix::new_from_triplets(qp.n, qp.n, pi, pj, pv);
     let a = CscMatrix::new_from_triplets(m, qp.n, ai, aj, av);
     let cones: Vec<SupportedConeT<f64>> = vec![ZeroConeT(qp.n_eq), NonnegativeConeT(qp.n_ineq)];
-    let settings = DefaultSettings::<f64> { verbose: false, max_iter: 100, presolve_enable: false, ..Default::default() };
+    let settings = DefaultSettings::<f64> {
+        verbose: false,
+        max_iter: 100,
+        presolve_enable: false,
+        // One thread: the planner runs inside a loop that owns the other core.
+        max_threads: 1,
+        ..Default::default()
+    };
     let mut solver = match DefaultSolver::new(&p, &qp.q, &a, &qp.b, &cones, settings) {
         Ok(s) => s,
         Err(e) => {
@@ -285,12 +325,7 @@ pub(crate) fn extract(lay: &Layout, z: &[f64]) -> Vec<(Vec<Input>, Vec<State>, f
                     x
                 })
                 .collect();
-            let mut slack = 0.0;
-            for t in 0..lay.n_tracks[i] {
-                for k in 1..=lay.h {
-                    slack += z[lay.slack(i, t, k)].max(0.0);
-                }
-            }
+            let slack = lay.slacks[i].iter().flatten().map(|&c| z[c].max(0.0)).sum();
             (inputs, states, slack)
         })
         .collect()
