@@ -9,6 +9,7 @@ mod info;
 mod input;
 mod inspect;
 mod output;
+mod plan;
 mod plot;
 mod predict;
 mod prepare;
@@ -40,6 +41,8 @@ enum Command {
     Evaluate(evaluate::EvaluateArgs),
     /// Predict trajectories with a checkpoint, from a recording or from windows in JSON.
     Predict(predict::PredictArgs),
+    /// Predict one target and plan the ego's contingency tree against its modes.
+    Plan(plan::PlanArgs),
     /// Plot training curves or scenes as SVG.
     Plot(plot::PlotArgs),
     /// Show a checkpoint's configuration, parameter count and normalisation.
@@ -53,6 +56,7 @@ fn inputs(command: &Command) -> Vec<std::path::PathBuf> {
         Command::Train(args) => args.inputs(),
         Command::Evaluate(args) => args.inputs(),
         Command::Predict(args) => args.inputs(),
+        Command::Plan(args) => args.inputs(),
         Command::Plot(args) => args.inputs(),
         Command::Info(args) => args.inputs(),
     }
@@ -72,6 +76,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train::run(&args),
         Command::Evaluate(args) => evaluate::run(&args),
         Command::Predict(args) => predict::run(&args),
+        Command::Plan(args) => plan::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Info(args) => info::run(&args),
     };

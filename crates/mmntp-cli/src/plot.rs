@@ -26,6 +26,18 @@ enum Figure {
     /// ground truth and every predicted mode with its probability and 1-sigma ellipses.
     #[command(alias = "scenes")]
     Scene(SceneArgs),
+    /// A plan tree from `mmntp plan` (the paper's Fig. 5): the target's modes dashed, the ego's
+    /// branches solid in the matching colours, lanes and vehicles, in the ego's road frame.
+    Plan(PlanPlotArgs),
+}
+
+#[derive(Args, Debug)]
+struct PlanPlotArgs {
+    /// `plan.json` written by `mmntp plan`.
+    plan: PathBuf,
+    /// Output SVG.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -64,6 +76,7 @@ pub fn run(args: &PlotArgs) -> Result<(), String> {
     match &args.figure {
         Figure::Training(a) => training(a),
         Figure::Scene(a) => scenes(a),
+        Figure::Plan(a) => crate::plan::plot(&a.plan, &a.out, &MODE_COLOURS),
     }
 }
 
@@ -191,7 +204,7 @@ fn training(args: &TrainingArgs) -> Result<(), String> {
     Ok(())
 }
 
-const MODE_COLOURS: [&str; 6] = [
+pub(crate) const MODE_COLOURS: [&str; 6] = [
     "#d62728", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2",
 ];
 
@@ -491,6 +504,7 @@ impl PlotArgs {
                 .filter(|p| p.extension().is_none_or(|e| e != "svg"))
                 .collect(),
             Figure::Scene(a) => vec![a.data.clone(), a.checkpoint.clone()],
+            Figure::Plan(a) => vec![a.plan.clone()],
         }
     }
 }
