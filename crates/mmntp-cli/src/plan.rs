@@ -9,7 +9,9 @@ use clap::{Args, FromArgMatches, ValueEnum};
 use mmntp_data::features::direction_sign;
 use mmntp_data::{Neighbour, Recording, Track};
 use mmntp_nn::load_checkpoint;
-use mmntp_plan::{plan_with, Ego, Mode, Params, PlanOptions, PlannerKind, Road, Scene, Target, Vehicle};
+use mmntp_plan::{
+    plan_with, Ego, Mode, Params, PlanOptions, PlannerKind, Road, Scene, Target, Vehicle,
+};
 use serde_json::{json, Value};
 
 use crate::input::{read_one, InputFormat};
@@ -63,7 +65,9 @@ pub struct PlanArgs {
 
 impl PlanArgs {
     pub fn inputs(&self) -> Vec<PathBuf> {
-        std::iter::once(self.checkpoint.clone()).chain(self.params.clone()).collect()
+        std::iter::once(self.checkpoint.clone())
+            .chain(self.params.clone())
+            .collect()
     }
 }
 
@@ -97,7 +101,13 @@ fn vehicle_at(track: &Track, row: usize, rf: &RoadFrame) -> Vehicle {
 }
 
 /// Logged centres at `frame + k * dec`, k = 1..=h, in the road frame (None if the track ends).
-fn logged_future(track: &Track, frame: i64, dec: i64, h: usize, rf: &RoadFrame) -> Option<Vec<[f64; 2]>> {
+fn logged_future(
+    track: &Track,
+    frame: i64,
+    dec: i64,
+    h: usize,
+    rf: &RoadFrame,
+) -> Option<Vec<[f64; 2]>> {
     (1..=h as i64)
         .map(|k| {
             let r = track.row_of(frame + k * dec)?;
@@ -108,7 +118,10 @@ fn logged_future(track: &Track, frame: i64, dec: i64, h: usize, rf: &RoadFrame) 
 }
 
 fn find<'a>(rec: &'a Recording, id: u32, input: &Path, what: &str) -> Result<&'a Track, String> {
-    rec.tracks.iter().find(|t| t.id == id).ok_or_else(|| format!("{}: no vehicle {id} (--{what})", input.display()))
+    rec.tracks
+        .iter()
+        .find(|t| t.id == id)
+        .ok_or_else(|| format!("{}: no vehicle {id} (--{what})", input.display()))
 }
 
 /// Runs `predict_recording` for the target alone and returns its JSON record.
@@ -118,7 +131,10 @@ fn predict_target(args: &PlanArgs, target: u32, tmp: &Path) -> Result<Value, Str
         "--checkpoint".into(),
         args.checkpoint.display().to_string(),
         "--format".into(),
-        args.format.to_possible_value().map(|v| v.get_name().to_string()).unwrap_or_default(),
+        args.format
+            .to_possible_value()
+            .map(|v| v.get_name().to_string())
+            .unwrap_or_default(),
         args.input.display().to_string(),
         "--frame".into(),
         args.frame.to_string(),
@@ -141,7 +157,11 @@ fn predict_target(args: &PlanArgs, target: u32, tmp: &Path) -> Result<Value, Str
     let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", tmp.display()))?;
     v["vehicles"]
         .as_array()
-        .and_then(|a| a.iter().find(|x| x["vehicle"].as_u64() == Some(target as u64)).cloned())
+        .and_then(|a| {
+            a.iter()
+                .find(|x| x["vehicle"].as_u64() == Some(target as u64))
+                .cloned()
+        })
         .ok_or_else(|| format!("the predictor returned no prediction for vehicle {target}"))
 }
 
@@ -157,7 +177,10 @@ fn num_pairs(v: &Value, what: &str) -> Result<Vec<[f64; 2]>, String> {
 }
 
 pub fn run(args: &PlanArgs) -> Result<(), String> {
-    let kind: PlannerKind = args.planner.parse().map_err(|e: mmntp_plan::PlanError| e.to_string())?;
+    let kind: PlannerKind = args
+        .planner
+        .parse()
+        .map_err(|e: mmntp_plan::PlanError| e.to_string())?;
     let params = match &args.params {
         Some(p) => Params::from_toml_file(p).map_err(|e| e.to_string())?,
         None => Params::default(),
@@ -165,13 +188,21 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
     let read = read_one(args.format, &args.input, args.recording.as_deref())?;
     let rec = &read.recording;
     let ego_track = find(rec, args.ego, &args.input, "ego")?;
-    let ego_row = ego_track
-        .row_of(args.frame)
-        .ok_or_else(|| format!("{}: vehicle {} is not in frame {}", args.input.display(), args.ego, args.frame))?;
+    let ego_row = ego_track.row_of(args.frame).ok_or_else(|| {
+        format!(
+            "{}: vehicle {} is not in frame {}",
+            args.input.display(),
+            args.ego,
+            args.frame
+        )
+    })?;
     let target_id = match args.target {
         Some(t) => Some(t),
         None => {
-            let lf = ego_track.neighbours.get(ego_row).map_or(0, |n| n[Neighbour::LeftFollowing as usize]);
+            let lf = ego_track
+                .neighbours
+                .get(ego_row)
+                .map_or(0, |n| n[Neighbour::LeftFollowing as usize]);
             if lf == 0 {
                 eprintln!("vehicle {} has no left-following vehicle at frame {}: planning without a target", args.ego, args.frame);
                 None
@@ -182,7 +213,10 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
     };
     let sign = direction_sign(ego_track.direction);
     let (ex, _) = ego_track.centre(ego_row);
-    let rf = RoadFrame { sign, s0: -sign * ex };
+    let rf = RoadFrame {
+        sign,
+        s0: -sign * ex,
+    };
     let dec = (rec.frame_rate / 5.0).round().max(1.0) as i64;
     let h = params.horizon;
 
@@ -200,27 +234,58 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         width: ego_now.width,
     };
     // Lanes of the ego's carriageway, in d.
-    let mut marks: Vec<f64> = rec.markings(ego_track.direction).iter().map(|y| sign * y).collect();
+    let mut marks: Vec<f64> = rec
+        .markings(ego_track.direction)
+        .iter()
+        .map(|y| sign * y)
+        .collect();
     marks.sort_by(f64::total_cmp);
     let (road, lane_of) = if marks.len() >= 2 {
         let centres: Vec<f64> = marks.windows(2).map(|w| 0.5 * (w[0] + w[1])).collect();
-        (Road { d_min: marks[0], d_max: *marks.last().expect("two"), lane_centres: centres.clone() }, centres)
+        (
+            Road {
+                d_min: marks[0],
+                d_max: *marks.last().expect("two"),
+                lane_centres: centres.clone(),
+            },
+            centres,
+        )
     } else {
         let c = vec![ego_now.d];
-        (Road { d_min: ego_now.d - 1.8, d_max: ego_now.d + 1.8, lane_centres: c.clone() }, c)
+        (
+            Road {
+                d_min: ego_now.d - 1.8,
+                d_max: ego_now.d + 1.8,
+                lane_centres: c.clone(),
+            },
+            c,
+        )
     };
-    let nearest_lane = |d: f64| lane_of.iter().copied().min_by(|a, b| (a - d).abs().total_cmp(&(b - d).abs())).unwrap_or(d);
+    let nearest_lane = |d: f64| {
+        lane_of
+            .iter()
+            .copied()
+            .min_by(|a, b| (a - d).abs().total_cmp(&(b - d).abs()))
+            .unwrap_or(d)
+    };
 
     let mut target = None;
     let mut modes_out = Vec::new();
     if let Some(tid) = target_id {
         let tt = find(rec, tid, &args.input, "target")?;
         if tt.direction != ego_track.direction {
-            return Err(format!("target {tid} drives the other way from ego {}", args.ego));
+            return Err(format!(
+                "target {tid} drives the other way from ego {}",
+                args.ego
+            ));
         }
-        let trow = tt
-            .row_of(args.frame)
-            .ok_or_else(|| format!("{}: target {tid} is not in frame {}", args.input.display(), args.frame))?;
+        let trow = tt.row_of(args.frame).ok_or_else(|| {
+            format!(
+                "{}: target {tid} is not in frame {}",
+                args.input.display(),
+                args.frame
+            )
+        })?;
         let now = vehicle_at(tt, trow, &rf);
         let tmp = tempfile_path(&args.out);
         let record = predict_target(args, tid, &tmp);
@@ -229,20 +294,34 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         let (tx, ty) = tt.centre(trow);
         let origin = rf.from_image(tx, ty);
         let mut modes = Vec::new();
-        for (i, m) in record["modes"].as_array().ok_or("prediction has no modes")?.iter().enumerate() {
+        for (i, m) in record["modes"]
+            .as_array()
+            .ok_or("prediction has no modes")?
+            .iter()
+            .enumerate()
+        {
             let pos = num_pairs(&m["positions_road_m"], "positions_road_m")?;
-            let cov = m["covariances_road"].as_array().ok_or("prediction has no covariances_road")?;
+            let cov = m["covariances_road"]
+                .as_array()
+                .ok_or("prediction has no covariances_road")?;
             if pos.len() != h || cov.len() != h {
                 return Err(format!(
                     "mode {i}: the predictor gives {} steps, the planner's horizon is {h} (set `horizon` in --params)",
                     pos.len()
                 ));
             }
-            let means: Vec<[f64; 2]> = pos.iter().map(|p| [origin[0] + p[1], origin[1] + p[0]]).collect();
+            let means: Vec<[f64; 2]> = pos
+                .iter()
+                .map(|p| [origin[0] + p[1], origin[1] + p[0]])
+                .collect();
             let covariances = cov
                 .iter()
                 .map(|c| {
-                    let (sl, sg, rho) = (c[0].as_f64().unwrap_or(f64::NAN), c[1].as_f64().unwrap_or(f64::NAN), c[2].as_f64().unwrap_or(f64::NAN));
+                    let (sl, sg, rho) = (
+                        c[0].as_f64().unwrap_or(f64::NAN),
+                        c[1].as_f64().unwrap_or(f64::NAN),
+                        c[2].as_f64().unwrap_or(f64::NAN),
+                    );
                     [[sg * sg, rho * sl * sg], [rho * sl * sg, sl * sl]]
                 })
                 .collect();
@@ -252,7 +331,11 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
                 "means_road": means,
                 "positions": m["positions"],
             }));
-            modes.push(Mode { probability, means, covariances });
+            modes.push(Mode {
+                probability,
+                means,
+                covariances,
+            });
         }
         // The predictor's softmax sums to 1 up to rounding in f32.
         let total: f64 = modes.iter().map(|m| m.probability).sum();
@@ -267,7 +350,9 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
     let others: Vec<(u32, Vehicle)> = rec
         .tracks
         .iter()
-        .filter(|t| t.id != args.ego && Some(t.id) != target_id && t.direction == ego_track.direction)
+        .filter(|t| {
+            t.id != args.ego && Some(t.id) != target_id && t.direction == ego_track.direction
+        })
         .filter_map(|t| t.row_of(args.frame).map(|r| (t.id, vehicle_at(t, r, &rf))))
         .collect();
     let d_ref = match &target {
@@ -283,8 +368,12 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         d_ref,
         human: logged_future(ego_track, args.frame, dec, h, &rf),
     };
-    let opts = PlanOptions { no_timing: args.no_timing, ..Default::default() };
-    let plan = plan_with(&scene, &params, kind, &opts).map_err(|e| format!("{}: {e}", args.input.display()))?;
+    let opts = PlanOptions {
+        no_timing: args.no_timing,
+        ..Default::default()
+    };
+    let plan = plan_with(&scene, &params, kind, &opts)
+        .map_err(|e| format!("{}: {e}", args.input.display()))?;
 
     let to_file = |s: f64, d: f64, length: f64| -> [f64; 2] {
         let (x, y) = rf.to_image(s, d);
@@ -293,7 +382,11 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
     let mut doc = serde_json::to_value(&plan).map_err(|e| e.to_string())?;
     if let Some(branches) = doc["branches"].as_array_mut() {
         for (b, pb) in branches.iter_mut().zip(&plan.branches) {
-            b["positions"] = json!(pb.states.iter().map(|x| to_file(x[0], x[3], scene.ego.length)).collect::<Vec<_>>());
+            b["positions"] = json!(pb
+                .states
+                .iter()
+                .map(|x| to_file(x[0], x[3], scene.ego.length))
+                .collect::<Vec<_>>());
         }
     }
     let vehicle_json = |id: u32, v: &Vehicle, role: &str| {
@@ -312,7 +405,10 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
     );
     let map = doc.as_object_mut().ok_or("plan is not an object")?;
     map.insert("recording".into(), json!(rec.name));
-    map.insert("checkpoint".into(), json!(args.checkpoint.display().to_string()));
+    map.insert(
+        "checkpoint".into(),
+        json!(args.checkpoint.display().to_string()),
+    );
     map.insert("frame".into(), json!(args.frame));
     map.insert("ego".into(), json!(args.ego));
     map.insert("target".into(), json!(target_id));
@@ -343,36 +439,55 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
 }
 
 fn tempfile_path(out: &Path) -> PathBuf {
-    let dir = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     dir.join(format!(".mmntp-plan-predict-{}.json", std::process::id()))
 }
 
 fn pairs_of(v: &Value) -> Vec<(f64, f64)> {
     v.as_array()
-        .map(|a| a.iter().filter_map(|p| Some((p[0].as_f64()?, p[1].as_f64()?))).collect())
+        .map(|a| {
+            a.iter()
+                .filter_map(|p| Some((p[0].as_f64()?, p[1].as_f64()?)))
+                .collect()
+        })
         .unwrap_or_default()
 }
 
 /// `mmntp plot plan`: the plan tree in the ego's road frame, s to the right, d (left) up.
 pub fn plot(path: &Path, out: &Path, colours: &[&str]) -> Result<(), String> {
     use mmntp_cli::svg::{ticks, Svg};
-    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let doc: Value = serde_json::from_str(&text).map_err(|e| format!("{}: not JSON: {e}", path.display()))?;
-    let branches = doc["branches"]
-        .as_array()
-        .ok_or_else(|| format!("{}: no `branches` (not a plan.json from `mmntp plan`)", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let doc: Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: not JSON: {e}", path.display()))?;
+    let branches = doc["branches"].as_array().ok_or_else(|| {
+        format!(
+            "{}: no `branches` (not a plan.json from `mmntp plan`)",
+            path.display()
+        )
+    })?;
     let modes = doc["target_modes"].as_array().cloned().unwrap_or_default();
     let branch_pts: Vec<Vec<(f64, f64)>> = branches
         .iter()
         .map(|b| {
             b["states"]
                 .as_array()
-                .map(|xs| xs.iter().filter_map(|x| Some((x[0].as_f64()?, x[3].as_f64()?))).collect())
+                .map(|xs| {
+                    xs.iter()
+                        .filter_map(|x| Some((x[0].as_f64()?, x[3].as_f64()?)))
+                        .collect()
+                })
                 .unwrap_or_default()
         })
         .collect();
     let mode_pts: Vec<Vec<(f64, f64)>> = modes.iter().map(|m| pairs_of(&m["means_road"])).collect();
-    let marks: Vec<f64> = doc["lane_markings_d"].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
+    let marks: Vec<f64> = doc["lane_markings_d"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default();
     let vehicles = doc["vehicles"].as_array().cloned().unwrap_or_default();
     // Extent: every drawn point, plus the vehicles near the ego.
     let mut s_lo = -20.0f64;
@@ -405,14 +520,31 @@ pub fn plot(path: &Path, out: &Path, colours: &[&str]) -> Result<(), String> {
     let py = |d: f64| mt + (d_hi - d) * ky;
     let mut svg = Svg::new(w, h.ceil());
     for m in &marks {
-        svg.line(px(s_lo), py(*m), px(s_hi), py(*m), "stroke:#888;stroke-width:1;stroke-dasharray:8,6");
+        svg.line(
+            px(s_lo),
+            py(*m),
+            px(s_hi),
+            py(*m),
+            "stroke:#888;stroke-width:1;stroke-dasharray:8,6",
+        );
     }
     for t in ticks(s_lo, s_hi, 10) {
         svg.text(px(t), h - 15.0, 11.0, "middle", &format!("{t:.0}"));
     }
-    svg.text(w / 2.0, h - 2.0, 11.0, "middle", "s (m, along the ego's driving direction)");
+    svg.text(
+        w / 2.0,
+        h - 2.0,
+        11.0,
+        "middle",
+        "s (m, along the ego's driving direction)",
+    );
     for v in &vehicles {
-        let (Some(s), Some(d), Some(l), Some(wd)) = (v["s"].as_f64(), v["d"].as_f64(), v["length"].as_f64(), v["width"].as_f64()) else {
+        let (Some(s), Some(d), Some(l), Some(wd)) = (
+            v["s"].as_f64(),
+            v["d"].as_f64(),
+            v["length"].as_f64(),
+            v["width"].as_f64(),
+        ) else {
             continue;
         };
         if s < s_lo || s > s_hi {
@@ -424,23 +556,40 @@ pub fn plot(path: &Path, out: &Path, colours: &[&str]) -> Result<(), String> {
             _ => "fill:#999;fill-opacity:0.3;stroke:#666",
         };
         svg.rect(px(s - l / 2.0), py(d + wd / 2.0), l * kx, wd * ky, style);
-        svg.text(px(s), py(d) + 4.0, 10.0, "middle", &v["role"].as_str().unwrap_or("").replace("other", &v["id"].to_string()));
+        svg.text(
+            px(s),
+            py(d) + 4.0,
+            10.0,
+            "middle",
+            &v["role"]
+                .as_str()
+                .unwrap_or("")
+                .replace("other", &v["id"].to_string()),
+        );
     }
     if let Some(hu) = doc["human_road"].as_array() {
-        let pts: Vec<(f64, f64)> = hu.iter().filter_map(|p| Some((px(p[0].as_f64()?), py(p[1].as_f64()?)))).collect();
+        let pts: Vec<(f64, f64)> = hu
+            .iter()
+            .filter_map(|p| Some((px(p[0].as_f64()?), py(p[1].as_f64()?))))
+            .collect();
         svg.polyline(&pts, "stroke:#555;stroke-width:1.5;stroke-dasharray:2,3");
     }
     for (i, pts) in mode_pts.iter().enumerate() {
         let c = colours[i % colours.len()];
         let pp: Vec<(f64, f64)> = pts.iter().map(|&(s, d)| (px(s), py(d))).collect();
-        svg.polyline(&pp, &format!("stroke:{c};stroke-width:2;stroke-dasharray:7,5"));
+        svg.polyline(
+            &pp,
+            &format!("stroke:{c};stroke-width:2;stroke-dasharray:7,5"),
+        );
         if let Some(&(x, y)) = pp.last() {
             let p = modes[i]["probability"].as_f64().unwrap_or(f64::NAN);
             svg.text(x + 4.0, y - 4.0, 10.0, "start", &format!("p = {p:.2}"));
         }
     }
     for (b, pts) in branches.iter().zip(&branch_pts) {
-        let c = b["mode"].as_u64().map_or("#000", |m| colours[m as usize % colours.len()]);
+        let c = b["mode"]
+            .as_u64()
+            .map_or("#000", |m| colours[m as usize % colours.len()]);
         let pp: Vec<(f64, f64)> = pts.iter().map(|&(s, d)| (px(s), py(d))).collect();
         svg.polyline(&pp, &format!("stroke:{c};stroke-width:2.5"));
         for &(x, y) in &pp {
@@ -453,7 +602,11 @@ pub fn plot(path: &Path, out: &Path, colours: &[&str]) -> Result<(), String> {
         doc["ego"],
         doc["frame"],
         doc["recording"].as_str().unwrap_or("?"),
-        if doc["fallback"].as_bool() == Some(true) { " (fallback)" } else { "" },
+        if doc["fallback"].as_bool() == Some(true) {
+            " (fallback)"
+        } else {
+            ""
+        },
         "; modes dashed, plans solid"
     );
     svg.text(ml, 20.0, 13.0, "start", &title);

@@ -14,7 +14,10 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 fn main() {
-    let plans: usize = std::env::var("MMNTP_BENCH_PLANS").ok().and_then(|v| v.parse().ok()).unwrap_or(200);
+    let plans: usize = std::env::var("MMNTP_BENCH_PLANS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
     let params = Params::default();
     let mut cases = Vec::new();
     for n in [1usize, 3, 6] {
@@ -30,11 +33,19 @@ fn main() {
             let p = 1.0 / n as f64;
             let modes = (0..n)
                 .map(|i| {
-                    let dv = if n == 1 { 0.0 } else { -5.0 + 10.0 * i as f64 / (n - 1) as f64 };
+                    let dv = if n == 1 {
+                        0.0
+                    } else {
+                        -5.0 + 10.0 * i as f64 / (n - 1) as f64
+                    };
                     common::cv_mode(p, gap, common::LANE, v_tv + dv, 0.5, &params)
                 })
                 .collect();
-            scene.target = Some(Target { now: common::vehicle(gap, common::LANE, v_tv), modes, truth: None });
+            scene.target = Some(Target {
+                now: common::vehicle(gap, common::LANE, v_tv),
+                modes,
+                truth: None,
+            });
             let out = plan(&scene, &params, PlannerKind::Contingency).expect("valid scene");
             times.push(out.solve_time_ms.expect("timed"));
             fallbacks += out.fallback as usize;

@@ -7,7 +7,12 @@ use mmntp_plan::{plan, Params, PlannerKind};
 fn main() {
     let params = Params::default();
     let scene = common::merge_scene(&params);
-    for kind in [PlannerKind::Cv, PlannerKind::Ml, PlannerKind::Robust, PlannerKind::Contingency] {
+    for kind in [
+        PlannerKind::Cv,
+        PlannerKind::Ml,
+        PlannerKind::Robust,
+        PlannerKind::Contingency,
+    ] {
         let p = plan(&scene, &params, kind).expect("valid scene");
         println!(
             "{:12} topology {:7} fallback {} cost {:10.1} u0 [{:+.3}, {:+.3}] scp {} ipm {} time {:.2} ms",
@@ -23,7 +28,10 @@ fn main() {
         );
         for b in &p.branches {
             let x = b.states[24];
-            println!("    p {:.2} mode {:?}: s(5 s) {:6.1} v {:5.1} d {:5.2}", b.probability, b.mode, x[0], x[1], x[3]);
+            println!(
+                "    p {:.2} mode {:?}: s(5 s) {:6.1} v {:5.1} d {:5.2}",
+                b.probability, b.mode, x[0], x[1], x[3]
+            );
         }
     }
 }

@@ -20,7 +20,12 @@ pub fn ellipse_value(p: [f64; 2], mu: [f64; 2], alpha: [f64; 2]) -> f64 {
 
 /// Unit outward normal of the ellipse level set through `p_bar`. At the centre itself the
 /// gradient vanishes and `fallback_sign` picks ahead (`+1`, along `+s`) or behind (`-1`).
-pub fn outward_normal(p_bar: [f64; 2], mu: [f64; 2], alpha: [f64; 2], fallback_sign: f64) -> [f64; 2] {
+pub fn outward_normal(
+    p_bar: [f64; 2],
+    mu: [f64; 2],
+    alpha: [f64; 2],
+    fallback_sign: f64,
+) -> [f64; 2] {
     let g = [
         (p_bar[0] - mu[0]) / (alpha[0] * alpha[0]),
         (p_bar[1] - mu[1]) / (alpha[1] * alpha[1]),
@@ -94,7 +99,12 @@ pub fn normal_quantile(p: f64) -> f64 {
         4.374664141464968,
         2.938163982698783,
     ];
-    const D: [f64; 4] = [7.784695709041462e-3, 3.224671290700398e-1, 2.445134137142996, 3.754408661907416];
+    const D: [f64; 4] = [
+        7.784695709041462e-3,
+        3.224671290700398e-1,
+        2.445134137142996,
+        3.754408661907416,
+    ];
     if p <= 0.0 {
         return f64::NEG_INFINITY;
     }

@@ -17,7 +17,10 @@ pub mod problem;
 pub mod scene;
 
 pub use params::Params;
-pub use planner::{branch_cost, export_first_qp, fallback_trajectory, plan, plan_with, Branch, Candidate, Plan, PlanOptions, PlannerKind};
+pub use planner::{
+    branch_cost, export_first_qp, fallback_trajectory, plan, plan_with, Branch, Candidate, Plan,
+    PlanOptions, PlannerKind,
+};
 pub use problem::QpData;
 pub use scene::{Ego, Mode, Road, Scene, Target, Vehicle};
 

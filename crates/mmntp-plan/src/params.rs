@@ -148,22 +148,29 @@ impl Default for CollisionParams {
 
 impl Default for ScpParams {
     fn default() -> Self {
-        ScpParams { max_iterations: 3, tolerance: 0.05, slack_tolerance: 1.0e-3 }
+        ScpParams {
+            max_iterations: 3,
+            tolerance: 0.05,
+            slack_tolerance: 1.0e-3,
+        }
     }
 }
 
 impl Default for FallbackParams {
     fn default() -> Self {
-        FallbackParams { emergency_accel: -6.0 }
+        FallbackParams {
+            emergency_accel: -6.0,
+        }
     }
 }
 
 impl Params {
     /// Parses a TOML document; keys left out keep their defaults.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Params, PlanError> {
-        let p: Params = toml::from_str(text)
+        let p: Params =
+            toml::from_str(text).map_err(|e| PlanError::Params(format!("{origin}: {e}")))?;
+        p.validate()
             .map_err(|e| PlanError::Params(format!("{origin}: {e}")))?;
-        p.validate().map_err(|e| PlanError::Params(format!("{origin}: {e}")))?;
         Ok(p)
     }
 
@@ -197,7 +204,10 @@ impl Params {
             return Err("min_mode_probability must be in [0, 1)".into());
         }
         if !(self.collision.eps > 0.0 && self.collision.eps <= 0.5) {
-            return Err(format!("collision.eps must be in (0, 0.5], got {}", self.collision.eps));
+            return Err(format!(
+                "collision.eps must be in (0, 0.5], got {}",
+                self.collision.eps
+            ));
         }
         let w = &self.weights;
         for (n, v) in [

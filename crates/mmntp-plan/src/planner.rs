@@ -52,9 +52,14 @@ impl PlannerKind {
 impl std::str::FromStr for PlannerKind {
     type Err = PlanError;
     fn from_str(s: &str) -> Result<Self, PlanError> {
-        PlannerKind::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| {
-            PlanError::Input(format!("unknown planner `{s}` (known: cv, ml, robust, contingency, oracle, human)"))
-        })
+        PlannerKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                PlanError::Input(format!(
+                    "unknown planner `{s}` (known: cv, ml, robust, contingency, oracle, human)"
+                ))
+            })
     }
 }
 
@@ -145,12 +150,20 @@ fn cv_track(v: &Vehicle, scene: &Scene, params: &Params) -> Track {
     Track {
         means: (1..=h).map(|k| v.at(k as f64 * params.step_s)).collect(),
         covs: vec![[[0.0; 2]; 2]; h],
-        alpha: ellipse_axes([scene.ego.length, scene.ego.width], [v.length, v.width], [c.margin_lon, c.margin_lat]),
+        alpha: ellipse_axes(
+            [scene.ego.length, scene.ego.width],
+            [v.length, v.width],
+            [c.margin_lon, c.margin_lat],
+        ),
     }
 }
 
 /// The branches each planner solves.
-fn branches(scene: &Scene, params: &Params, kind: PlannerKind) -> Result<Vec<BranchSpec>, PlanError> {
+fn branches(
+    scene: &Scene,
+    params: &Params,
+    kind: PlannerKind,
+) -> Result<Vec<BranchSpec>, PlanError> {
     let c = &params.collision;
     let ego_s = scene.ego.state[ix::S];
     let ego_d = scene.ego.state[ix::D];
@@ -162,7 +175,11 @@ fn branches(scene: &Scene, params: &Params, kind: PlannerKind) -> Result<Vec<Bra
         .collect();
     let one = |mut tracks: Vec<Track>, mode: Option<usize>| {
         tracks.extend(others.iter().cloned());
-        vec![BranchSpec { weight: 1.0, tracks, mode }]
+        vec![BranchSpec {
+            weight: 1.0,
+            tracks,
+            mode,
+        }]
     };
     let Some(t) = &scene.target else {
         return Ok(one(Vec::new(), None));
@@ -172,13 +189,23 @@ fn branches(scene: &Scene, params: &Params, kind: PlannerKind) -> Result<Vec<Bra
         [t.now.length, t.now.width],
         [c.margin_lon, c.margin_lat],
     );
-    let mode_track = |i: usize| Track { means: t.modes[i].means.clone(), covs: t.modes[i].covariances.clone(), alpha };
+    let mode_track = |i: usize| Track {
+        means: t.modes[i].means.clone(),
+        covs: t.modes[i].covariances.clone(),
+        alpha,
+    };
     // Modes kept after pruning, with renormalised probabilities.
     let best = (0..t.modes.len())
-        .max_by(|&a, &b| t.modes[a].probability.total_cmp(&t.modes[b].probability).then(b.cmp(&a)))
+        .max_by(|&a, &b| {
+            t.modes[a]
+                .probability
+                .total_cmp(&t.modes[b].probability)
+                .then(b.cmp(&a))
+        })
         .expect("validated: at least one mode");
-    let mut kept: Vec<usize> =
-        (0..t.modes.len()).filter(|&i| t.modes[i].probability >= params.min_mode_probability).collect();
+    let mut kept: Vec<usize> = (0..t.modes.len())
+        .filter(|&i| t.modes[i].probability >= params.min_mode_probability)
+        .collect();
     if kept.is_empty() {
         kept.push(best);
     }
@@ -189,16 +216,33 @@ fn branches(scene: &Scene, params: &Params, kind: PlannerKind) -> Result<Vec<Bra
         PlannerKind::Robust => one(kept.iter().map(|&i| mode_track(i)).collect(), None),
         PlannerKind::Oracle => {
             let truth = t.truth.as_ref().ok_or_else(|| {
-                PlanError::Input("the oracle planner needs the target's true future (log replay only)".into())
+                PlanError::Input(
+                    "the oracle planner needs the target's true future (log replay only)".into(),
+                )
             })?;
-            one(vec![Track { means: truth.clone(), covs: vec![[[0.0; 2]; 2]; truth.len()], alpha }], None)
+            one(
+                vec![Track {
+                    means: truth.clone(),
+                    covs: vec![[[0.0; 2]; 2]; truth.len()],
+                    alpha,
+                }],
+                None,
+            )
         }
         PlannerKind::Contingency => kept
             .iter()
             .map(|&i| {
                 let mut tracks = vec![mode_track(i)];
                 tracks.extend(others.iter().cloned());
-                BranchSpec { weight: if total > 0.0 { t.modes[i].probability / total } else { 1.0 / kept.len() as f64 }, tracks, mode: Some(i) }
+                BranchSpec {
+                    weight: if total > 0.0 {
+                        t.modes[i].probability / total
+                    } else {
+                        1.0 / kept.len() as f64
+                    },
+                    tracks,
+                    mode: Some(i),
+                }
             })
             .collect(),
         PlannerKind::Human => unreachable!("human is not planned"),
@@ -206,13 +250,27 @@ fn branches(scene: &Scene, params: &Params, kind: PlannerKind) -> Result<Vec<Bra
 }
 
 /// Cost of one branch, evaluated on its trajectory (the same `J` the QP minimises).
-pub fn branch_cost(params: &Params, states: &[State], inputs: &[Input], v_ref: f64, d_ref: f64, slack: f64) -> f64 {
+pub fn branch_cost(
+    params: &Params,
+    states: &[State],
+    inputs: &[Input],
+    v_ref: f64,
+    d_ref: f64,
+    slack: f64,
+) -> f64 {
     let w = &params.weights;
     let h = states.len();
     let mut j = 0.0;
     for (k, (x, u)) in states.iter().zip(inputs).enumerate() {
-        let tf = if k + 1 == h { 1.0 + w.terminal_factor } else { 1.0 };
-        j += tf * (w.speed * (x[ix::V] - v_ref).powi(2) + w.lateral * (x[ix::D] - d_ref).powi(2) + w.lateral_speed * x[ix::VD].powi(2))
+        let tf = if k + 1 == h {
+            1.0 + w.terminal_factor
+        } else {
+            1.0
+        };
+        j += tf
+            * (w.speed * (x[ix::V] - v_ref).powi(2)
+                + w.lateral * (x[ix::D] - d_ref).powi(2)
+                + w.lateral_speed * x[ix::VD].powi(2))
             + w.accel * x[ix::A].powi(2)
             + w.lateral_accel * x[ix::AD].powi(2)
             + w.jerk_lon * u[0].powi(2)
@@ -241,7 +299,12 @@ struct Solved {
     branches: Vec<Branch>,
 }
 
-fn run_candidate(data: &ProblemData, start: Vec<Vec<[f64; 2]>>, side: f64, topology: &str) -> Solved {
+fn run_candidate(
+    data: &ProblemData,
+    start: Vec<Vec<[f64; 2]>>,
+    side: f64,
+    topology: &str,
+) -> Solved {
     let prm = data.params;
     let mut p_bar = start;
     let mut it = 0;
@@ -267,8 +330,10 @@ fn run_candidate(data: &ProblemData, start: Vec<Vec<[f64; 2]>>, side: f64, topol
                 (inputs, states, slack)
             })
             .collect();
-        let new_bar: Vec<Vec<[f64; 2]>> =
-            parts.iter().map(|(_, xs, _)| xs.iter().map(|x| [x[ix::S], x[ix::D]]).collect()).collect();
+        let new_bar: Vec<Vec<[f64; 2]>> = parts
+            .iter()
+            .map(|(_, xs, _)| xs.iter().map(|x| [x[ix::S], x[ix::D]]).collect())
+            .collect();
         let moved = new_bar
             .iter()
             .flatten()
@@ -294,7 +359,12 @@ fn run_candidate(data: &ProblemData, start: Vec<Vec<[f64; 2]>>, side: f64, topol
                         .iter()
                         .flat_map(|tr| {
                             states.iter().zip(&tr.means).map(|(x, mu)| {
-                                (1.0 - crate::collision::ellipse_value([x[ix::S], x[ix::D]], *mu, tr.alpha)).max(0.0)
+                                (1.0 - crate::collision::ellipse_value(
+                                    [x[ix::S], x[ix::D]],
+                                    *mu,
+                                    tr.alpha,
+                                ))
+                                .max(0.0)
                             })
                         })
                         .sum();
@@ -312,7 +382,14 @@ fn run_candidate(data: &ProblemData, start: Vec<Vec<[f64; 2]>>, side: f64, topol
             let cost = branches.iter().map(|b| b.probability * b.cost).sum();
             let slack_sum = branches.iter().map(|b| b.slack_sum).sum();
             Solved {
-                cand: Candidate { topology: topology.into(), cost, slack_sum, scp_iterations: it, solver_iterations: solver_its, status },
+                cand: Candidate {
+                    topology: topology.into(),
+                    cost,
+                    slack_sum,
+                    scp_iterations: it,
+                    solver_iterations: solver_its,
+                    status,
+                },
                 branches,
             }
         }
@@ -349,23 +426,37 @@ pub fn fallback_trajectory(scene: &Scene, params: &Params, x0: &State) -> (Vec<I
         ahead.push(t.now);
     }
     let mut a_target: f64 = 0.0;
-    for v in ahead.iter().filter(|v| (v.d - lane).abs() < 0.5 * (v.width + scene.ego.width) + 0.5 && v.s > x0[ix::S]) {
+    for v in ahead
+        .iter()
+        .filter(|v| (v.d - lane).abs() < 0.5 * (v.width + scene.ego.width) + 0.5 && v.s > x0[ix::S])
+    {
         let gap = v.s - x0[ix::S] - 0.5 * (v.length + scene.ego.length) - 2.0;
         let dv = x0[ix::V] - v.vs.max(0.0);
         if dv > 0.0 {
-            let need = if gap > 0.1 { -(dv * dv) / (2.0 * gap) } else { params.fallback.emergency_accel };
+            let need = if gap > 0.1 {
+                -(dv * dv) / (2.0 * gap)
+            } else {
+                params.fallback.emergency_accel
+            };
             a_target = a_target.min(need);
         }
     }
-    a_target = a_target.max(params.fallback.emergency_accel).max(b.accel_min);
+    a_target = a_target
+        .max(params.fallback.emergency_accel)
+        .max(b.accel_min);
     let mut x = *x0;
     let mut inputs = Vec::with_capacity(params.horizon);
     let mut states = Vec::with_capacity(params.horizon);
     for _ in 0..params.horizon {
         // Stop braking as the speed reaches zero.
-        let want_a = if x[ix::V] + a_target * h <= 0.0 { -x[ix::V] / h } else { a_target };
+        let want_a = if x[ix::V] + a_target * h <= 0.0 {
+            -x[ix::V] / h
+        } else {
+            a_target
+        };
         let js = ((want_a - x[ix::A]) / h).clamp(-b.jerk_lon_max, b.jerk_lon_max);
-        let want_ad = (-1.0 * (x[ix::D] - lane) - 1.8 * x[ix::VD]).clamp(-b.lateral_accel_max, b.lateral_accel_max);
+        let want_ad = (-1.0 * (x[ix::D] - lane) - 1.8 * x[ix::VD])
+            .clamp(-b.lateral_accel_max, b.lateral_accel_max);
         let jd = ((want_ad - x[ix::AD]) / h).clamp(-b.jerk_lat_max, b.jerk_lat_max);
         let u = [js, jd];
         x = step(&x, &u, h);
@@ -379,10 +470,9 @@ pub fn fallback_trajectory(scene: &Scene, params: &Params, x0: &State) -> (Vec<I
 }
 
 fn human_plan(scene: &Scene, params: &Params) -> Result<Plan, PlanError> {
-    let pos = scene
-        .human
-        .as_ref()
-        .ok_or_else(|| PlanError::Input("the human planner needs the logged ego trajectory".into()))?;
+    let pos = scene.human.as_ref().ok_or_else(|| {
+        PlanError::Input("the human planner needs the logged ego trajectory".into())
+    })?;
     let h = params.step_s;
     let x0 = scene.ego.state;
     let mut prev = x0;
@@ -415,12 +505,24 @@ fn human_plan(scene: &Scene, params: &Params) -> Result<Plan, PlanError> {
         solver_iterations: 0,
         solve_time_ms: None,
         candidates: Vec::new(),
-        branches: vec![Branch { probability: 1.0, mode: None, cost, slack_sum: 0.0, inputs, states }],
+        branches: vec![Branch {
+            probability: 1.0,
+            mode: None,
+            cost,
+            slack_sum: 0.0,
+            inputs,
+            states,
+        }],
     })
 }
 
 /// Plans one scene.
-pub fn plan_with(scene: &Scene, params: &Params, kind: PlannerKind, opts: &PlanOptions) -> Result<Plan, PlanError> {
+pub fn plan_with(
+    scene: &Scene,
+    params: &Params,
+    kind: PlannerKind,
+    opts: &PlanOptions,
+) -> Result<Plan, PlanError> {
     params.validate().map_err(PlanError::Params)?;
     scene.validate(params)?;
     if kind == PlannerKind::Human {
@@ -442,23 +544,41 @@ pub fn plan_with(scene: &Scene, params: &Params, kind: PlannerKind, opts: &PlanO
     };
     let nb = specs.len();
     let mut starts: Vec<(String, f64, Vec<Vec<[f64; 2]>>)> = vec![
-        ("ahead".into(), 1.0, vec![initial_guess(&x0, params, 1.0, data.d_ref); nb]),
-        ("behind".into(), -1.0, vec![initial_guess(&x0, params, -2.0, data.d_ref); nb]),
+        (
+            "ahead".into(),
+            1.0,
+            vec![initial_guess(&x0, params, 1.0, data.d_ref); nb],
+        ),
+        (
+            "behind".into(),
+            -1.0,
+            vec![initial_guess(&x0, params, -2.0, data.d_ref); nb],
+        ),
     ];
     if let Some(w) = &opts.warm_start {
         if !w.fallback && !w.branches.is_empty() {
             let shifted = |b: &Branch| -> Vec<[f64; 2]> {
-                let mut v: Vec<[f64; 2]> = b.states.iter().skip(1).map(|x| [x[ix::S], x[ix::D]]).collect();
+                let mut v: Vec<[f64; 2]> = b
+                    .states
+                    .iter()
+                    .skip(1)
+                    .map(|x| [x[ix::S], x[ix::D]])
+                    .collect();
                 let last = *b.states.last().expect("non-empty");
                 let next = step(&last, &[0.0, 0.0], params.step_s);
                 v.push([next[ix::S], next[ix::D]]);
                 v
             };
-            let guess = (0..nb).map(|i| shifted(&w.branches[i % w.branches.len()])).collect();
+            let guess = (0..nb)
+                .map(|i| shifted(&w.branches[i % w.branches.len()]))
+                .collect();
             starts.push(("warm".into(), 1.0, guess));
         }
     }
-    let solved: Vec<Solved> = starts.into_iter().map(|(name, side, g)| run_candidate(&data, g, side, &name)).collect();
+    let solved: Vec<Solved> = starts
+        .into_iter()
+        .map(|(name, side, g)| run_candidate(&data, g, side, &name))
+        .collect();
     let candidates: Vec<Candidate> = solved.iter().map(|s| s.cand.clone()).collect();
     let scp_iterations = candidates.iter().map(|c| c.scp_iterations).sum();
     let solver_iterations = candidates.iter().map(|c| c.solver_iterations).sum();
@@ -471,7 +591,18 @@ pub fn plan_with(scene: &Scene, params: &Params, kind: PlannerKind, opts: &PlanO
         None => {
             let (inputs, states) = fallback_trajectory(scene, params, &x0);
             let cost = branch_cost(params, &states, &inputs, data.v_ref, data.d_ref, 0.0);
-            (true, "fallback".to_string(), vec![Branch { probability: 1.0, mode: None, cost, slack_sum: 0.0, inputs, states }])
+            (
+                true,
+                "fallback".to_string(),
+                vec![Branch {
+                    probability: 1.0,
+                    mode: None,
+                    cost,
+                    slack_sum: 0.0,
+                    inputs,
+                    states,
+                }],
+            )
         }
     };
     let cost = branches.iter().map(|b| b.probability * b.cost).sum();
@@ -496,7 +627,11 @@ pub fn plan_with(scene: &Scene, params: &Params, kind: PlannerKind, opts: &PlanO
 }
 
 /// The first QP of the planner's "ahead" start, as exported for an outside solver (the OSQP peer).
-pub fn export_first_qp(scene: &Scene, params: &Params, kind: PlannerKind) -> Result<(problem::QpData, f64), PlanError> {
+pub fn export_first_qp(
+    scene: &Scene,
+    params: &Params,
+    kind: PlannerKind,
+) -> Result<(problem::QpData, f64), PlanError> {
     params.validate().map_err(PlanError::Params)?;
     scene.validate(params)?;
     if kind == PlannerKind::Human {

@@ -4,7 +4,8 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT,
+    DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
+    ZeroConeT,
 };
 use serde::Serialize;
 
@@ -71,7 +72,13 @@ impl Layout {
                     .collect(),
             );
         }
-        Layout { h, kb, offsets, slacks, n }
+        Layout {
+            h,
+            kb,
+            offsets,
+            slacks,
+            n,
+        }
     }
     /// Column of input component `j` at step `k` (0-based) of branch `i`.
     pub fn input(&self, i: usize, k: usize, j: usize) -> usize {
@@ -169,11 +176,35 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
         let p = br.weight;
         for k in 1..=h {
             let tf = if k == h { 1.0 + w.terminal_factor } else { 1.0 };
-            quad(&mut pd, &mut q, lay.state(i, k, ix::V), p * w.speed * tf, data.v_ref);
-            quad(&mut pd, &mut q, lay.state(i, k, ix::D), p * w.lateral * tf, data.d_ref);
-            quad(&mut pd, &mut q, lay.state(i, k, ix::VD), p * w.lateral_speed * tf, 0.0);
+            quad(
+                &mut pd,
+                &mut q,
+                lay.state(i, k, ix::V),
+                p * w.speed * tf,
+                data.v_ref,
+            );
+            quad(
+                &mut pd,
+                &mut q,
+                lay.state(i, k, ix::D),
+                p * w.lateral * tf,
+                data.d_ref,
+            );
+            quad(
+                &mut pd,
+                &mut q,
+                lay.state(i, k, ix::VD),
+                p * w.lateral_speed * tf,
+                0.0,
+            );
             quad(&mut pd, &mut q, lay.state(i, k, ix::A), p * w.accel, 0.0);
-            quad(&mut pd, &mut q, lay.state(i, k, ix::AD), p * w.lateral_accel, 0.0);
+            quad(
+                &mut pd,
+                &mut q,
+                lay.state(i, k, ix::AD),
+                p * w.lateral_accel,
+                0.0,
+            );
             let ks = k - 1;
             quad(&mut pd, &mut q, lay.input(i, ks, 0), p * w.jerk_lon, 0.0);
             quad(&mut pd, &mut q, lay.input(i, ks, 1), p * w.jerk_lat, 0.0);
@@ -184,17 +215,27 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
             }
         }
     }
-    let p_triplets: Vec<(usize, usize, f64)> =
-        pd.iter().enumerate().filter(|(_, v)| **v != 0.0).map(|(c, v)| (c, c, *v)).collect();
+    let p_triplets: Vec<(usize, usize, f64)> = pd
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| **v != 0.0)
+        .map(|(c, v)| (c, c, *v))
+        .collect();
 
     // Dynamics: x_{k+1} - A x_k - B u_k = 0, with x_0 moved to the right-hand side.
-    let mut eq = Rows { trip: Vec::new(), b: Vec::new() };
+    let mut eq = Rows {
+        trip: Vec::new(),
+        b: Vec::new(),
+    };
     for i in 0..data.branches.len() {
         for k in 0..h {
             for axis in 0..2 {
                 let o = 3 * axis;
                 for r in 0..3 {
-                    let mut entries = vec![(lay.state(i, k + 1, o + r), 1.0), (lay.input(i, k, axis), -b1[r])];
+                    let mut entries = vec![
+                        (lay.state(i, k + 1, o + r), 1.0),
+                        (lay.input(i, k, axis), -b1[r]),
+                    ];
                     let mut rhs = 0.0;
                     for c in 0..3 {
                         if a1[r][c] == 0.0 {
@@ -213,7 +254,10 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
     }
 
     // Bounds and collision rows, all `row . z <= rhs`.
-    let mut le = Rows { trip: Vec::new(), b: Vec::new() };
+    let mut le = Rows {
+        trip: Vec::new(),
+        b: Vec::new(),
+    };
     let tan = bd.heading_max.tan();
     let input_rows = |le: &mut Rows, col_s: usize, col_d: usize| {
         le.row(&[(col_s, 1.0)], bd.jerk_lon_max);
@@ -242,7 +286,9 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
             le.row(&[(c(ix::VD), 1.0), (c(ix::V), -tan)], 0.0);
             le.row(&[(c(ix::VD), -1.0), (c(ix::V), -tan)], 0.0);
             for (t, tr) in br.tracks.iter().enumerate() {
-                let Some(sl) = lay.slack(i, t, k) else { continue };
+                let Some(sl) = lay.slack(i, t, k) else {
+                    continue;
+                };
                 let hp = half_plane(
                     p_bar[i][k - 1],
                     tr.means[k - 1],
@@ -254,7 +300,11 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
                 );
                 le.row(&[(sl, -1.0)], 0.0);
                 le.row(
-                    &[(c(ix::S), -hp.normal[0]), (c(ix::D), -hp.normal[1]), (sl, -1.0)],
+                    &[
+                        (c(ix::S), -hp.normal[0]),
+                        (c(ix::D), -hp.normal[1]),
+                        (sl, -1.0),
+                    ],
                     -hp.offset,
                 );
             }
@@ -267,7 +317,19 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
     let mut b = eq.b;
     b.extend(le.b);
     let n = lay.n;
-    (lay, QpData { n, n_eq, n_ineq, p_triplets, q, a_triplets, b, constant })
+    (
+        lay,
+        QpData {
+            n,
+            n_eq,
+            n_ineq,
+            p_triplets,
+            q,
+            a_triplets,
+            b,
+            constant,
+        },
+    )
 }
 
 /// A solved QP.
@@ -298,24 +360,42 @@ pub(crate) fn solve(qp: &QpData) -> QpSolution {
     let mut solver = match DefaultSolver::new(&p, &qp.q, &a, &qp.b, &cones, settings) {
         Ok(s) => s,
         Err(e) => {
-            return QpSolution { z: vec![0.0; qp.n], objective: f64::NAN, iterations: 0, ok: false, status: format!("{e}") }
+            return QpSolution {
+                z: vec![0.0; qp.n],
+                objective: f64::NAN,
+                iterations: 0,
+                ok: false,
+                status: format!("{e}"),
+            }
         }
     };
     solver.solve();
     let s = &solver.solution;
     let ok = matches!(s.status, SolverStatus::Solved | SolverStatus::AlmostSolved);
-    QpSolution { z: s.x.clone(), objective: s.obj_val + qp.constant, iterations: s.iterations, ok, status: format!("{:?}", s.status) }
+    QpSolution {
+        z: s.x.clone(),
+        objective: s.obj_val + qp.constant,
+        iterations: s.iterations,
+        ok,
+        status: format!("{:?}", s.status),
+    }
 }
 
 fn split(t: &[(usize, usize, f64)]) -> (Vec<usize>, Vec<usize>, Vec<f64>) {
-    (t.iter().map(|x| x.0).collect(), t.iter().map(|x| x.1).collect(), t.iter().map(|x| x.2).collect())
+    (
+        t.iter().map(|x| x.0).collect(),
+        t.iter().map(|x| x.1).collect(),
+        t.iter().map(|x| x.2).collect(),
+    )
 }
 
 /// Per branch: inputs `u_0..u_{H-1}`, states `x_1..x_H` and the slacks.
 pub(crate) fn extract(lay: &Layout, z: &[f64]) -> Vec<(Vec<Input>, Vec<State>, f64)> {
     (0..lay.offsets.len())
         .map(|i| {
-            let inputs: Vec<Input> = (0..lay.h).map(|k| [z[lay.input(i, k, 0)], z[lay.input(i, k, 1)]]).collect();
+            let inputs: Vec<Input> = (0..lay.h)
+                .map(|k| [z[lay.input(i, k, 0)], z[lay.input(i, k, 1)]])
+                .collect();
             let states: Vec<State> = (1..=lay.h)
                 .map(|k| {
                     let mut x = [0.0; 6];

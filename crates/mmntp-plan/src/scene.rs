@@ -85,7 +85,10 @@ impl Scene {
     pub fn validate(&self, params: &Params) -> Result<(), PlanError> {
         let bad = |what: String| Err(PlanError::Input(what));
         if !self.ego.state.iter().all(|x| finite(*x)) {
-            return bad(format!("ego state {:?} has a non-finite value", self.ego.state));
+            return bad(format!(
+                "ego state {:?} has a non-finite value",
+                self.ego.state
+            ));
         }
         if !(self.ego.length > 0.0 && self.ego.width > 0.0) {
             return bad("ego length and width must be positive".into());
@@ -93,8 +96,14 @@ impl Scene {
         if !(finite(self.v_ref) && finite(self.d_ref)) {
             return bad("v_ref and d_ref must be finite".into());
         }
-        if !(finite(self.road.d_min) && finite(self.road.d_max) && self.road.d_min < self.road.d_max) {
-            return bad(format!("road band [{}, {}] is not a finite interval", self.road.d_min, self.road.d_max));
+        if !(finite(self.road.d_min)
+            && finite(self.road.d_max)
+            && self.road.d_min < self.road.d_max)
+        {
+            return bad(format!(
+                "road band [{}, {}] is not a finite interval",
+                self.road.d_min, self.road.d_max
+            ));
         }
         for (i, v) in self.others.iter().enumerate() {
             check_vehicle(v, &format!("other vehicle {i}"))?;
@@ -108,7 +117,10 @@ impl Scene {
             let mut sum = 0.0;
             for (i, m) in t.modes.iter().enumerate() {
                 if !(finite(m.probability) && m.probability >= 0.0) {
-                    return bad(format!("mode {i}: probability {} is not a number in [0, 1]", m.probability));
+                    return bad(format!(
+                        "mode {i}: probability {} is not a number in [0, 1]",
+                        m.probability
+                    ));
                 }
                 sum += m.probability;
                 if m.means.len() != h || m.covariances.len() != h {
@@ -128,7 +140,8 @@ impl Scene {
                         && c[0][0] >= 0.0
                         && c[1][1] >= 0.0
                         && (c[0][1] - c[1][0]).abs() <= 1e-9 * (1.0 + c[0][1].abs())
-                        && c[0][0] * c[1][1] - c[0][1] * c[1][0] >= -1e-9 * (1.0 + c[0][0] * c[1][1]);
+                        && c[0][0] * c[1][1] - c[0][1] * c[1][0]
+                            >= -1e-9 * (1.0 + c[0][0] * c[1][1]);
                     if !ok {
                         return bad(format!(
                             "mode {i} step {k}: covariance {c:?} is not a finite symmetric positive semi-definite 2x2 matrix"
@@ -141,13 +154,20 @@ impl Scene {
             }
             if let Some(truth) = &t.truth {
                 if truth.len() != h || !truth.iter().flatten().all(|x| finite(*x)) {
-                    return bad(format!("target truth must be {h} finite positions, got {}", truth.len()));
+                    return bad(format!(
+                        "target truth must be {h} finite positions, got {}",
+                        truth.len()
+                    ));
                 }
             }
         }
         if let Some(hu) = &self.human {
             if hu.len() != params.horizon || !hu.iter().flatten().all(|x| finite(*x)) {
-                return bad(format!("human trajectory must be {} finite positions, got {}", params.horizon, hu.len()));
+                return bad(format!(
+                    "human trajectory must be {} finite positions, got {}",
+                    params.horizon,
+                    hu.len()
+                ));
             }
         }
         Ok(())
@@ -155,8 +175,15 @@ impl Scene {
 }
 
 fn check_vehicle(v: &Vehicle, what: &str) -> Result<(), PlanError> {
-    if ![v.s, v.d, v.vs, v.vd, v.length, v.width].iter().all(|x| finite(*x)) || v.length <= 0.0 || v.width <= 0.0 {
-        return Err(PlanError::Input(format!("{what}: {v:?} has a non-finite value or a non-positive size")));
+    if ![v.s, v.d, v.vs, v.vd, v.length, v.width]
+        .iter()
+        .all(|x| finite(*x))
+        || v.length <= 0.0
+        || v.width <= 0.0
+    {
+        return Err(PlanError::Input(format!(
+            "{what}: {v:?} has a non-finite value or a non-positive size"
+        )));
     }
     Ok(())
 }

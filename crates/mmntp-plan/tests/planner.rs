@@ -26,7 +26,10 @@ fn every_branch_shares_the_first_input_and_state() {
 
 #[test]
 fn shared_prefix_longer_than_one_is_shared() {
-    let params = Params { shared_prefix: 5, ..Params::default() };
+    let params = Params {
+        shared_prefix: 5,
+        ..Params::default()
+    };
     let p = plan(&merge_scene(&params), &params, PlannerKind::Contingency).unwrap();
     for b in &p.branches {
         assert_eq!(b.inputs[..5], p.branches[0].inputs[..5]);
@@ -55,7 +58,12 @@ fn identical_modes_give_the_one_branch_plan() {
     for b in &four.branches {
         for (x, y) in b.states.iter().zip(&one.branches[0].states) {
             for c in 0..6 {
-                assert!((x[c] - y[c]).abs() < 1e-6, "state {c}: {} vs {}", x[c], y[c]);
+                assert!(
+                    (x[c] - y[c]).abs() < 1e-6,
+                    "state {c}: {} vs {}",
+                    x[c],
+                    y[c]
+                );
             }
         }
         for (u, w) in b.inputs.iter().zip(&one.branches[0].inputs) {
@@ -91,11 +99,17 @@ fn tr(a: &M) -> M {
     o
 }
 fn add(a: &M, b: &M, s: f64) -> M {
-    a.iter().zip(b).map(|(x, y)| x.iter().zip(y).map(|(p, q)| p + s * q).collect()).collect()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.iter().zip(y).map(|(p, q)| p + s * q).collect())
+        .collect()
 }
 fn inv2(a: &M) -> M {
     let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
-    vec![vec![a[1][1] / det, -a[0][1] / det], vec![-a[1][0] / det, a[0][0] / det]]
+    vec![
+        vec![a[1][1] / det, -a[0][1] / det],
+        vec![-a[1][0] / det, a[0][0] / det],
+    ]
 }
 fn col(v: &[f64]) -> M {
     v.iter().map(|x| vec![*x]).collect()
@@ -146,8 +160,16 @@ fn riccati_plan(params: &Params, x0: [f64; 6], v_ref: f64, d_ref: f64) -> Vec<[f
         let kk = mul(&mi, &g);
         let kf = mul(&mi, &gv);
         let qk = q_at(k);
-        let p_new = add(&add(&qk, &mul(&mul(&tr(&a), &p), &a), 1.0), &mul(&tr(&g), &kk), -1.0);
-        let pv_new = add(&add(&mul(&qk, &r), &mul(&tr(&a), &pv), 1.0), &mul(&tr(&g), &kf), -1.0);
+        let p_new = add(
+            &add(&qk, &mul(&mul(&tr(&a), &p), &a), 1.0),
+            &mul(&tr(&g), &kk),
+            -1.0,
+        );
+        let pv_new = add(
+            &add(&mul(&qk, &r), &mul(&tr(&a), &pv), 1.0),
+            &mul(&tr(&g), &kf),
+            -1.0,
+        );
         gains[k] = (kk, kf);
         p = p_new;
         pv = pv_new;
@@ -177,13 +199,23 @@ fn far_target_gives_the_riccati_lq_plan() {
     }
     t.now.s += 2000.0;
     let lq = riccati_plan(&params, scene.ego.state, 27.0, 0.6);
-    for kind in [PlannerKind::Contingency, PlannerKind::Ml, PlannerKind::Robust, PlannerKind::Cv] {
+    for kind in [
+        PlannerKind::Contingency,
+        PlannerKind::Ml,
+        PlannerKind::Robust,
+        PlannerKind::Cv,
+    ] {
         let p = plan(&scene, &params, kind).unwrap();
         assert!(!p.fallback);
         for b in &p.branches {
             for (k, (x, y)) in b.states.iter().zip(&lq).enumerate() {
                 for c in 0..6 {
-                    assert!((x[c] - y[c]).abs() < 1e-4, "{kind:?} step {k} state {c}: {} vs LQ {}", x[c], y[c]);
+                    assert!(
+                        (x[c] - y[c]).abs() < 1e-4,
+                        "{kind:?} step {k} state {c}: {} vs LQ {}",
+                        x[c],
+                        y[c]
+                    );
                 }
             }
         }
@@ -222,7 +254,10 @@ fn monte_carlo_violation_rate_is_eps() {
         }
         let rate = viol as f64 / m as f64;
         let se = (eps * (1.0 - eps) / m as f64).sqrt();
-        assert!((rate - eps).abs() < 3.0 * se, "eps {eps}: rate {rate}, s.e. {se}");
+        assert!(
+            (rate - eps).abs() < 3.0 * se,
+            "eps {eps}: rate {rate}, s.e. {se}"
+        );
     }
     assert!((normal_quantile(0.95) - 1.644_853_626_951).abs() < 1e-8);
     assert!((normal_quantile(0.01) + 2.326_347_874_041).abs() < 1e-8);
@@ -248,7 +283,10 @@ fn min_gap(p: &mmntp_plan::Plan, scene: &Scene) -> f64 {
         .iter()
         .flat_map(|b| {
             let m = &t.modes[b.mode.unwrap_or(0)];
-            b.states.iter().zip(&m.means).map(|(x, mu)| ((x[0] - mu[0]).powi(2) + (x[3] - mu[1]).powi(2)).sqrt())
+            b.states
+                .iter()
+                .zip(&m.means)
+                .map(|(x, mu)| ((x[0] - mu[0]).powi(2) + (x[3] - mu[1]).powi(2)).sqrt())
         })
         .fold(f64::INFINITY, f64::min)
 }
@@ -283,29 +321,57 @@ fn target_filling_the_lane_gives_the_fallback() {
     scene.others.clear();
     let mut tv = vehicle(3.0, LANE / 2.0, 20.0);
     tv.width = 2.0 * LANE;
-    let modes = vec![cv_mode(0.6, 3.0, LANE / 2.0, 20.0, 0.3, &params), cv_mode(0.4, 3.0, LANE / 2.0, 18.0, 0.3, &params)];
-    scene.target = Some(Target { now: tv, modes, truth: None });
+    let modes = vec![
+        cv_mode(0.6, 3.0, LANE / 2.0, 20.0, 0.3, &params),
+        cv_mode(0.4, 3.0, LANE / 2.0, 18.0, 0.3, &params),
+    ];
+    scene.target = Some(Target {
+        now: tv,
+        modes,
+        truth: None,
+    });
     let p = plan(&scene, &params, PlannerKind::Contingency).unwrap();
     assert!(p.fallback);
     assert_eq!(p.topology, "fallback");
-    assert!(p.candidates.iter().all(|c| c.slack_sum > params.scp.slack_tolerance), "{:?}", p.candidates);
+    assert!(
+        p.candidates
+            .iter()
+            .all(|c| c.slack_sum > params.scp.slack_tolerance),
+        "{:?}",
+        p.candidates
+    );
     let b = &p.branches[0];
     for x in &b.states {
         assert!(x[3].abs() < 0.3, "left its lane: d = {}", x[3]);
         assert!(x[1] <= 25.0 + 1e-9);
     }
-    assert!(b.states[24][1] < 20.0, "did not brake: v = {}", b.states[24][1]);
+    assert!(
+        b.states[24][1] < 20.0,
+        "did not brake: v = {}",
+        b.states[24][1]
+    );
 }
 
 #[test]
 fn same_input_gives_byte_identical_json() {
     let params = Params::default();
     let scene = merge_scene(&params);
-    let opts = PlanOptions { no_timing: true, ..Default::default() };
-    let a = plan_with(&scene, &params, PlannerKind::Contingency, &opts).unwrap().to_json();
-    let b = plan_with(&scene, &params, PlannerKind::Contingency, &opts).unwrap().to_json();
+    let opts = PlanOptions {
+        no_timing: true,
+        ..Default::default()
+    };
+    let a = plan_with(&scene, &params, PlannerKind::Contingency, &opts)
+        .unwrap()
+        .to_json();
+    let b = plan_with(&scene, &params, PlannerKind::Contingency, &opts)
+        .unwrap()
+        .to_json();
     assert_eq!(a, b);
-    assert!(a.contains("\"executed_input\"") && a.contains("\"branches\"") && a.contains("\"planner\": \"contingency\""));
+    assert!(
+        a.contains("\"executed_input\"")
+            && a.contains("\"branches\"")
+            && a.contains("\"planner\": \"contingency\"")
+    );
 }
 
 fn input_error(scene: &Scene) -> String {
@@ -322,7 +388,10 @@ fn bad_input_is_a_clear_error() {
     let mut s = base.clone();
     s.target.as_mut().unwrap().modes[1].covariances[7][0][0] = f64::NAN;
     let m = input_error(&s);
-    assert!(m.contains("mode 1 step 7") && m.contains("covariance"), "{m}");
+    assert!(
+        m.contains("mode 1 step 7") && m.contains("covariance"),
+        "{m}"
+    );
 
     let mut s = base.clone();
     s.target.as_mut().unwrap().modes[0].probability = 0.2;
@@ -344,16 +413,23 @@ fn bad_input_is_a_clear_error() {
     s.target.as_mut().unwrap().modes[0].covariances[0] = [[1.0, 2.0], [2.0, 1.0]];
     assert!(input_error(&s).contains("positive semi-definite"));
 
-    assert!(matches!(plan(&merge_scene(&params), &params, PlannerKind::Oracle), Err(PlanError::Input(_))));
+    assert!(matches!(
+        plan(&merge_scene(&params), &params, PlannerKind::Oracle),
+        Err(PlanError::Input(_))
+    ));
 }
 
 #[test]
 fn default_toml_is_the_default_params() {
     let p = Params::from_toml_str(mmntp_plan::params::DEFAULT_TOML, "plan.default.toml").unwrap();
     assert_eq!(p, Params::default());
-    let e = Params::from_toml_str("horizon = 25\nfoo = 1\n", "x.toml").unwrap_err().to_string();
+    let e = Params::from_toml_str("horizon = 25\nfoo = 1\n", "x.toml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("x.toml") && e.contains("foo"), "{e}");
-    let e = Params::from_toml_str("[collision]\neps = 0.9\n", "y.toml").unwrap_err().to_string();
+    let e = Params::from_toml_str("[collision]\neps = 0.9\n", "y.toml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("eps"), "{e}");
 }
 
@@ -361,17 +437,30 @@ fn default_toml_is_the_default_params() {
 fn planners_behave_as_named() {
     let params = Params::default();
     let mut scene = merge_scene(&params);
-    scene.target.as_mut().unwrap().truth = Some(scene.target.as_ref().unwrap().modes[0].means.clone());
+    scene.target.as_mut().unwrap().truth =
+        Some(scene.target.as_ref().unwrap().modes[0].means.clone());
     scene.human = Some((1..=25).map(|k| [25.0 * 0.2 * k as f64, 0.0]).collect());
     for kind in PlannerKind::ALL {
         let p = plan(&scene, &params, kind).unwrap();
-        let expect = if kind == PlannerKind::Contingency { 3 } else { 1 };
+        let expect = if kind == PlannerKind::Contingency {
+            3
+        } else {
+            1
+        };
         assert_eq!(p.branches.len(), expect, "{kind:?}");
         assert_eq!(p.planner, kind);
-        assert!(p.branches.iter().all(|b| b.states.len() == 25 && b.inputs.len() == 25));
+        assert!(p
+            .branches
+            .iter()
+            .all(|b| b.states.len() == 25 && b.inputs.len() == 25));
     }
     // Robust is at least as costly as any single-mode plan on the same scene.
     let robust = plan(&scene, &params, PlannerKind::Robust).unwrap();
     let ml = plan(&scene, &params, PlannerKind::Ml).unwrap();
-    assert!(robust.cost >= ml.cost - 1e-6, "robust {} < ml {}", robust.cost, ml.cost);
+    assert!(
+        robust.cost >= ml.cost - 1e-6,
+        "robust {} < ml {}",
+        robust.cost,
+        ml.cost
+    );
 }

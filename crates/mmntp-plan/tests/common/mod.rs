@@ -7,7 +7,11 @@ use mmntp_plan::{Ego, Mode, Params, Road, Scene, Target, Vehicle};
 pub const LANE: f64 = 3.6;
 
 pub fn road() -> Road {
-    Road { d_min: -LANE / 2.0, d_max: 1.5 * LANE, lane_centres: vec![0.0, LANE] }
+    Road {
+        d_min: -LANE / 2.0,
+        d_max: 1.5 * LANE,
+        lane_centres: vec![0.0, LANE],
+    }
 }
 
 /// A mode of the target: constant speed `v` from `s0` in lane `d`, covariance growing with time.
@@ -15,7 +19,9 @@ pub fn cv_mode(p: f64, s0: f64, d: f64, v: f64, sigma0: f64, params: &Params) ->
     let h = params.step_s;
     Mode {
         probability: p,
-        means: (1..=params.horizon).map(|k| [s0 + v * k as f64 * h, d]).collect(),
+        means: (1..=params.horizon)
+            .map(|k| [s0 + v * k as f64 * h, d])
+            .collect(),
         covariances: (1..=params.horizon)
             .map(|k| {
                 let s = sigma0 * (1.0 + 0.1 * k as f64);
@@ -26,11 +32,22 @@ pub fn cv_mode(p: f64, s0: f64, d: f64, v: f64, sigma0: f64, params: &Params) ->
 }
 
 pub fn ego(v: f64) -> Ego {
-    Ego { state: [0.0, v, 0.0, 0.0, 0.0, 0.0], length: 5.0, width: 2.0 }
+    Ego {
+        state: [0.0, v, 0.0, 0.0, 0.0, 0.0],
+        length: 5.0,
+        width: 2.0,
+    }
 }
 
 pub fn vehicle(s: f64, d: f64, vs: f64) -> Vehicle {
-    Vehicle { s, d, vs, vd: 0.0, length: 5.0, width: 2.0 }
+    Vehicle {
+        s,
+        d,
+        vs,
+        vd: 0.0,
+        length: 5.0,
+        width: 2.0,
+    }
 }
 
 /// The merge-like scene: target 15 m behind in the left lane at 27 m/s; modes: keep speed,
@@ -43,7 +60,11 @@ pub fn merge_scene(params: &Params) -> Scene {
     ];
     Scene {
         ego: ego(25.0),
-        target: Some(Target { now: vehicle(-15.0, LANE, 27.0), modes, truth: None }),
+        target: Some(Target {
+            now: vehicle(-15.0, LANE, 27.0),
+            modes,
+            truth: None,
+        }),
         others: vec![vehicle(60.0, 0.0, 24.0)],
         road: road(),
         v_ref: 25.0,
