@@ -79,17 +79,17 @@ struct RoadFrame {
 }
 
 impl RoadFrame {
-    fn from_image(&self, x: f64, y: f64) -> [f64; 2] {
+    fn road_of_image(&self, x: f64, y: f64) -> [f64; 2] {
         [-self.sign * x - self.s0, self.sign * y]
     }
-    fn to_image(&self, s: f64, d: f64) -> (f64, f64) {
+    fn image_of_road(&self, s: f64, d: f64) -> (f64, f64) {
         (-self.sign * (s + self.s0), self.sign * d)
     }
 }
 
 fn vehicle_at(track: &Track, row: usize, rf: &RoadFrame) -> Vehicle {
     let (x, y) = track.centre(row);
-    let p = rf.from_image(x, y);
+    let p = rf.road_of_image(x, y);
     Vehicle {
         s: p[0],
         d: p[1],
@@ -112,7 +112,7 @@ fn logged_future(
         .map(|k| {
             let r = track.row_of(frame + k * dec)?;
             let (x, y) = track.centre(r);
-            Some(rf.from_image(x, y))
+            Some(rf.road_of_image(x, y))
         })
         .collect()
 }
@@ -292,7 +292,7 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         let _ = std::fs::remove_file(&tmp);
         let record = record?;
         let (tx, ty) = tt.centre(trow);
-        let origin = rf.from_image(tx, ty);
+        let origin = rf.road_of_image(tx, ty);
         let mut modes = Vec::new();
         for (i, m) in record["modes"]
             .as_array()
@@ -376,7 +376,7 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         .map_err(|e| format!("{}: {e}", args.input.display()))?;
 
     let to_file = |s: f64, d: f64, length: f64| -> [f64; 2] {
-        let (x, y) = rf.to_image(s, d);
+        let (x, y) = rf.image_of_road(s, d);
         read.frame.point(x, y, length)
     };
     let mut doc = serde_json::to_value(&plan).map_err(|e| e.to_string())?;

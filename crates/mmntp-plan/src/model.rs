@@ -30,10 +30,10 @@ pub fn step(x: &State, u: &Input, h: f64) -> State {
     let a = axis_a(h);
     let b = axis_b(h);
     let mut out = [0.0; 6];
-    for axis in 0..2 {
+    for (axis, &ua) in u.iter().enumerate() {
         let o = 3 * axis;
         for r in 0..3 {
-            let mut acc = b[r] * u[axis];
+            let mut acc = b[r] * ua;
             for c in 0..3 {
                 acc += a[r][c] * x[o + c];
             }

@@ -235,7 +235,7 @@ impl Params {
         if !(b.accel_min.is_finite() && b.accel_min < 0.0) {
             return Err("bounds.accel_min must be negative".into());
         }
-        if !(self.fallback.emergency_accel < 0.0) {
+        if self.fallback.emergency_accel.is_nan() || self.fallback.emergency_accel >= 0.0 {
             return Err("fallback.emergency_accel must be negative".into());
         }
         if self.scp.max_iterations == 0 {

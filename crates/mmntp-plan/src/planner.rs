@@ -294,6 +294,11 @@ fn initial_guess(x0: &State, params: &Params, accel: f64, d_ref: f64) -> Vec<[f6
         .collect()
 }
 
+/// Inputs, states and slack sum of one solved branch.
+type BranchParts = (Vec<Input>, Vec<State>, f64);
+/// A named SCP start: topology, side sign, per-branch linearisation points.
+type Start = (String, f64, Vec<Vec<[f64; 2]>>);
+
 struct Solved {
     cand: Candidate,
     branches: Vec<Branch>,
@@ -309,7 +314,7 @@ fn run_candidate(
     let mut p_bar = start;
     let mut it = 0;
     let mut solver_its = 0;
-    let mut last: Option<(Vec<(Vec<Input>, Vec<State>, f64)>, f64)> = None;
+    let mut last: Option<(Vec<BranchParts>, f64)> = None;
     let mut status = String::new();
     while it < prm.scp.max_iterations {
         it += 1;
@@ -455,8 +460,8 @@ pub fn fallback_trajectory(scene: &Scene, params: &Params, x0: &State) -> (Vec<I
             a_target
         };
         let js = ((want_a - x[ix::A]) / h).clamp(-b.jerk_lon_max, b.jerk_lon_max);
-        let want_ad = (-1.0 * (x[ix::D] - lane) - 1.8 * x[ix::VD])
-            .clamp(-b.lateral_accel_max, b.lateral_accel_max);
+        let want_ad =
+            (-(x[ix::D] - lane) - 1.8 * x[ix::VD]).clamp(-b.lateral_accel_max, b.lateral_accel_max);
         let jd = ((want_ad - x[ix::AD]) / h).clamp(-b.jerk_lat_max, b.jerk_lat_max);
         let u = [js, jd];
         x = step(&x, &u, h);
@@ -543,7 +548,7 @@ pub fn plan_with(
         d_hi: (scene.road.d_max - half_w).max(d0 + 0.25),
     };
     let nb = specs.len();
-    let mut starts: Vec<(String, f64, Vec<Vec<[f64; 2]>>)> = vec![
+    let mut starts: Vec<Start> = vec![
         (
             "ahead".into(),
             1.0,

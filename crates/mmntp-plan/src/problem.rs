@@ -237,14 +237,14 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
                         (lay.input(i, k, axis), -b1[r]),
                     ];
                     let mut rhs = 0.0;
-                    for c in 0..3 {
-                        if a1[r][c] == 0.0 {
+                    for (c, &arc) in a1[r].iter().enumerate() {
+                        if arc == 0.0 {
                             continue;
                         }
                         if k == 0 {
-                            rhs += a1[r][c] * data.x0[o + c];
+                            rhs += arc * data.x0[o + c];
                         } else {
-                            entries.push((lay.state(i, k, o + c), -a1[r][c]));
+                            entries.push((lay.state(i, k, o + c), -arc));
                         }
                     }
                     eq.row(&entries, rhs);

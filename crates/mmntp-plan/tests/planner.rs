@@ -115,6 +115,7 @@ fn col(v: &[f64]) -> M {
     v.iter().map(|x| vec![*x]).collect()
 }
 
+#[allow(clippy::needless_range_loop)] // index arithmetic mirrors the matrices
 fn riccati_plan(params: &Params, x0: [f64; 6], v_ref: f64, d_ref: f64) -> Vec<[f64; 6]> {
     let h = params.step_s;
     let n = params.horizon;
