@@ -185,7 +185,7 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         Some(p) => Params::from_toml_file(p).map_err(|e| e.to_string())?,
         None => Params::default(),
     };
-    let read = read_one(args.format, &args.input, args.recording.as_deref())?;
+    let read = read_one(args.format, &args.input, args.recording.as_deref(), false)?;
     let rec = &read.recording;
     let ego_track = find(rec, args.ego, &args.input, "ego")?;
     let ego_row = ego_track.row_of(args.frame).ok_or_else(|| {
