@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use mmntp_data::windows::track_samples;
 use mmntp_data::{RecordingIndex, WindowConfig, FEATURES};
-use mmntp_nn::infer::PredictionRecord;
-use mmntp_nn::{load_checkpoint, Checkpoint, Normalisation, Predictor};
+use mmntp_nn::infer::StepGaussian;
+use mmntp_nn::{load_checkpoint, Checkpoint, Normalisation, Prediction, Predictor};
 use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
@@ -72,6 +72,51 @@ pub struct PredictArgs {
 struct WindowsFile {
     windows: Vec<Vec<Vec<f32>>>,
     last_displacements: Vec<[f32; 2]>,
+}
+
+/// The JSON record of one target written by `mmntp predict` (and read by the PyTorch
+/// parity script): every per-mode list is in the same order, most probable first; `modes`
+/// gives each entry's index in the model output. Gaussians and change times are normalised.
+#[derive(Serialize)]
+struct PredictionRecord {
+    /// Output index of each mode.
+    modes: Vec<usize>,
+    /// Probability of each mode.
+    mode_probabilities: Vec<f32>,
+    /// `N x (C+1)` manoeuvre types.
+    manoeuvre_types: Vec<Vec<u8>>,
+    /// `N x C` normalised change times.
+    change_times: Vec<Vec<f32>>,
+    /// `N x pred_len` per-step manoeuvres.
+    step_manoeuvres: Vec<Vec<u8>>,
+    /// `N x pred_len x 5` Gaussians `[mu_lat, mu_long, sigma_lat, sigma_long, rho]`.
+    gaussians: Vec<Vec<StepGaussian>>,
+    /// `N x pred_len` positions in metres (omitted for raw runs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    positions_m: Option<Vec<Vec<[f32; 2]>>>,
+    /// `N x pred_len` displacement sigmas in metres (omitted for raw runs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sigmas_m: Option<Vec<Vec<[f32; 2]>>>,
+}
+
+impl PredictionRecord {
+    /// The record of `p`; `metres` adds the de-normalised positions and sigmas.
+    fn new(p: &Prediction, metres: bool) -> Self {
+        Self {
+            modes: p.modes.iter().map(|m| m.mode).collect(),
+            mode_probabilities: p.modes.iter().map(|m| m.probability).collect(),
+            manoeuvre_types: p.modes.iter().map(|m| m.manoeuvre.types.clone()).collect(),
+            change_times: p
+                .modes
+                .iter()
+                .map(|m| m.manoeuvre.change_times.clone())
+                .collect(),
+            step_manoeuvres: p.modes.iter().map(|m| m.step_manoeuvres.clone()).collect(),
+            gaussians: p.modes.iter().map(|m| m.gaussians.clone()).collect(),
+            positions_m: metres.then(|| p.modes.iter().map(|m| m.positions_m.clone()).collect()),
+            sigmas_m: metres.then(|| p.modes.iter().map(|m| m.sigmas_m.clone()).collect()),
+        }
+    }
 }
 
 #[derive(Serialize)]

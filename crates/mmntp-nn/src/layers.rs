@@ -9,7 +9,7 @@ use std::cell::Cell;
 
 use mmntp_tensor::{AttentionSpec, Tensor};
 
-use crate::params::{ParamStore, Prefix};
+use crate::params::{names, ParamStore, Prefix};
 
 /// Visitor over named parameters.
 pub type Visitor<'a> = dyn FnMut(String, &Tensor) + 'a;
@@ -94,8 +94,8 @@ impl Linear {
     /// Loads `prefix.weight` and `prefix.bias`.
     pub fn new(store: &ParamStore, prefix: &Prefix) -> Self {
         Self {
-            weight: param(store, &prefix.name("weight")),
-            bias: param(store, &prefix.name("bias")),
+            weight: param(store, &prefix.name(names::WEIGHT)),
+            bias: param(store, &prefix.name(names::BIAS)),
         }
     }
 
@@ -106,8 +106,8 @@ impl Linear {
 
     /// Reports `weight` and `bias`.
     pub fn visit(&self, prefix: &Prefix, f: &mut Visitor<'_>) {
-        f(prefix.name("weight"), &self.weight);
-        f(prefix.name("bias"), &self.bias);
+        f(prefix.name(names::WEIGHT), &self.weight);
+        f(prefix.name(names::BIAS), &self.bias);
     }
 }
 
@@ -126,8 +126,8 @@ impl LayerNorm {
     /// Loads `prefix.weight` and `prefix.bias`.
     pub fn new(store: &ParamStore, prefix: &Prefix, eps: f32) -> Self {
         Self {
-            weight: param(store, &prefix.name("weight")),
-            bias: param(store, &prefix.name("bias")),
+            weight: param(store, &prefix.name(names::WEIGHT)),
+            bias: param(store, &prefix.name(names::BIAS)),
             eps,
         }
     }
@@ -139,8 +139,8 @@ impl LayerNorm {
 
     /// Reports `weight` and `bias`.
     pub fn visit(&self, prefix: &Prefix, f: &mut Visitor<'_>) {
-        f(prefix.name("weight"), &self.weight);
-        f(prefix.name("bias"), &self.bias);
+        f(prefix.name(names::WEIGHT), &self.weight);
+        f(prefix.name(names::BIAS), &self.bias);
     }
 }
 
@@ -179,9 +179,9 @@ impl MultiheadAttention {
     /// Loads the block under `prefix`.
     pub fn new(config: AttentionConfig, store: &ParamStore, prefix: &Prefix) -> Self {
         Self {
-            in_proj_weight: param(store, &prefix.name("in_proj_weight")),
-            in_proj_bias: param(store, &prefix.name("in_proj_bias")),
-            out_proj: Linear::new(store, &prefix.pp("out_proj")),
+            in_proj_weight: param(store, &prefix.name(names::IN_PROJ_WEIGHT)),
+            in_proj_bias: param(store, &prefix.name(names::IN_PROJ_BIAS)),
+            out_proj: Linear::new(store, &prefix.pp(names::OUT_PROJ)),
             config,
         }
     }
@@ -247,9 +247,9 @@ impl MultiheadAttention {
 
     /// Reports the four tensors under `prefix`.
     pub fn visit(&self, prefix: &Prefix, f: &mut Visitor<'_>) {
-        f(prefix.name("in_proj_weight"), &self.in_proj_weight);
-        f(prefix.name("in_proj_bias"), &self.in_proj_bias);
-        self.out_proj.visit(&prefix.pp("out_proj"), f);
+        f(prefix.name(names::IN_PROJ_WEIGHT), &self.in_proj_weight);
+        f(prefix.name(names::IN_PROJ_BIAS), &self.in_proj_bias);
+        self.out_proj.visit(&prefix.pp(names::OUT_PROJ), f);
     }
 }
 
@@ -310,11 +310,15 @@ impl EncoderLayer {
     /// Loads the layer under `prefix`.
     pub fn new(config: TransformerLayerConfig, store: &ParamStore, prefix: &Prefix) -> Self {
         Self {
-            self_attn: MultiheadAttention::new(config.attention(), store, &prefix.pp("self_attn")),
-            linear1: Linear::new(store, &prefix.pp("linear1")),
-            linear2: Linear::new(store, &prefix.pp("linear2")),
-            norm1: LayerNorm::new(store, &prefix.pp("norm1"), config.eps),
-            norm2: LayerNorm::new(store, &prefix.pp("norm2"), config.eps),
+            self_attn: MultiheadAttention::new(
+                config.attention(),
+                store,
+                &prefix.pp(names::SELF_ATTN),
+            ),
+            linear1: Linear::new(store, &prefix.pp(names::LINEAR1)),
+            linear2: Linear::new(store, &prefix.pp(names::LINEAR2)),
+            norm1: LayerNorm::new(store, &prefix.pp(names::NORM1), config.eps),
+            norm2: LayerNorm::new(store, &prefix.pp(names::NORM2), config.eps),
         }
     }
 
@@ -344,11 +348,11 @@ impl EncoderLayer {
 
     /// Reports every parameter in `state_dict` order.
     pub fn visit(&self, prefix: &Prefix, f: &mut Visitor<'_>) {
-        self.self_attn.visit(&prefix.pp("self_attn"), f);
-        self.linear1.visit(&prefix.pp("linear1"), f);
-        self.linear2.visit(&prefix.pp("linear2"), f);
-        self.norm1.visit(&prefix.pp("norm1"), f);
-        self.norm2.visit(&prefix.pp("norm2"), f);
+        self.self_attn.visit(&prefix.pp(names::SELF_ATTN), f);
+        self.linear1.visit(&prefix.pp(names::LINEAR1), f);
+        self.linear2.visit(&prefix.pp(names::LINEAR2), f);
+        self.norm1.visit(&prefix.pp(names::NORM1), f);
+        self.norm2.visit(&prefix.pp(names::NORM2), f);
     }
 }
 
@@ -376,17 +380,21 @@ impl DecoderLayer {
     /// Loads the layer under `prefix`.
     pub fn new(config: TransformerLayerConfig, store: &ParamStore, prefix: &Prefix) -> Self {
         Self {
-            self_attn: MultiheadAttention::new(config.attention(), store, &prefix.pp("self_attn")),
+            self_attn: MultiheadAttention::new(
+                config.attention(),
+                store,
+                &prefix.pp(names::SELF_ATTN),
+            ),
             multihead_attn: MultiheadAttention::new(
                 config.attention(),
                 store,
-                &prefix.pp("multihead_attn"),
+                &prefix.pp(names::MULTIHEAD_ATTN),
             ),
-            linear1: Linear::new(store, &prefix.pp("linear1")),
-            linear2: Linear::new(store, &prefix.pp("linear2")),
-            norm1: LayerNorm::new(store, &prefix.pp("norm1"), config.eps),
-            norm2: LayerNorm::new(store, &prefix.pp("norm2"), config.eps),
-            norm3: LayerNorm::new(store, &prefix.pp("norm3"), config.eps),
+            linear1: Linear::new(store, &prefix.pp(names::LINEAR1)),
+            linear2: Linear::new(store, &prefix.pp(names::LINEAR2)),
+            norm1: LayerNorm::new(store, &prefix.pp(names::NORM1), config.eps),
+            norm2: LayerNorm::new(store, &prefix.pp(names::NORM2), config.eps),
+            norm3: LayerNorm::new(store, &prefix.pp(names::NORM3), config.eps),
         }
     }
 
@@ -431,12 +439,13 @@ impl DecoderLayer {
 
     /// Reports every parameter in `state_dict` order.
     pub fn visit(&self, prefix: &Prefix, f: &mut Visitor<'_>) {
-        self.self_attn.visit(&prefix.pp("self_attn"), f);
-        self.multihead_attn.visit(&prefix.pp("multihead_attn"), f);
-        self.linear1.visit(&prefix.pp("linear1"), f);
-        self.linear2.visit(&prefix.pp("linear2"), f);
-        self.norm1.visit(&prefix.pp("norm1"), f);
-        self.norm2.visit(&prefix.pp("norm2"), f);
-        self.norm3.visit(&prefix.pp("norm3"), f);
+        self.self_attn.visit(&prefix.pp(names::SELF_ATTN), f);
+        self.multihead_attn
+            .visit(&prefix.pp(names::MULTIHEAD_ATTN), f);
+        self.linear1.visit(&prefix.pp(names::LINEAR1), f);
+        self.linear2.visit(&prefix.pp(names::LINEAR2), f);
+        self.norm1.visit(&prefix.pp(names::NORM1), f);
+        self.norm2.visit(&prefix.pp(names::NORM2), f);
+        self.norm3.visit(&prefix.pp(names::NORM3), f);
     }
 }

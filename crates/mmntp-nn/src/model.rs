@@ -9,7 +9,7 @@ use crate::layers::{
     DecoderLayer, EncoderLayer, ForwardCtx, Linear, MultiheadAttention, TransformerLayerConfig,
     Visitor,
 };
-use crate::params::{Param, ParamStore, Prefix, HEAD_NAMES};
+use crate::params::{names, Param, ParamStore, Prefix, HEAD_NAMES};
 
 /// Whether the first encoder and decoder layers take their self-attention's packed q/k/v
 /// projection straight from the raw inputs ([`Tensor::embedded_projection`], folded through
@@ -89,28 +89,16 @@ impl MmntpModel {
         Self {
             config: config.clone(),
             input_fold: InputFold::Auto,
-            encoder_embedding: Linear::new(store, &root.pp("encoder_embedding")),
+            encoder_embedding: Linear::new(store, &root.pp(names::ENCODER_EMBEDDING)),
             encoder_layers: (0..config.layers)
-                .map(|i| {
-                    EncoderLayer::new(
-                        layer,
-                        store,
-                        &root.pp("transformer_encoder").pp("layers").pp(i),
-                    )
-                })
+                .map(|i| EncoderLayer::new(layer, store, &names::encoder_layer(i)))
                 .collect(),
-            decoder_embedding: Linear::new(store, &root.pp("decoder_embedding")),
+            decoder_embedding: Linear::new(store, &root.pp(names::DECODER_EMBEDDING)),
             decoder_layers: (0..config.layers)
-                .map(|i| {
-                    DecoderLayer::new(
-                        layer,
-                        store,
-                        &root.pp("transformer_decoder").pp("layers").pp(i),
-                    )
-                })
+                .map(|i| DecoderLayer::new(layer, store, &names::decoder_layer(i)))
                 .collect(),
-            dec_man_fc1: Linear::new(store, &root.pp("dec_man_fc1")),
-            dec_man_fc2: Linear::new(store, &root.pp("dec_man_fc2")),
+            dec_man_fc1: Linear::new(store, &root.pp(names::DEC_MAN_FC1)),
+            dec_man_fc2: Linear::new(store, &root.pp(names::DEC_MAN_FC2)),
             heads: HEAD_NAMES
                 .iter()
                 .map(|h| Linear::new(store, &root.pp(h)))
@@ -127,17 +115,17 @@ impl MmntpModel {
     pub fn visit(&self, f: &mut Visitor<'_>) {
         let root = Prefix::root();
         self.encoder_embedding
-            .visit(&root.pp("encoder_embedding"), f);
+            .visit(&root.pp(names::ENCODER_EMBEDDING), f);
         for (i, l) in self.encoder_layers.iter().enumerate() {
-            l.visit(&root.pp("transformer_encoder").pp("layers").pp(i), f);
+            l.visit(&names::encoder_layer(i), f);
         }
         self.decoder_embedding
-            .visit(&root.pp("decoder_embedding"), f);
+            .visit(&root.pp(names::DECODER_EMBEDDING), f);
         for (i, l) in self.decoder_layers.iter().enumerate() {
-            l.visit(&root.pp("transformer_decoder").pp("layers").pp(i), f);
+            l.visit(&names::decoder_layer(i), f);
         }
-        self.dec_man_fc1.visit(&root.pp("dec_man_fc1"), f);
-        self.dec_man_fc2.visit(&root.pp("dec_man_fc2"), f);
+        self.dec_man_fc1.visit(&root.pp(names::DEC_MAN_FC1), f);
+        self.dec_man_fc2.visit(&root.pp(names::DEC_MAN_FC2), f);
         for (h, name) in self.heads.iter().zip(HEAD_NAMES) {
             h.visit(&root.pp(name), f);
         }

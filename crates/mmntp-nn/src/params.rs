@@ -31,6 +31,62 @@ impl Prefix {
     }
 }
 
+/// Every segment of the PyTorch `state_dict` names (SPEC section 7), spelled once:
+/// [`param_specs`], the layer constructors and their `visit` build every name from these,
+/// and inference reads the weights off the built layers, so a renamed module is one edit.
+pub mod names {
+    use super::Prefix;
+
+    /// `Linear(features, d)`.
+    pub const ENCODER_EMBEDDING: &str = "encoder_embedding";
+    /// `Linear(2, d)`.
+    pub const DECODER_EMBEDDING: &str = "decoder_embedding";
+    /// The manoeuvre generator's hidden layer.
+    pub const DEC_MAN_FC1: &str = "dec_man_fc1";
+    /// The manoeuvre generator's output layer.
+    pub const DEC_MAN_FC2: &str = "dec_man_fc2";
+    /// The encoder stack.
+    pub const TRANSFORMER_ENCODER: &str = "transformer_encoder";
+    /// The decoder stack.
+    pub const TRANSFORMER_DECODER: &str = "transformer_decoder";
+    /// A stack's list of layers.
+    pub const LAYERS: &str = "layers";
+    /// A layer's self-attention.
+    pub const SELF_ATTN: &str = "self_attn";
+    /// A decoder layer's cross-attention.
+    pub const MULTIHEAD_ATTN: &str = "multihead_attn";
+    /// Feed-forward input layer.
+    pub const LINEAR1: &str = "linear1";
+    /// Feed-forward output layer.
+    pub const LINEAR2: &str = "linear2";
+    /// Post-norm after self-attention.
+    pub const NORM1: &str = "norm1";
+    /// Post-norm after cross-attention (decoder) or feed-forward (encoder).
+    pub const NORM2: &str = "norm2";
+    /// Decoder post-norm after feed-forward.
+    pub const NORM3: &str = "norm3";
+    /// Attention output projection.
+    pub const OUT_PROJ: &str = "out_proj";
+    /// Packed q/k/v projection weight `[3d, d]`.
+    pub const IN_PROJ_WEIGHT: &str = "in_proj_weight";
+    /// Packed q/k/v projection bias `[3d]`.
+    pub const IN_PROJ_BIAS: &str = "in_proj_bias";
+    /// `Linear` / `LayerNorm` weight.
+    pub const WEIGHT: &str = "weight";
+    /// `Linear` / `LayerNorm` bias.
+    pub const BIAS: &str = "bias";
+
+    /// `transformer_encoder.layers.{i}`.
+    pub fn encoder_layer(i: usize) -> Prefix {
+        Prefix::root().pp(TRANSFORMER_ENCODER).pp(LAYERS).pp(i)
+    }
+
+    /// `transformer_decoder.layers.{i}`.
+    pub fn decoder_layer(i: usize) -> Prefix {
+        Prefix::root().pp(TRANSFORMER_DECODER).pp(LAYERS).pp(i)
+    }
+}
+
 /// PyTorch's default initialiser of one tensor.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Init {
@@ -66,12 +122,12 @@ impl ParamSpec {
 
 fn linear(out: &mut Vec<ParamSpec>, p: &Prefix, fan_in: usize, fan_out: usize) {
     out.push(ParamSpec {
-        name: p.name("weight"),
+        name: p.name(names::WEIGHT),
         shape: vec![fan_out, fan_in],
         init: Init::LinearWeight { fan_in },
     });
     out.push(ParamSpec {
-        name: p.name("bias"),
+        name: p.name(names::BIAS),
         shape: vec![fan_out],
         init: Init::LinearBias { fan_in },
     });
@@ -79,12 +135,12 @@ fn linear(out: &mut Vec<ParamSpec>, p: &Prefix, fan_in: usize, fan_out: usize) {
 
 fn layer_norm(out: &mut Vec<ParamSpec>, p: &Prefix, d: usize) {
     out.push(ParamSpec {
-        name: p.name("weight"),
+        name: p.name(names::WEIGHT),
         shape: vec![d],
         init: Init::Ones,
     });
     out.push(ParamSpec {
-        name: p.name("bias"),
+        name: p.name(names::BIAS),
         shape: vec![d],
         init: Init::Zeros,
     });
@@ -92,7 +148,7 @@ fn layer_norm(out: &mut Vec<ParamSpec>, p: &Prefix, d: usize) {
 
 fn attention(out: &mut Vec<ParamSpec>, p: &Prefix, d: usize) {
     out.push(ParamSpec {
-        name: p.name("in_proj_weight"),
+        name: p.name(names::IN_PROJ_WEIGHT),
         shape: vec![3 * d, d],
         init: Init::XavierUniform {
             fan_in: d,
@@ -100,18 +156,18 @@ fn attention(out: &mut Vec<ParamSpec>, p: &Prefix, d: usize) {
         },
     });
     out.push(ParamSpec {
-        name: p.name("in_proj_bias"),
+        name: p.name(names::IN_PROJ_BIAS),
         shape: vec![3 * d],
         init: Init::Zeros,
     });
-    let o = p.pp("out_proj");
+    let o = p.pp(names::OUT_PROJ);
     out.push(ParamSpec {
-        name: o.name("weight"),
+        name: o.name(names::WEIGHT),
         shape: vec![d, d],
         init: Init::LinearWeight { fan_in: d },
     });
     out.push(ParamSpec {
-        name: o.name("bias"),
+        name: o.name(names::BIAS),
         shape: vec![d],
         init: Init::Zeros,
     });
@@ -122,35 +178,35 @@ pub fn param_specs(c: &ModelConfig) -> Vec<ParamSpec> {
     let d = c.d_model;
     let root = Prefix::root();
     let mut out = Vec::new();
-    linear(&mut out, &root.pp("encoder_embedding"), c.features, d);
+    linear(&mut out, &root.pp(names::ENCODER_EMBEDDING), c.features, d);
     for i in 0..c.layers {
-        let l = root.pp("transformer_encoder").pp("layers").pp(i);
-        attention(&mut out, &l.pp("self_attn"), d);
-        linear(&mut out, &l.pp("linear1"), d, c.ff);
-        linear(&mut out, &l.pp("linear2"), c.ff, d);
-        layer_norm(&mut out, &l.pp("norm1"), d);
-        layer_norm(&mut out, &l.pp("norm2"), d);
+        let l = names::encoder_layer(i);
+        attention(&mut out, &l.pp(names::SELF_ATTN), d);
+        linear(&mut out, &l.pp(names::LINEAR1), d, c.ff);
+        linear(&mut out, &l.pp(names::LINEAR2), c.ff, d);
+        layer_norm(&mut out, &l.pp(names::NORM1), d);
+        layer_norm(&mut out, &l.pp(names::NORM2), d);
     }
-    linear(&mut out, &root.pp("decoder_embedding"), 2, d);
+    linear(&mut out, &root.pp(names::DECODER_EMBEDDING), 2, d);
     for i in 0..c.layers {
-        let l = root.pp("transformer_decoder").pp("layers").pp(i);
-        attention(&mut out, &l.pp("self_attn"), d);
-        attention(&mut out, &l.pp("multihead_attn"), d);
-        linear(&mut out, &l.pp("linear1"), d, c.ff);
-        linear(&mut out, &l.pp("linear2"), c.ff, d);
-        layer_norm(&mut out, &l.pp("norm1"), d);
-        layer_norm(&mut out, &l.pp("norm2"), d);
-        layer_norm(&mut out, &l.pp("norm3"), d);
+        let l = names::decoder_layer(i);
+        attention(&mut out, &l.pp(names::SELF_ATTN), d);
+        attention(&mut out, &l.pp(names::MULTIHEAD_ATTN), d);
+        linear(&mut out, &l.pp(names::LINEAR1), d, c.ff);
+        linear(&mut out, &l.pp(names::LINEAR2), c.ff, d);
+        layer_norm(&mut out, &l.pp(names::NORM1), d);
+        layer_norm(&mut out, &l.pp(names::NORM2), d);
+        layer_norm(&mut out, &l.pp(names::NORM3), d);
     }
     linear(
         &mut out,
-        &root.pp("dec_man_fc1"),
+        &root.pp(names::DEC_MAN_FC1),
         c.obs_len * d,
         c.man_hidden,
     );
     linear(
         &mut out,
-        &root.pp("dec_man_fc2"),
+        &root.pp(names::DEC_MAN_FC2),
         c.man_hidden,
         c.manoeuvre_outputs(),
     );

@@ -445,12 +445,8 @@ impl Trainer {
     /// minRMSE-1 at 5 s in metres (reference convention: squared 2-D errors of the most
     /// probable mode pooled over all samples and all steps up to the horizon, then the root).
     pub fn validate(&self, val: &[TrainingSample]) -> Result<f32, NnError> {
-        let predictor = Predictor::from_parts(
-            &self.model.config,
-            &self.normalisation,
-            &self.model.to_store(),
-            self.train_config.threads,
-        );
+        let predictor =
+            Predictor::from_model(&self.model, &self.normalisation, self.train_config.threads);
         min_rmse_1(&predictor, &self.normalisation, val)
     }
 

@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use mmntp_nn::infer::PredictionRecord;
 use mmntp_nn::{
     load_checkpoint, save_checkpoint, ModelConfig, Normalisation, ParamStore, Predictor, Variant,
 };
@@ -53,9 +52,22 @@ fn rust_predict(checkpoint: &Path, windows: &Path, out: &Path) {
     let preds = Predictor::new(&ckpt, 1)
         .predict(&flat, &w.last_displacements)
         .unwrap();
+    // The record `mmntp predict --raw` writes (its type lives in the CLI), per target.
     let records: Vec<_> = preds
         .iter()
-        .map(|p| PredictionRecord::new(p, false))
+        .map(|p| {
+            let per_mode = |f: &dyn Fn(&mmntp_nn::ModePrediction) -> serde_json::Value| {
+                p.modes.iter().map(f).collect::<Vec<_>>()
+            };
+            serde_json::json!({
+                "modes": per_mode(&|m| m.mode.into()),
+                "mode_probabilities": per_mode(&|m| m.probability.into()),
+                "manoeuvre_types": per_mode(&|m| m.manoeuvre.types.clone().into()),
+                "change_times": per_mode(&|m| m.manoeuvre.change_times.clone().into()),
+                "step_manoeuvres": per_mode(&|m| m.step_manoeuvres.clone().into()),
+                "gaussians": per_mode(&|m| serde_json::json!(m.gaussians)),
+            })
+        })
         .collect();
     std::fs::write(
         out,
