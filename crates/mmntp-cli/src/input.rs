@@ -1,14 +1,15 @@
-//! Reading any supported dataset format into recordings, shared by `inspect` and `prepare`.
+//! The CLI's side of reading recordings, shared by `inspect`, `prepare`, `evaluate` and
+//! `predict`: the `--format` values, the progress bar, `--repair`'s hint and which inputs no
+//! output may overwrite. What a format is and how it is read is the data crate's
+//! ([`mmntp_data::source`]).
 
 use std::path::{Path, PathBuf};
 
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use mmntp_data::highd::{read_highd_with, FrameRepair, FrameRepairs, HighdReadOptions};
-use mmntp_data::{
-    find_highd_recordings, read_commonroad, read_exid, read_ngsim, ExidOptions, NgsimOptions,
-    Recording,
-};
+use mmntp_data::find_highd_recordings;
+pub use mmntp_data::source::unique_names;
+pub use mmntp_data::source::{Format, ReadOptions, SourceRecording, Unit};
 
 /// The dataset formats the CLI reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -25,204 +26,39 @@ pub enum InputFormat {
 }
 
 impl InputFormat {
+    /// The data crate's format.
+    pub fn format(self) -> Format {
+        match self {
+            InputFormat::Highd => Format::Highd,
+            InputFormat::Ngsim => Format::Ngsim,
+            InputFormat::Commonroad => Format::CommonRoad,
+            InputFormat::Exid => Format::Exid,
+        }
+    }
+
     fn name(self) -> &'static str {
-        match self {
-            InputFormat::Highd => "highD",
-            InputFormat::Ngsim => "NGSIM",
-            InputFormat::Commonroad => "CommonRoad",
-            InputFormat::Exid => "exiD",
-        }
+        self.format().name()
     }
 }
 
-/// How a box centre in a reader's image frame (the model's recording frame, highD axes, metres)
-/// maps back to the input file's own coordinates, which `mmntp predict` writes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum FileFrame {
-    /// highD and the simulator: the image frame is the file's (box centre `x, y`, metres;
-    /// the file writes the upper-left corner, centre = corner + (width, height) / 2).
-    Highd,
-    /// exiD: the reader's Frenet image frame (`x = s` along its reference line, `y = y0 - d`,
-    /// metres), not the file's `xCenter, yCenter`.
-    Exid,
-    /// NGSIM: `Local_X, Local_Y` in feet, the vehicle's front centre as in the file
-    /// (the reader has `x = Local_Y - length`, `y = Local_X - width / 2` in metres).
-    Ngsim,
-    /// CommonRoad: the scenario's own `x, y` (vehicle centre, metres) and orientation.
-    CommonRoad {
-        travel_heading: f64,
-        road_origin: (f64, f64),
-    },
-}
-
-/// Metres per foot (NGSIM).
-const FOOT: f64 = 0.3048;
-
-impl FileFrame {
-    /// One sentence for `--help` and the output file: what the written coordinates are.
-    pub fn description(&self) -> &'static str {
-        match self {
-            FileFrame::Highd => {
-                "highD image coordinates: box centre x, y in metres (the file's x, y plus half \
-                 the box), x along the road, y down"
-            }
-            FileFrame::Exid => {
-                "the exiD reader's Frenet frame: x = s along the reference line, y = y0 - d \
-                 (metres, box centre), not the file's xCenter, yCenter"
-            }
-            FileFrame::Ngsim => {
-                "NGSIM Local_X, Local_Y in feet: the vehicle's front centre, as in the file"
-            }
-            FileFrame::CommonRoad { .. } => {
-                "the CommonRoad scenario's x, y in metres (vehicle centre) and orientation in \
-                 radians, as in the XML states"
-            }
-        }
-    }
-
-    /// The unit of the written coordinates.
-    pub fn unit(&self) -> &'static str {
-        match self {
-            FileFrame::Ngsim => "ft",
-            _ => "m",
-        }
-    }
-
-    /// A box centre `(x, y)` of the image frame of a vehicle `length` metres long, in the file's
-    /// coordinates.
-    pub fn point(&self, x: f64, y: f64, length: f64) -> [f64; 2] {
-        match *self {
-            FileFrame::Highd | FileFrame::Exid => [x, y],
-            // The front centre is half a length ahead of the box centre, along +x.
-            FileFrame::Ngsim => [y / FOOT, (x + length / 2.0) / FOOT],
-            FileFrame::CommonRoad {
-                travel_heading,
-                road_origin,
-            } => {
-                let (along, left) = (x + road_origin.0, -y + road_origin.1);
-                let (s, c) = travel_heading.sin_cos();
-                [along * c - left * s, along * s + left * c]
-            }
-        }
-    }
-
-    /// The derivative of [`FileFrame::point`] by `(x, y)`: maps image covariances to the file's.
-    pub fn jacobian(&self) -> [[f64; 2]; 2] {
-        match *self {
-            FileFrame::Highd | FileFrame::Exid => [[1.0, 0.0], [0.0, 1.0]],
-            FileFrame::Ngsim => [[0.0, 1.0 / FOOT], [1.0 / FOOT, 0.0]],
-            FileFrame::CommonRoad { travel_heading, .. } => {
-                let (s, c) = travel_heading.sin_cos();
-                [[c, s], [s, -c]]
-            }
-        }
-    }
-
-    /// The direction of an image-frame vector (a velocity or a displacement) as the file writes
-    /// orientations, in `(-pi, pi]`; `None` for formats without one.
-    pub fn orientation(&self, dx: f64, dy: f64) -> Option<f64> {
-        match self {
-            FileFrame::CommonRoad { .. } => {
-                let [[a, b], [c, d]] = self.jacobian();
-                Some((c * dx + d * dy).atan2(a * dx + b * dy))
-            }
-            _ => None,
-        }
-    }
-
-    /// `J C J^T` for an image covariance `C`.
-    pub fn covariance(&self, c: [[f64; 2]; 2]) -> [[f64; 2]; 2] {
-        let j = self.jacobian();
-        let mut jc = [[0.0; 2]; 2];
-        let mut out = [[0.0; 2]; 2];
-        for r in 0..2 {
-            for k in 0..2 {
-                jc[r][k] = j[r][0] * c[0][k] + j[r][1] * c[1][k];
-            }
-        }
-        for r in 0..2 {
-            for k in 0..2 {
-                out[r][k] = jc[r][0] * j[k][0] + jc[r][1] * j[k][1];
-            }
-        }
-        out
-    }
-}
-
-/// One recording as read, with the ids its dataset gives the vehicles.
-#[derive(Debug)]
-pub struct InputRecording {
-    pub recording: Recording,
-    /// How its image frame maps back to the file's coordinates.
-    pub frame: FileFrame,
-    /// CommonRoad: each track's orientation per row, as in the file (radians).
-    pub orientations: Option<Vec<Vec<f64>>>,
-    /// Where it came from (the tracks file or XML), for messages.
-    pub path: PathBuf,
-    /// Per track, the vehicle id as the source file writes it (NGSIM `Vehicle_ID`, exiD
-    /// `trackId`); the model's track ids differ where a reader had to renumber.
-    pub source_ids: Vec<i64>,
-    /// What `--repair` changed (highD only; `None` when repair was not asked for).
-    pub repairs: Option<FrameRepairs>,
-}
-
-impl InputRecording {
-    /// Distinct vehicles as the source counts them (a reused NGSIM id split into several
-    /// tracks is still one vehicle).
-    pub fn vehicles(&self) -> usize {
-        let mut ids = self.source_ids.clone();
-        ids.sort_unstable();
-        ids.dedup();
-        ids.len()
-    }
-}
-
-/// One thing to read: a highD/exiD recording id in a directory, or a file.
-#[derive(Debug, Clone)]
-pub enum Unit {
-    Recording { dir: PathBuf, id: String },
-    File(PathBuf),
-}
-
-impl Unit {
-    /// Registers the unit's files as inputs no output of this command may overwrite
-    /// ([`mmntp_io::protect`]): a file, or every `ID_*` file of a recording's directory.
-    pub fn protect(&self) {
-        match self {
-            Unit::File(path) => mmntp_io::protect(path),
-            Unit::Recording { dir, id } => {
-                let prefix = format!("{id}_");
-                for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-                    if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                        mmntp_io::protect(&entry.path());
-                    }
+/// Registers the unit's files as inputs no output of this command may overwrite
+/// ([`mmntp_io::protect`]): a file, or every `ID_*` file of a recording's directory.
+fn protect(unit: &Unit) {
+    match unit {
+        Unit::File(path) => mmntp_io::protect(path),
+        Unit::Recording { dir, id } => {
+            let prefix = format!("{id}_");
+            for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+                if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                    mmntp_io::protect(&entry.path());
                 }
             }
         }
     }
-
-    pub fn label(&self) -> String {
-        match self {
-            Unit::Recording { dir, id } => {
-                dir.join(format!("{id}_tracks.csv")).display().to_string()
-            }
-            Unit::File(path) => path.display().to_string(),
-        }
-    }
-}
-
-/// What the readers need beyond the paths.
-#[derive(Debug, Clone, Default)]
-pub struct ReadOptions {
-    /// NGSIM location (portal CSV with several locations).
-    pub location: Option<String>,
-    /// Sort unsorted rows, drop repeated frames and interpolate short gaps instead of
-    /// rejecting the file (highD only: the other readers have no repair).
-    pub repair: bool,
 }
 
 /// One line per repaired recording for stderr, so a user sees what `--repair` changed.
-pub fn repair_report(recordings: &[InputRecording]) -> String {
+pub fn repair_report(recordings: &[SourceRecording]) -> String {
     let mut text = String::new();
     for input in recordings {
         if let Some(r) = input.repairs {
@@ -259,12 +95,9 @@ pub fn units(
             format.name()
         ));
     }
-    let mut units = Vec::new();
-    for input in inputs {
-        units.extend(expand(format, input)?);
-    }
+    let units = format.format().inputs(inputs).map_err(|e| e.to_string())?;
     for unit in &units {
-        unit.protect();
+        protect(unit);
     }
     Ok(units)
 }
@@ -294,7 +127,7 @@ pub fn read_inputs(
     format: InputFormat,
     inputs: &[PathBuf],
     options: &ReadOptions,
-) -> Result<Vec<InputRecording>, String> {
+) -> Result<Vec<SourceRecording>, String> {
     let units = units(format, inputs, options)?;
     let progress = recording_bar(units.len(), "recordings")?;
     let mut recordings = Vec::new();
@@ -317,94 +150,6 @@ pub fn read_inputs(
         input.recording.name = name;
     }
     Ok(recordings)
-}
-
-/// The recordings an input path stands for.
-fn expand(format: InputFormat, input: &Path) -> Result<Vec<Unit>, String> {
-    if !input.exists() {
-        return Err(format!("{}: no such file or directory", input.display()));
-    }
-    match format {
-        InputFormat::Highd | InputFormat::Exid => {
-            if input.is_dir() {
-                let ids = find_highd_recordings(input).map_err(|e| e.to_string())?;
-                if ids.is_empty() {
-                    return Err(format!(
-                        "{}: no {} recordings in this directory (expected XX_tracks.csv with \
-                         XX_tracksMeta.csv and XX_recordingMeta.csv)",
-                        input.display(),
-                        format.name()
-                    ));
-                }
-                Ok(ids
-                    .into_iter()
-                    .map(|id| Unit::Recording {
-                        dir: input.to_path_buf(),
-                        id,
-                    })
-                    .collect())
-            } else {
-                let id = input
-                    .file_name()
-                    .and_then(|n| n.to_str())
-                    .and_then(|n| n.strip_suffix("_tracks.csv"))
-                    .filter(|id| !id.is_empty())
-                    .ok_or_else(|| {
-                        format!(
-                            "{}: not a {} input (expected a directory or an XX_tracks.csv file)",
-                            input.display(),
-                            format.name()
-                        )
-                    })?;
-                let dir = match input.parent() {
-                    Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-                    _ => PathBuf::from("."),
-                };
-                Ok(vec![Unit::Recording {
-                    dir,
-                    id: id.to_string(),
-                }])
-            }
-        }
-        InputFormat::Ngsim => {
-            if input.is_dir() {
-                return Err(format!(
-                    "{}: is a directory; NGSIM input is one text or CSV file",
-                    input.display()
-                ));
-            }
-            Ok(vec![Unit::File(input.to_path_buf())])
-        }
-        InputFormat::Commonroad => {
-            if input.is_dir() {
-                let entries =
-                    std::fs::read_dir(input).map_err(|e| format!("{}: {e}", input.display()))?;
-                let mut files = Vec::new();
-                for entry in entries {
-                    let path = entry
-                        .map_err(|e| format!("{}: {e}", input.display()))?
-                        .path();
-                    if path.is_file()
-                        && path
-                            .extension()
-                            .is_some_and(|e| e.eq_ignore_ascii_case("xml"))
-                    {
-                        files.push(path);
-                    }
-                }
-                if files.is_empty() {
-                    return Err(format!(
-                        "{}: no CommonRoad .xml files in this directory",
-                        input.display()
-                    ));
-                }
-                files.sort();
-                Ok(files.into_iter().map(Unit::File).collect())
-            } else {
-                Ok(vec![Unit::File(input.to_path_buf())])
-            }
-        }
-    }
 }
 
 /// A highD read error, pointing at `--repair` where it would have helped: a missing value
@@ -437,103 +182,14 @@ pub fn read_unit(
     format: InputFormat,
     unit: &Unit,
     options: &ReadOptions,
-) -> Result<Vec<InputRecording>, String> {
-    let message = |e: mmntp_data::DataError| e.to_string();
-    let path = PathBuf::from(unit.label());
-    match (format, unit) {
-        (InputFormat::Highd, Unit::Recording { dir, id }) => {
-            let frame_repair = if options.repair {
-                FrameRepair::SortAndFill
-            } else {
-                FrameRepair::Reject
-            };
-            let read = read_highd_with(dir, id, HighdReadOptions { frame_repair })
-                .map_err(|e| with_repair_hint(e, options.repair))?;
-            let recording = read.recording;
-            let source_ids = recording.tracks.iter().map(|t| i64::from(t.id)).collect();
-            Ok(vec![InputRecording {
-                recording,
-                frame: FileFrame::Highd,
-                orientations: None,
-                path,
-                source_ids,
-                repairs: options.repair.then_some(read.repairs),
-            }])
-        }
-        (InputFormat::Exid, Unit::Recording { dir, id }) => {
-            let reading = read_exid(dir, id, &ExidOptions::default()).map_err(message)?;
-            Ok(vec![InputRecording {
-                recording: reading.recording,
-                frame: FileFrame::Exid,
-                orientations: None,
-                path,
-                source_ids: reading.track_ids,
-                repairs: None,
-            }])
-        }
-        (InputFormat::Ngsim, Unit::File(file)) => {
-            let ngsim_options = NgsimOptions {
-                location: options.location.clone(),
-                ..NgsimOptions::default()
-            };
-            let reading = read_ngsim(file, &ngsim_options).map_err(message)?;
-            Ok(reading
-                .periods
-                .into_iter()
-                .map(|period| InputRecording {
-                    recording: period.recording,
-                    frame: FileFrame::Ngsim,
-                    orientations: None,
-                    path: path.clone(),
-                    source_ids: period.vehicle_ids.iter().map(|&id| i64::from(id)).collect(),
-                    repairs: None,
-                })
-                .collect())
-        }
-        (InputFormat::Commonroad, Unit::File(file)) => {
-            let reading = read_commonroad(file).map_err(message)?;
-            let source_ids = reading
-                .recording
-                .tracks
-                .iter()
-                .map(|t| i64::from(t.id))
-                .collect();
-            Ok(vec![InputRecording {
-                recording: reading.recording,
-                frame: FileFrame::CommonRoad {
-                    travel_heading: reading.travel_heading,
-                    road_origin: reading.road_origin,
-                },
-                orientations: Some(reading.orientations),
-                path,
-                source_ids,
-                repairs: None,
-            }])
-        }
-        // `expand` gives recording ids for highD/exiD and files for the others.
-        _ => Err(format!("{}: not a {} input", path.display(), format.name())),
-    }
-}
-
-/// Two inputs may hold recordings of the same name (`01` in two highD folders); the
-/// dataset keys windows by recording name, so clashing names get their file's directory
-/// as a prefix. `paths[k]` is the file recording `names[k]` came from.
-pub fn unique_names(names: &[String], paths: &[&Path]) -> Vec<String> {
-    names
-        .iter()
-        .zip(paths)
-        .map(|(name, path)| {
-            if names.iter().filter(|n| *n == name).count() > 1 {
-                let parent = path
-                    .parent()
-                    .map(|p| p.display().to_string())
-                    .unwrap_or_default();
-                format!("{parent}/{name}")
-            } else {
-                name.clone()
-            }
+) -> Result<Vec<SourceRecording>, String> {
+    format
+        .format()
+        .read(unit, options)
+        .map_err(|e| match format {
+            InputFormat::Highd => with_repair_hint(e, options.repair),
+            _ => e.to_string(),
         })
-        .collect()
 }
 
 /// Reads the one recording `mmntp predict` works on: in a highD/exiD directory the one
@@ -543,7 +199,7 @@ pub fn read_one(
     format: InputFormat,
     input: &Path,
     recording: Option<&str>,
-) -> Result<InputRecording, String> {
+) -> Result<SourceRecording, String> {
     let options = ReadOptions::default();
     let input = match format {
         InputFormat::Highd | InputFormat::Exid if input.is_dir() => {

@@ -7,7 +7,7 @@ use mmntp_data::features::to_common;
 use mmntp_data::{Carriageway, DrivingDirection, Recording};
 use serde::Serialize;
 
-use crate::input::{read_inputs, InputFormat, InputRecording, ReadOptions};
+use crate::input::{read_inputs, InputFormat, ReadOptions, SourceRecording};
 use crate::output::{emit, outln};
 
 /// Prints vehicles, frames, frame rate and lanes per driving direction, and every lane
@@ -143,7 +143,7 @@ pub fn lane_changes(recording: &Recording, source_ids: &[i64]) -> Vec<LaneChange
     changes
 }
 
-pub fn summarise(input: &InputRecording) -> Result<RecordingSummary, String> {
+pub fn summarise(input: &SourceRecording) -> Result<RecordingSummary, String> {
     let recording = &input.recording;
     let first_frame = recording
         .tracks
@@ -277,7 +277,7 @@ fn text_report(summary: &InspectSummary) -> String {
     out
 }
 
-fn distinct_ids_per_file(inputs: &[InputRecording]) -> usize {
+fn distinct_ids_per_file(inputs: &[SourceRecording]) -> usize {
     let mut keys: Vec<(&std::path::Path, i64)> = inputs
         .iter()
         .flat_map(|input| {

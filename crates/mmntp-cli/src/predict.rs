@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use mmntp_data::windows::track_samples;
+use mmntp_data::at_frame::{eligible_frames, windows_at};
 use mmntp_data::{RecordingIndex, WindowConfig, FEATURES};
 use mmntp_nn::infer::StepGaussian;
 use mmntp_nn::{load_checkpoint, Checkpoint, Normalisation, Prediction, Predictor};
@@ -292,17 +292,6 @@ struct RecordingOut {
     vehicles: Vec<VehicleOut>,
 }
 
-/// First and last frame at which `track` can be a target: a step frame with `obs - 1` steps
-/// before it.
-fn eligible_frames(track: &mmntp_data::Track, dec: i64, obs: usize) -> Option<(i64, i64)> {
-    let first = track.frame.first()?;
-    let last = track.frame.last()?;
-    let first_step = first.div_euclid(dec) * dec + if first.rem_euclid(dec) == 0 { 0 } else { dec };
-    let last_step = last.div_euclid(dec) * dec;
-    let start = first_step + (obs as i64 - 1) * dec;
-    (start <= last_step).then_some((start, last_step))
-}
-
 /// The frame on the `dec` grid in `[a, b]` (from `a` rounded down to the grid) inside the
 /// most `ranges`, nearest `mid` among those (the earlier on ties), as `(count, distance,
 /// frame)`. The count changes only where a range starts or ends, so each stretch between
@@ -425,38 +414,23 @@ pub fn predict_recording(
             config.obs_len as f64 * glue::STEP_S
         ));
     }
+    let windows = windows_at(&index, &window, frame, args.vehicle());
+    if let Some(id) = targets
+        .iter()
+        .find(|&&id| windows.iter().all(|w| w.track.id != id))
+    {
+        return Err(format!("vehicle {id} has no step at frame {frame}"));
+    }
     let mut flat = Vec::with_capacity(targets.len() * config.obs_len * FEATURES);
     let mut last = Vec::with_capacity(targets.len());
     let mut meta = Vec::with_capacity(targets.len());
-    for &id in &targets {
-        let track = index
-            .track(id)
-            .ok_or_else(|| format!("{}: no vehicle {id}", input.display()))?;
-        let samples = track_samples(&index, track, &window);
-        let steps = &samples.steps;
-        let s = steps
-            .frame
-            .iter()
-            .position(|&f| f == frame)
-            .ok_or_else(|| format!("vehicle {id} has no step at frame {frame}"))?;
-        let a = s + 1 - config.obs_len;
-        for features in &samples.features[a..=s] {
+    for w in &windows {
+        for features in &w.features {
             flat.extend_from_slice(features);
         }
-        // The same displacement rule as the data crate's windows: into step s from s - 1,
-        // or the recorded velocity times one step at a track's first step.
-        last.push(if s == 0 {
-            [
-                (steps.lat_velocity[0] * glue::STEP_S) as f32,
-                (steps.long_velocity[0] * glue::STEP_S) as f32,
-            ]
-        } else {
-            [
-                (steps.lat[s] - steps.lat[s - 1]) as f32,
-                (steps.long[s] - steps.long[s - 1]) as f32,
-            ]
-        });
-        meta.push((track, track.centre(steps.row[s]), steps.row[a..=s].to_vec()));
+        last.push(w.last_displacement);
+        let s = *w.rows.last().expect("a window observes at least one step");
+        meta.push((w.track, w.track.centre(s), w.rows.clone()));
     }
     let (flat, last) = normalise(&checkpoint.normalisation, &flat, &last)?;
     let predictor = Predictor::new(checkpoint, args.threads());

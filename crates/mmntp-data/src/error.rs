@@ -104,6 +104,11 @@ pub enum DataError {
         previous: i64,
     },
 
+    /// An input path that is not what its format reads (missing, a directory where one file
+    /// is expected, a directory with no recordings, a file of the wrong name).
+    #[error("{}: {reason}", path.display())]
+    InvalidInput { path: PathBuf, reason: String },
+
     /// The files are individually valid but do not fit together (a track with no metadata,
     /// metadata that disagrees with the rows...).
     #[error("{}: {message}", path.display())]

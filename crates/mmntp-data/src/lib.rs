@@ -4,6 +4,7 @@
 //! recordings into windows of the 18 input features, targets and manoeuvre vectors
 //! (SPEC section 1). Nothing here depends on the tensor core.
 
+pub mod at_frame;
 mod cells;
 pub mod commonroad;
 pub mod dataset;
@@ -17,6 +18,7 @@ pub mod neighbours;
 pub mod ngsim;
 pub mod npz;
 pub mod recording;
+pub mod source;
 pub mod split;
 pub mod store;
 pub mod stream;
@@ -41,6 +43,7 @@ pub use ngsim::{
 };
 pub use npz::export_npz;
 pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
+pub use source::{FileFrame, Format, ReadOptions, SourceRecording, Unit};
 pub use split::{Split, SplitConfig, Statistics};
 pub use stream::{prepare_into, DatasetBuilder, DatasetPlan, DatasetWriter};
 pub use synthetic::{simulate, write_synthetic, SimulationConfig};

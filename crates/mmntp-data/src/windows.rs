@@ -506,6 +506,23 @@ pub fn track_windows(
     windows_from_samples(index, recording, track, config, &samples, &windows, out);
 }
 
+/// Displacement `[lat, long]` into step `s` from step `s - 1` (metres); the first step of a
+/// track has no predecessor, so its displacement is the recorded velocity times one step of
+/// `dt` seconds.
+pub fn step_displacement(steps: &TrackSteps, s: usize, dt: f64) -> [f32; 2] {
+    if s == 0 {
+        [
+            (steps.lat_velocity[0] * dt) as f32,
+            (steps.long_velocity[0] * dt) as f32,
+        ]
+    } else {
+        [
+            (steps.lat[s] - steps.lat[s - 1]) as f32,
+            (steps.long[s] - steps.long[s - 1]) as f32,
+        ]
+    }
+}
+
 /// Appends window number `k` (starting at step `k * stride`) for each `k` in `windows`.
 pub fn windows_from_samples(
     index: &RecordingIndex<'_>,
@@ -523,21 +540,7 @@ pub fn windows_from_samples(
     let carriageway = index.carriageway_in_use(direction);
     let (road_right, road_left) = carriageway.bounds();
     let recorded_velocity = index.recording.source.records_velocity();
-    // Displacement into step `s` from step `s - 1`; the first step of a track has no
-    // predecessor, so its displacement is the recorded velocity times one step.
-    let displacement = |s: usize| -> [f32; 2] {
-        if s == 0 {
-            [
-                (steps.lat_velocity[0] * dt) as f32,
-                (steps.long_velocity[0] * dt) as f32,
-            ]
-        } else {
-            [
-                (steps.lat[s] - steps.lat[s - 1]) as f32,
-                (steps.long[s] - steps.long[s - 1]) as f32,
-            ]
-        }
-    };
+    let displacement = |s: usize| step_displacement(steps, s, dt);
     for &k in windows {
         let a = k * config.stride;
         let last = a + o - 1;
