@@ -32,7 +32,7 @@ fn every_window_is_found_at_its_last_observed_frame() {
     let config = WindowConfig::default();
     for rec in [twenty_five_hz(), straight_traffic()] {
         let set = windows_of(std::slice::from_ref(&rec), &config).unwrap();
-        assert!(set.len() > 0, "{}: the fixture has windows", rec.name);
+        assert!(!set.is_empty(), "{}: the fixture has windows", rec.name);
         let index = RecordingIndex::new(&rec, config.step_rate).unwrap();
         let n = config.observed * FEATURES;
         for w in 0..set.len() {
