@@ -3,7 +3,7 @@
 //! - [`Tensor`] is an `Arc` handle (cheap clone, `Send + Sync`) over shared storage and a
 //!   shape. Every op returns a new contiguous tensor; `reshape`, `detach` and `to_param`
 //!   share storage (zero-copy), `permute`/`transpose`/`narrow`/`cat` copy.
-//! - A closed set of ops (the private `backprop::Op` enum), each with a hand-written backward; matrix
+//! - A closed set of ops (the private `op::Op` enum), each with a hand-written backward; matrix
 //!   products go through faer on zero-copy views.
 //! - [`Tensor::backward`] returns a [`GradStore`] of leaf gradients keyed by [`TensorId`].
 //! - [`no_grad`] switches recording off (per thread); ops record only when an input needs a
@@ -20,6 +20,7 @@ mod embedded;
 mod error;
 mod fused;
 mod matmul;
+mod op;
 mod ops;
 mod pool;
 mod rng;
