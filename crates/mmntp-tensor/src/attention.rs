@@ -7,7 +7,7 @@
 //! and heads are column blocks of faer views, so the graph holds one node and the only saved
 //! value is the softmax output.
 
-use crate::backprop::Op;
+use crate::op::Op;
 use crate::rng::DropMask;
 use crate::tensor::Tensor;
 use crate::Shape;

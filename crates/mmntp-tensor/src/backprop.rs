@@ -10,7 +10,7 @@
 
 use crate::fused;
 use crate::matmul::{batched_gemm, Operand};
-pub(crate) use crate::op::{MatmulDims, Op};
+use crate::op::{MatmulDims, Op};
 use crate::ops::{broadcast_zip, permute_data, split_elems, DROPOUT_CHUNK};
 use crate::shape::{broadcast_to, sum_to_shape, MAX_RANK};
 use crate::tensor::{Tensor, TensorId};

@@ -25,7 +25,7 @@
 //! panel's accumulators stay in registers. They run on the calling thread, in a fixed
 //! order: results never depend on the thread count.
 
-use crate::backprop::Op;
+use crate::op::Op;
 use crate::rng::DropMask;
 use crate::tensor::Tensor;
 use crate::Shape;

@@ -4,7 +4,7 @@
 //! Composing these from `exp`/`sum`/`div` would be slower and numerically worse; each kernel
 //! here works row by row on the last axis.
 
-use crate::backprop::Op;
+use crate::op::Op;
 use crate::ops::{broadcast_zip, Reduction};
 use crate::shape::Shape;
 use crate::tensor::Tensor;

@@ -4,8 +4,8 @@
 //! points at the caller). The graph is recorded through `Tensor::from_op`, only when an input
 //! needs a gradient and grad mode is on.
 
-use crate::backprop::{MatmulDims, Op};
 use crate::matmul::{batched_gemm, Operand};
+use crate::op::{MatmulDims, Op};
 use crate::shape::{broadcast_shapes, for_each1, for_each2, is_suffix, Shape, MAX_RANK};
 use crate::tensor::Tensor;
 use rayon::prelude::*;

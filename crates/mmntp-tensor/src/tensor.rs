@@ -1,7 +1,7 @@
 //! The tensor handle, its graph node, constructors and the grad-recording switch.
 
-use crate::backprop::Op;
 use crate::error::TensorError;
+use crate::op::Op;
 use crate::shape::Shape;
 use std::cell::Cell;
 use std::fmt;
