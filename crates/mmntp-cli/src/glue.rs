@@ -130,11 +130,26 @@ pub fn last_displacement(windows: &WindowSet, w: usize) -> [f32; 2] {
 /// The decoder's first input of window `w` in metres, by the model's [`Anchor`]: the last
 /// observed displacement, or the recorded velocity times one step where the format has one.
 pub fn anchor_displacement(anchor: Anchor, windows: &WindowSet, w: usize) -> [f32; 2] {
-    match (anchor, windows.recorded_velocity(w)) {
+    anchor_of(
+        anchor,
+        last_displacement(windows, w),
+        windows.recorded_velocity(w),
+    )
+}
+
+/// The decoder input by `anchor` from an observation's last displacement (m) and recorded
+/// velocity (m/s, `None` where the format records none): the one rule for dataset windows
+/// ([`anchor_displacement`]) and `predict`'s windows at a frame.
+pub fn anchor_of(
+    anchor: Anchor,
+    last_displacement: [f32; 2],
+    recorded_velocity: Option<[f32; 2]>,
+) -> [f32; 2] {
+    match (anchor, recorded_velocity) {
         (Anchor::Velocity, Some([lat, long])) => {
             [(lat as f64 * STEP_S) as f32, (long as f64 * STEP_S) as f32]
         }
-        _ => last_displacement(windows, w),
+        _ => last_displacement,
     }
 }
 

@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use mmntp_data::windows::track_samples;
+use mmntp_data::at_frame::{eligible_frames, windows_at};
 use mmntp_data::{RecordingIndex, WindowConfig, FEATURES};
-use mmntp_nn::infer::PredictionRecord;
-use mmntp_nn::{load_checkpoint, Checkpoint, Normalisation, Predictor};
+use mmntp_nn::infer::StepGaussian;
+use mmntp_nn::{load_checkpoint, Checkpoint, Normalisation, Prediction, Predictor};
 use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
@@ -79,6 +79,51 @@ pub struct PredictArgs {
 struct WindowsFile {
     windows: Vec<Vec<Vec<f32>>>,
     last_displacements: Vec<[f32; 2]>,
+}
+
+/// The JSON record of one target written by `mmntp predict` (and read by the PyTorch
+/// parity script): every per-mode list is in the same order, most probable first; `modes`
+/// gives each entry's index in the model output. Gaussians and change times are normalised.
+#[derive(Serialize)]
+struct PredictionRecord {
+    /// Output index of each mode.
+    modes: Vec<usize>,
+    /// Probability of each mode.
+    mode_probabilities: Vec<f32>,
+    /// `N x (C+1)` manoeuvre types.
+    manoeuvre_types: Vec<Vec<u8>>,
+    /// `N x C` normalised change times.
+    change_times: Vec<Vec<f32>>,
+    /// `N x pred_len` per-step manoeuvres.
+    step_manoeuvres: Vec<Vec<u8>>,
+    /// `N x pred_len x 5` Gaussians `[mu_lat, mu_long, sigma_lat, sigma_long, rho]`.
+    gaussians: Vec<Vec<StepGaussian>>,
+    /// `N x pred_len` positions in metres (omitted for raw runs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    positions_m: Option<Vec<Vec<[f32; 2]>>>,
+    /// `N x pred_len` displacement sigmas in metres (omitted for raw runs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sigmas_m: Option<Vec<Vec<[f32; 2]>>>,
+}
+
+impl PredictionRecord {
+    /// The record of `p`; `metres` adds the de-normalised positions and sigmas.
+    fn new(p: &Prediction, metres: bool) -> Self {
+        Self {
+            modes: p.modes.iter().map(|m| m.mode).collect(),
+            mode_probabilities: p.modes.iter().map(|m| m.probability).collect(),
+            manoeuvre_types: p.modes.iter().map(|m| m.manoeuvre.types.clone()).collect(),
+            change_times: p
+                .modes
+                .iter()
+                .map(|m| m.manoeuvre.change_times.clone())
+                .collect(),
+            step_manoeuvres: p.modes.iter().map(|m| m.step_manoeuvres.clone()).collect(),
+            gaussians: p.modes.iter().map(|m| m.gaussians.clone()).collect(),
+            positions_m: metres.then(|| p.modes.iter().map(|m| m.positions_m.clone()).collect()),
+            sigmas_m: metres.then(|| p.modes.iter().map(|m| m.sigmas_m.clone()).collect()),
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -260,17 +305,6 @@ struct RecordingOut {
     vehicles: Vec<VehicleOut>,
 }
 
-/// First and last frame at which `track` can be a target: a step frame with `obs - 1` steps
-/// before it.
-fn eligible_frames(track: &mmntp_data::Track, dec: i64, obs: usize) -> Option<(i64, i64)> {
-    let first = track.frame.first()?;
-    let last = track.frame.last()?;
-    let first_step = first.div_euclid(dec) * dec + if first.rem_euclid(dec) == 0 { 0 } else { dec };
-    let last_step = last.div_euclid(dec) * dec;
-    let start = first_step + (obs as i64 - 1) * dec;
-    (start <= last_step).then_some((start, last_step))
-}
-
 /// The frame on the `dec` grid in `[a, b]` (from `a` rounded down to the grid) inside the
 /// most `ranges`, nearest `mid` among those (the earlier on ties), as `(count, distance,
 /// frame)`. The count changes only where a range starts or ends, so each stretch between
@@ -407,42 +441,27 @@ pub fn predict_recording(
             config.obs_len as f64 * glue::STEP_S
         ));
     }
+    let windows = windows_at(&index, &window, frame, args.vehicle());
+    if let Some(id) = targets
+        .iter()
+        .find(|&&id| windows.iter().all(|w| w.track.id != id))
+    {
+        return Err(format!("vehicle {id} has no step at frame {frame}"));
+    }
     let mut flat = Vec::with_capacity(targets.len() * config.obs_len * FEATURES);
     let mut last = Vec::with_capacity(targets.len());
     let mut meta = Vec::with_capacity(targets.len());
-    for &id in &targets {
-        let track = index
-            .track(id)
-            .ok_or_else(|| format!("{}: no vehicle {id}", input.display()))?;
-        let samples = track_samples(&index, track, &window);
-        let steps = &samples.steps;
-        let s = steps
-            .frame
-            .iter()
-            .position(|&f| f == frame)
-            .ok_or_else(|| format!("vehicle {id} has no step at frame {frame}"))?;
-        let a = s + 1 - config.obs_len;
-        for features in &samples.features[a..=s] {
+    for w in &windows {
+        for features in &w.features {
             flat.extend_from_slice(features);
         }
-        // The same rules as the data crate's windows and the glue's anchor: the recorded
-        // velocity times one step for a velocity-anchored model where the format records
-        // one; else the displacement into step s from s - 1, or the recorded velocity times
-        // one step at a track's first step.
-        let velocity_anchor = config.anchor == mmntp_nn::Anchor::Velocity
-            && index.recording.source.records_velocity();
-        last.push(if s == 0 || velocity_anchor {
-            [
-                (steps.lat_velocity[s] * glue::STEP_S) as f32,
-                (steps.long_velocity[s] * glue::STEP_S) as f32,
-            ]
-        } else {
-            [
-                (steps.lat[s] - steps.lat[s - 1]) as f32,
-                (steps.long[s] - steps.long[s - 1]) as f32,
-            ]
-        });
-        meta.push((track, track.centre(steps.row[s]), steps.row[a..=s].to_vec()));
+        last.push(glue::anchor_of(
+            config.anchor,
+            w.last_displacement,
+            w.recorded_velocity,
+        ));
+        let s = *w.rows.last().expect("a window observes at least one step");
+        meta.push((w.track, w.track.centre(s), w.rows.clone()));
     }
     let (flat, last) = normalise(&checkpoint.normalisation, &checkpoint.config, &flat, &last)
         .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
