@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use mmntp_data::{check_motion, find_highd_recordings, repair_motion};
 pub use mmntp_data::source::unique_names;
 pub use mmntp_data::source::{Format, ReadOptions, SourceRecording, Unit};
+use mmntp_data::{check_motion, find_highd_recordings, repair_motion};
 
 /// The dataset formats the CLI reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
