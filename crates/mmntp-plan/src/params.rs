@@ -149,7 +149,7 @@ impl Default for CollisionParams {
 impl Default for ScpParams {
     fn default() -> Self {
         ScpParams {
-            max_iterations: 3,
+            max_iterations: 5,
             tolerance: 0.05,
             slack_tolerance: 1.0e-3,
         }

@@ -304,111 +304,152 @@ struct Solved {
     branches: Vec<Branch>,
 }
 
-fn run_candidate(
-    data: &ProblemData,
-    start: Vec<Vec<[f64; 2]>>,
+impl Solved {
+    fn clean(&self, params: &Params) -> bool {
+        !self.branches.is_empty() && self.cand.slack_sum <= params.scp.slack_tolerance
+    }
+}
+
+/// One SCP start in progress (resumable, so that starts can be screened on one iteration).
+struct Run {
+    name: String,
     side: f64,
-    topology: &str,
-) -> Solved {
-    let prm = data.params;
-    let mut p_bar = start;
-    let mut it = 0;
-    let mut solver_its = 0;
-    let mut last: Option<(Vec<BranchParts>, f64)> = None;
-    let mut status = String::new();
-    while it < prm.scp.max_iterations {
-        it += 1;
-        let (lay, qp) = problem::build(data, &p_bar, side);
-        let sol = problem::solve(&qp);
-        solver_its += sol.iterations;
-        status = sol.status.clone();
-        if !sol.ok {
-            last = None;
-            break;
-        }
-        // States re-derived from the inputs by the exact dynamics: shared inputs give
-        // bit-identical shared states, and no solver residual reaches the output.
-        let parts: Vec<_> = problem::extract(&lay, &sol.z)
-            .into_iter()
-            .map(|(inputs, _, slack)| {
-                let states = rollout(&data.x0, &inputs, prm.step_s);
-                (inputs, states, slack)
-            })
-            .collect();
-        let new_bar: Vec<Vec<[f64; 2]>> = parts
-            .iter()
-            .map(|(_, xs, _)| xs.iter().map(|x| [x[ix::S], x[ix::D]]).collect())
-            .collect();
-        let moved = new_bar
-            .iter()
-            .flatten()
-            .zip(p_bar.iter().flatten())
-            .map(|(a, b)| (a[0] - b[0]).abs().max((a[1] - b[1]).abs()))
-            .fold(0.0, f64::max);
-        p_bar = new_bar;
-        last = Some((parts, sol.objective));
-        if moved < prm.scp.tolerance {
-            break;
+    p_bar: Vec<Vec<[f64; 2]>>,
+    it: usize,
+    solver_its: u32,
+    last: Option<(Vec<BranchParts>, f64)>,
+    status: String,
+    /// Converged, failed, or at the iteration cap.
+    done: bool,
+}
+
+impl Run {
+    fn new(name: String, side: f64, start: Vec<Vec<[f64; 2]>>) -> Run {
+        Run {
+            name,
+            side,
+            p_bar: start,
+            it: 0,
+            solver_its: 0,
+            last: None,
+            status: String::new(),
+            done: false,
         }
     }
-    match last {
-        Some((parts, _obj)) => {
-            let branches: Vec<Branch> = parts
+
+    /// Runs SCP iterations until convergence, failure, or `until` iterations in total.
+    fn advance(&mut self, data: &ProblemData, until: usize) {
+        let prm = data.params;
+        let until = until.min(prm.scp.max_iterations);
+        while !self.done && self.it < until {
+            self.it += 1;
+            let (lay, qp) = problem::build(data, &self.p_bar, self.side);
+            let sol = problem::solve(&qp);
+            self.solver_its += sol.iterations;
+            self.status = sol.status.clone();
+            if !sol.ok {
+                self.last = None;
+                self.done = true;
+                break;
+            }
+            // States re-derived from the inputs by the exact dynamics: shared inputs give
+            // bit-identical shared states, and no solver residual reaches the output.
+            let parts: Vec<_> = problem::extract(&lay, &sol.z)
                 .into_iter()
-                .zip(data.branches)
-                .map(|((inputs, states, slack), spec)| {
-                    // Rows left out by screening, or a linearisation that ended inside an
-                    // ellipse: count the depth of any mean overlap as slack.
-                    let overlap: f64 = spec
-                        .tracks
-                        .iter()
-                        .flat_map(|tr| {
-                            states.iter().zip(&tr.means).map(|(x, mu)| {
-                                (1.0 - crate::collision::ellipse_value(
-                                    [x[ix::S], x[ix::D]],
-                                    *mu,
-                                    tr.alpha,
-                                ))
-                                .max(0.0)
-                            })
-                        })
-                        .sum();
-                    (inputs, states, slack + overlap, spec)
-                })
-                .map(|(inputs, states, slack, spec)| Branch {
-                    probability: spec.weight,
-                    mode: spec.mode,
-                    cost: branch_cost(prm, &states, &inputs, data.v_ref, data.d_ref, slack),
-                    slack_sum: slack,
-                    inputs,
-                    states,
+                .map(|(inputs, _, slack)| {
+                    let states = rollout(&data.x0, &inputs, prm.step_s);
+                    (inputs, states, slack)
                 })
                 .collect();
-            let cost = branches.iter().map(|b| b.probability * b.cost).sum();
-            let slack_sum = branches.iter().map(|b| b.slack_sum).sum();
-            Solved {
+            let new_bar: Vec<Vec<[f64; 2]>> = parts
+                .iter()
+                .map(|(_, xs, _)| xs.iter().map(|x| [x[ix::S], x[ix::D]]).collect())
+                .collect();
+            let moved = new_bar
+                .iter()
+                .flatten()
+                .zip(self.p_bar.iter().flatten())
+                .map(|(a, b)| (a[0] - b[0]).abs().max((a[1] - b[1]).abs()))
+                .fold(0.0, f64::max);
+            self.p_bar = new_bar;
+            self.last = Some((parts, sol.objective));
+            if moved < prm.scp.tolerance {
+                self.done = true;
+            }
+        }
+        if self.it >= prm.scp.max_iterations {
+            self.done = true;
+        }
+    }
+
+    /// The objective of the latest QP, `+inf` when it failed.
+    fn objective(&self) -> f64 {
+        self.last.as_ref().map_or(f64::INFINITY, |l| l.1)
+    }
+
+    fn finish(&self, data: &ProblemData) -> Solved {
+        let prm = data.params;
+        let (it, solver_its, status) = (self.it, self.solver_its, self.status.clone());
+        let topology = self.name.as_str();
+        match self.last.clone() {
+            Some((parts, _obj)) => {
+                let branches: Vec<Branch> = parts
+                    .into_iter()
+                    .zip(data.branches)
+                    .map(|((inputs, states, slack), spec)| {
+                        // Rows left out by screening, or a linearisation that ended inside an
+                        // ellipse: count the depth of any mean overlap as slack.
+                        let overlap: f64 = spec
+                            .tracks
+                            .iter()
+                            .flat_map(|tr| {
+                                states.iter().zip(&tr.means).map(|(x, mu)| {
+                                    (1.0 - crate::collision::ellipse_value(
+                                        [x[ix::S], x[ix::D]],
+                                        *mu,
+                                        tr.alpha,
+                                    ))
+                                    .max(0.0)
+                                })
+                            })
+                            .sum();
+                        (inputs, states, slack + overlap, spec)
+                    })
+                    .map(|(inputs, states, slack, spec)| Branch {
+                        probability: spec.weight,
+                        mode: spec.mode,
+                        cost: branch_cost(prm, &states, &inputs, data.v_ref, data.d_ref, slack),
+                        slack_sum: slack,
+                        inputs,
+                        states,
+                    })
+                    .collect();
+                let cost = branches.iter().map(|b| b.probability * b.cost).sum();
+                let slack_sum = branches.iter().map(|b| b.slack_sum).sum();
+                Solved {
+                    cand: Candidate {
+                        topology: topology.into(),
+                        cost,
+                        slack_sum,
+                        scp_iterations: it,
+                        solver_iterations: solver_its,
+                        status,
+                    },
+                    branches,
+                }
+            }
+            None => Solved {
                 cand: Candidate {
                     topology: topology.into(),
-                    cost,
-                    slack_sum,
+                    cost: f64::INFINITY,
+                    slack_sum: f64::INFINITY,
                     scp_iterations: it,
                     solver_iterations: solver_its,
                     status,
                 },
-                branches,
-            }
-        }
-        None => Solved {
-            cand: Candidate {
-                topology: topology.into(),
-                cost: f64::INFINITY,
-                slack_sum: f64::INFINITY,
-                scp_iterations: it,
-                solver_iterations: solver_its,
-                status,
+                branches: Vec::new(),
             },
-            branches: Vec::new(),
-        },
+        }
     }
 }
 
@@ -580,16 +621,33 @@ pub fn plan_with(
             starts.push(("warm".into(), 1.0, guess));
         }
     }
-    let solved: Vec<Solved> = starts
+    // Screen every start on one SCP iteration, then run the starts to convergence in order of
+    // that first objective, stopping at the first whose plan is free of slack.
+    let mut runs: Vec<Run> = starts
         .into_iter()
-        .map(|(name, side, g)| run_candidate(&data, g, side, &name))
+        .map(|(name, side, g)| {
+            let mut r = Run::new(name, side, g);
+            r.advance(&data, 1);
+            r
+        })
         .collect();
-    let candidates: Vec<Candidate> = solved.iter().map(|s| s.cand.clone()).collect();
+    let mut order: Vec<usize> = (0..runs.len()).collect();
+    order.sort_by(|&a, &b| runs[a].objective().total_cmp(&runs[b].objective()));
+    for &i in &order {
+        runs[i].advance(&data, usize::MAX);
+        if runs[i].finish(&data).clean(params) {
+            break;
+        }
+    }
+    // A start left after its screening iteration is listed, not chosen.
+    let solved: Vec<(bool, Solved)> = runs.iter().map(|r| (r.done, r.finish(&data))).collect();
+    let candidates: Vec<Candidate> = solved.iter().map(|s| s.1.cand.clone()).collect();
     let scp_iterations = candidates.iter().map(|c| c.scp_iterations).sum();
     let solver_iterations = candidates.iter().map(|c| c.solver_iterations).sum();
     let best = solved
         .into_iter()
-        .filter(|s| !s.branches.is_empty() && s.cand.slack_sum <= params.scp.slack_tolerance)
+        .filter(|(done, s)| *done && s.clean(params))
+        .map(|(_, s)| s)
         .min_by(|a, b| a.cand.cost.total_cmp(&b.cand.cost));
     let (fallback, topology, branches) = match best {
         Some(s) => (false, s.cand.topology.clone(), s.branches),

@@ -294,12 +294,9 @@ fn min_gap(p: &mmntp_plan::Plan, scene: &Scene) -> f64 {
 
 proptest! {
     #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
-    // Known failure (kept visible, not weakened): with the SCP's 3-iteration cap the local
-    // solutions are not monotone in eps. Counterexample in planner.proptest-regressions:
-    // gap 21.1 m, v_tv 22.3 m/s, sigma 0.56, eps 0.4756 gives min gap 7.44 m, eps 0.4853 gives
-    // 8.45 m, same topology. Run with `--ignored`.
+    // The case in planner.proptest-regressions (gap 21.1 m, v_tv 22.3 m/s, sigma 0.56, eps
+    // 0.4756 vs 0.4853) failed while the SCP stopped at 3 iterations, before convergence.
     #[test]
-    #[ignore = "SCP local solutions are not monotone in eps (see the counterexample above)"]
     fn smaller_eps_never_shrinks_the_min_gap(
         gap in 20.0f64..40.0,
         v_tv in 18.0f64..26.0,
