@@ -321,6 +321,33 @@ fn evaluate_on_recordings_scores_every_window_of_them() {
     close(&rmse, &want, "minRMSE-1 on the recordings");
 }
 
+/// `mmntp predict --checkpoint CK --format highd OTHER --frame F --vehicle V` into `name` in
+/// the fixture's folder, its JSON.
+fn predict_at(checkpoint: &Path, vehicle: u32, frame: i64, name: &str) -> serde_json::Value {
+    let f = fixture();
+    let file = f.root.join(name);
+    let out = mmntp(&[
+        "predict",
+        "--checkpoint",
+        s(checkpoint),
+        "--format",
+        "highd",
+        s(&f.other_recordings),
+        "--frame",
+        &frame.to_string(),
+        "--vehicle",
+        &vehicle.to_string(),
+        "--out",
+        s(&file),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap()
+}
+
 #[test]
 fn predict_at_a_window_equals_the_prediction_of_that_window() {
     let f = fixture();
@@ -330,28 +357,7 @@ fn predict_at_a_window_equals_the_prediction_of_that_window() {
     let mut checked = 0;
     for w in scored(test.len()).into_iter().step_by(20) {
         let (vehicle, frame) = (test.track_id[w], test.last_observed_frame[w]);
-        let file = f.root.join(format!("predict_{w}.json"));
-        let out = mmntp(&[
-            "predict",
-            "--checkpoint",
-            s(&f.checkpoint),
-            "--format",
-            "highd",
-            s(&f.other_recordings),
-            "--frame",
-            &frame.to_string(),
-            "--vehicle",
-            &vehicle.to_string(),
-            "--out",
-            s(&file),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+        let json = predict_at(&f.checkpoint, vehicle, frame, &format!("predict_{w}.json"));
         let vehicles = json["vehicles"].as_array().unwrap();
         assert_eq!(vehicles.len(), 1);
         assert_eq!(vehicles[0]["vehicle"], vehicle);
@@ -457,28 +463,7 @@ fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
         let (_, model_last) = glue::model_inputs(test, norm, &ckpt.config, &[w]).unwrap();
         assert!((model_last[0][1] - last[1]).abs() < 2e-4);
         // predict from the recording.
-        let file = f.root.join(format!("predict_velocity_{w}.json"));
-        let out = mmntp(&[
-            "predict",
-            "--checkpoint",
-            s(&path),
-            "--format",
-            "highd",
-            s(&f.other_recordings),
-            "--frame",
-            &frame.to_string(),
-            "--vehicle",
-            &vehicle.to_string(),
-            "--out",
-            s(&file),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+        let json = predict_at(&path, vehicle, frame, &format!("predict_velocity_{w}.json"));
         let got = &json["vehicles"][0]["modes"][0]["positions_road_m"];
         let want = &predictor.predict(&x, &[last]).unwrap()[0];
         let top = &want.modes[0].positions_m;
