@@ -65,6 +65,10 @@ pub struct SimulateArgs {
     /// the profile's draw (0 = exact positions and box sizes).
     #[arg(long, value_name = "STD")]
     pub noise: Option<f64>,
+    /// Standard deviation of the driver noise on each driver's IDM acceleration, m/s^2, instead
+    /// of the profile's draw (0 = the deterministic IDM; the correlation time stays drawn).
+    #[arg(long, value_name = "STD")]
+    pub driver_noise: Option<f64>,
     /// Output frame rate in Hz (25 = highD, 10 = NGSIM), instead of the profile's draw.
     #[arg(long, value_name = "HZ")]
     pub frame_rate: Option<f64>,
@@ -127,6 +131,9 @@ pub fn run(args: &SimulateArgs) -> Result<(), String> {
             if noise == 0.0 {
                 config.box_noise_std = 0.0;
             }
+        }
+        if let Some(std) = args.driver_noise {
+            config.driver_noise.0 = std;
         }
         if let Some(rate) = args.frame_rate {
             config.frame_rate = rate;

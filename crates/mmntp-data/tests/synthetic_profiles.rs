@@ -362,6 +362,62 @@ fn correlated_jitter_and_box_noise_have_the_configured_statistics() {
     assert!((0.04..0.06).contains(&box_std), "box noise {box_std}");
 }
 
+/// Driver noise moves the vehicles themselves: in free flow the true accelerations (written
+/// without measurement noise) spread by the configured standard deviation and decorrelate over
+/// the configured time, where the deterministic IDM holds its speed.
+#[test]
+fn driver_noise_has_the_configured_statistics() {
+    let clean = SimulationConfig {
+        minutes: 1.5,
+        seed: 51,
+        flow_per_direction: 400.0,
+        ..SimulationConfig::default()
+    };
+    let noisy = SimulationConfig {
+        driver_noise: (0.4, 1.0),
+        ..clean.clone()
+    };
+    let frames_per_second = clean.frame_rate as usize;
+    let stats = |config: &SimulationConfig| {
+        let (rec, _) = run(config);
+        let (mut sum2, mut lag, mut n, mut n_lag) = (0.0, 0.0, 0usize, 0usize);
+        for t in &rec.tracks {
+            let a = &t.x_acceleration;
+            for r in 0..a.len() {
+                sum2 += a[r] * a[r];
+                n += 1;
+                if r >= frames_per_second {
+                    lag += a[r] * a[r - frames_per_second];
+                    n_lag += 1;
+                }
+            }
+        }
+        let var = sum2 / n as f64;
+        (var.sqrt(), (lag / n_lag as f64) / var, n)
+    };
+    let (clean_std, _, clean_rows) = stats(&clean);
+    let (std, rho_1s, rows) = stats(&noisy);
+    assert!(
+        clean_rows > 4_000 && rows > 4_000,
+        "{clean_rows} and {rows} rows"
+    );
+    // The deterministic IDM accelerates only after insertions and behind slower vehicles.
+    assert!(
+        clean_std < 0.2,
+        "deterministic IDM in free flow: acceleration std {clean_std}"
+    );
+    let added = (std * std - clean_std * clean_std).max(0.0).sqrt();
+    assert!(
+        (0.34..0.46).contains(&added),
+        "driver noise 0.4 m/s^2: acceleration std {std} against {clean_std} without, {added} added"
+    );
+    // exp(-1) = 0.37 for the noise alone; IDM's pull back to the desired speed adds a little.
+    assert!(
+        (0.25..0.55).contains(&rho_1s),
+        "1 s autocorrelation {rho_1s}"
+    );
+}
+
 /// `frame,id,x,y,width,height` of every row of a highD tracks file, by column name.
 fn raw_rows(path: &Path) -> HashMap<(u32, i64), (f64, f64, f64, f64)> {
     let mut reader = csv::Reader::from_path(path).unwrap();
@@ -519,6 +575,20 @@ fn invalid_profile_fields_name_the_field() {
             "noise_correlation_time",
             SimulationConfig {
                 noise_correlation_time: f64::NAN,
+                ..base.clone()
+            },
+        ),
+        (
+            "driver_noise",
+            SimulationConfig {
+                driver_noise: (-0.1, 1.0),
+                ..base.clone()
+            },
+        ),
+        (
+            "driver_noise",
+            SimulationConfig {
+                driver_noise: (0.3, 0.0),
                 ..base.clone()
             },
         ),

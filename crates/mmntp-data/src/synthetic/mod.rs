@@ -207,6 +207,12 @@ pub struct SimulationConfig {
     pub noise_correlation_time: f64,
     /// Relative noise on each track's written box length and width (0 = exact).
     pub box_noise_std: f64,
+    /// Driver noise: a first-order autoregressive perturbation of each driver's IDM
+    /// acceleration, m/s^2 (0 = the deterministic IDM), with its correlation time in s. Unlike
+    /// the measurement noise it changes the motion: people do not hold an acceleration the way
+    /// IDM does, so a recent trend says less about the next seconds (stochastic car-following
+    /// in the sense of Treiber and Kesting, "Traffic Flow Dynamics", 2013, section 12.4).
+    pub driver_noise: (f64, f64),
     /// Duration of a lane change, s: each driver draws theirs uniformly from this range.
     pub lane_change_duration: (f64, f64),
     /// Lane width, m (the markings are equally spaced).
@@ -240,6 +246,7 @@ impl Default for SimulationConfig {
             truck_share: 0.15,
             noise_std: 0.0,
             acceleration_noise_std: 0.0,
+            driver_noise: (0.0, 1.0),
             noise_correlation_time: 0.0,
             box_noise_std: 0.0,
             lane_change_duration: (3.0, 7.0),
@@ -384,6 +391,19 @@ impl SimulationConfig {
             return bad(
                 "noise_std",
                 format!("{} is not a standard deviation", self.noise_std),
+            );
+        }
+        let (driver_std, driver_time) = self.driver_noise;
+        if !(driver_std.is_finite()
+            && driver_std >= 0.0
+            && driver_time.is_finite()
+            && driver_time > 0.0)
+        {
+            return bad(
+                "driver_noise",
+                format!(
+                    "({driver_std}, {driver_time}) must be a standard deviation >= 0 and a correlation time > 0"
+                ),
             );
         }
         if !(self.acceleration_noise_std.is_finite() && self.acceleration_noise_std >= 0.0) {

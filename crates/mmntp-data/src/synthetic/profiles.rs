@@ -61,6 +61,10 @@ pub struct ProfileSpec {
     pub acceleration_noise: (f64, f64),
     pub noise_correlation_time: (f64, f64),
     pub box_noise: f64,
+    /// Driver noise std (m/s^2) and correlation time (s) ranges, see
+    /// [`SimulationConfig::driver_noise`].
+    pub driver_noise: (f64, f64),
+    pub driver_noise_time: (f64, f64),
 }
 
 /// Ranges of a [`SideLane`]; `None` start = from the road's entry.
@@ -155,6 +159,8 @@ impl Profile {
             acceleration_noise: (0.3, 1.5),
             noise_correlation_time: (0.2, 1.0),
             box_noise: 0.04,
+            driver_noise: (0.5, 1.0),
+            driver_noise_time: (0.5, 2.0),
         };
         match self {
             Profile::Motorway => ProfileSpec {
@@ -170,6 +176,7 @@ impl Profile {
                 acceleration_noise: (0.0, 0.5),
                 noise_correlation_time: (0.1, 0.5),
                 box_noise: 0.02,
+                driver_noise: (0.1, 0.3),
                 ..us
             },
             Profile::UsFreeway => ProfileSpec {
@@ -276,6 +283,10 @@ impl ProfileSpec {
         let noise_std = uniform(&mut rng, self.position_noise);
         let noise_correlation_time = uniform(&mut rng, self.noise_correlation_time);
         let acceleration_noise_std = uniform(&mut rng, self.acceleration_noise);
+        let driver_noise = (
+            uniform(&mut rng, self.driver_noise),
+            uniform(&mut rng, self.driver_noise_time),
+        );
         SimulationConfig {
             profile,
             seed,
@@ -290,6 +301,7 @@ impl ProfileSpec {
             acceleration_noise_std,
             noise_correlation_time,
             box_noise_std: self.box_noise,
+            driver_noise,
             lane_width,
             speed_limit: self.speed_limit,
             warm_up_seconds: self.warm_up_seconds,

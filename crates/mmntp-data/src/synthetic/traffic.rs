@@ -119,6 +119,8 @@ struct Vehicle {
     next_decision: f64,
     /// Index of the vehicle's output track once it has entered the recorded section.
     track: Option<usize>,
+    /// The driver noise's current value, m/s^2 (see [`SimulationConfig::driver_noise`]).
+    noise: f64,
 }
 
 impl Vehicle {
@@ -150,6 +152,8 @@ struct Arrival {
 struct Simulation<'c> {
     config: &'c SimulationConfig,
     rng: ChaCha8Rng,
+    /// Draws the driver noise only.
+    driver_rng: ChaCha8Rng,
     vehicles: Vec<Vehicle>,
     /// `occupancy[direction][lane]`: vehicles occupying the lane, by increasing `s`.
     occupancy: [Vec<Vec<usize>>; 2],
@@ -182,6 +186,13 @@ pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, Simulati
     let mut sim = Simulation {
         config,
         rng: ChaCha8Rng::seed_from_u64(config.seed),
+        driver_rng: {
+            // Its own stream, so the arrivals and lane changes draw the same numbers with and
+            // without driver noise.
+            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+            rng.set_stream(5);
+            rng
+        },
         vehicles: Vec::new(),
         occupancy: [
             vec![Vec::new(); config.total_lanes()],
@@ -586,6 +597,7 @@ impl Simulation<'_> {
                 change: None,
                 next_decision: t + decision_delay,
                 track: None,
+                noise: 0.0,
             });
             let i = self.vehicles.len() - 1;
             self.add_to_lane(d, lane, i);
@@ -729,6 +741,9 @@ impl Simulation<'_> {
     /// IDM in every lane a vehicle occupies; a changing vehicle respects both leaders, and
     /// a vehicle in a lane that ends stops before its end.
     fn accelerate(&mut self, t: f64) {
+        let (noise_std, noise_time) = self.config.driver_noise;
+        let rho = (-self.dt / noise_time).exp();
+        let innovation = noise_std * (1.0 - rho * rho).sqrt();
         for c in 0..self.vehicles.len() {
             let me = &self.vehicles[c];
             let lanes = match me.change {
@@ -739,7 +754,19 @@ impl Simulation<'_> {
                 .iter()
                 .map(|&lane| self.idm_in_lane(c, lane, self.leader(me.direction, lane, me.s, c), t))
                 .fold(f64::INFINITY, f64::min);
-            self.vehicles[c].a = a;
+            let me = &mut self.vehicles[c];
+            if noise_std > 0.0 {
+                let z: f64 = self.driver_rng.sample(StandardNormal);
+                me.noise = rho * me.noise + innovation * z.clamp(-3.0, 3.0);
+            }
+            // Braking harder than comfortable is IDM reacting to a hazard: no noise there,
+            // and none that would start a stopped vehicle rolling early.
+            let comfortable = me.driver.comfortable_deceleration;
+            me.a = if a > -comfortable && (me.v > 0.5 || me.noise < 0.0) {
+                (a + me.noise).max(-comfortable)
+            } else {
+                a
+            };
         }
     }
 
