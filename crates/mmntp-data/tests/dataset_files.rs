@@ -261,6 +261,71 @@ fn truncated_or_corrupt_files_are_errors_not_panics() {
     assert!(matches!(err, DataError::Json { .. }), "{err}");
 }
 
+/// One array of an NPZ file, read with the zip and npy readers (not the exporter's code):
+/// its shape and values.
+fn npz_array<T: npyz::Deserialize>(path: &Path, name: &str) -> (Vec<u64>, Vec<T>) {
+    let mut archive = zip::ZipArchive::new(fs::File::open(path).unwrap()).unwrap();
+    let mut bytes = Vec::new();
+    std::io::Read::read_to_end(
+        &mut archive
+            .by_name(&format!("{name}.npy"))
+            .unwrap_or_else(|e| panic!("{name}: {e}")),
+        &mut bytes,
+    )
+    .unwrap();
+    let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
+    let shape = npy.shape().to_vec();
+    (shape, npy.into_vec::<T>().unwrap())
+}
+
+/// The NPZ read back without numpy (so the check runs on every machine): shapes, and every
+/// value of the arrays a user trains on, against the dataset in memory.
+fn npz_reads_back_in_rust(data: &Dataset, path: &Path) {
+    for (split, windows) in [
+        ("train", &data.train),
+        ("val", &data.val),
+        ("test", &data.test),
+    ] {
+        let n = windows.len() as u64;
+        let (shape, inputs) = npz_array::<f32>(path, &format!("{split}/inputs"));
+        assert_eq!(shape, [n, 15, 18], "{split}/inputs");
+        let (shape, targets) = npz_array::<f32>(path, &format!("{split}/targets"));
+        assert_eq!(shape, [n, 25, 2], "{split}/targets");
+        let (shape, history) = npz_array::<f32>(path, &format!("{split}/history"));
+        assert_eq!(shape, [n, 15, 2], "{split}/history");
+        let (shape, labels) = npz_array::<u8>(path, &format!("{split}/labels"));
+        assert_eq!(shape, [n, 40], "{split}/labels");
+        let (shape, track) = npz_array::<u32>(path, &format!("{split}/track_id"));
+        assert_eq!(shape, [n], "{split}/track_id");
+        assert_eq!(track, windows.track_id, "{split}/track_id");
+        for w in 0..windows.len() {
+            assert_eq!(
+                &inputs[w * 270..(w + 1) * 270],
+                windows.input(w),
+                "{split} window {w}"
+            );
+            assert_eq!(
+                &targets[w * 50..(w + 1) * 50],
+                windows.target(w),
+                "{split} window {w}"
+            );
+            assert_eq!(
+                &history[w * 30..(w + 1) * 30],
+                windows.history(w),
+                "{split} window {w}"
+            );
+            assert_eq!(
+                &labels[w * 40..(w + 1) * 40],
+                windows.labels(w),
+                "{split} window {w}"
+            );
+        }
+    }
+    let (shape, input_max) = npz_array::<f32>(path, "stats/input_max");
+    assert_eq!(shape, [18]);
+    assert_eq!(input_max, data.statistics.input_max);
+}
+
 #[test]
 fn npz_export_loads_in_numpy() {
     let data = dataset();
@@ -269,6 +334,7 @@ fn npz_export_loads_in_numpy() {
     export_npz(&data, &path).unwrap();
     let names: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
     assert_eq!(names.len(), 1, "no temporary file left behind");
+    npz_reads_back_in_rust(&data, &path);
 
     if Command::new("python3")
         .args(["-c", "import numpy"])
