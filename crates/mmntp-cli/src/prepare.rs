@@ -2,9 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
-use clap::Args;
+use clap::{Args, ValueEnum};
 use mmntp_data::{
     export_npz, DataError, Dataset, DatasetBuilder, PrepareConfig, SplitConfig, SplitCounts,
+    SplitMethod,
 };
 
 use crate::input::{
@@ -12,6 +13,37 @@ use crate::input::{
     ReadOptions,
 };
 use crate::output::{emit, outln};
+
+/// How `prepare --split` assigns tracks to train, val and test.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SplitArg {
+    /// Per recording by vehicle id: ids up to 70 % of the largest go to train, up to 80 % to
+    /// val, the rest to test (the CS-LSTM protocol the paper follows).
+    CsLstm,
+    /// All tracks pooled, shuffled with --seed and cut 70/10/20 (the reference code's split).
+    Tracks,
+}
+
+impl SplitArg {
+    pub fn method(self) -> SplitMethod {
+        match self {
+            SplitArg::CsLstm => SplitMethod::CsLstm,
+            SplitArg::Tracks => SplitMethod::Tracks,
+        }
+    }
+}
+
+/// The split when `--split` is not given: the paper's (CS-LSTM) for highD and NGSIM, whose
+/// recordings are long and whose vehicle ids count up in time; shuffled tracks for CommonRoad
+/// (each scenario is a few seconds cut from a recording, with its own ids, so an id range
+/// within it is no time range) and exiD (the paper splits exiD by recording and scenario, a
+/// protocol not implemented here; see docs/PROTOCOL.md).
+pub fn default_split(format: InputFormat) -> SplitMethod {
+    match format {
+        InputFormat::Highd | InputFormat::Ngsim => SplitMethod::CsLstm,
+        InputFormat::Commonroad | InputFormat::Exid => SplitMethod::Tracks,
+    }
+}
 
 /// Reads every input, cuts windows (15 observed + 25 predicted steps at 5 Hz), splits the
 /// tracks 70/10/20, balances train and val, normalises, and writes the dataset directory.
@@ -27,9 +59,14 @@ pub struct PrepareArgs {
     /// Dataset directory to write (train.bin, val.bin, test.bin, surroundings.bin, meta.json).
     #[arg(long, value_name = "DATASET_DIR")]
     pub out: PathBuf,
-    /// Seed of the track split and of the lane-keep windows kept by balancing.
+    /// Seed of the track split (with --split tracks) and of the lane-keep windows kept by
+    /// balancing.
     #[arg(long, default_value_t = 0, value_name = "S")]
     pub seed: u64,
+    /// How tracks go to train/val/test (70/10/20). Default: cs-lstm for highD and NGSIM (the
+    /// paper's protocol), tracks for CommonRoad and exiD (see docs/PROTOCOL.md).
+    #[arg(long, value_enum, value_name = "METHOD")]
+    pub split: Option<SplitArg>,
     /// Also write every split into one NumPy .npz archive.
     #[arg(long, value_name = "FILE.npz")]
     pub export_npz: Option<PathBuf>,
@@ -83,6 +120,9 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         split: SplitConfig {
             seed: args.seed,
             balance: !args.no_balance,
+            method: args
+                .split
+                .map_or_else(|| default_split(args.format), SplitArg::method),
             ..SplitConfig::default()
         },
         ..PrepareConfig::default()
@@ -134,10 +174,11 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
     let mut report = String::new();
     outln!(
         report,
-        "{} recordings, {} rows -> {}",
+        "{} recordings, {} rows -> {} (split: {})",
         recordings,
         rows,
-        args.out.display()
+        args.out.display(),
+        config.split.method.name()
     );
     outln!(
         report,

@@ -248,7 +248,11 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
             )
         })
         .collect();
-    let assignment = split_tracks(&keys, &config.split);
+    let largest: Vec<u32> = recordings
+        .iter()
+        .map(|r| r.tracks.iter().map(|t| t.id).max().unwrap_or(0))
+        .collect();
+    let assignment = split_tracks(&keys, |r| largest[r as usize], &config.split);
     // Per vehicle, the window numbers kept (ascending).
     let mut kept: Vec<Vec<usize>> = vec![Vec::new(); vehicles.len()];
     for split in Split::ALL {

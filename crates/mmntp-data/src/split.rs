@@ -31,8 +31,36 @@ impl Split {
     }
 }
 
+/// How tracks are assigned to the splits.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SplitMethod {
+    /// The tracks of every recording pooled, sorted, shuffled with the seed and cut at the
+    /// fractions (what the reference code, TrajPred, does).
+    #[default]
+    Tracks,
+    /// The CS-LSTM protocol (Deo and Trivedi 2018) that the paper follows through Tang et
+    /// al. 2019: per recording, with `m` its largest vehicle id, ids up to
+    /// `round(train * m)` go to train, ids up to `round((train + val) * m)` to val and the
+    /// rest to test (fractions normalised to sum 1). Ids count up in order of appearance,
+    /// so this is roughly a chronological split of each recording; no seed is involved.
+    CsLstm,
+}
+
+impl SplitMethod {
+    pub const ALL: [SplitMethod; 2] = [SplitMethod::Tracks, SplitMethod::CsLstm];
+
+    /// The name on the command line and in `meta.json` (`tracks`, `cs-lstm`).
+    pub fn name(self) -> &'static str {
+        match self {
+            SplitMethod::Tracks => "tracks",
+            SplitMethod::CsLstm => "cs-lstm",
+        }
+    }
+}
+
 /// How tracks are split and windows balanced. `Default` is the SPEC's 70/10/20 with
-/// balancing of train and val.
+/// balancing of train and val, by shuffled tracks.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SplitConfig {
     pub train: f64,
@@ -42,6 +70,10 @@ pub struct SplitConfig {
     pub seed: u64,
     /// Balance train and val (SPEC item 10); the test split is never balanced.
     pub balance: bool,
+    /// How tracks go to the splits (absent in datasets prepared before the choice existed,
+    /// which all used [`SplitMethod::Tracks`]).
+    #[serde(default)]
+    pub method: SplitMethod,
 }
 
 impl Default for SplitConfig {
@@ -52,6 +84,7 @@ impl Default for SplitConfig {
             test: 0.2,
             seed: 0,
             balance: true,
+            method: SplitMethod::Tracks,
         }
     }
 }
@@ -71,11 +104,44 @@ impl SplitConfig {
     }
 }
 
-/// Assigns each of `tracks` (the `(recording, track id)` keys, in any order) to a split:
-/// the keys are sorted, shuffled with `seed`, and cut at the (normalised) fractions, the
-/// train and val counts rounded to the nearest track and test taking the rest. Returns one
-/// split per key, in the order given.
-pub fn split_tracks(tracks: &[(u32, u32)], config: &SplitConfig) -> Vec<Split> {
+/// Assigns each of `tracks` (the `(recording, track id)` keys, in any order) to a split by
+/// `config.method`; `largest_id(r)` is the largest vehicle id of recording `r` (every
+/// vehicle of it, also those too short for a window), which only [`SplitMethod::CsLstm`]
+/// reads. Returns one split per key, in the order given.
+pub fn split_tracks(
+    tracks: &[(u32, u32)],
+    largest_id: impl Fn(u32) -> u32,
+    config: &SplitConfig,
+) -> Vec<Split> {
+    match config.method {
+        SplitMethod::Tracks => split_shuffled(tracks, config),
+        SplitMethod::CsLstm => {
+            let total = config.train + config.val + config.test;
+            let (train, val) = (config.train / total, config.val / total);
+            tracks
+                .iter()
+                .map(|&(r, id)| {
+                    let max = f64::from(largest_id(r));
+                    // MATLAB's `round` (half away from zero), as CS-LSTM's preprocessing.
+                    let (ul1, ul2) = ((train * max).round(), ((train + val) * max).round());
+                    let id = f64::from(id);
+                    if id <= ul1 {
+                        Split::Train
+                    } else if id <= ul2 {
+                        Split::Val
+                    } else {
+                        Split::Test
+                    }
+                })
+                .collect()
+        }
+    }
+}
+
+/// [`SplitMethod::Tracks`]: the keys are sorted, shuffled with `seed`, and cut at the
+/// (normalised) fractions, the train and val counts rounded to the nearest track and test
+/// taking the rest.
+fn split_shuffled(tracks: &[(u32, u32)], config: &SplitConfig) -> Vec<Split> {
     let mut order: Vec<usize> = (0..tracks.len()).collect();
     order.sort_by_key(|&i| tracks[i]);
     order.dedup_by_key(|i| tracks[*i]);
@@ -248,5 +314,52 @@ impl Statistics {
             .enumerate()
             .map(|(i, &v)| unscale(v, self.target_min[i % 2], self.target_max[i % 2]))
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cs_lstm_split_by_hand() {
+        // Recording 0: largest id 10, so train ids <= 7, val id 8, test ids 9 and 10.
+        // Recording 1: largest id 25 (a vehicle too short for a window, not among the keys):
+        // round(17.5) = 18 and round(20.0) = 20.
+        let keys = [(0, 1), (0, 7), (0, 8), (0, 9), (0, 10), (1, 18), (1, 19), (1, 20), (1, 21)];
+        let config = SplitConfig {
+            method: SplitMethod::CsLstm,
+            ..SplitConfig::default()
+        };
+        let largest = |r: u32| [10, 25][r as usize];
+        use Split::{Test, Train, Val};
+        assert_eq!(
+            split_tracks(&keys, largest, &config),
+            [Train, Train, Val, Test, Test, Train, Val, Val, Test]
+        );
+        // The seed plays no part.
+        let seeded = SplitConfig { seed: 9, ..config };
+        assert_eq!(
+            split_tracks(&keys, largest, &seeded),
+            split_tracks(&keys, largest, &config)
+        );
+    }
+
+    #[test]
+    fn track_split_is_by_shuffled_count_not_by_id() {
+        // 10 tracks with ids 1..=10 in one recording: the track split keeps 7 train tracks,
+        // 1 val and 2 test, but not ids 1..=7 in train for every seed.
+        let keys: Vec<(u32, u32)> = (1..=10).map(|id| (0, id)).collect();
+        let by_id = (0..20u64).all(|seed| {
+            let config = SplitConfig {
+                seed,
+                ..SplitConfig::default()
+            };
+            let s = split_tracks(&keys, |_| 10, &config);
+            assert_eq!(s.iter().filter(|&&x| x == Split::Train).count(), 7);
+            assert_eq!(s.iter().filter(|&&x| x == Split::Val).count(), 1);
+            s[..7].iter().all(|&x| x == Split::Train)
+        });
+        assert!(!by_id);
     }
 }

@@ -92,6 +92,8 @@ struct SurveyedRecording {
     /// Every frame and position of every track, the name left out: equal for the same
     /// recording given twice under two names.
     content: u64,
+    /// The largest vehicle id of the recording (every track), for the CS-LSTM split.
+    largest_id: u32,
     vehicles: Vec<SurveyedVehicle>,
 }
 
@@ -176,6 +178,7 @@ impl DatasetBuilder {
             name: recording.name.clone(),
             fingerprint: fingerprint(recording),
             content,
+            largest_id: recording.tracks.iter().map(|t| t.id).max().unwrap_or(0),
             vehicles,
         });
         Ok(())
@@ -224,7 +227,11 @@ impl DatasetBuilder {
             .enumerate()
             .flat_map(|(r, rec)| rec.vehicles.iter().map(move |v| (r as u32, v.id)))
             .collect();
-        let assignment = split_tracks(&keys, &self.config.split);
+        let assignment = split_tracks(
+            &keys,
+            |r| self.recordings[r as usize].largest_id,
+            &self.config.split,
+        );
         let vehicles: Vec<&SurveyedVehicle> = self
             .recordings
             .iter()

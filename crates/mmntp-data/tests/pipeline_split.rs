@@ -5,7 +5,9 @@ mod pipeline_fixture;
 use std::collections::{HashMap, HashSet};
 
 use mmntp_data::dataset::encode_split;
-use mmntp_data::{prepare, Dataset, PrepareConfig, Recording, Split, SplitConfig, FEATURES, LK};
+use mmntp_data::{
+    prepare, Dataset, PrepareConfig, Recording, Split, SplitConfig, SplitMethod, FEATURES, LK,
+};
 use pipeline_fixture::highway;
 
 fn recordings() -> Vec<Recording> {
@@ -228,4 +230,61 @@ fn no_lane_changes_means_nothing_to_balance_with() {
     // 10 tracks of 60 steps, 16 windows each; 7 training tracks.
     assert_eq!(data.train.len(), 7 * 16);
     assert_eq!(data.train.len() + data.val.len() + data.test.len(), 160);
+}
+
+#[test]
+fn the_cs_lstm_split_cuts_each_recording_at_70_and_80_percent_of_its_largest_id() {
+    let recs = recordings();
+    let config = |method| PrepareConfig {
+        split: SplitConfig {
+            balance: false,
+            method,
+            ..SplitConfig::default()
+        },
+        ..PrepareConfig::default()
+    };
+    let data = prepare(&recs, &config(SplitMethod::CsLstm)).unwrap();
+    // The id ranges of each recording, by the rule written out: ids up to round(0.7 m) train,
+    // up to round(0.8 m) val, where m is the recording's largest id.
+    let expected = |r: u32, id: u32| {
+        let m = recs[r as usize].tracks.iter().map(|t| t.id).max().unwrap() as f64;
+        if id as f64 <= (0.7 * m).round() {
+            Split::Train
+        } else if id as f64 <= (0.8 * m).round() {
+            Split::Val
+        } else {
+            Split::Test
+        }
+    };
+    let mut per_split = [0usize; 3];
+    for split in Split::ALL {
+        let set = data.split(split);
+        for w in 0..set.len() {
+            assert_eq!(
+                expected(set.recording[w], set.track_id[w]),
+                split,
+                "recording {} track {}",
+                set.recording[w],
+                set.track_id[w]
+            );
+            per_split[split as usize] += 1;
+        }
+    }
+    assert!(per_split.iter().all(|&n| n > 0), "{per_split:?}");
+    // The shuffled split of the same recordings breaks the id rule somewhere (so the test
+    // above tells the two apart).
+    let shuffled = prepare(&recs, &config(SplitMethod::Tracks)).unwrap();
+    let breaks = Split::ALL.iter().any(|&split| {
+        let set = shuffled.split(split);
+        (0..set.len()).any(|w| expected(set.recording[w], set.track_id[w]) != split)
+    });
+    assert!(breaks, "the track shuffle happened to follow the id ranges");
+    // The meta records the method; a meta.json without the field (older datasets) reads as
+    // the track split.
+    let meta = serde_json::to_value(data.meta()).unwrap();
+    assert_eq!(meta["config"]["split"]["method"], "cs-lstm");
+    let mut old = serde_json::to_value(&data.config.split).unwrap();
+    old.as_object_mut().unwrap().remove("method");
+    let old: SplitConfig = serde_json::from_value(old).unwrap();
+    assert_eq!(old.method, SplitMethod::Tracks);
 }

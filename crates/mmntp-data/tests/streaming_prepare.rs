@@ -8,7 +8,7 @@ use std::path::Path;
 
 use mmntp_data::{
     prepare, prepare_into, DataError, Dataset, DatasetBuilder, PrepareConfig, Recording,
-    SplitConfig,
+    SplitConfig, SplitMethod,
 };
 use pipeline_fixture::highway;
 
@@ -124,6 +124,16 @@ fn streaming_writes_the_in_memory_datasets_files_balanced_or_not() {
         &PrepareConfig {
             split: SplitConfig {
                 seed: 3,
+                ..SplitConfig::default()
+            },
+            ..PrepareConfig::default()
+        },
+    );
+    assert_same_as_in_memory(
+        &recs,
+        &PrepareConfig {
+            split: SplitConfig {
+                method: SplitMethod::CsLstm,
                 ..SplitConfig::default()
             },
             ..PrepareConfig::default()

@@ -46,7 +46,10 @@ pub mod tables;
 pub mod types;
 pub mod validate;
 
-pub use balance::{balance_by_manoeuvre, balance_classes, BalancedSubset};
+pub use balance::{
+    balance_by_manoeuvre, balance_classes, balance_steps, balance_test_set, BalanceRule,
+    BalancedSubset,
+};
 pub use baseline::{constant_velocity, constant_velocity_from_displacement};
 pub use error::{Location, MetricsError, Result};
 pub use evaluation::{

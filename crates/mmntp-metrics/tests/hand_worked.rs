@@ -563,3 +563,54 @@ fn balancing_ground_truths_needs_their_labels() {
     .unwrap_err();
     assert!(matches!(err, MetricsError::Missing { at, .. } if at.sample == Some(1)));
 }
+
+#[test]
+fn step_balancing_keeps_every_lane_change_and_lane_keeps_until_the_steps_match() {
+    use Manoeuvre::*;
+    // Four-step samples: two lane changes with 3 and 2 LC steps (5 LC, 3 LK steps), four
+    // pure lane keeps. LK 3 < LC 5: one lane keep (LK 7 >= 5) and no more, so 3 samples,
+    // LK steps 7, RLC 3, LLC 2.
+    let lc_a = vec![LaneKeep, RightLaneChange, RightLaneChange, RightLaneChange];
+    let lc_b = vec![LaneKeep, LaneKeep, LeftLaneChange, LeftLaneChange];
+    let lk = vec![LaneKeep; 4];
+    let labels = [lk.clone(), lc_a, lk.clone(), lk.clone(), lc_b, lk];
+    let b = balance_steps(&labels, 11);
+    assert_eq!(b.rule, BalanceRule::Steps);
+    assert_eq!(b.available, [4, 1, 1]);
+    assert_eq!(b.steps, [7, 3, 2]);
+    assert_eq!(b.indices.len(), 3);
+    assert!(b.indices.contains(&1) && b.indices.contains(&4));
+    assert!(b.indices.windows(2).all(|w| w[0] < w[1]));
+    // Three lane changes of one step each and two lane keeps: the rules part. The LC
+    // samples alone hold 9 LK steps against 3 LC steps, so the step rule keeps them and no
+    // lane keep; the class rule keeps one sample of each class (an RLC, the LLC, an LK).
+    let one = |m| vec![LaneKeep, LaneKeep, LaneKeep, m];
+    let labels = [
+        one(RightLaneChange),
+        one(LeftLaneChange),
+        one(RightLaneChange),
+        vec![LaneKeep; 4],
+        vec![LaneKeep; 4],
+    ];
+    let truths: Vec<GroundTruth> = labels
+        .iter()
+        .map(|l| GroundTruth::new(vec![p(0.0, 0.0); 4]).with_manoeuvres(l.clone()))
+        .collect();
+    let steps = balance_test_set(&truths, BalanceRule::Steps, 0).unwrap();
+    let classes = balance_test_set(&truths, BalanceRule::Classes, 0).unwrap();
+    assert_eq!(steps.indices, [0, 1, 2]);
+    assert_eq!(steps.steps, [9, 2, 1]);
+    // Classes: the smallest class (LLC) has 1 sample, so 1 LK, 1 RLC, 1 LLC.
+    assert_eq!(classes.per_class, 1);
+    assert_eq!(classes.indices.len(), 3);
+    assert!(classes.indices.contains(&1));
+    assert_eq!(
+        classes
+            .indices
+            .iter()
+            .filter(|&&i| labels[i].iter().all(|&m| m == LaneKeep))
+            .count(),
+        1
+    );
+    assert_ne!(steps.indices, classes.indices);
+}
