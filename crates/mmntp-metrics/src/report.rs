@@ -25,6 +25,14 @@ pub struct Report {
     /// under the summary and under Table I.
     #[serde(default)]
     pub notes: Vec<String>,
+    /// The name of the set `evaluations` scored (`"test"`, ...), written as `split` in every
+    /// row of `results.json`; `None` leaves the rows untagged.
+    #[serde(default)]
+    pub split: Option<String>,
+    /// The same models on another split for Table III (the paper's ablation is on the
+    /// validation set), with that split's name; when absent, Table III uses `evaluations`.
+    #[serde(default)]
+    pub ablation: Option<(String, Vec<Evaluation>)>,
 }
 
 /// The files [`Report::write_to_dir`] writes.
@@ -41,7 +49,21 @@ impl Report {
             evaluations,
             balanced: Vec::new(),
             notes: Vec::new(),
+            split: None,
+            ablation: None,
         }
+    }
+
+    /// Names the scored set (see [`Report::split`]).
+    pub fn with_split(mut self, split: &str) -> Self {
+        self.split = Some(split.into());
+        self
+    }
+
+    /// Table III from `evaluations` on the split `split` instead of the main set.
+    pub fn with_ablation(mut self, split: &str, evaluations: Vec<Evaluation>) -> Self {
+        self.ablation = Some((split.into(), evaluations));
+        self
     }
 
     pub fn with_notes(mut self, notes: Vec<String>) -> Self {
@@ -71,7 +93,18 @@ impl Report {
         } else {
             max_acc_table(&self.balanced, true)
         });
-        tables.push(ablation_table(e, Convention::Cumulative));
+        let mut ablation = match &self.ablation {
+            Some((split, on)) => {
+                let mut t = ablation_table(on, Convention::Cumulative);
+                t.title = format!("{} (on the {split} split)", t.title);
+                t
+            }
+            None => ablation_table(e, Convention::Cumulative),
+        };
+        if let (None, Some(split)) = (&self.ablation, &self.split) {
+            ablation.title = format!("{} (on the {split} set)", ablation.title);
+        }
+        tables.push(ablation);
         tables.push(mode_comparison_table(e, Convention::Cumulative));
         if e.iter().any(|e| e.per_manoeuvre.is_some()) {
             let max_n = e.iter().map(|e| e.n_modes).max().unwrap_or(1);
@@ -111,6 +144,14 @@ impl Report {
                 e.model, e.n_samples
             )
         }));
+        if let Some((split, on)) = &self.ablation {
+            lines.extend(on.iter().map(|e| {
+                format!(
+                    "{}: {} samples of the {split} split (Table III)",
+                    e.model, e.n_samples
+                )
+            }));
+        }
         lines.extend(self.notes.iter().cloned());
         lines
     }
@@ -139,9 +180,17 @@ impl Report {
         out
     }
 
+    /// Every number; with [`Report::split`], every row tagged with its split (the main
+    /// set's, or the ablation's for Table III's rows on another split).
     pub fn results(&self) -> Results {
         let mut results = Results::from_evaluations(&self.evaluations);
         results.add_balanced(&self.balanced);
+        if let Some(split) = &self.split {
+            results.tag_split(split);
+        }
+        if let Some((split, on)) = &self.ablation {
+            results.add_ablation(on, split);
+        }
         results
     }
 

@@ -16,7 +16,10 @@
 //! (metrics with one convention), `K` (metrics over all N modes: meanNLL, CollisionRate,
 //! OffroadRate), `sigma` (all but Coverage), `manoeuvre` (rows over all samples),
 //! `test_set` (rows on the test set as given; `"balanced"` marks maxACC on the
-//! manoeuvre-balanced set). A non-finite value is written as `null` and read back as NaN.
+//! manoeuvre-balanced set). `split` names the set a row was computed on (`"test"`, `"val"`
+//! for Table III's rows on the validation split, or what the caller scored, e.g.
+//! `"recordings"`); it is absent only in files written before it existed. A non-finite value
+//! is written as `null` and read back as NaN.
 
 use serde::{Deserialize, Serialize};
 
@@ -65,6 +68,9 @@ pub struct ResultRow {
     pub manoeuvre: Option<Manoeuvre>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub test_set: Option<String>,
+    /// The split (or evaluation set) the row comes from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub split: Option<String>,
     pub n_samples: usize,
 }
 
@@ -98,6 +104,38 @@ impl Results {
         }
     }
 
+    /// Every number of every evaluation, each row tagged with `split`.
+    pub fn from_evaluations_on(evaluations: &[Evaluation], split: &str) -> Self {
+        let mut results = Self::from_evaluations(evaluations);
+        results.tag_split(split);
+        results
+    }
+
+    /// Sets `split` on every row that has none.
+    pub fn tag_split(&mut self, split: &str) {
+        for row in &mut self.rows {
+            row.split.get_or_insert_with(|| split.to_string());
+        }
+    }
+
+    /// Adds Table III's rows (minRMSE-K in both conventions and meanNLL, over all samples)
+    /// of evaluations on another split, tagged with that `split` (e.g. `"val"`).
+    pub fn add_ablation(&mut self, ablation: &[Evaluation], split: &str) {
+        for e in ablation {
+            self.rows.extend(
+                rows_of(e)
+                    .into_iter()
+                    .filter(|r| {
+                        (r.table == MIN_RMSE || r.table == MEAN_NLL) && r.manoeuvre.is_none()
+                    })
+                    .map(|r| ResultRow {
+                        split: Some(split.into()),
+                        ..r
+                    }),
+            );
+        }
+    }
+
     /// Adds the maxACC rows of evaluations on a manoeuvre-balanced set, tagged `balanced`.
     pub fn add_balanced(&mut self, balanced: &[Evaluation]) {
         for e in balanced {
@@ -121,10 +159,28 @@ impl Results {
         Ok(serde_json::from_str(json)?)
     }
 
-    /// The row of `table` (metric) for `model` and `k` over all samples of the given test
-    /// set, and `convention` where the metric has one.
+    /// The split of the first row: the set the report scored (Table III's rows on another
+    /// split come after it).
+    fn main_split(&self) -> Option<&str> {
+        self.rows.first().and_then(|r| r.split.as_deref())
+    }
+
+    /// The row of `table` (metric) for `model` and `k` over all samples of the main set (the
+    /// first row's split, see [`Results::find_in`]), and `convention` where the metric has one.
     pub fn find(
         &self,
+        table: &str,
+        model: &str,
+        k: Option<usize>,
+        convention: Option<Convention>,
+    ) -> Option<&ResultRow> {
+        self.find_in(self.main_split(), table, model, k, convention)
+    }
+
+    /// [`Results::find`] among the rows of `split` (`None`: rows without a split).
+    pub fn find_in(
+        &self,
+        split: Option<&str>,
         table: &str,
         model: &str,
         k: Option<usize>,
@@ -137,6 +193,7 @@ impl Results {
                 && r.convention == convention
                 && r.manoeuvre.is_none()
                 && r.test_set.is_none()
+                && r.split.as_deref() == split
         })
     }
 }
@@ -149,6 +206,7 @@ impl Results {
                 && r.model == model
                 && r.sigma == Some(sigma)
                 && r.test_set.is_none()
+                && r.split.as_deref() == self.main_split()
         })
     }
 }
@@ -178,6 +236,7 @@ impl RowMaker<'_> {
             unit: unit.into(),
             manoeuvre: None,
             test_set: None,
+            split: None,
             n_samples: self.e.n_samples,
         }
     }

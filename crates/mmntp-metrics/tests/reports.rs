@@ -237,6 +237,7 @@ fn non_finite_values_are_written_as_null() {
         unit: "nats".into(),
         manoeuvre: None,
         test_set: None,
+        split: None,
         n_samples: 1,
     };
     let json = Results { rows: vec![row] }.to_json().unwrap();
@@ -269,4 +270,71 @@ fn write_to_dir_writes_three_files_atomically() {
         report.write_to_dir(&missing),
         Err(MetricsError::Io { .. })
     ));
+}
+
+#[test]
+fn table_iii_comes_from_the_ablation_split_and_every_row_names_its_split() {
+    let (evals, _) = models();
+    // The "validation" evaluation: CV at another speed on the first four truths only, so its
+    // numbers differ from the test set's.
+    let (_, truths) = models();
+    let time = TimeGrid::default();
+    let fast: Vec<_> = truths[..4]
+        .iter()
+        .map(|_| constant_velocity(Velocity { lat: 0.0, long: 30.0 }, &time))
+        .collect();
+    let val_evals = vec![evaluate("CV", &fast, &truths[..4], &EvalConfig::default()).unwrap()];
+    let report = Report::new(evals.clone())
+        .with_split("test")
+        .with_ablation("val", val_evals.clone());
+    let table = report
+        .tables()
+        .into_iter()
+        .find(|t| t.id == "table_iii_cumulative")
+        .unwrap();
+    assert!(table.title.contains("on the val split"), "{}", table.title);
+    // Table III holds the validation evaluation's CV numbers, not the test set's.
+    let cv_row = table
+        .rows
+        .iter()
+        .find(|r| r.labels[0] == "minRMSE-1" && r.labels[2] == "CV")
+        .unwrap();
+    let val_cv = val_evals[0].min_rmse(Convention::Cumulative, 1).unwrap();
+    let test_cv = evals[0].min_rmse(Convention::Cumulative, 1).unwrap();
+    assert_eq!(cv_row.values[4], Some(val_cv[4]));
+    assert_ne!(val_cv[4], test_cv[4]);
+    assert!(!table.rows.iter().any(|r| r.labels[2] == "MMnTP-N3"));
+    // results.json: every row says its split; find() answers from the test rows.
+    let results = report.results();
+    assert!(results.rows.iter().all(|r| r.split.is_some()));
+    let val_rows: Vec<_> = results
+        .rows
+        .iter()
+        .filter(|r| r.split.as_deref() == Some("val"))
+        .collect();
+    // CV: minRMSE-1 in two conventions (meanNLL needs covariances).
+    assert_eq!(val_rows.len(), 2);
+    let found = results
+        .find("minRMSE", "CV", Some(1), Some(Convention::Cumulative))
+        .unwrap();
+    assert_eq!(found.split.as_deref(), Some("test"));
+    assert_eq!(found.value, test_cv.to_vec());
+    let on_val = results
+        .find_in(
+            Some("val"),
+            "minRMSE",
+            "CV",
+            Some(1),
+            Some(Convention::Cumulative),
+        )
+        .unwrap();
+    assert_eq!(on_val.value, val_cv.to_vec());
+    // Without an ablation split Table III is on the main set and says so.
+    let plain = Report::new(evals).with_split("test");
+    let t = plain
+        .tables()
+        .into_iter()
+        .find(|t| t.id == "table_iii_cumulative")
+        .unwrap();
+    assert!(t.title.contains("on the test set"), "{}", t.title);
 }
