@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use mmntp_data::{Dataset, Split, WindowConfig, WindowSet};
 use mmntp_metrics::{
-    balance_by_manoeuvre, evaluate, EvalConfig, Evaluation, GroundTruth, LinearBaseline,
-    Prediction, Report,
+    balance_test_set, evaluate, BalanceRule, EvalConfig, Evaluation, GroundTruth, LinearBaseline,
+    PlausibilityModes, Position, Prediction, Report, VehicleBox, VehicleSize,
 };
 use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
 
@@ -19,15 +19,16 @@ use crate::train::{run_name, write_atomic};
 #[derive(Args, Debug)]
 #[command(after_help = "\
 Prints Table I (minRMSE-K, both conventions), Table II (maxACC-K on a test set balanced by \
-manoeuvre), Table III (ablation over N: minRMSE-K and meanNLL), Table IV (minRMSE-1..3, div_2, \
+manoeuvre, --balance), Table III (ablation over N: minRMSE-K and meanNLL; on the validation \
+split with --data, as the paper), Table IV (minRMSE-1..3, div_2, \
 div_3, CollisionRate, OffroadRate), the per-manoeuvre breakdown, minADE/minFDE and the Coverage \
 table (calibration of the most probable mode). CV (from the recorded velocity where the format \
 has one) and, with --baseline, Linear are scored beside the checkpoints. With --out: tables.txt, \
-tables.md and results.json. Model names come from the run.json beside each checkpoint \
+tables.md and results.json (every row with \"split\": test, val or recordings). Model names come from the run.json beside each checkpoint \
 (`mmntp train --name`), else from its configuration (MMnTP-N6, MMnTP-MTP-N3, ...).
 
-What is scored: --data DIR scores the dataset's test split; --format F INPUT... scores every \
-window of those recordings (every track with 8 s, no split, no balancing), read as `mmntp \
+What is scored: --data DIR scores the dataset's test split, and its validation split for Table \
+III; --format F INPUT... scores every window of those recordings (every track with 8 s, no split, no balancing), read as `mmntp \
 prepare` reads them. Either way each model's inputs are the windows' raw features normalised \
 with the statistics stored in its checkpoint (those of its own training split), never the \
 dataset's, so a model is scored on data from other recordings as it would predict them.")]
@@ -73,9 +74,74 @@ pub struct EvaluateArgs {
     /// Seed of the manoeuvre-balanced subset for maxACC.
     #[arg(long, default_value_t = 42)]
     balance_seed: u64,
+    /// How Table II's test set is balanced: `steps` (every lane-change window plus lane-keep
+    /// windows until LK steps = LC steps, the reference's rule, the one that balances
+    /// training) or `classes` (as many windows of each class, a window's class being its
+    /// first predicted lane change, else LK).
+    #[arg(long, value_enum, default_value_t = BalanceArg::Steps)]
+    balance: BalanceArg,
+    /// The modes CollisionRate and OffroadRate count: the 3 most probable (the reference's
+    /// choice) or all N (the paper's words).
+    #[arg(long, value_enum, default_value_t = PlausibilityArg::Top3)]
+    plausibility_modes: PlausibilityArg,
     /// Threads for inference.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+}
+
+/// `evaluate --balance`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BalanceArg {
+    Steps,
+    Classes,
+}
+
+impl BalanceArg {
+    pub fn rule(self) -> BalanceRule {
+        match self {
+            BalanceArg::Steps => BalanceRule::Steps,
+            BalanceArg::Classes => BalanceRule::Classes,
+        }
+    }
+}
+
+/// `evaluate --plausibility-modes`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlausibilityArg {
+    #[value(name = "top-3")]
+    Top3,
+    All,
+}
+
+/// Window `w`'s ground truth with every vehicle of the recording around it as the collision
+/// check's obstacles (see `mmntp_data::scene`), instead of the eight SVs a dataset stores.
+fn truth_in_scene(
+    scene: &mmntp_data::scene::SceneIndex<'_>,
+    windows: &WindowSet,
+    w: usize,
+) -> Result<GroundTruth, String> {
+    let truth = glue::ground_truth(windows, w)?;
+    let Some(boxes) = scene.boxes(windows, w) else {
+        return Ok(truth);
+    };
+    let boxes = boxes
+        .into_iter()
+        .map(|step| {
+            step.into_iter()
+                .map(|b| {
+                    VehicleBox::new(
+                        Position::new(f64::from(b[0]), f64::from(b[1])),
+                        VehicleSize::new(f64::from(b[2]), f64::from(b[3])),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let size = VehicleSize::new(
+        f64::from(windows.tv_length[w]),
+        f64::from(windows.tv_width[w]),
+    );
+    Ok(truth.with_surrounding(size, boxes))
 }
 
 /// Predictions of a checkpoint on windows `indices`, in batches: the windows' raw inputs
@@ -110,18 +176,38 @@ pub fn load_for(path: &Path, windows: &WindowSet) -> Result<Checkpoint, String> 
     Ok(ckpt)
 }
 
-/// The windows to score and a line saying what they are.
-fn scored_windows(args: &EvaluateArgs) -> Result<(WindowSet, String), String> {
+/// What is scored: the windows, their split's name in results.json, a line saying what they
+/// are, and the validation split for Table III where there is one.
+struct Scored {
+    windows: WindowSet,
+    split: &'static str,
+    what: String,
+    validation: Option<WindowSet>,
+    /// The recordings the windows were cut from, where they are at hand (`--format`): the
+    /// collision check then sees every vehicle, not only the eight SVs.
+    recordings: Option<Vec<mmntp_data::Recording>>,
+}
+
+/// The windows to score.
+fn scored_windows(args: &EvaluateArgs) -> Result<Scored, String> {
     match (&args.data, args.format) {
         (Some(dir), None) => {
-            let dataset = Dataset::load_splits(dir, &[Split::Test]).map_err(|e| e.to_string())?;
+            let dataset =
+                Dataset::load_splits(dir, &[Split::Test, Split::Val]).map_err(|e| e.to_string())?;
             if dataset.test.is_empty() {
                 return Err(format!(
                     "{}: the test split holds no windows",
                     dir.display()
                 ));
             }
-            Ok((dataset.test, format!("test split of {}", dir.display())))
+            let validation = (!dataset.val.is_empty()).then_some(dataset.val);
+            Ok(Scored {
+                windows: dataset.test,
+                split: "test",
+                what: format!("test split of {}", dir.display()),
+                validation,
+                recordings: None,
+            })
         }
         (None, Some(format)) => {
             let options = ReadOptions {
@@ -151,10 +237,13 @@ fn scored_windows(args: &EvaluateArgs) -> Result<(WindowSet, String), String> {
             } else {
                 inputs.join(", ")
             };
-            Ok((
+            Ok(Scored {
                 windows,
-                format!("every window of {} recordings ({shown})", recordings.len()),
-            ))
+                split: "recordings",
+                what: format!("every window of {} recordings ({shown})", recordings.len()),
+                validation: None,
+                recordings: Some(recordings),
+            })
         }
         _ => Err("give either --data DIR or --format FORMAT INPUT...".into()),
     }
@@ -212,8 +301,8 @@ fn label_rows(json: &str, set: &str) -> Result<String, String> {
 }
 
 pub fn run(args: &EvaluateArgs) -> Result<(), String> {
-    let (windows, what) = scored_windows(args)?;
-    let test = &windows;
+    let scored = scored_windows(args)?;
+    let (test, what) = (&scored.windows, scored.what.clone());
     // Load every checkpoint before the slow part so a bad path fails at once.
     let mut models = Vec::new();
     for path in &args.checkpoint {
@@ -236,12 +325,29 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     }
     let baselines = load_baselines(&args.baseline, test)?;
     let indices = glue::subset(test.len(), args.max_samples);
+    let scene = match &scored.recordings {
+        Some(recordings) => Some(
+            mmntp_data::scene::SceneIndex::new(recordings, &WindowConfig::default())
+                .map_err(|e| e.to_string())?,
+        ),
+        None => None,
+    };
     let truths: Vec<GroundTruth> = indices
         .iter()
-        .map(|&w| glue::ground_truth(test, w))
+        .map(|&w| match &scene {
+            Some(scene) => truth_in_scene(scene, test, w),
+            None => glue::ground_truth(test, w),
+        })
         .collect::<Result<_, _>>()?;
-    let config = EvalConfig::default();
-    let balanced = balance_by_manoeuvre(&truths, args.balance_seed).map_err(|e| e.to_string())?;
+    let config = EvalConfig {
+        plausibility_modes: match args.plausibility_modes {
+            PlausibilityArg::Top3 => PlausibilityModes::REFERENCE,
+            PlausibilityArg::All => PlausibilityModes::All,
+        },
+        ..EvalConfig::default()
+    };
+    let balanced = balance_test_set(&truths, args.balance.rule(), args.balance_seed)
+        .map_err(|e| e.to_string())?;
     let balanced_truths = balanced.select(&truths);
     let cv: Vec<Prediction> = indices
         .iter()
@@ -253,6 +359,36 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
             .map_err(|e| format!("{name}: {e}"))?;
         Ok((all, bal))
     };
+    // Table III on the validation split (the paper's "validation set of highD"), where the
+    // dataset has one: every model again on its windows.
+    let validation = match &scored.validation {
+        Some(val) => {
+            let val_indices = glue::subset(val.len(), args.max_samples);
+            let val_truths: Vec<GroundTruth> = val_indices
+                .iter()
+                .map(|&w| glue::ground_truth(val, w))
+                .collect::<Result<_, _>>()?;
+            Some((val, val_indices, val_truths))
+        }
+        None => None,
+    };
+    let mut ablation = Vec::new();
+    let mut score_val = |name: &str, preds: &[Prediction]| -> Result<(), String> {
+        if let Some((_, _, val_truths)) = &validation {
+            ablation.push(
+                evaluate(name, preds, val_truths, &config)
+                    .map_err(|e| format!("{name} on the validation split: {e}"))?,
+            );
+        }
+        Ok(())
+    };
+    if let Some((val, val_indices, _)) = &validation {
+        let cv: Vec<Prediction> = val_indices
+            .iter()
+            .map(|&w| glue::constant_velocity(val, w))
+            .collect();
+        score_val("CV", &cv)?;
+    }
     let (cv_all, cv_bal) = score("CV", &cv)?;
     let mut evaluations = vec![cv_all];
     let mut balanced_evals = vec![cv_bal];
@@ -267,6 +403,14 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         evaluations.push(all);
         balanced_evals.push(bal);
         notes.push(linear_note(name, baseline));
+        if let Some((val, val_indices, _)) = &validation {
+            let preds = val_indices
+                .iter()
+                .map(|&w| glue::linear_prediction(baseline, val, w))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+            score_val(name, &preds)?;
+        }
     }
     for (name, ckpt) in &models {
         let started = std::time::Instant::now();
@@ -283,19 +427,53 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         let (all, bal) = score(name, &preds)?;
         evaluations.push(all);
         balanced_evals.push(bal);
+        if let Some((val, val_indices, _)) = &validation {
+            let preds = predict_windows(ckpt, val, val_indices, args.threads)?
+                .iter()
+                .map(|p| glue::metrics_prediction(p, &ckpt.normalisation))
+                .collect::<Result<Vec<_>, _>>()?;
+            score_val(name, &preds)?;
+        }
     }
-    let report = Report::new(evaluations)
+    notes.push(if scene.is_some() {
+        format!(
+            "CollisionRate: against every vehicle of the recording present at each predicted \
+             step (within {} m along the road of the target's true position)",
+            mmntp_data::scene::SCENE_RANGE_M
+        )
+    } else {
+        "CollisionRate: against the eight surrounding vehicles chosen at the last observed \
+         step (a dataset stores no other vehicles; `--format` scores against every vehicle)"
+            .into()
+    });
+    match (&args.data, &validation) {
+        (Some(_), None) => notes.push(
+            "Table III is on the test split: the dataset's validation split holds no windows"
+                .into(),
+        ),
+        (None, _) => notes.push(
+            "Table III is on the scored recordings (they have no split; the paper's ablation \
+             is on a validation split)"
+                .into(),
+        ),
+        _ => {}
+    }
+    let mut report = Report::new(evaluations)
         .with_balanced(balanced_evals)
-        .with_notes(notes);
+        .with_notes(notes)
+        .with_split(scored.split);
+    if validation.is_some() {
+        report = report.with_ablation("val", ablation);
+    }
     let heading = match &args.set {
         Some(set) => format!("set {set}: {what}"),
         None => what,
     };
     let text = format!(
-        "{heading}: {} windows ({} in the manoeuvre-balanced subset: {} per class)\n\n{}",
+        "{heading}: {} windows ({} in the subset for Table II, {})\n\n{}",
         indices.len(),
         balanced.indices.len(),
-        balanced.per_class,
+        balanced.describe(),
         report.render_text()
     );
     if args.json.as_deref() == Some(Path::new("-")) {

@@ -19,6 +19,7 @@ pub mod neighbours;
 pub mod ngsim;
 pub mod npz;
 pub mod recording;
+pub mod scene;
 pub mod source;
 pub mod split;
 pub mod store;

@@ -326,7 +326,17 @@ mod tests {
         // Recording 0: largest id 10, so train ids <= 7, val id 8, test ids 9 and 10.
         // Recording 1: largest id 25 (a vehicle too short for a window, not among the keys):
         // round(17.5) = 18 and round(20.0) = 20.
-        let keys = [(0, 1), (0, 7), (0, 8), (0, 9), (0, 10), (1, 18), (1, 19), (1, 20), (1, 21)];
+        let keys = [
+            (0, 1),
+            (0, 7),
+            (0, 8),
+            (0, 9),
+            (0, 10),
+            (1, 18),
+            (1, 19),
+            (1, 20),
+            (1, 21),
+        ];
         let config = SplitConfig {
             method: SplitMethod::CsLstm,
             ..SplitConfig::default()

@@ -91,6 +91,42 @@ impl ModeChoice {
     }
 }
 
+/// Which modes CollisionRate and OffroadRate count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlausibilityModes {
+    /// The `K` most probable modes (all of them when a model has fewer); the reference
+    /// (TrajPredVis) counts the top 3.
+    Top(usize),
+    /// Every mode (the paper's words: "averaged over all modes").
+    All,
+}
+
+impl PlausibilityModes {
+    /// The reference's choice, the default.
+    pub const REFERENCE: PlausibilityModes = PlausibilityModes::Top(3);
+
+    /// How many of `n_modes` modes are counted.
+    pub fn count(self, n_modes: usize) -> usize {
+        match self {
+            PlausibilityModes::Top(k) => k.clamp(1, n_modes.max(1)),
+            PlausibilityModes::All => n_modes,
+        }
+    }
+
+    /// A phrase for the tables: "the 3 most probable modes", "all modes".
+    pub fn describe(self) -> String {
+        match self {
+            PlausibilityModes::Top(k) => format!("the {k} most probable modes"),
+            PlausibilityModes::All => "all modes".into(),
+        }
+    }
+
+    fn all() -> Self {
+        PlausibilityModes::All
+    }
+}
+
 /// What to compute: the time grid, the horizons and the thresholds. Deserialising fills
 /// absent fields from [`Default`], so a config file need only name what it changes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -104,6 +140,10 @@ pub struct EvalConfig {
     /// div_K overlap thresholds (default 2 m lateral, 5 m longitudinal).
     pub overlap: OverlapThresholds,
     pub mode_choice: ModeChoice,
+    /// The modes CollisionRate and OffroadRate count (default: the top 3, as the reference;
+    /// absent in a serialised config: all, what was computed before the choice existed).
+    #[serde(default = "PlausibilityModes::all")]
+    pub plausibility_modes: PlausibilityModes,
 }
 
 impl Default for EvalConfig {
@@ -114,6 +154,7 @@ impl Default for EvalConfig {
             miss_threshold_m: 2.0,
             overlap: OverlapThresholds::default(),
             mode_choice: ModeChoice::PerHorizon,
+            plausibility_modes: PlausibilityModes::REFERENCE,
         }
     }
 }
@@ -235,9 +276,10 @@ pub struct Evaluation {
     pub max_acc: Option<Vec<f64>>,
     /// Indexed `[K - 2][horizon index]` for K = 2..=N, positions at the horizon step.
     pub div: Vec<Vec<f64>>,
-    /// Per horizon: fraction of all modes of all samples colliding at some step up to it.
+    /// Per horizon: fraction of the counted modes ([`EvalConfig::plausibility_modes`]) of
+    /// all samples colliding at some step up to it.
     pub collision_rate: Option<Vec<f64>>,
-    /// Per horizon: fraction of all modes leaving the road at some step up to it.
+    /// Per horizon: fraction of the counted modes leaving the road at some step up to it.
     pub offroad_rate: Option<Vec<f64>>,
     /// LK, RLC, LLC in that order; `None` without true manoeuvre labels.
     pub per_manoeuvre: Option<Vec<ClassMetrics>>,
@@ -505,13 +547,14 @@ fn score_sample(
             }
         }
     };
+    let counted = &ranked[..ctx.config.plausibility_modes.count(ranked.len())];
     if ctx.available.collision() {
-        for mode in &prediction.modes {
+        for mode in counted {
             count_by_horizon(first_collision_step(mode, truth), &mut sums.collided);
         }
     }
     if let (true, Some(road)) = (ctx.available.offroad(), &truth.road) {
-        for mode in &prediction.modes {
+        for mode in counted {
             count_by_horizon(first_offroad_step(mode, road), &mut sums.offroad);
         }
     }
@@ -592,11 +635,9 @@ pub fn evaluate(
         .all
         .finish(n_modes, hs)
         .ok_or(MetricsError::NoSamples)?;
+    let counted = config.plausibility_modes.count(n_modes) as f64;
     let rate = |counts: &[usize]| -> Vec<f64> {
-        counts
-            .iter()
-            .map(|&c| c as f64 / (n * n_modes as f64))
-            .collect()
+        counts.iter().map(|&c| c as f64 / (n * counted)).collect()
     };
     Ok(Evaluation {
         model: model.into(),

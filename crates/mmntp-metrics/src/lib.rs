@@ -54,7 +54,8 @@ pub use baseline::{constant_velocity, constant_velocity_from_displacement};
 pub use error::{Location, MetricsError, Result};
 pub use evaluation::{
     evaluate, ClassMetrics, Convention, Coverage, DisplacementMetrics, EvalConfig, Evaluation,
-    ModeChoice, CALIBRATED_1_SIGMA, CALIBRATED_2_SIGMA, CALIBRATED_MEDIAN_MAHALANOBIS_SQ,
+    ModeChoice, PlausibilityModes, CALIBRATED_1_SIGMA, CALIBRATED_2_SIGMA,
+    CALIBRATED_MEDIAN_MAHALANOBIS_SQ,
 };
 pub use linear::{
     HistoryInput, LambdaScore, LinearBaseline, LinearLayout, LinearSample, LinearWindow,

@@ -13,8 +13,8 @@
 //! give the share of true positions inside the most probable mode's `sigma`-ellipse at the
 //! horizons 1, 3 and 5 s (those evaluated), `medianMahalanobisSq` the median squared
 //! Mahalanobis distance there (see [`Coverage`](crate::Coverage)). Absent keys: `convention`
-//! (metrics with one convention), `K` (metrics over all N modes: meanNLL, CollisionRate,
-//! OffroadRate), `sigma` (all but Coverage), `manoeuvre` (rows over all samples),
+//! (metrics with one convention), `K` (metrics over a fixed set of modes: meanNLL over all N,
+//! CollisionRate and OffroadRate over the configured ones), `sigma` (all but Coverage), `manoeuvre` (rows over all samples),
 //! `test_set` (rows on the test set as given; `"balanced"` marks maxACC on the
 //! manoeuvre-balanced set). `split` names the set a row was computed on (`"test"`, `"val"`
 //! for Table III's rows on the validation split, or what the caller scored, e.g.

@@ -253,7 +253,9 @@ pub fn ablation_table(evaluations: &[Evaluation], convention: Convention) -> Tab
 }
 
 /// Table IV: MMP vs MTP training at the last horizon: minRMSE-1..3 (m), div_2, div_3, and
-/// CollisionRate and OffroadRate (% of all modes, over every step up to that horizon).
+/// CollisionRate and OffroadRate (% of the modes each evaluation's
+/// [`EvalConfig::plausibility_modes`](crate::EvalConfig) counts, the top 3 by default, over
+/// every step up to that horizon).
 pub fn mode_comparison_table(evaluations: &[Evaluation], convention: Convention) -> Table {
     let last_h = horizons(evaluations).last().copied().unwrap_or(0.0);
     let rows = evaluations
@@ -289,7 +291,17 @@ pub fn mode_comparison_table(evaluations: &[Evaluation], convention: Convention)
         ],
         rows,
         decimals: 2,
-        notes: vec![],
+        notes: evaluations
+            .first()
+            .map(|e| {
+                format!(
+                    "CollisionRate and OffroadRate: share of {} of every sample that collide \
+                     or leave the road at some step up to {last_h} s",
+                    e.config.plausibility_modes.describe()
+                )
+            })
+            .into_iter()
+            .collect(),
     }
 }
 

@@ -614,3 +614,47 @@ fn step_balancing_keeps_every_lane_change_and_lane_keeps_until_the_steps_match()
     );
     assert_ne!(steps.indices, classes.indices);
 }
+
+#[test]
+fn collision_and_offroad_count_the_top_3_modes_by_default_or_all_on_request() {
+    // TV 4 m x 2 m, SV 6 m x 2 m at (0, 10); a mode at (0, 10) collides, one at (0, 0) does
+    // not. Road [-2, 2]: a mode at lat 3.5 is off the road.
+    // Sample 1: probabilities 0.4, 0.3, 0.2, 0.1; only the least probable collides and only
+    // the third leaves the road. Sample 2: only the most probable collides; none leaves.
+    // Top 3: collisions (0 + 1) / (2 * 3) = 1/6, off-road (1 + 0) / 6 = 1/6.
+    // All 4: collisions (1 + 1) / (2 * 4) = 1/4, off-road 1 / 8.
+    let tv = VehicleSize::new(4.0, 2.0);
+    let sv = VehicleBox::new(p(0.0, 10.0), VehicleSize::new(6.0, 2.0));
+    let s1 = Prediction::new(vec![
+        mode(0.4, &[(0.0, 0.0)]),
+        mode(0.3, &[(0.0, 0.0)]),
+        mode(0.2, &[(3.5, 0.0)]),
+        mode(0.1, &[(0.0, 10.0)]),
+    ]);
+    let s2 = Prediction::new(vec![
+        mode(0.1, &[(0.0, 0.0)]),
+        mode(0.4, &[(0.0, 10.0)]),
+        mode(0.3, &[(0.0, 0.0)]),
+        mode(0.2, &[(0.0, 0.0)]),
+    ]);
+    let truth = GroundTruth::new(vec![p(0.0, 0.0)])
+        .with_surrounding(tv, vec![vec![sv]])
+        .with_road(RoadBounds::Constant(LateralBounds::new(-2.0, 2.0)));
+    let truths = [truth.clone(), truth];
+    let preds = [s1, s2];
+    let top3 = evaluate("m", &preds, &truths, &config(1)).unwrap();
+    assert_eq!(
+        top3.config.plausibility_modes,
+        PlausibilityModes::Top(3),
+        "the reference's top 3 is the default"
+    );
+    assert_abs_diff_eq!(top3.collision_rate.unwrap()[0], 1.0 / 6.0, epsilon = EPS);
+    assert_abs_diff_eq!(top3.offroad_rate.unwrap()[0], 1.0 / 6.0, epsilon = EPS);
+    let all_config = EvalConfig {
+        plausibility_modes: PlausibilityModes::All,
+        ..config(1)
+    };
+    let all = evaluate("m", &preds, &truths, &all_config).unwrap();
+    assert_abs_diff_eq!(all.collision_rate.unwrap()[0], 0.25, epsilon = EPS);
+    assert_abs_diff_eq!(all.offroad_rate.unwrap()[0], 0.125, epsilon = EPS);
+}

@@ -281,7 +281,15 @@ fn table_iii_comes_from_the_ablation_split_and_every_row_names_its_split() {
     let time = TimeGrid::default();
     let fast: Vec<_> = truths[..4]
         .iter()
-        .map(|_| constant_velocity(Velocity { lat: 0.0, long: 30.0 }, &time))
+        .map(|_| {
+            constant_velocity(
+                Velocity {
+                    lat: 0.0,
+                    long: 30.0,
+                },
+                &time,
+            )
+        })
         .collect();
     let val_evals = vec![evaluate("CV", &fast, &truths[..4], &EvalConfig::default()).unwrap()];
     let report = Report::new(evals.clone())
