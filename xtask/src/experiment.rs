@@ -125,7 +125,9 @@ The simulated default is prepared with `mmntp prepare --no-balance`: the synthet
 changes lanes so often that the lane-change windows alone hold as many LK steps as LC steps,
 so the SPEC's balancing (item 1.2.10) would keep no pure lane-keep window and the model would
 predict a lane change for nearly every vehicle of the (unbalanced) test split. Real data
-(--data) keeps the SPEC's balancing.";
+(--data) keeps the SPEC's balancing. The simulated default is split by shuffled tracks
+(`--split tracks`); real data gets `prepare`'s default, the paper's CS-LSTM split (by vehicle
+id per recording) for highD and NGSIM. Table III is computed on the validation split.";
 
 /// Settings for the short CPU runs; the reasons are in [`HELP`] and in the file itself, which
 /// sits beside the results.
@@ -218,9 +220,12 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
             let mut prepare = vec![
                 "prepare", "--format", &format, &input, "--out", &dataset, "--seed", &o.seed,
             ];
-            // See HELP: balancing keeps no lane-keep window of the synthetic highway.
+            // See HELP: balancing keeps no lane-keep window of the synthetic highway. Real
+            // data gets `prepare`'s default split (the paper's CS-LSTM split for highD and
+            // NGSIM); the synthetic highway, which the paper never used, keeps the track
+            // split its recorded runs were made with.
             if o.data.is_none() {
-                prepare.push("--no-balance");
+                prepare.extend_from_slice(&["--no-balance", "--split", "tracks"]);
             }
             mmntp(&prepare)?;
             dataset

@@ -215,6 +215,28 @@ fn simulate_inspect_prepare_a_tiny_highway() {
     assert_ok(&output);
     let dataset = Dataset::load(&dataset_dir).expect("the dataset directory loads");
     assert_eq!(dataset.config.split.seed, 3);
+    // highD's default split is the paper's (CS-LSTM, by vehicle id); --split tracks is the
+    // reference's shuffle, which puts some high id in train.
+    assert_eq!(
+        dataset.config.split.method,
+        mmntp_data::SplitMethod::CsLstm
+    );
+    let max_train_id = |d: &Dataset| d.train.track_id.iter().copied().max().unwrap();
+    assert!(max_train_id(&dataset) < dataset.test.track_id.iter().copied().min().unwrap());
+    let tracks_dir = tmp.path().join("tracks");
+    assert_ok(&mmntp(&[
+        "prepare",
+        "--format",
+        "highd",
+        s(&highd),
+        "--out",
+        s(&tracks_dir),
+        "--split",
+        "tracks",
+    ]));
+    let tracks = Dataset::load(&tracks_dir).unwrap();
+    assert_eq!(tracks.config.split.method, mmntp_data::SplitMethod::Tracks);
+    assert!(tracks.test.track_id.iter().any(|&id| id < max_train_id(&dataset)));
     assert_eq!(dataset.recordings, vec!["01".to_string()]);
     assert!(!dataset.train.is_empty() && !dataset.test.is_empty());
     let printed = stdout(&output);

@@ -191,6 +191,40 @@ fn evaluate_prints_and_writes_every_table_with_every_model() {
         !has("meanNLL", "CV"),
         "CV has no covariances, so no meanNLL"
     );
+    // Every row names its split; Table III's rows come from the validation split, as in
+    // the paper, with as many samples as the val split has (up to --max-samples).
+    let dataset = mmntp_data::Dataset::load(&f.dataset).unwrap();
+    for row in rows {
+        let split = row["split"].as_str().unwrap_or_else(|| panic!("no split: {row}"));
+        assert!(["test", "val"].contains(&split), "{row}");
+        if split == "val" {
+            assert!(["minRMSE", "meanNLL"].contains(&row["table"].as_str().unwrap()));
+            assert_eq!(row["n_samples"], dataset.val.len().min(150));
+        } else {
+            assert_eq!(row["n_samples"], dataset.test.len().min(150), "{row}");
+        }
+    }
+    let cv_rmse = |split: &str| {
+        rows.iter()
+            .find(|r| {
+                r["split"] == split
+                    && r["table"] == "minRMSE"
+                    && r["model"] == "CV"
+                    && r["convention"] == "cumulative"
+            })
+            .map(|r| r["value"].clone())
+            .unwrap()
+    };
+    assert_ne!(cv_rmse("val"), cv_rmse("test"));
+    assert!(has("meanNLL", "Tiny-N3"));
+    let table_iii = text.split("Table III").nth(1).unwrap();
+    assert!(
+        table_iii.lines().next().unwrap().contains("on the val split"),
+        "{}",
+        table_iii.lines().next().unwrap()
+    );
+    // Table II's set is balanced by the reference's step rule by default.
+    assert!(text.contains("manoeuvre-balanced by steps"), "{text}");
 }
 
 #[test]
