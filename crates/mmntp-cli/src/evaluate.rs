@@ -68,7 +68,8 @@ pub struct EvaluateArgs {
     /// Also write results.json here.
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Score at most this many test windows (evenly spaced).
+    /// Score at most this many windows (evenly spaced) of the test split, and as many of
+    /// the validation split for Table III.
     #[arg(long)]
     max_samples: Option<usize>,
     /// Seed of the manoeuvre-balanced subset for maxACC.
