@@ -462,7 +462,8 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     let mut report = Report::new(evaluations)
         .with_balanced(balanced_evals)
         .with_notes(notes)
-        .with_split(scored.split);
+        .with_split(scored.split)
+        .with_balance_rule(balanced.describe());
     if validation.is_some() {
         report = report.with_ablation("val", ablation);
     }

@@ -217,10 +217,7 @@ fn simulate_inspect_prepare_a_tiny_highway() {
     assert_eq!(dataset.config.split.seed, 3);
     // highD's default split is the paper's (CS-LSTM, by vehicle id); --split tracks is the
     // reference's shuffle, which puts some high id in train.
-    assert_eq!(
-        dataset.config.split.method,
-        mmntp_data::SplitMethod::CsLstm
-    );
+    assert_eq!(dataset.config.split.method, mmntp_data::SplitMethod::CsLstm);
     let max_train_id = |d: &Dataset| d.train.track_id.iter().copied().max().unwrap();
     assert!(max_train_id(&dataset) < dataset.test.track_id.iter().copied().min().unwrap());
     let tracks_dir = tmp.path().join("tracks");
@@ -236,7 +233,11 @@ fn simulate_inspect_prepare_a_tiny_highway() {
     ]));
     let tracks = Dataset::load(&tracks_dir).unwrap();
     assert_eq!(tracks.config.split.method, mmntp_data::SplitMethod::Tracks);
-    assert!(tracks.test.track_id.iter().any(|&id| id < max_train_id(&dataset)));
+    assert!(tracks
+        .test
+        .track_id
+        .iter()
+        .any(|&id| id < max_train_id(&dataset)));
     assert_eq!(dataset.recordings, vec!["01".to_string()]);
     assert!(!dataset.train.is_empty() && !dataset.test.is_empty());
     let printed = stdout(&output);

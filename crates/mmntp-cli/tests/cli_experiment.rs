@@ -195,7 +195,9 @@ fn evaluate_prints_and_writes_every_table_with_every_model() {
     // the paper, with as many samples as the val split has (up to --max-samples).
     let dataset = mmntp_data::Dataset::load(&f.dataset).unwrap();
     for row in rows {
-        let split = row["split"].as_str().unwrap_or_else(|| panic!("no split: {row}"));
+        let split = row["split"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no split: {row}"));
         assert!(["test", "val"].contains(&split), "{row}");
         if split == "val" {
             assert!(["minRMSE", "meanNLL"].contains(&row["table"].as_str().unwrap()));
@@ -219,7 +221,11 @@ fn evaluate_prints_and_writes_every_table_with_every_model() {
     assert!(has("meanNLL", "Tiny-N3"));
     let table_iii = text.split("Table III").nth(1).unwrap();
     assert!(
-        table_iii.lines().next().unwrap().contains("on the val split"),
+        table_iii
+            .lines()
+            .next()
+            .unwrap()
+            .contains("on the val split"),
         "{}",
         table_iii.lines().next().unwrap()
     );

@@ -33,6 +33,10 @@ pub struct Report {
     /// validation set), with that split's name; when absent, Table III uses `evaluations`.
     #[serde(default)]
     pub ablation: Option<(String, Vec<Evaluation>)>,
+    /// How the balanced set was made ([`BalancedSubset::describe`](crate::BalancedSubset)),
+    /// shown under Table II.
+    #[serde(default)]
+    pub balance_rule: Option<String>,
 }
 
 /// The files [`Report::write_to_dir`] writes.
@@ -51,7 +55,14 @@ impl Report {
             notes: Vec::new(),
             split: None,
             ablation: None,
+            balance_rule: None,
         }
+    }
+
+    /// Says under Table II how its balanced set was made.
+    pub fn with_balance_rule(mut self, rule: String) -> Self {
+        self.balance_rule = Some(rule);
+        self
     }
 
     /// Names the scored set (see [`Report::split`]).
@@ -88,11 +99,15 @@ impl Report {
         for t in &mut tables {
             t.notes.extend(self.notes.iter().cloned());
         }
-        tables.push(if self.balanced.is_empty() {
+        let mut table_ii = if self.balanced.is_empty() {
             max_acc_table(e, false)
         } else {
             max_acc_table(&self.balanced, true)
-        });
+        };
+        if let (false, Some(rule)) = (self.balanced.is_empty(), &self.balance_rule) {
+            table_ii.notes.push(rule.clone());
+        }
+        tables.push(table_ii);
         let mut ablation = match &self.ablation {
             Some((split, on)) => {
                 let mut t = ablation_table(on, Convention::Cumulative);

@@ -194,7 +194,7 @@ pub fn max_acc_table(evaluations: &[Evaluation], balanced: bool) -> Table {
         })
         .collect();
     let notes = if balanced {
-        vec!["evaluated on a test set balanced by manoeuvre class".into()]
+        vec!["evaluated on a test set balanced by manoeuvre".into()]
     } else {
         vec!["test set NOT balanced by manoeuvre: lane keeping dominates these accuracies".into()]
     };
