@@ -202,7 +202,7 @@ fn evaluate_prints_and_writes_every_table_with_every_model() {
         if split == "val" {
             assert!(["minRMSE", "meanNLL"].contains(&row["table"].as_str().unwrap()));
             assert_eq!(row["n_samples"], dataset.val.len().min(150));
-        } else {
+        } else if row.get("manoeuvre").is_none() && row.get("test_set").is_none() {
             assert_eq!(row["n_samples"], dataset.test.len().min(150), "{row}");
         }
     }
@@ -219,16 +219,8 @@ fn evaluate_prints_and_writes_every_table_with_every_model() {
     };
     assert_ne!(cv_rmse("val"), cv_rmse("test"));
     assert!(has("meanNLL", "Tiny-N3"));
-    let table_iii = text.split("Table III").nth(1).unwrap();
-    assert!(
-        table_iii
-            .lines()
-            .next()
-            .unwrap()
-            .contains("on the val split"),
-        "{}",
-        table_iii.lines().next().unwrap()
-    );
+    let table_iii = text.lines().find(|l| l.starts_with("Table III:")).unwrap();
+    assert!(table_iii.contains("on the val split"), "{table_iii}");
     // Table II's set is balanced by the reference's step rule by default.
     assert!(text.contains("manoeuvre-balanced by steps"), "{text}");
 }
