@@ -64,10 +64,10 @@ fn scene_boxes_hold_every_vehicle_present_not_only_the_eight_svs() {
     assert_eq!(boxes[10].len(), 2);
     assert!(!boxes[10].iter().any(|b| b[0] > 10.0));
     // The eight-SV boxes of the same window hold vehicle 2 only, at the same place.
-    for t in 0..25 {
+    for (t, step) in boxes.iter().enumerate() {
         let svs: Vec<[f32; 4]> = (0..8).filter_map(|s| windows.sv_box(w, t, s)).collect();
         assert_eq!(svs.len(), 1);
-        assert!(has(&boxes[t], svs[0]), "step {t}: {:?}", svs[0]);
+        assert!(has(step, svs[0]), "step {t}: {:?}", svs[0]);
     }
 }
 
