@@ -46,12 +46,16 @@ pub mod tables;
 pub mod types;
 pub mod validate;
 
-pub use balance::{balance_by_manoeuvre, balance_classes, BalancedSubset};
+pub use balance::{
+    balance_by_manoeuvre, balance_classes, balance_steps, balance_test_set, BalanceRule,
+    BalancedSubset,
+};
 pub use baseline::{constant_velocity, constant_velocity_from_displacement};
 pub use error::{Location, MetricsError, Result};
 pub use evaluation::{
     evaluate, ClassMetrics, Convention, Coverage, DisplacementMetrics, EvalConfig, Evaluation,
-    ModeChoice, CALIBRATED_1_SIGMA, CALIBRATED_2_SIGMA, CALIBRATED_MEDIAN_MAHALANOBIS_SQ,
+    ModeChoice, PlausibilityModes, CALIBRATED_1_SIGMA, CALIBRATED_2_SIGMA,
+    CALIBRATED_MEDIAN_MAHALANOBIS_SQ,
 };
 pub use linear::{
     HistoryInput, LambdaScore, LinearBaseline, LinearLayout, LinearSample, LinearWindow,
