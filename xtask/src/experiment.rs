@@ -1,6 +1,7 @@
 //! `cargo xtask train-and-evaluate`: the paper's experiment end to end through the `mmntp` CLI.
 //!
-//! simulate (or read real data) -> prepare -> train N = 1, 3, 6 and the MTP variant ->
+//! simulate (or read real data) -> prepare -> train N = 1 (the plain encoder-decoder), 3, 6
+//! and the MTP variant ->
 //! evaluate all with the constant-velocity and linear baselines -> tables, curves and scene
 //! plots in one folder. Each step is a plain `mmntp` command, printed before it runs, so a
 //! user can repeat any of them by hand.
@@ -76,14 +77,15 @@ fn parse(args: &[String]) -> Result<Options, String> {
 
 const HELP: &str = "\
 usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH | --dataset DIR]
-                                      [--preset small|paper] [--epochs E] [--minutes M] [--seed S]
+                                      [--preset small|paper|paper-exid] [--epochs E] [--minutes M]
+                                      [--seed S]
                                       [--eval FORMAT:PATH]... [--force]
 
 --force replaces the recordings and runs of an earlier run in the same --out (without it,
 `mmntp simulate` and `mmntp train` refuse to overwrite finished work).
 
 With no argument: simulate the embedded synthetic highway, prepare it, train the `small`
-preset with N = 1, 3, 6 and the MTP variant, evaluate them beside the constant-velocity
+preset as ED-N1, MMnTP-N3, MMnTP-N6 and MMnTP-MTP-N3, evaluate them beside the constant-velocity
 baseline (CV, from the recorded velocity) and the linear baseline (Linear, a ridge regression
 fitted on the training split by `mmntp train`, linear.json) and write tables, curves and scene
 plots to out/train-and-evaluate/.
@@ -95,13 +97,28 @@ evaluate --format FORMAT PATH`, no split): their tables are appended to tables.t
 tables.md under `set FORMAT:NAME` (NAME = PATH's last component), their results.json rows
 get `\"set\": \"FORMAT:NAME\"` (the main test split's rows have no `set`), and each set's own
 files are in eval-sets/FORMAT-NAME/.
+The models, as every table names them: ED-N1 is the paper's single-modal variant (section
+IV-F, "N = 1 ... transformer encoder decoder only"): `--modes 1 --loss mtp`, the LK head at
+every step and no manoeuvre conditioning. MMnTP-N3 and MMnTP-N6 are MMnTP with N modes;
+MMnTP-MTP-N3 is the MTP ablation (Table IV) with 3 modes.
+
 Each model trains for at most --minutes M wall-clock minutes (default 2 with the small
-preset, no limit with --preset paper) and --epochs E (default 50), with the trainer's early
-stopping, so the default run takes about 10 minutes on 2 cores.
+preset, no limit with the paper presets) and --epochs E (default 50 with the small preset,
+the preset's otherwise), so the default run takes about 10 minutes on 2 cores.
+
+--preset paper (paper-exid: the same with 2 layers, the paper's exiD model) trains with the
+paper's model and the whole protocol of `mmntp train --preset paper`: 300 epochs, batch 32,
+Adam 1e-3 after a 75,000-batch warm-up, then the continuous lr sqrt(75000 / step) (a
+documented deviation; the reference's drop to 1e-3 / sqrt(step + 1) is `lr_decay =
+"reference"`), patience 300, no validation in the first 151 epochs, and the paper's losses.
+That is days of CPU time; a --minutes cap stops each model early (it is then validated once
+at its end), so the protocol is the paper's only where the cap does not bite.
 
 Short-run protocol of the small preset (written to short-run.toml and passed to every
-`mmntp train`; --preset paper trains with the SPEC's settings instead, the paper's protocol;
-the SPEC's defaults are for long runs, these are for a few thousand CPU steps):
+`mmntp train`; it departs from the paper where listed, and keeps the paper's losses: the
+change-time loss ||V - V^||_2, the trajectory NLL summed over the steps, the MTP winner by
+the final position in metres; the paper's protocol is for long runs, these settings for a few
+thousand CPU steps):
   traj_nll position  every decoder input is the anchor (below) and each step's
                    Gaussian is over the position, trained with the NLL of the positions
                    (a deviation; the paper's teacher-forced per-step displacement NLL made
@@ -148,6 +165,8 @@ anchor = \"velocity\"
 distances = \"proximity\"
 # The runs under-fit rather than over-fit.
 dropout = 0.0
+# Not set, so the paper's: time_loss = \"paper\" (||V - V^||_2), traj_reduction = \"sum\" (over the
+# 25 steps), mtp_winner = \"metres\", change_time_decoding = \"reference\" (`mmntp train --help`).
 
 [training]
 # Peak 1e-3 after 30 steps, then half a cosine down to 1e-5 at step 1500: the run ends at a
@@ -164,7 +183,8 @@ max_val_samples = 1000
 
 /// The models of the experiment: (run name, extra `mmntp train` arguments).
 const MODELS: [(&str, &[&str]); 4] = [
-    ("MMnTP-N1", &["--modes", "1"]),
+    // The paper's N = 1: a plain encoder-decoder (MTP with one mode: the LK head).
+    ("ED-N1", &["--modes", "1", "--loss", "mtp"]),
     ("MMnTP-N3", &["--modes", "3"]),
     ("MMnTP-N6", &["--modes", "6"]),
     ("MMnTP-MTP-N3", &["--modes", "3", "--loss", "mtp"]),
@@ -226,8 +246,8 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
             dataset
         }
     };
-    // The short-run protocol belongs to the CPU preset; `--preset paper` trains with the
-    // SPEC's settings and, unless --minutes is given, without a clock.
+    // The short-run protocol belongs to the CPU preset; the paper presets train with the
+    // paper's protocol and, unless --minutes is given, without a clock.
     let short_run = o.preset == "small";
     let config_file = out("short-run.toml");
     if short_run {
@@ -237,15 +257,22 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
         .minutes
         .clone()
         .or_else(|| short_run.then(|| "2".to_string()));
-    let epochs = o.epochs.clone().unwrap_or_else(|| "50".into());
+    // The paper presets bring their own epoch count (300).
+    let epochs = o
+        .epochs
+        .clone()
+        .or_else(|| short_run.then(|| "50".to_string()));
 
     let mut checkpoints = Vec::new();
     for (name, extra) in MODELS {
         let run_dir = out(&format!("runs/{name}"));
         let mut args = vec![
             "train", "--data", &dataset, "--out", &run_dir, "--preset", &o.preset, "--seed",
-            &o.seed, "--name", name, "--epochs", &epochs,
+            &o.seed, "--name", name,
         ];
+        if let Some(e) = &epochs {
+            args.extend_from_slice(&["--epochs", e]);
+        }
         if short_run {
             args.extend_from_slice(&["--config", &config_file]);
         }

@@ -10,18 +10,43 @@ use mmntp_metrics::{NormalEquations, DEFAULT_LAMBDAS};
 use mmntp_nn::optim::Decay;
 use mmntp_nn::train::FitReport;
 use mmntp_nn::{
-    Anchor, Distances, ModelConfig, TrainConfig, TrainEvent, Trainer, TrajNll, Variant,
+    Anchor, ChangeTimeDecoding, Distances, ModelConfig, MtpWinner, TimeLoss, TrainConfig,
+    TrainEvent, Trainer, TrajNll, TrajReduction, Variant,
 };
 use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
 pub enum Preset {
-    /// d 512, 8 heads, ff 128, N 6 (the paper's highD model, 5.4 M parameters).
+    /// The paper's highD/NGSIM model (d 512, 8 heads, ff 128, 1 layer, N 6; 5.4 M
+    /// parameters) and its whole training protocol (300 epochs, batch 32, Adam 1e-3 after a
+    /// 75,000-batch warm-up, patience 300, no validation in the first 151 epochs).
     Paper,
-    /// d 64, 4 heads, ff 128, N 6 (350 k parameters, for CPUs).
+    /// The paper's exiD model: `paper` with 2 encoder and 2 decoder layers, same protocol.
+    PaperExid,
+    /// d 64, 4 heads, ff 128, N 6 (350 k parameters, for CPUs), 50 epochs, 1,000-step
+    /// warm-up, patience 5, validation every epoch.
     Small,
+}
+
+impl Preset {
+    fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::PaperExid => "paper-exid",
+            Preset::Small => "small",
+        }
+    }
+
+    /// The preset's model and training protocol.
+    fn configs(self) -> (ModelConfig, TrainConfig) {
+        match self {
+            Preset::Paper => (ModelConfig::paper(), TrainConfig::paper()),
+            Preset::PaperExid => (ModelConfig::paper_exid(), TrainConfig::paper()),
+            Preset::Small => (ModelConfig::small(), TrainConfig::default()),
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -49,11 +74,22 @@ metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.
                the decoder input plus the head's output), anchor (\"displacement\": the decoder
                input is the last observed displacement; \"velocity\": the recorded velocity
                times 0.2 s where the format has one), distances (\"metres\" | \"proximity\":
-               the longitudinal gaps as 10 / (10 + d))
+               the longitudinal gaps as 10 / (10 + d)),
+             time_loss (\"paper\": ||V - V^||_2 on the normalised times, eq. 7;
+               \"reference\": squared error in frames, 144-169 times \"normalised_squared\";
+               \"normalised_squared\": squared error on the normalised times),
+             traj_reduction (\"sum\" over the 25 steps, the paper's eq. 3 | \"mean\", the
+               reference's), mtp_winner (\"metres\": L1 of the final position in metres, eq. 8 |
+               \"normalised\": on the normalised sums), change_time_decoding (\"reference\": a
+               predicted tau < 0 is 0, U_(i+1) for the whole period | \"no_change\": U_i)
   [training] epochs, batch_size, lr, warmup_steps, patience, seed, threads,
+             skip_validation_epochs (the first E epochs are not validated),
              max_train_samples, max_val_samples, max_minutes, max_steps,
-             lr_decay (\"inverse_sqrt\" | \"cosine\": to final_lr at max_steps), final_lr
-Command-line options override the file.
+             lr_decay, also spelt lr_schedule (\"inverse_sqrt\": continuous after the warm-up |
+               \"reference\": the reference code's drop to lr / sqrt(step + 1) | \"cosine\": to
+               final_lr at max_steps), final_lr
+Command-line options override the file. --print-config prints the result (preset, file and \
+options merged) as such a file and exits; run.json records the same under `config`.
 
 --init CHECKPOINT starts from that model's weights and architecture (the [model] keys and \
 --modes/--loss must agree with it; dropout may change) and keeps its normalisation: the \
@@ -66,9 +102,13 @@ pub struct TrainArgs {
     /// Run directory for checkpoints and metrics.csv.
     #[arg(long)]
     out: PathBuf,
-    /// Model size to start from.
+    /// Model and training protocol to start from.
     #[arg(long, value_enum, default_value = "small")]
     preset: Preset,
+    /// Print the effective configuration (preset, --config file and options merged) as
+    /// TOML and exit without training.
+    #[arg(long)]
+    print_config: bool,
     /// TOML file overriding model and training settings.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -125,9 +165,9 @@ impl Freeze {
 }
 
 /// `[model]` of the config file; every key optional.
-#[derive(Deserialize, Default, Debug)]
+#[derive(Serialize, Deserialize, Default, Debug)]
 #[serde(deny_unknown_fields)]
-struct ModelSection {
+pub struct ModelSection {
     d_model: Option<usize>,
     heads: Option<usize>,
     ff: Option<usize>,
@@ -140,12 +180,16 @@ struct ModelSection {
     cv_residual: Option<bool>,
     anchor: Option<String>,
     distances: Option<String>,
+    time_loss: Option<String>,
+    traj_reduction: Option<String>,
+    mtp_winner: Option<String>,
+    change_time_decoding: Option<String>,
 }
 
 /// `[training]` of the config file.
-#[derive(Deserialize, Default, Debug)]
+#[derive(Serialize, Deserialize, Default, Debug)]
 #[serde(deny_unknown_fields)]
-struct TrainingSection {
+pub struct TrainingSection {
     epochs: Option<usize>,
     batch_size: Option<usize>,
     lr: Option<f32>,
@@ -157,13 +201,16 @@ struct TrainingSection {
     max_val_samples: Option<usize>,
     max_minutes: Option<f64>,
     max_steps: Option<u64>,
+    skip_validation_epochs: Option<usize>,
+    #[serde(alias = "lr_schedule")]
     lr_decay: Option<String>,
     final_lr: Option<f32>,
 }
 
-#[derive(Deserialize, Default, Debug)]
+/// The config file's form; also what `--print-config` prints and `run.json` records.
+#[derive(Serialize, Deserialize, Default, Debug)]
 #[serde(deny_unknown_fields)]
-struct ConfigFile {
+pub struct ConfigFile {
     #[serde(default)]
     model: ModelSection,
     #[serde(default)]
@@ -179,6 +226,12 @@ pub struct RunInfo {
     pub data: PathBuf,
     pub max_train_samples: Option<usize>,
     pub max_val_samples: Option<usize>,
+    /// The `--preset` the run started from (absent in runs written before it was recorded).
+    #[serde(default)]
+    pub preset: Option<String>,
+    /// The effective configuration, as `--print-config` prints it.
+    #[serde(default)]
+    pub config: Option<ConfigFile>,
 }
 
 /// The run name stored beside a checkpoint, if its directory holds a `run.json`.
@@ -199,6 +252,150 @@ struct Settings {
     model_keys: Vec<&'static str>,
     /// The config file's `model.dropout`, if it has one.
     file_dropout: Option<f32>,
+    /// The config file's loss and decoding choices (these may change with --init).
+    file_choices: FileChoices,
+}
+
+/// The `[model]` keys that are not the architecture: the losses and the decoding rule.
+#[derive(Clone, Copy, Debug, Default)]
+struct FileChoices {
+    time_loss: Option<TimeLoss>,
+    traj_reduction: Option<TrajReduction>,
+    mtp_winner: Option<MtpWinner>,
+    change_time_decoding: Option<ChangeTimeDecoding>,
+}
+
+impl FileChoices {
+    fn apply(&self, c: &mut ModelConfig) {
+        c.time_loss = self.time_loss.unwrap_or(c.time_loss);
+        c.traj_reduction = self.traj_reduction.unwrap_or(c.traj_reduction);
+        c.mtp_winner = self.mtp_winner.unwrap_or(c.mtp_winner);
+        c.change_time_decoding = self.change_time_decoding.unwrap_or(c.change_time_decoding);
+    }
+}
+
+/// The named choices of an enum-valued key: (name in the file, value).
+type Choices<T> = &'static [(&'static str, T)];
+const TIME_LOSSES: Choices<TimeLoss> = &[
+    ("paper", TimeLoss::Paper),
+    ("reference", TimeLoss::Reference),
+    ("normalised_squared", TimeLoss::NormalisedSquared),
+];
+const TRAJ_REDUCTIONS: Choices<TrajReduction> =
+    &[("sum", TrajReduction::Sum), ("mean", TrajReduction::Mean)];
+const MTP_WINNERS: Choices<MtpWinner> = &[
+    ("metres", MtpWinner::Metres),
+    ("normalised", MtpWinner::Normalised),
+];
+const DECODINGS: Choices<ChangeTimeDecoding> = &[
+    ("reference", ChangeTimeDecoding::Reference),
+    ("no_change", ChangeTimeDecoding::NoChange),
+];
+
+fn parse_choice<T: Copy>(path: &Path, key: &str, value: &str, choices: Choices<T>) -> Result<T, String> {
+    choices
+        .iter()
+        .find(|(name, _)| *name == value)
+        .map(|(_, v)| *v)
+        .ok_or_else(|| {
+            let names: Vec<String> = choices.iter().map(|(n, _)| format!("`{n}`")).collect();
+            format!(
+                "{}: `{key}` is `{value}`, expected {}",
+                path.display(),
+                names.join(" or ")
+            )
+        })
+}
+
+fn choice_name<T: Copy + PartialEq>(value: T, choices: Choices<T>) -> String {
+    choices
+        .iter()
+        .find(|(_, v)| *v == value)
+        .map_or("?", |(n, _)| n)
+        .to_string()
+}
+
+/// The effective configuration in the config file's form: every key the file can set (the
+/// sample limits and the clock from `s`).
+fn effective_config(m: &ModelConfig, t: &TrainConfig, s: &Settings) -> ConfigFile {
+    let (lr_decay, final_lr, max_steps) = match t.decay {
+        Decay::InverseSqrt => ("inverse_sqrt", None, t.max_steps),
+        Decay::Reference => ("reference", None, t.max_steps),
+        Decay::Cosine {
+            total_steps,
+            final_lr,
+        } => ("cosine", Some(final_lr), Some(total_steps)),
+    };
+    ConfigFile {
+        model: ModelSection {
+            d_model: Some(m.d_model),
+            heads: Some(m.heads),
+            ff: Some(m.ff),
+            layers: Some(m.layers),
+            modes: Some(m.modes),
+            man_hidden: Some(m.man_hidden),
+            dropout: Some(m.dropout),
+            variant: Some(
+                match m.variant {
+                    Variant::Mmntp => "mmntp",
+                    Variant::Mtp => "mtp",
+                }
+                .into(),
+            ),
+            traj_nll: Some(
+                match m.traj_nll {
+                    TrajNll::Paper => "paper",
+                    TrajNll::Position => "position",
+                }
+                .into(),
+            ),
+            cv_residual: Some(m.cv_residual),
+            anchor: Some(
+                match m.anchor {
+                    Anchor::Displacement => "displacement",
+                    Anchor::Velocity => "velocity",
+                }
+                .into(),
+            ),
+            distances: Some(
+                match m.distances {
+                    Distances::Metres => "metres",
+                    Distances::Proximity => "proximity",
+                }
+                .into(),
+            ),
+            time_loss: Some(choice_name(m.time_loss, TIME_LOSSES)),
+            traj_reduction: Some(choice_name(m.traj_reduction, TRAJ_REDUCTIONS)),
+            mtp_winner: Some(choice_name(m.mtp_winner, MTP_WINNERS)),
+            change_time_decoding: Some(choice_name(m.change_time_decoding, DECODINGS)),
+        },
+        training: TrainingSection {
+            epochs: Some(t.epochs),
+            batch_size: Some(t.batch_size),
+            lr: Some(t.lr),
+            warmup_steps: Some(t.warmup_steps),
+            patience: Some(t.patience),
+            seed: Some(t.seed),
+            threads: Some(t.threads),
+            max_train_samples: s.max_train_samples,
+            max_val_samples: s.max_val_samples,
+            max_minutes: s.max_minutes,
+            max_steps,
+            skip_validation_epochs: Some(t.skip_validation_epochs),
+            lr_decay: Some(lr_decay.into()),
+            final_lr,
+        },
+    }
+}
+
+/// [`effective_config`] as the TOML `--print-config` prints, with the preset in a comment.
+fn config_toml(preset: Preset, config: &ConfigFile) -> Result<String, String> {
+    let body = toml::to_string(config).map_err(|e| format!("cannot print the configuration: {e}"))?;
+    Ok(format!(
+        "# mmntp train: the effective configuration (--preset {}, then --config, then the options).\n\
+         # Given back as --config it sets every key; the window layout comes from the dataset.\n\n{body}",
+        preset.name()
+    ))
 }
 
 fn positive(file: &Path, key: &str, value: Option<usize>) -> Result<(), String> {
@@ -323,6 +520,17 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
             }
         };
     }
+    let parse = |key: &str, v: &Option<String>, choices| {
+        v.as_deref()
+            .map(|v| parse_choice(path, key, v, choices))
+            .transpose()
+    };
+    let f = &mut s.file_choices;
+    f.time_loss = parse("model.time_loss", &m.time_loss, TIME_LOSSES)?;
+    f.traj_reduction = parse("model.traj_reduction", &m.traj_reduction, TRAJ_REDUCTIONS)?;
+    f.mtp_winner = parse("model.mtp_winner", &m.mtp_winner, MTP_WINNERS)?;
+    f.change_time_decoding = parse("model.change_time_decoding", &m.change_time_decoding, DECODINGS)?;
+    f.apply(c);
     let t = &file.training;
     let tc = &mut s.training;
     tc.epochs = t.epochs.unwrap_or(tc.epochs);
@@ -358,6 +566,9 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         ));
     }
     tc.max_steps = t.max_steps.or(tc.max_steps);
+    tc.skip_validation_epochs = t
+        .skip_validation_epochs
+        .unwrap_or(tc.skip_validation_epochs);
     let final_lr = t.final_lr.unwrap_or(tc.lr * 0.01);
     if !(final_lr.is_finite() && final_lr >= 0.0) {
         return Err(format!(
@@ -366,7 +577,14 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         ));
     }
     match t.lr_decay.as_deref() {
-        None | Some("inverse_sqrt") => {
+        None | Some("inverse_sqrt") | Some("reference") => {
+            if t.lr_decay.is_some() {
+                tc.decay = if t.lr_decay.as_deref() == Some("reference") {
+                    Decay::Reference
+                } else {
+                    Decay::InverseSqrt
+                };
+            }
             if t.final_lr.is_some() {
                 return Err(format!(
                     "{}: `training.final_lr` needs `lr_decay = \"cosine\"`",
@@ -388,7 +606,7 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         }
         Some(other) => {
             return Err(format!(
-                "{}: `training.lr_decay` is `{other}`, expected `inverse_sqrt` or `cosine`",
+                "{}: `training.lr_decay` is `{other}`, expected `inverse_sqrt`, `reference` or `cosine`",
                 path.display()
             ))
         }
@@ -396,19 +614,25 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
     Ok(())
 }
 
-fn settings(args: &TrainArgs, dataset: &Dataset) -> Result<Settings, String> {
-    let mut model = match args.preset {
-        Preset::Paper => ModelConfig::paper(),
-        Preset::Small => ModelConfig::small(),
-    };
+/// The dataset's window layout: observed and predicted steps, change periods.
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    observed: usize,
+    predicted: usize,
+    change_periods: usize,
+}
+
+fn settings(args: &TrainArgs, layout: Layout) -> Result<Settings, String> {
+    let (mut model, training) = args.preset.configs();
     // The window layout is the dataset's, not a setting.
     model.features = mmntp_data::FEATURES;
-    model.obs_len = dataset.train.observed;
-    model.pred_len = dataset.train.predicted;
-    model.change_periods = dataset.train.change_periods;
+    model.obs_len = layout.observed;
+    model.pred_len = layout.predicted;
+    model.change_periods = layout.change_periods;
     let mut s = Settings {
         model,
-        training: TrainConfig::default(),
+        training,
+        file_choices: FileChoices::default(),
         max_train_samples: None,
         max_val_samples: None,
         max_minutes: None,
@@ -521,8 +745,28 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     // One split in memory at a time, each dropped once its samples are built: the in-memory
     // windows are about 20 times the files, and the test split is never needed here.
     let load = |split: Split| Dataset::load_splits(&args.data, &[split]).map_err(|e| e.to_string());
+    if args.print_config {
+        let meta = Dataset::load_meta(&args.data).map_err(|e| e.to_string())?;
+        let w = &meta.config.windows;
+        let layout = Layout {
+            observed: w.observed,
+            predicted: w.predicted,
+            change_periods: w.change_periods,
+        };
+        let s = settings(args, layout)?;
+        print!(
+            "{}",
+            config_toml(args.preset, &effective_config(&s.model, &s.training, &s))?
+        );
+        return Ok(());
+    }
     let mut dataset = load(Split::Train)?;
-    let mut s = settings(args, &dataset)?;
+    let layout = Layout {
+        observed: dataset.train.observed,
+        predicted: dataset.train.predicted,
+        change_periods: dataset.train.change_periods,
+    };
+    let mut s = settings(args, layout)?;
     if dataset.train.is_empty() {
         return Err(format!(
             "{}: the training split holds no windows",
@@ -656,6 +900,12 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         data: args.data.clone(),
         max_train_samples: s.max_train_samples,
         max_val_samples: s.max_val_samples,
+        preset: Some(args.preset.name().to_string()),
+        config: Some(effective_config(
+            &trainer.model.config,
+            &trainer.train_config,
+            &s,
+        )),
     };
     write_atomic(
         &args.out.join("run.json"),
@@ -683,6 +933,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(0.0);
     let mut last_report: Option<FitReport> = None;
+    let skip_validation = trainer.train_config.skip_validation_epochs;
     // One `fit` call per epoch keeps the trainer's own checkpointing and early stopping and
     // lets the CLI stop on the clock between epochs.
     while trainer.state.epoch < epochs {
@@ -725,9 +976,14 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
                 } => {
                     let lr = schedule.lr(last_step);
                     let seconds = seconds_before + started.elapsed().as_secs_f64();
+                    let val_text = if epoch < skip_validation {
+                        format!("not validated (the first {skip_validation} epochs are not)")
+                    } else {
+                        format!("val minRMSE-1 @5s {val_rmse:.3} m")
+                    };
                     bar.suspend(|| {
                         eprintln!(
-                            "epoch {}/{epochs}: train loss {loss:.4}, val minRMSE-1 @5s {val_rmse:.3} m, lr {lr:.2e}, {seconds:.0} s",
+                            "epoch {}/{epochs}: train loss {loss:.4}, {val_text}, lr {lr:.2e}, {seconds:.0} s",
                             epoch + 1
                         )
                     });
@@ -754,6 +1010,13 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         }
     }
     trainer.train_config.epochs = epochs;
+    // A run that stops (clock, step budget or epochs) before its first validated epoch is
+    // scored once at its end, so that it has a best checkpoint.
+    if let Some(v) = trainer.validate_now(&val).map_err(|e| e.to_string())? {
+        eprintln!(
+            "stopped inside the {skip_validation} epochs without validation: validated once at the end, minRMSE-1 @5s {v:.3} m"
+        );
+    }
     if trainer.state.epoch == 0 {
         // No epoch ran (--epochs 0): the starting weights are the run's last checkpoint.
         mmntp_nn::save_checkpoint(
@@ -831,10 +1094,11 @@ fn start_from(
         ));
     }
     s.model = ckpt.config.clone();
-    // The file's dropout, if it set one; otherwise the checkpoint's.
+    // The file's dropout, losses and decoding, if it set them; otherwise the checkpoint's.
     if let Some(p) = s.file_dropout {
         s.model.dropout = p;
     }
+    s.file_choices.apply(&mut s.model);
     s.training.freeze = args
         .freeze
         .iter()

@@ -109,6 +109,111 @@ fn train_writes_checkpoints_and_the_training_curve() {
     assert_eq!(info["name"], "Tiny-N3");
     assert_eq!(info["model"]["d_model"], 16);
     assert_eq!(info["model"]["heads"], 2);
+    // The effective configuration, as --print-config prints it: the small preset's protocol
+    // under the file's keys, with the paper's losses by default.
+    assert_eq!(info["preset"], "small");
+    let config = &info["config"];
+    assert_eq!(config["training"]["epochs"], 1);
+    assert_eq!(config["training"]["patience"], 5);
+    assert_eq!(config["training"]["lr_decay"], "inverse_sqrt");
+    assert_eq!(config["model"]["d_model"], 16);
+    assert_eq!(config["model"]["time_loss"], "paper");
+    assert_eq!(config["model"]["traj_reduction"], "sum");
+    assert_eq!(config["model"]["change_time_decoding"], "reference");
+}
+
+/// `mmntp train --print-config` with these arguments: its standard output.
+fn print_config(f: &Fixture, extra: &[&str]) -> String {
+    let out_dir = f.root.join("print-config-run");
+    let mut args = vec![
+        "train",
+        "--data",
+        s(&f.dataset),
+        "--out",
+        s(&out_dir),
+        "--print-config",
+    ];
+    args.extend_from_slice(extra);
+    let out = mmntp(&args);
+    ok(&out, "train --print-config");
+    assert!(!out_dir.exists(), "--print-config trains nothing");
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn print_config_merges_the_preset_the_file_and_the_options() {
+    let f = fixture();
+    let printed = print_config(f, &["--preset", "paper"]);
+    let toml: toml::Value = toml::from_str(&printed).unwrap();
+    let (m, t) = (&toml["model"], &toml["training"]);
+    // The paper's model and its whole protocol.
+    assert_eq!(m["d_model"].as_integer(), Some(512));
+    assert_eq!(m["layers"].as_integer(), Some(1));
+    assert_eq!(t["epochs"].as_integer(), Some(300));
+    assert_eq!(t["batch_size"].as_integer(), Some(32));
+    assert_eq!(t["warmup_steps"].as_integer(), Some(75_000));
+    assert_eq!(t["patience"].as_integer(), Some(300));
+    assert_eq!(t["skip_validation_epochs"].as_integer(), Some(151));
+    assert_eq!(t["lr"].as_float(), Some(1e-3f32 as f64));
+    assert_eq!(t["lr_decay"].as_str(), Some("inverse_sqrt"));
+    assert_eq!(m["time_loss"].as_str(), Some("paper"));
+    assert_eq!(m["traj_reduction"].as_str(), Some("sum"));
+    assert_eq!(m["mtp_winner"].as_str(), Some("metres"));
+    let exid: toml::Value = toml::from_str(&print_config(f, &["--preset", "paper-exid"])).unwrap();
+    assert_eq!(exid["model"]["layers"].as_integer(), Some(2));
+    // A file over the preset, options over the file.
+    let file = f.root.join("print-config.toml");
+    std::fs::write(
+        &file,
+        "[model]\ntime_loss = \"reference\"\ntraj_reduction = \"mean\"\n\
+         [training]\nepochs = 9\nlr_schedule = \"reference\"\n",
+    )
+    .unwrap();
+    let merged = print_config(
+        f,
+        &["--preset", "paper", "--config", s(&file), "--epochs", "7", "--modes", "3"],
+    );
+    let merged: toml::Value = toml::from_str(&merged).unwrap();
+    assert_eq!(merged["model"]["time_loss"].as_str(), Some("reference"));
+    assert_eq!(merged["model"]["traj_reduction"].as_str(), Some("mean"));
+    assert_eq!(merged["model"]["modes"].as_integer(), Some(3));
+    assert_eq!(merged["training"]["epochs"].as_integer(), Some(7));
+    assert_eq!(merged["training"]["lr_decay"].as_str(), Some("reference"));
+    assert_eq!(merged["training"]["warmup_steps"].as_integer(), Some(75_000));
+    // The printed file, given back to another preset, is the same configuration.
+    let again = f.root.join("printed.toml");
+    std::fs::write(&again, &printed).unwrap();
+    let back = print_config(f, &["--preset", "small", "--config", s(&again)]);
+    let body = |text: &str| text.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n");
+    assert_eq!(body(&back), body(&printed));
+}
+
+#[test]
+fn a_run_stopped_before_its_first_validation_is_validated_at_its_end() {
+    let f = fixture();
+    let run = f.root.join("skip-validation-run");
+    let file = f.root.join("skip-validation.toml");
+    std::fs::write(
+        &file,
+        format!("{TINY_CONFIG}skip_validation_epochs = 5\nmax_steps = 2\n"),
+    )
+    .unwrap();
+    let out = mmntp(&[
+        "train",
+        "--data",
+        s(&f.dataset),
+        "--out",
+        s(&run),
+        "--config",
+        s(&file),
+        "--epochs",
+        "3",
+    ]);
+    ok(&out, "train with skipped validation");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("not validated"), "{stderr}");
+    assert!(stderr.contains("validated once at the end"), "{stderr}");
+    assert!(run.join("best.safetensors").is_file());
 }
 
 #[test]

@@ -12,6 +12,11 @@ Subcommands:
   compare  --checkpoint FILE... --windows IN.json --rust-out OUT.json... [--tol 1e-4]
            loads the checkpoint into torch, predicts in eval mode with the same autoregressive
            decoding, compares with the Rust output; prints one JSON line, exit 1 on mismatch
+  loss     --checkpoint FILE --batch BATCH.json [--tol 1e-4]
+           the training loss (eval mode: no dropout) of the batch Rust wrote, computed here from
+           the paper's and the reference's formulas (the config's time_loss, traj_reduction and
+           mtp_winner); compares it with the Rust values in the file; one JSON line, exit 1 on
+           mismatch
 Needs: torch, safetensors (python package), numpy is not required.
 """
 import argparse, json, math, sys
@@ -77,11 +82,19 @@ def period(cfg, i):
 
 
 def per_step(cfg, types, taus):
-    """SPEC 1.2 item 8: in period i, round(tau * len) steps of U_i, then U_{i+1}."""
+    """SPEC 1.2 item 8: in period i, round(tau * len) steps of U_i, then U_{i+1}. A tau below 0
+    is, by the config's change_time_decoding: "reference" (TrajPred's man_n_timing2man_vector)
+    t = clamp(round(tau * len), 0, len), so the whole period is U_{i+1}; "no_change" (and a
+    true -1, the MTP modes' sentinel) the whole period is U_i. Checkpoints without the key are
+    "no_change"."""
+    rule = cfg.get("change_time_decoding", "no_change")
     steps = []
     for i in range(cfg["change_periods"]):
         _, n = period(cfg, i)
-        k = n if taus[i] < 0 else min(n, max(0, math.floor(taus[i] * n + 0.5)))
+        if taus[i] == -1.0 or (taus[i] < 0 and rule == "no_change"):
+            k = n
+        else:
+            k = min(n, max(0, math.floor(taus[i] * n + 0.5)))
         steps += [types[i]] * k + [types[i + 1]] * (n - k)
     return steps
 
@@ -93,6 +106,8 @@ def predict(model, x, last):
     probs = torch.softmax(mo[:, :K], -1)
     types = mo[:, K:K + K * P * 3].reshape(B, K, P, 3).argmax(-1)
     taus = mo[:, K + K * P * 3:].reshape(B, K, C) / 2 + 0.5
+    if cfg.get("change_time_decoding", "no_change") == "reference":
+        taus = taus.clamp(min=0.0)
     steps = []
     for b in range(B):
         for k in range(K):
@@ -184,6 +199,79 @@ def compare_one(checkpoint, windows, rust_out, tol):
             "modes": model.modes, "mismatches": mismatches[:10]}
 
 
+def bivariate_nll(g, y):
+    """-log N(y; mu, Sigma) of bivariate Gaussians g = (mu_x, mu_y, s_x, s_y, rho), per element."""
+    g, y = g.double(), y.double()
+    dx, dy = (y[..., 0] - g[..., 0]) / g[..., 2], (y[..., 1] - g[..., 1]) / g[..., 3]
+    one = 1 - g[..., 4] ** 2
+    z = dx ** 2 + dy ** 2 - 2 * g[..., 4] * dx * dy
+    return torch.log(2 * math.pi * g[..., 2] * g[..., 3] * torch.sqrt(one)) + z / (2 * one)
+
+
+def reduce_steps(cfg, nll):
+    """Eq. 3 is -log prod_t: the sum over the steps ("sum"); the reference code's mean ("mean").
+    Checkpoints without the key are "mean"."""
+    per_sample = nll.sum(1) if cfg.get("traj_reduction", "mean") == "sum" else nll.mean(1)
+    return per_sample.mean()
+
+
+@torch.no_grad()
+def training_loss(model, batch):
+    cfg = model.cfg
+    x = torch.tensor(batch["inputs"])
+    dec_in = torch.tensor(batch["decoder_inputs"])
+    y = torch.tensor(batch["targets"])
+    B, T, K, P, C = x.shape[0], model.pred, model.modes, model.periods + 1, model.periods
+    mem, mo = model.encode(x)
+    heads = model.decode(mem, dec_in)  # B, T, 3, 5
+    ce = nn.functional.cross_entropy
+    if cfg["variant"] == "mtp":
+        g = heads[:, :, :K]  # mode k = head k
+        truth, ends = y.sum(1), g[..., :2].sum(1)  # B, 2 and B, K, 2
+        scale = torch.tensor(batch["target_range"] if cfg.get("mtp_winner", "normalised") == "metres" else [1.0, 1.0])
+        winners = ((ends - truth[:, None]).abs() * scale).sum(-1).argmin(1)
+        traj = reduce_steps(cfg, bivariate_nll(g[torch.arange(B), :, winners], y))
+        man = ce(mo[:, :K], winners)
+        return traj.item(), man.item()
+    labels = torch.tensor(batch["labels"]).reshape(B, T)
+    sel = heads.gather(2, labels[:, :, None, None].expand(B, T, 1, 5))[:, :, 0]
+    traj = reduce_steps(cfg, bivariate_nll(sel, y))
+    logits = mo[:, K:K + K * P * 3].reshape(B, K, P, 3)
+    types = torch.tensor(batch["man_types"]).reshape(B, P)
+    type_ce = ce(logits.permute(0, 3, 1, 2), types[:, None, :].expand(B, K, P), reduction="none").sum(-1)
+    winners = type_ce.argmin(1)
+    l_u = type_ce[torch.arange(B), winners].mean()
+    l_p = ce(mo[:, :K], winners)
+    raw = mo[:, K + K * P * 3:].reshape(B, K, C)[torch.arange(B), winners]  # B, C
+    v, mask = torch.tensor(batch["man_times"]), torch.tensor(batch["time_mask"])
+    rule = cfg.get("time_loss", "normalised_squared")
+    if rule == "paper":  # eq. 7: ||V - V^||_2 over the periods with a change
+        l_v = torch.linalg.vector_norm((raw / 2 + 0.5 - v) * mask, dim=1).mean()
+    elif rule == "reference":  # TrajPred MTPM_loss: MSE of the times in frames, summed over periods
+        lens = torch.tensor([float(period(cfg, i)[1]) for i in range(C)])
+        frames_pred, frames_true = (raw / 2 + 0.5) * lens, v * lens
+        l_v = (((frames_pred - frames_true) ** 2) * (mask != 0)).sum(-1).mean()
+    else:
+        l_v = (((raw / 2 + 0.5 - v) ** 2) * mask).sum(-1).mean()
+    return traj.item(), (l_p + l_u + l_v).item()
+
+
+def cmd_loss(a):
+    torch.set_num_threads(1)
+    model = load_model(a.checkpoint)
+    with open(a.batch) as f:
+        batch = json.load(f)
+    traj, man = training_loss(model, batch)
+    rust = batch["rust"]
+    diffs = {"trajectory": abs(traj - rust["trajectory"]), "manoeuvre": abs(man - rust["manoeuvre"]),
+             "total": abs(traj + man - rust["total"])}
+    scale = {"trajectory": abs(traj), "manoeuvre": abs(man), "total": abs(traj + man)}
+    bad = [k for k in diffs if not diffs[k] <= a.tol * max(1.0, scale[k])]
+    print(json.dumps({"checkpoint": a.checkpoint, "ok": not bad, "torch": {"trajectory": traj, "manoeuvre": man},
+                      "rust": rust, "abs_diff": diffs, "mismatches": bad}))
+    sys.exit(0 if not bad else 1)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -194,8 +282,10 @@ def main():
     w.add_argument("--features", type=int, default=18)
     c = sub.add_parser("compare"); c.add_argument("--checkpoint", required=True, nargs="+"); c.add_argument("--windows", required=True)
     c.add_argument("--rust-out", required=True, nargs="+"); c.add_argument("--tol", type=float, default=1e-4)
+    lo = sub.add_parser("loss"); lo.add_argument("--checkpoint", required=True); lo.add_argument("--batch", required=True)
+    lo.add_argument("--tol", type=float, default=1e-4)
     a = ap.parse_args()
-    {"export": cmd_export, "windows": cmd_windows, "compare": cmd_compare}[a.cmd](a)
+    {"export": cmd_export, "windows": cmd_windows, "compare": cmd_compare, "loss": cmd_loss}[a.cmd](a)
 
 
 if __name__ == "__main__":

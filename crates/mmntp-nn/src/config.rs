@@ -74,6 +74,92 @@ pub enum Distances {
     Proximity,
 }
 
+/// The change-time loss `L_V` of the winning mode (MMP only), over the periods with a change
+/// (a true `V = -1` is masked out), averaged over the batch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeLoss {
+    /// The paper's eq. 7: the unsquared Euclidean norm `||V - V^||_2` over the periods, on the
+    /// normalised times `tau in [0, 1]`.
+    #[default]
+    Paper,
+    /// The reference code's: the squared error in frames, `sum_i (len_i (tau_i - V_i))^2`
+    /// (`len_i` the period's steps, 12 and 13): 144 to 169 times [`TimeLoss::NormalisedSquared`].
+    Reference,
+    /// **Deviation** (mmntp's earlier default): the squared error on the normalised times,
+    /// `sum_i (tau_i - V_i)^2`.
+    NormalisedSquared,
+}
+
+impl TimeLoss {
+    /// What checkpoints written before the option existed were trained with.
+    pub fn legacy() -> Self {
+        Self::NormalisedSquared
+    }
+}
+
+/// How the trajectory NLL is reduced over the predicted steps (it is always averaged over the
+/// batch).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrajReduction {
+    /// The paper's eq. 3, `-log prod_t f_t`: the sum over the `T` steps.
+    #[default]
+    Sum,
+    /// The reference code's mean over the steps: `1 / T` of [`TrajReduction::Sum`], so the
+    /// trajectory term weighs `T` (25) times less against the manoeuvre loss.
+    Mean,
+}
+
+impl TrajReduction {
+    /// What checkpoints written before the option existed were trained with.
+    pub fn legacy() -> Self {
+        Self::Mean
+    }
+}
+
+/// How the MTP ablation picks its winning mode `n*`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MtpWinner {
+    /// The paper's eq. 8: the L1 distance of the final predicted position to the true one,
+    /// in metres (`|dx| + |dy|`).
+    #[default]
+    Metres,
+    /// **Deviation** (mmntp's earlier rule): the same L1 distance on the normalised
+    /// displacement sums, each channel divided by its range, so the lateral axis counts
+    /// about ten times more than in metres.
+    Normalised,
+}
+
+impl MtpWinner {
+    /// What checkpoints written before the option existed were trained with.
+    pub fn legacy() -> Self {
+        Self::Normalised
+    }
+}
+
+/// How a predicted change time `tau` below 0 (the raw output below -1) is decoded.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChangeTimeDecoding {
+    /// The reference code's rule (`man_n_timing2man_vector` clamps the time to the period):
+    /// `tau < 0` is `tau = 0`, a change at the period's start, so the whole period is
+    /// `U_{i+1}`. The mapping is continuous at `tau = 0`.
+    #[default]
+    Reference,
+    /// **Deviation** (mmntp's earlier rule): `tau < 0` means no change, so the whole period is
+    /// `U_i`, like a true `V = -1`.
+    NoChange,
+}
+
+impl ChangeTimeDecoding {
+    /// What checkpoints written before the option existed decoded with.
+    pub fn legacy() -> Self {
+        Self::NoChange
+    }
+}
+
 /// Upper bounds on a model's sizes: far above any useful model (the paper's is d 512,
 /// N 6, 5.4 M parameters) and small enough that nothing a config or a checkpoint's
 /// metadata asks for can exhaust memory or overflow a size computation.
@@ -149,6 +235,22 @@ pub struct ModelConfig {
     /// paper and in checkpoints written before the option existed.
     #[serde(default)]
     pub distances: Distances,
+    /// The change-time loss ([`TimeLoss`]); `paper` in the presets, `normalised_squared` in
+    /// checkpoints written before the option existed.
+    #[serde(default = "TimeLoss::legacy")]
+    pub time_loss: TimeLoss,
+    /// The trajectory NLL's reduction over the steps ([`TrajReduction`]); `sum` in the presets,
+    /// `mean` in checkpoints written before the option existed.
+    #[serde(default = "TrajReduction::legacy")]
+    pub traj_reduction: TrajReduction,
+    /// The MTP ablation's winning mode ([`MtpWinner`]); `metres` in the presets, `normalised`
+    /// in checkpoints written before the option existed.
+    #[serde(default = "MtpWinner::legacy")]
+    pub mtp_winner: MtpWinner,
+    /// Decoding of a predicted change time below 0 ([`ChangeTimeDecoding`]); `reference` in the
+    /// presets, `no_change` in checkpoints written before the option existed.
+    #[serde(default = "ChangeTimeDecoding::legacy")]
+    pub change_time_decoding: ChangeTimeDecoding,
 }
 
 impl Default for ModelConfig {
@@ -178,6 +280,19 @@ impl ModelConfig {
             cv_residual: false,
             anchor: Anchor::Displacement,
             distances: Distances::Metres,
+            time_loss: TimeLoss::Paper,
+            traj_reduction: TrajReduction::Sum,
+            mtp_winner: MtpWinner::Metres,
+            change_time_decoding: ChangeTimeDecoding::Reference,
+        }
+    }
+
+    /// The paper's exiD model (section IV-D): the highD model with 2 encoder and 2 decoder
+    /// layers.
+    pub fn paper_exid() -> Self {
+        Self {
+            layers: 2,
+            ..Self::paper()
         }
     }
 
@@ -192,13 +307,14 @@ impl ModelConfig {
         }
     }
 
-    /// A preset by name (`paper` or `small`).
+    /// A preset by name (`paper`, `paper-exid` or `small`).
     pub fn preset(name: &str) -> Result<Self, NnError> {
         match name {
             "paper" => Ok(Self::paper()),
+            "paper-exid" => Ok(Self::paper_exid()),
             "small" => Ok(Self::small()),
             other => Err(NnError::Config(format!(
-                "unknown preset `{other}` (expected `paper` or `small`)"
+                "unknown preset `{other}` (expected `paper`, `paper-exid` or `small`)"
             ))),
         }
     }

@@ -1,15 +1,20 @@
 //! Training losses (SPEC section 3): trajectory NLL with ground-truth head selection, the MMP
 //! manoeuvre loss with winner-takes-all, and the MTP ablation's loss. The `paper` trajectory
 //! form is teacher-forced and scores each displacement; the `position` form feeds the last
-//! observed displacement at every step and scores the positions (see [`TrajNll`]).
+//! observed displacement at every step and scores the positions (see [`TrajNll`]). The
+//! paper's and the reference code's variants of the reductions and of the change-time loss
+//! are [`TrajReduction`] and [`TimeLoss`]; the MTP winner's distance is [`MtpWinner`].
 
 use mmntp_tensor::{Reduction, Tensor};
 
-use crate::config::{ModelConfig, TrajNll, Variant, HEAD_OUTPUTS, MANOEUVRE_CLASSES};
+use crate::config::{
+    ModelConfig, MtpWinner, TimeLoss, TrajNll, TrajReduction, Variant, HEAD_OUTPUTS,
+    MANOEUVRE_CLASSES,
+};
 use crate::layers::ForwardCtx;
 use crate::manoeuvre::ManoeuvreLayout;
 use crate::model::{gaussian_params, MmntpModel};
-use crate::sample::TrainingSample;
+use crate::sample::{Normalisation, TrainingSample};
 
 /// A mini-batch in tensor form.
 #[derive(Clone, Debug)]
@@ -33,6 +38,10 @@ pub struct Batch {
     pub man_times: Tensor,
     /// `[B, C]`: 1 where the period has a change, 0 where its time is `-1`.
     pub time_mask: Tensor,
+    /// Metres per normalised unit of each target channel (`target_max - target_min`): the
+    /// MTP winner's [`MtpWinner::Metres`] distance. `[1, 1]` from [`Batch::new`];
+    /// [`Batch::with_normalisation`] sets the checkpoint's.
+    pub target_range: [f32; 2],
 }
 
 impl Batch {
@@ -76,7 +85,14 @@ impl Batch {
             man_types: types,
             man_times: Tensor::new(times, &[b, c]),
             time_mask: Tensor::new(mask, &[b, c]),
+            target_range: [1.0, 1.0],
         }
+    }
+
+    /// The batch with the target ranges of `norm` (what the trainer uses).
+    pub fn with_normalisation(mut self, norm: &Normalisation) -> Self {
+        self.target_range = [norm.target_range(0), norm.target_range(1)];
+        self
     }
 
     /// Batch size.
@@ -160,6 +176,53 @@ pub fn trajectory_gaussians(config: &ModelConfig, raw: &Tensor, decoder_inputs: 
     Tensor::cat(&[&means, &g.narrow(ax, 2, 3)], ax)
 }
 
+/// The trajectory NLL `[B, T]` reduced by the config's [`TrajReduction`]: the sum over the
+/// steps (`sum`) or their mean (`mean`), averaged over the batch.
+pub fn reduce_trajectory_nll(config: &ModelConfig, nll: &Tensor) -> Tensor {
+    match config.traj_reduction {
+        TrajReduction::Sum => nll.sum_all().div_scalar(nll.dim(0) as f32),
+        TrajReduction::Mean => nll.mean_all(),
+    }
+}
+
+/// Added under the square root of [`TimeLoss::Paper`]'s norm, so that its gradient stays
+/// finite (zero) for a sample without a change: the norm of such a sample is `1e-6`.
+pub const TIME_NORM_EPS: f32 = 1e-12;
+
+/// The change-time loss of the winning modes: `tau` and the true times are `[B, C]`
+/// normalised times, `mask` 1 where the period has a change; averaged over the batch.
+pub fn time_loss(config: &ModelConfig, tau: &Tensor, times: &Tensor, mask: &Tensor) -> Tensor {
+    let b = tau.dim(0);
+    let squared = tau.sub(times).square();
+    match config.time_loss {
+        TimeLoss::Paper => squared
+            .mul(mask)
+            .sum(&[1], false)
+            .add_scalar(TIME_NORM_EPS)
+            .sqrt()
+            .sum_all()
+            .div_scalar(b as f32),
+        TimeLoss::Reference => {
+            // (len_i (tau_i - V_i))^2: the error in frames of the period's length.
+            let c = config.change_periods;
+            let frames: Vec<f32> = mask
+                .data()
+                .iter()
+                .enumerate()
+                .map(|(k, &m)| {
+                    let len = config.change_period(k % c).1 as f32;
+                    m * len * len
+                })
+                .collect();
+            squared
+                .mul(&Tensor::new(frames, &[b, c]))
+                .sum_all()
+                .div_scalar(b as f32)
+        }
+        TimeLoss::NormalisedSquared => squared.mul(mask).sum_all().div_scalar(b as f32),
+    }
+}
+
 /// A loss and its parts (means over the batch).
 #[derive(Clone, Debug)]
 pub struct Loss {
@@ -196,9 +259,11 @@ pub fn mmp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     let (memory, man) = model.encode(&batch.inputs, ctx);
     let raw = model.decode(&memory, &batch.decoder_inputs, ctx);
     let selected = raw.gather(2, &batch.labels).reshape(&[b, tp, HEAD_OUTPUTS]);
-    let trajectory = trajectory_gaussians(c, &selected, &batch.decoder_inputs)
-        .bivariate_nll(&batch.nll_targets)
-        .mean_all();
+    let trajectory = reduce_trajectory_nll(
+        c,
+        &trajectory_gaussians(c, &selected, &batch.decoder_inputs)
+            .bivariate_nll(&batch.nll_targets),
+    );
 
     let lay = ManoeuvreLayout::new(c);
     let (n, p) = (lay.modes, lay.positions);
@@ -226,12 +291,7 @@ pub fn mmp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
         .add_scalar(0.5)
         .gather(1, &winners)
         .reshape(&[b, c.change_periods]);
-    let l_v = tau
-        .sub(&batch.man_times)
-        .square()
-        .mul(&batch.time_mask)
-        .sum_all()
-        .div_scalar(b as f32);
+    let l_v = time_loss(c, &tau, &batch.man_times, &batch.time_mask);
     let manoeuvre = l_mode.add(&l_u).add(&l_v);
     Loss {
         trajectory: trajectory.item(),
@@ -240,22 +300,20 @@ pub fn mmp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     }
 }
 
-/// MTP: mode `n` is head `n` for every step; `n*` = the mode whose final position (sum of
-/// mean displacements) is closest in L1 to the truth; `L = CE(mode, n*) + NLL(n*)`.
-/// The Gaussians are [`trajectory_gaussians`], so in the `position` form the final position
-/// is the last step's mean.
+/// The MTP winners `n*` of a batch: `gaussians` is `[B, T, N, 5]` (means first), `targets`
+/// `[B, T, 2]`, both normalised; the final position is the sum of the mean displacements
+/// (`summed`) or the last step's mean (the `position` form); the distance is
+/// `scale[0] |dx| + scale[1] |dy|` (the target ranges for metres, ones for normalised units).
 #[allow(clippy::needless_range_loop)]
-pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
-    let c = &model.config;
-    let (b, tp, n) = (batch.len(), c.pred_len, c.modes);
-    let (memory, man) = model.encode(&batch.inputs, ctx);
-    let raw = model
-        .decode(&memory, &batch.decoder_inputs, ctx)
-        .narrow(2, 0, n);
-    let gauss = trajectory_gaussians(c, &raw, &batch.decoder_inputs);
-    let summed = c.traj_nll == TrajNll::Paper;
-    let (g, y) = (gauss.data(), batch.targets.data());
-    let winners: Vec<usize> = (0..b)
+pub fn mtp_winners(
+    gaussians: &[f32],
+    targets: &[f32],
+    [b, tp, n]: [usize; 3],
+    summed: bool,
+    scale: [f32; 2],
+) -> Vec<usize> {
+    let (g, y) = (gaussians, targets);
+    (0..b)
         .map(|i| {
             let mut truth = [0.0f32; 2];
             let mut ends = vec![[0.0f32; 2]; n];
@@ -274,20 +332,47 @@ pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
             }
             let dist: Vec<f32> = ends
                 .iter()
-                .map(|e| (e[0] - truth[0]).abs() + (e[1] - truth[1]).abs())
+                .map(|e| scale[0] * (e[0] - truth[0]).abs() + scale[1] * (e[1] - truth[1]).abs())
                 .collect();
             argmin(&dist)
         })
-        .collect();
+        .collect()
+}
+
+/// MTP: mode `n` is head `n` for every step; `n*` = the mode whose final position (sum of
+/// mean displacements) is closest in L1 to the truth, in metres or in normalised units
+/// ([`MtpWinner`]); `L = CE(mode, n*) + NLL(n*)`. The Gaussians are
+/// [`trajectory_gaussians`], so in the `position` form the final position is the last step's
+/// mean. With `N = 1` this is a plain encoder-decoder: the LK head at every step and a mode
+/// loss of 0.
+pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
+    let c = &model.config;
+    let (b, tp, n) = (batch.len(), c.pred_len, c.modes);
+    let (memory, man) = model.encode(&batch.inputs, ctx);
+    let raw = model
+        .decode(&memory, &batch.decoder_inputs, ctx)
+        .narrow(2, 0, n);
+    let gauss = trajectory_gaussians(c, &raw, &batch.decoder_inputs);
+    let summed = c.traj_nll == TrajNll::Paper;
+    let (g, y) = (gauss.data(), batch.targets.data());
+    // Normalised sums differ from metres by the channel's range (the minima cancel in the
+    // difference of two sums over the same steps).
+    let scale = match c.mtp_winner {
+        MtpWinner::Metres => batch.target_range,
+        MtpWinner::Normalised => [1.0, 1.0],
+    };
+    let winners = mtp_winners(g, y, [b, tp, n], summed, scale);
     let per_step: Vec<usize> = winners
         .iter()
         .flat_map(|&w| std::iter::repeat_n(w, tp))
         .collect();
-    let trajectory = gauss
-        .gather(2, &per_step)
-        .reshape(&[b, tp, 5])
-        .bivariate_nll(&batch.nll_targets)
-        .mean_all();
+    let trajectory = reduce_trajectory_nll(
+        c,
+        &gauss
+            .gather(2, &per_step)
+            .reshape(&[b, tp, 5])
+            .bivariate_nll(&batch.nll_targets),
+    );
     let manoeuvre = man
         .narrow(1, 0, n)
         .cross_entropy(&winners, None, Reduction::Mean);
@@ -295,5 +380,116 @@ pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
         trajectory: trajectory.item(),
         manoeuvre: manoeuvre.item(),
         total: trajectory.add(&manoeuvre),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two samples, periods of 12 and 13 steps (the paper's): sample 0 changes in period 0
+    /// only (tau 0.5 against V 0.25), sample 1 in both (0.9 against 0.5, 0.0 against 0.6).
+    fn times() -> (Tensor, Tensor, Tensor) {
+        (
+            Tensor::param(vec![0.5, 0.2, 0.9, 0.0], &[2, 2]),
+            Tensor::new(vec![0.25, 0.0, 0.5, 0.6], &[2, 2]),
+            Tensor::new(vec![1.0, 0.0, 1.0, 1.0], &[2, 2]),
+        )
+    }
+
+    fn with_time_loss(time_loss: TimeLoss) -> ModelConfig {
+        ModelConfig {
+            time_loss,
+            ..ModelConfig::paper()
+        }
+    }
+
+    #[test]
+    fn change_time_losses_are_the_hand_worked_values() {
+        let (tau, v, mask) = times();
+        let value = |rule| time_loss(&with_time_loss(rule), &tau, &v, &mask).item();
+        // Paper, eq. 7: (|0.25| + sqrt(0.4^2 + 0.6^2)) / 2 = (0.25 + 0.7211103) / 2.
+        let paper = value(TimeLoss::Paper);
+        assert!((paper - 0.485_555_1).abs() < 1e-5, "{paper}");
+        // Normalised squared: (0.0625 + 0.16 + 0.36) / 2.
+        let squared = value(TimeLoss::NormalisedSquared);
+        assert!((squared - 0.29125).abs() < 1e-6, "{squared}");
+        // Reference, frames: (144 * 0.0625 + 144 * 0.16 + 169 * 0.36) / 2 = (9 + 23.04 + 60.84) / 2.
+        let reference = value(TimeLoss::Reference);
+        assert!((reference - 46.44).abs() < 1e-3, "{reference}");
+    }
+
+    /// Central differences of `f` at `x` against the analytic gradient `g`.
+    fn check_gradient(x: &[f32], g: &[f32], f: &dyn Fn(&[f32]) -> f32) {
+        let eps = 1e-3f32;
+        for j in 0..x.len() {
+            let (mut plus, mut minus) = (x.to_vec(), x.to_vec());
+            plus[j] += eps;
+            minus[j] -= eps;
+            let numeric = (f(&plus) - f(&minus)) / (2.0 * eps);
+            assert!(
+                (g[j] - numeric).abs() <= 1e-3 + 1e-2 * numeric.abs(),
+                "[{j}]: analytic {}, numeric {numeric}",
+                g[j]
+            );
+        }
+    }
+
+    #[test]
+    fn change_time_losses_pass_a_finite_difference_check() {
+        let (tau, v, mask) = times();
+        for rule in [
+            TimeLoss::Paper,
+            TimeLoss::Reference,
+            TimeLoss::NormalisedSquared,
+        ] {
+            let c = with_time_loss(rule);
+            let grads = time_loss(&c, &tau, &v, &mask).backward();
+            let g = grads.get(&tau).unwrap().to_vec();
+            // The masked period gets no gradient.
+            assert_eq!(g[1], 0.0, "{rule:?}");
+            check_gradient(tau.data(), &g, &|x| {
+                time_loss(&c, &Tensor::new(x.to_vec(), &[2, 2]), &v, &mask).item()
+            });
+        }
+        // A sample without any change: the norm's gradient is 0, not NaN.
+        let c = with_time_loss(TimeLoss::Paper);
+        let tau = Tensor::param(vec![0.3, 0.7], &[1, 2]);
+        let none = Tensor::new(vec![0.0, 0.0], &[1, 2]);
+        let grads = time_loss(&c, &tau, &none, &none).backward();
+        assert_eq!(grads.get(&tau).map(|g| g.to_vec()), Some(vec![0.0, 0.0]));
+    }
+
+    #[test]
+    fn the_trajectory_nll_is_summed_or_averaged_over_the_steps() {
+        // [B 2, T 3]: sum over steps 6 and 15, over the batch 10.5; mean 3.5.
+        let nll = Tensor::param(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0], &[2, 3]);
+        let reduce = |traj_reduction| {
+            let c = ModelConfig {
+                traj_reduction,
+                ..ModelConfig::paper()
+            };
+            let l = reduce_trajectory_nll(&c, &nll);
+            let g = l.backward().get(&nll).unwrap().to_vec();
+            (l.item(), g)
+        };
+        let (sum, g_sum) = reduce(TrajReduction::Sum);
+        assert_eq!(sum, 10.5);
+        assert!(g_sum.iter().all(|&g| g == 0.5));
+        let (mean, g_mean) = reduce(TrajReduction::Mean);
+        assert_eq!(mean, 3.5);
+        assert!(g_mean.iter().all(|&g| (g - 1.0 / 6.0).abs() < 1e-7));
+    }
+
+    #[test]
+    fn the_mtp_winner_is_the_closest_final_position_in_metres() {
+        // One sample, one step, two modes; the truth's displacement is (0, 0). Mode 0 ends
+        // 0.3 off laterally, mode 1 0.1 off longitudinally (normalised). With ranges of
+        // 1 m (lateral) and 10 m (longitudinal): 0.3 m against 1.0 m, so mode 0 wins in metres;
+        // in normalised units 0.3 against 0.1, mode 1.
+        let g = [0.3, 0.0, 1.0, 1.0, 0.0, 0.0, 0.1, 1.0, 1.0, 0.0];
+        let y = [0.0, 0.0];
+        assert_eq!(mtp_winners(&g, &y, [1, 1, 2], true, [1.0, 10.0]), vec![0]);
+        assert_eq!(mtp_winners(&g, &y, [1, 1, 2], true, [1.0, 1.0]), vec![1]);
     }
 }

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ModelConfig, MANOEUVRE_CLASSES};
+use crate::config::{ChangeTimeDecoding, ModelConfig, MANOEUVRE_CLASSES};
 
 /// Offsets of the three blocks of one sample's manoeuvre output
 /// `[N mode logits | N x (C+1) positions x 3 classes | N x C change times]`.
@@ -57,6 +57,18 @@ pub fn change_time_from_raw(r: f32) -> f32 {
     r / 2.0 + 0.5
 }
 
+/// The predicted change time `tau` of raw output `r` under `rule`: with
+/// [`ChangeTimeDecoding::Reference`] a `tau` below 0 becomes 0 (a change at the period's
+/// start); with [`ChangeTimeDecoding::NoChange`] it stays negative, which
+/// [`ManoeuvreVector::steps_before_change`] reads as no change in the period.
+pub fn decoded_change_time(r: f32, rule: ChangeTimeDecoding) -> f32 {
+    let tau = change_time_from_raw(r);
+    match rule {
+        ChangeTimeDecoding::Reference => tau.max(0.0),
+        ChangeTimeDecoding::NoChange => tau,
+    }
+}
+
 /// A manoeuvre vector: `C + 1` types and `C` normalised change times.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ManoeuvreVector {
@@ -107,7 +119,8 @@ pub struct DecodedMode {
     pub vector: ManoeuvreVector,
 }
 
-/// Decodes the `N` modes of one sample's raw manoeuvre output, in output order.
+/// Decodes the `N` modes of one sample's raw manoeuvre output, in output order; the change
+/// times by the config's [`ChangeTimeDecoding`].
 pub fn decode_modes(config: &ModelConfig, raw: &[f32]) -> Vec<DecodedMode> {
     let lay = ManoeuvreLayout::new(config);
     debug_assert_eq!(raw.len(), lay.len());
@@ -124,7 +137,9 @@ pub fn decode_modes(config: &ModelConfig, raw: &[f32]) -> Vec<DecodedMode> {
                 })
                 .collect();
             let change_times = (0..lay.periods)
-                .map(|i| change_time_from_raw(raw[lay.change_time(n, i)]))
+                .map(|i| {
+                    decoded_change_time(raw[lay.change_time(n, i)], config.change_time_decoding)
+                })
                 .collect();
             DecodedMode {
                 mode: n,
@@ -173,6 +188,45 @@ mod tests {
         let m = v.per_step(&c);
         assert!(m[..19].iter().all(|&x| x == 0));
         assert!(m[19..].iter().all(|&x| x == 2));
+    }
+
+    #[test]
+    fn a_negative_change_time_follows_the_decoding_rule() {
+        // Mode 0 of N = 1, types U = (LK, RLC, RLC), raw change time of period 0 -1.4:
+        // tau = -1.4 / 2 + 0.5 = -0.2.
+        let config = |rule| ModelConfig {
+            modes: 1,
+            change_time_decoding: rule,
+            ..ModelConfig::small()
+        };
+        let lay = ManoeuvreLayout::new(&config(ChangeTimeDecoding::Reference));
+        let mut raw = vec![0.0f32; lay.len()];
+        for (c, class) in [(0, 0), (1, 1), (2, 1)] {
+            raw[lay.type_logits(0, c) + class] = 3.0;
+        }
+        raw[lay.change_time(0, 0)] = -1.4;
+        raw[lay.change_time(0, 1)] = 3.0; // tau 2: no change before the period's end
+        let decode = |rule| {
+            let c = config(rule);
+            let mode = decode_modes(&c, &raw).remove(0);
+            (mode.vector.change_times[0], mode.vector.per_step(&c))
+        };
+        // The reference clamps t = round(tau * 12) to [0, 12]: t = 0, so all 12 steps of
+        // period 0 are U_1 = RLC (and period 1 stays RLC).
+        let (tau, steps) = decode(ChangeTimeDecoding::Reference);
+        assert_eq!(tau, 0.0);
+        assert_eq!(steps, vec![1u8; 25]);
+        // The no-change rule keeps U_0 = LK for period 0.
+        let (tau, steps) = decode(ChangeTimeDecoding::NoChange);
+        assert!((tau + 0.2).abs() < 1e-6, "{tau}");
+        assert_eq!(&steps[..12], &[0u8; 12]);
+        assert_eq!(&steps[12..], &[1u8; 13]);
+        // Old checkpoints (no key) keep the rule they were made with; new ones the reference's.
+        assert_eq!(ModelConfig::paper().change_time_decoding, ChangeTimeDecoding::Reference);
+        let mut old: serde_json::Value = serde_json::from_str(&ModelConfig::paper().to_json()).unwrap();
+        old.as_object_mut().unwrap().remove("change_time_decoding");
+        let old: ModelConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(old.change_time_decoding, ChangeTimeDecoding::NoChange);
     }
 
     #[test]

@@ -169,9 +169,15 @@ fn update_slices(
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Decay {
-    /// `base_lr * sqrt(warmup / step)` (SPEC 3).
+    /// `base_lr * sqrt(warmup / step)` (SPEC 3): continuous at the end of the warm-up (a
+    /// documented deviation from the reference code, [`Decay::Reference`]).
     #[default]
     InverseSqrt,
+    /// The reference code's schedule (TrajPred `training_functions.py`): the warm-up's
+    /// `base_lr * step / warmup` runs one step longer (to step `warmup + 1`), then
+    /// `base_lr / sqrt(step + 1)`, a drop by `sqrt(warmup + 2)` (about 274 times for the
+    /// paper's 75,000 steps).
+    Reference,
     /// Half a cosine from `base_lr` at the end of the warm-up to `final_lr` at `total_steps`,
     /// then `final_lr`: a run of known length ends at a small rate.
     Cosine {
@@ -200,11 +206,18 @@ impl LrSchedule {
         let s = step.max(1) as f64;
         let w = self.warmup_steps.max(1) as f64;
         let base = self.base_lr as f64;
+        if self.decay == Decay::Reference {
+            return if s <= w + 1.0 {
+                (base * s / w) as f32
+            } else {
+                (base / (s + 1.0).sqrt()) as f32
+            };
+        }
         if s <= w {
             return (base * s / w) as f32;
         }
         match self.decay {
-            Decay::InverseSqrt => (base * (w / s).sqrt()) as f32,
+            Decay::InverseSqrt | Decay::Reference => (base * (w / s).sqrt()) as f32,
             Decay::Cosine {
                 total_steps,
                 final_lr,
@@ -261,6 +274,29 @@ mod tests {
         assert!((s.lr(100) - 1e-3).abs() < 1e-9);
         assert!((s.lr(101) - 1e-3 * (100f32 / 101.0).sqrt()).abs() < 1e-9);
         assert!((s.lr(400) - 5e-4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_reference_schedule_drops_after_the_warm_up() {
+        // TrajPred: lr = 1e-3 * k / W for k = 1 ..= W + 1, then 1e-3 / sqrt(k + 1); W = 4.
+        let s = LrSchedule {
+            base_lr: 1e-3,
+            warmup_steps: 4,
+            decay: Decay::Reference,
+        };
+        let close = |a: f32, b: f64| assert!((a as f64 - b).abs() < 1e-9, "{a} vs {b}");
+        close(s.lr(1), 0.25e-3);
+        close(s.lr(4), 1e-3);
+        close(s.lr(5), 1.25e-3);
+        close(s.lr(6), 1e-3 / 7f64.sqrt());
+        close(s.lr(99), 1e-3 / 10.0);
+        // The continuous default is sqrt(W / step) of the peak after the warm-up instead.
+        let continuous = LrSchedule {
+            decay: Decay::InverseSqrt,
+            ..s
+        };
+        close(continuous.lr(5), 1e-3 * (4f64 / 5.0).sqrt());
+        close(continuous.lr(100), 1e-3 * 0.2);
     }
 
     #[test]

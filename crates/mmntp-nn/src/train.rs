@@ -60,6 +60,11 @@ pub struct TrainConfig {
     /// (e.g. `encoder_embedding` and `transformer_encoder` for `--freeze encoder`).
     #[serde(default)]
     pub freeze: Vec<String>,
+    /// The first this many epochs are not validated (no best checkpoint, no patience
+    /// counted); the reference code validates an epoch only when its 0-based index is above
+    /// 150, so its value is 151. [`Trainer::validate_now`] scores a run stopped before.
+    #[serde(default)]
+    pub skip_validation_epochs: usize,
 }
 
 impl Default for TrainConfig {
@@ -77,6 +82,26 @@ impl Default for TrainConfig {
             decay: Decay::InverseSqrt,
             max_steps: None,
             freeze: Vec::new(),
+            skip_validation_epochs: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The paper's protocol, as the reference code ran it (TrajPred `hyperparams.yaml`):
+    /// 300 epochs, batch 32, Adam at 1e-3 after a 75,000-batch linear warm-up, patience 300
+    /// and no validation in the first 151 epochs. The decay after the warm-up stays this
+    /// crate's continuous [`Decay::InverseSqrt`] (the reference's step drop is
+    /// [`Decay::Reference`]).
+    pub fn paper() -> Self {
+        Self {
+            epochs: 300,
+            batch_size: 32,
+            lr: 1e-3,
+            warmup_steps: 75_000,
+            patience: 300,
+            skip_validation_epochs: 151,
+            ..Self::default()
         }
     }
 }
@@ -233,7 +258,7 @@ impl Trainer {
     }
 
     fn half_loss(&self, samples: &[&TrainingSample], seed: u64) -> (f32, GradStore) {
-        let batch = Batch::new(&self.model.config, samples);
+        let batch = Batch::new(&self.model.config, samples).with_normalisation(&self.normalisation);
         let ctx = ForwardCtx::train(self.model.config.dropout, seed);
         let l = loss(&self.model, &batch, &ctx);
         let value = l.total.item();
@@ -392,7 +417,8 @@ impl Trainer {
             let epoch = self.state.epoch;
             let train_loss =
                 (self.state.epoch_loss_sum / self.state.epoch_batches.max(1) as f64) as f32;
-            let val_rmse = if val.is_empty() {
+            let validated = epoch >= self.train_config.skip_validation_epochs;
+            let val_rmse = if val.is_empty() || !validated {
                 f32::NAN
             } else {
                 self.validate(val)?
@@ -402,37 +428,9 @@ impl Trainer {
                 train_loss,
                 val_min_rmse_5s: val_rmse,
             });
-            let improved = val_rmse.is_finite() && self.state.best_val.is_none_or(|b| val_rmse < b);
-            if improved {
-                self.state.best_val = Some(val_rmse);
-                self.state.best_epoch = Some(epoch);
-                self.state.epochs_since_best = 0;
-            } else {
-                self.state.epochs_since_best += 1;
-            }
+            let improved = validated && self.record_validation(epoch, val_rmse);
             self.finish_epoch();
-            if let Some(dir) = self.train_config.out_dir.clone() {
-                std::fs::create_dir_all(&dir).map_err(|source| NnError::Io {
-                    path: dir.clone(),
-                    source,
-                })?;
-                let store = self.model.to_store();
-                if improved {
-                    save_checkpoint(
-                        &dir.join("best.safetensors"),
-                        &self.model.config,
-                        &self.normalisation,
-                        &store,
-                    )?;
-                }
-                save_checkpoint(
-                    &dir.join("last.safetensors"),
-                    &self.model.config,
-                    &self.normalisation,
-                    &store,
-                )?;
-                self.save_state(&dir.join("last.train.safetensors"))?;
-            }
+            self.save_checkpoints(improved)?;
         }
         Ok(FitReport {
             epochs: self.state.epoch,
@@ -440,6 +438,66 @@ impl Trainer {
             best: self.state.best_val.zip(self.state.best_epoch),
             stopped_early,
         })
+    }
+
+    /// Counts a validation of `epoch` towards the best score and the patience; whether it is
+    /// the best so far.
+    fn record_validation(&mut self, epoch: usize, val_rmse: f32) -> bool {
+        let improved = val_rmse.is_finite() && self.state.best_val.is_none_or(|b| val_rmse < b);
+        if improved {
+            self.state.best_val = Some(val_rmse);
+            self.state.best_epoch = Some(epoch);
+            self.state.epochs_since_best = 0;
+        } else {
+            self.state.epochs_since_best += 1;
+        }
+        improved
+    }
+
+    /// With an `out_dir`: `best.safetensors` if `improved`, and always `last.safetensors` and
+    /// the resume state.
+    fn save_checkpoints(&self, improved: bool) -> Result<(), NnError> {
+        let Some(dir) = self.train_config.out_dir.clone() else {
+            return Ok(());
+        };
+        std::fs::create_dir_all(&dir).map_err(|source| NnError::Io {
+            path: dir.clone(),
+            source,
+        })?;
+        let store = self.model.to_store();
+        if improved {
+            save_checkpoint(
+                &dir.join("best.safetensors"),
+                &self.model.config,
+                &self.normalisation,
+                &store,
+            )?;
+        }
+        save_checkpoint(
+            &dir.join("last.safetensors"),
+            &self.model.config,
+            &self.normalisation,
+            &store,
+        )?;
+        self.save_state(&dir.join("last.train.safetensors"))
+    }
+
+    /// Validates the model as it is now, as the last finished epoch, when that epoch was not
+    /// validated (a run stopped by its clock or step budget inside `skip_validation_epochs`,
+    /// which would otherwise end without a best checkpoint). Returns the score, or `None` when
+    /// there is nothing to do (no epoch finished, or the last one was validated, or no
+    /// validation windows).
+    pub fn validate_now(&mut self, val: &[TrainingSample]) -> Result<Option<f32>, NnError> {
+        let Some(epoch) = self.state.epoch.checked_sub(1) else {
+            return Ok(None);
+        };
+        if val.is_empty() || epoch >= self.train_config.skip_validation_epochs {
+            return Ok(None);
+        }
+        let val_rmse = self.validate(val)?;
+        let improved = self.record_validation(epoch, val_rmse);
+        self.save_checkpoints(improved)?;
+        Ok(Some(val_rmse))
     }
 
     /// minRMSE-1 at 5 s in metres (reference convention: squared 2-D errors of the most

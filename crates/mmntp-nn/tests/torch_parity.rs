@@ -3,8 +3,14 @@
 //! same numbers, and a torch `state_dict` saved as safetensors loads here and predicts the same.
 //! Skips with a note where `python3 -c 'import torch'` fails.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use mmntp_nn::layers::ForwardCtx;
+use mmntp_nn::loss::{loss, Batch};
+use mmntp_nn::{MmntpModel, MtpWinner, TimeLoss, TrajReduction};
 
 use mmntp_nn::{
     load_checkpoint, save_checkpoint, ModelConfig, Normalisation, ParamStore, Predictor, Variant,
@@ -152,6 +158,23 @@ fn rust_checkpoint_predicts_the_same_in_pytorch() {
             pred_len: 20,
             ..ModelConfig::small()
         },
+        // Predicted change times below 0 (biased below), under both decoding rules.
+        ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ff: 16,
+            modes: 3,
+            change_time_decoding: mmntp_nn::ChangeTimeDecoding::Reference,
+            ..ModelConfig::small()
+        },
+        ModelConfig {
+            d_model: 16,
+            heads: 2,
+            ff: 16,
+            modes: 3,
+            change_time_decoding: mmntp_nn::ChangeTimeDecoding::NoChange,
+            ..ModelConfig::small()
+        },
     ]
     .into_iter()
     .enumerate()
@@ -162,15 +185,36 @@ fn rust_checkpoint_predicts_the_same_in_pytorch() {
             target_max: [0.4, 6.0],
             ..Normalisation::identity(18)
         };
-        save_checkpoint(
-            &ckpt,
-            &config,
-            &norm,
-            &ParamStore::init(&config, 5 + i as u64),
-        )
-        .unwrap();
+        let mut store = ParamStore::init(&config, 5 + i as u64);
+        if i >= 3 {
+            // Raw change times about -2.5 (tau about -0.75) and mixed types, so the rule decides.
+            let lay = mmntp_nn::manoeuvre::ManoeuvreLayout::new(&config);
+            let bias = store
+                .iter_mut()
+                .find(|p| p.name == "dec_man_fc2.bias")
+                .unwrap();
+            for n in 0..config.modes {
+                for p in 0..config.change_periods {
+                    bias.data[lay.change_time(n, p)] = -2.5;
+                }
+                bias.data[lay.type_logits(n, 0)] = 4.0;
+                bias.data[lay.type_logits(n, 1) + 1 + n % 2] = 4.0;
+            }
+        }
+        save_checkpoint(&ckpt, &config, &norm, &store).unwrap();
         ckpts.push(ckpt);
     }
+    // The two rules decode those outputs differently (LK against a lane change in period 0).
+    let first_steps = |ckpt: &Path| {
+        let c = load_checkpoint(ckpt).unwrap();
+        let window: Vec<f32> = (0..15 * 18).map(|i| common::value(i)).collect();
+        Predictor::new(&c, 1).predict(&window, &[[0.5, 0.5]]).unwrap()[0].modes[0]
+            .step_manoeuvres
+            .clone()
+    };
+    let (reference, no_change) = (first_steps(&ckpts[3]), first_steps(&ckpts[4]));
+    assert_eq!(no_change[0], 0, "{no_change:?}");
+    assert_ne!(reference[0], 0, "{reference:?}");
     check(dir.path(), &ckpts);
 }
 
@@ -199,4 +243,95 @@ fn pytorch_state_dict_loads_and_predicts_the_same_in_rust() {
     let loaded = mmntp_nn::load_checkpoint_for(&ckpt, &config).unwrap();
     assert_eq!(loaded.params.numel(), config.parameter_count());
     check(dir.path(), &[ckpt]);
+}
+
+/// The training loss of the paper's and the reference's variants, computed independently in
+/// PyTorch from the formulas (eq. 3, 7, 8 and TrajPred's `MTPM_loss`), in eval mode.
+#[test]
+fn training_losses_match_pytorch() {
+    if !torch_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let base = ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ff: 12,
+        man_hidden: 10,
+        modes: 3,
+        ..ModelConfig::small()
+    };
+    let configs = [
+        base.clone(),
+        ModelConfig {
+            time_loss: TimeLoss::Reference,
+            traj_reduction: TrajReduction::Mean,
+            ..base.clone()
+        },
+        ModelConfig {
+            time_loss: TimeLoss::NormalisedSquared,
+            ..base.clone()
+        },
+        ModelConfig {
+            variant: Variant::Mtp,
+            ..base.clone()
+        },
+        ModelConfig {
+            variant: Variant::Mtp,
+            mtp_winner: MtpWinner::Normalised,
+            traj_reduction: TrajReduction::Mean,
+            ..base.clone()
+        },
+    ];
+    let norm = Normalisation {
+        target_min: [-0.4, 0.2],
+        target_max: [0.4, 6.0],
+        ..Normalisation::identity(18)
+    };
+    for (i, config) in configs.iter().enumerate() {
+        let ckpt = dir.path().join(format!("loss{i}.safetensors"));
+        let store = ParamStore::init(config, 11 + i as u64);
+        save_checkpoint(&ckpt, config, &norm, &store).unwrap();
+        let samples = common::samples(config, 6, i);
+        let refs: Vec<_> = samples.iter().collect();
+        let batch = Batch::new(config, &refs).with_normalisation(&norm);
+        let l = loss(&MmntpModel::new(config, &store), &batch, &ForwardCtx::eval());
+        let json = serde_json::json!({
+            "inputs": nested(&batch.inputs),
+            "decoder_inputs": nested(&batch.decoder_inputs),
+            "targets": nested(&batch.targets),
+            "labels": batch.labels,
+            "man_types": batch.man_types,
+            "man_times": nested(&batch.man_times),
+            "time_mask": nested(&batch.time_mask),
+            "target_range": batch.target_range,
+            "rust": {"trajectory": l.trajectory, "manoeuvre": l.manoeuvre, "total": l.total.item()},
+        });
+        let file = dir.path().join(format!("batch{i}.json"));
+        std::fs::write(&file, json.to_string()).unwrap();
+        let report = python(&[
+            "loss",
+            "--checkpoint",
+            ckpt.to_str().unwrap(),
+            "--batch",
+            file.to_str().unwrap(),
+        ]);
+        println!("{report}");
+        assert!(report.contains("\"ok\": true"), "{config:?}: {report}");
+    }
+}
+
+/// A tensor as nested JSON arrays of its shape.
+fn nested(t: &mmntp_tensor::Tensor) -> serde_json::Value {
+    fn go(data: &[f32], shape: &[usize]) -> serde_json::Value {
+        match shape {
+            [] => serde_json::json!(data[0]),
+            [n] => serde_json::json!(data[..*n]),
+            [n, rest @ ..] => {
+                let step = data.len() / n;
+                serde_json::Value::Array(data.chunks(step).map(|c| go(c, rest)).collect())
+            }
+        }
+    }
+    go(t.data(), t.shape())
 }
