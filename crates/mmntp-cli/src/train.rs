@@ -174,7 +174,7 @@ pub struct ModelSection {
     layers: Option<usize>,
     modes: Option<usize>,
     man_hidden: Option<usize>,
-    dropout: Option<f32>,
+    dropout: Option<f64>,
     variant: Option<String>,
     traj_nll: Option<String>,
     cv_residual: Option<bool>,
@@ -192,7 +192,7 @@ pub struct ModelSection {
 pub struct TrainingSection {
     epochs: Option<usize>,
     batch_size: Option<usize>,
-    lr: Option<f32>,
+    lr: Option<f64>,
     warmup_steps: Option<u64>,
     patience: Option<usize>,
     seed: Option<u64>,
@@ -204,7 +204,7 @@ pub struct TrainingSection {
     skip_validation_epochs: Option<usize>,
     #[serde(alias = "lr_schedule")]
     lr_decay: Option<String>,
-    final_lr: Option<f32>,
+    final_lr: Option<f64>,
 }
 
 /// The config file's form; also what `--print-config` prints and `run.json` records.
@@ -307,6 +307,24 @@ fn parse_choice<T: Copy>(path: &Path, key: &str, value: &str, choices: Choices<T
         })
 }
 
+/// `x` as the shortest decimal that reads back as the same `f32` (0.1, not 0.10000000149).
+fn decimal(x: f32) -> f64 {
+    x.to_string().parse().unwrap_or(x as f64)
+}
+
+/// [`parse_choice`] of a key the file may leave out.
+fn parse_key<T: Copy>(
+    path: &Path,
+    key: &str,
+    value: &Option<String>,
+    choices: Choices<T>,
+) -> Result<Option<T>, String> {
+    value
+        .as_deref()
+        .map(|v| parse_choice(path, key, v, choices))
+        .transpose()
+}
+
 fn choice_name<T: Copy + PartialEq>(value: T, choices: Choices<T>) -> String {
     choices
         .iter()
@@ -324,7 +342,7 @@ fn effective_config(m: &ModelConfig, t: &TrainConfig, s: &Settings) -> ConfigFil
         Decay::Cosine {
             total_steps,
             final_lr,
-        } => ("cosine", Some(final_lr), Some(total_steps)),
+        } => ("cosine", Some(decimal(final_lr)), Some(total_steps)),
     };
     ConfigFile {
         model: ModelSection {
@@ -334,7 +352,7 @@ fn effective_config(m: &ModelConfig, t: &TrainConfig, s: &Settings) -> ConfigFil
             layers: Some(m.layers),
             modes: Some(m.modes),
             man_hidden: Some(m.man_hidden),
-            dropout: Some(m.dropout),
+            dropout: Some(decimal(m.dropout)),
             variant: Some(
                 match m.variant {
                     Variant::Mmntp => "mmntp",
@@ -372,7 +390,7 @@ fn effective_config(m: &ModelConfig, t: &TrainConfig, s: &Settings) -> ConfigFil
         training: TrainingSection {
             epochs: Some(t.epochs),
             batch_size: Some(t.batch_size),
-            lr: Some(t.lr),
+            lr: Some(decimal(t.lr)),
             warmup_steps: Some(t.warmup_steps),
             patience: Some(t.patience),
             seed: Some(t.seed),
@@ -461,7 +479,7 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
     c.layers = m.layers.unwrap_or(c.layers);
     c.modes = m.modes.unwrap_or(c.modes);
     c.man_hidden = m.man_hidden.unwrap_or(c.man_hidden);
-    if let Some(p) = m.dropout {
+    if let Some(p) = m.dropout.map(|p| p as f32) {
         if !(0.0..1.0).contains(&p) {
             return Err(format!(
                 "{}: `model.dropout` {p} must be in [0, 1)",
@@ -520,22 +538,27 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
             }
         };
     }
-    let parse = |key: &str, v: &Option<String>, choices| {
-        v.as_deref()
-            .map(|v| parse_choice(path, key, v, choices))
-            .transpose()
-    };
     let f = &mut s.file_choices;
-    f.time_loss = parse("model.time_loss", &m.time_loss, TIME_LOSSES)?;
-    f.traj_reduction = parse("model.traj_reduction", &m.traj_reduction, TRAJ_REDUCTIONS)?;
-    f.mtp_winner = parse("model.mtp_winner", &m.mtp_winner, MTP_WINNERS)?;
-    f.change_time_decoding = parse("model.change_time_decoding", &m.change_time_decoding, DECODINGS)?;
+    f.time_loss = parse_key(path, "model.time_loss", &m.time_loss, TIME_LOSSES)?;
+    f.traj_reduction = parse_key(
+        path,
+        "model.traj_reduction",
+        &m.traj_reduction,
+        TRAJ_REDUCTIONS,
+    )?;
+    f.mtp_winner = parse_key(path, "model.mtp_winner", &m.mtp_winner, MTP_WINNERS)?;
+    f.change_time_decoding = parse_key(
+        path,
+        "model.change_time_decoding",
+        &m.change_time_decoding,
+        DECODINGS,
+    )?;
     f.apply(c);
     let t = &file.training;
     let tc = &mut s.training;
     tc.epochs = t.epochs.unwrap_or(tc.epochs);
     tc.batch_size = t.batch_size.unwrap_or(tc.batch_size);
-    if let Some(lr) = t.lr {
+    if let Some(lr) = t.lr.map(|lr| lr as f32) {
         if !(lr.is_finite() && lr > 0.0) {
             return Err(format!(
                 "{}: `training.lr` {lr} must be positive",
@@ -569,7 +592,7 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
     tc.skip_validation_epochs = t
         .skip_validation_epochs
         .unwrap_or(tc.skip_validation_epochs);
-    let final_lr = t.final_lr.unwrap_or(tc.lr * 0.01);
+    let final_lr = t.final_lr.map_or(tc.lr * 0.01, |v| v as f32);
     if !(final_lr.is_finite() && final_lr >= 0.0) {
         return Err(format!(
             "{}: `training.final_lr` {final_lr} must be non-negative",

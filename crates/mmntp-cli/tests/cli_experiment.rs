@@ -154,7 +154,7 @@ fn print_config_merges_the_preset_the_file_and_the_options() {
     assert_eq!(t["warmup_steps"].as_integer(), Some(75_000));
     assert_eq!(t["patience"].as_integer(), Some(300));
     assert_eq!(t["skip_validation_epochs"].as_integer(), Some(151));
-    assert_eq!(t["lr"].as_float(), Some(1e-3f32 as f64));
+    assert_eq!(t["lr"].as_float(), Some(0.001));
     assert_eq!(t["lr_decay"].as_str(), Some("inverse_sqrt"));
     assert_eq!(m["time_loss"].as_str(), Some("paper"));
     assert_eq!(m["traj_reduction"].as_str(), Some("sum"));
