@@ -98,7 +98,7 @@ tables.md under `set FORMAT:NAME` (NAME = PATH's last component), their results.
 get `\"set\": \"FORMAT:NAME\"` (the main test split's rows have no `set`), and each set's own
 files are in eval-sets/FORMAT-NAME/.
 The models, as every table names them: ED-N1 is the paper's single-modal variant (section
-IV-F, "N = 1 ... transformer encoder decoder only"): `--modes 1 --loss mtp`, the LK head at
+IV-F, \"N = 1 ... transformer encoder decoder only\"): `--modes 1 --loss mtp`, the LK head at
 every step and no manoeuvre conditioning. MMnTP-N3 and MMnTP-N6 are MMnTP with N modes;
 MMnTP-MTP-N3 is the MTP ablation (Table IV) with 3 modes.
 
@@ -110,7 +110,7 @@ the preset's otherwise), so the default run takes about 10 minutes on 2 cores.
 paper's model and the whole protocol of `mmntp train --preset paper`: 300 epochs, batch 32,
 Adam 1e-3 after a 75,000-batch warm-up, then the continuous lr sqrt(75000 / step) (a
 documented deviation; the reference's drop to 1e-3 / sqrt(step + 1) is `lr_decay =
-"reference"`), patience 300, no validation in the first 151 epochs, and the paper's losses.
+\"reference\"`), patience 300, no validation in the first 151 epochs, and the paper's losses.
 That is days of CPU time; a --minutes cap stops each model early (it is then validated once
 at its end), so the protocol is the paper's only where the cap does not bite.
 
