@@ -292,7 +292,12 @@ const DECODINGS: Choices<ChangeTimeDecoding> = &[
     ("no_change", ChangeTimeDecoding::NoChange),
 ];
 
-fn parse_choice<T: Copy>(path: &Path, key: &str, value: &str, choices: Choices<T>) -> Result<T, String> {
+fn parse_choice<T: Copy>(
+    path: &Path,
+    key: &str,
+    value: &str,
+    choices: Choices<T>,
+) -> Result<T, String> {
     choices
         .iter()
         .find(|(name, _)| *name == value)
@@ -408,7 +413,8 @@ fn effective_config(m: &ModelConfig, t: &TrainConfig, s: &Settings) -> ConfigFil
 
 /// [`effective_config`] as the TOML `--print-config` prints, with the preset in a comment.
 fn config_toml(preset: Preset, config: &ConfigFile) -> Result<String, String> {
-    let body = toml::to_string(config).map_err(|e| format!("cannot print the configuration: {e}"))?;
+    let body =
+        toml::to_string(config).map_err(|e| format!("cannot print the configuration: {e}"))?;
     Ok(format!(
         "# mmntp train: the effective configuration (--preset {}, then --config, then the options).\n\
          # Given back as --config it sets every key; the window layout comes from the dataset.\n\n{body}",

@@ -171,7 +171,16 @@ fn print_config_merges_the_preset_the_file_and_the_options() {
     .unwrap();
     let merged = print_config(
         f,
-        &["--preset", "paper", "--config", s(&file), "--epochs", "7", "--modes", "3"],
+        &[
+            "--preset",
+            "paper",
+            "--config",
+            s(&file),
+            "--epochs",
+            "7",
+            "--modes",
+            "3",
+        ],
     );
     let merged: toml::Value = toml::from_str(&merged).unwrap();
     assert_eq!(merged["model"]["time_loss"].as_str(), Some("reference"));
@@ -179,12 +188,20 @@ fn print_config_merges_the_preset_the_file_and_the_options() {
     assert_eq!(merged["model"]["modes"].as_integer(), Some(3));
     assert_eq!(merged["training"]["epochs"].as_integer(), Some(7));
     assert_eq!(merged["training"]["lr_decay"].as_str(), Some("reference"));
-    assert_eq!(merged["training"]["warmup_steps"].as_integer(), Some(75_000));
+    assert_eq!(
+        merged["training"]["warmup_steps"].as_integer(),
+        Some(75_000)
+    );
     // The printed file, given back to another preset, is the same configuration.
     let again = f.root.join("printed.toml");
     std::fs::write(&again, &printed).unwrap();
     let back = print_config(f, &["--preset", "small", "--config", s(&again)]);
-    let body = |text: &str| text.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n");
+    let body = |text: &str| {
+        text.lines()
+            .filter(|l| !l.starts_with('#'))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
     assert_eq!(body(&back), body(&printed));
 }
 

@@ -20,8 +20,8 @@ pub mod train;
 
 pub use checkpoint::{load_checkpoint, load_checkpoint_for, save_checkpoint, Checkpoint};
 pub use config::{
-    Anchor, ChangeTimeDecoding, Distances, ModelConfig, MtpWinner, TimeLoss, TrajNll, TrajReduction,
-    Variant,
+    Anchor, ChangeTimeDecoding, Distances, ModelConfig, MtpWinner, TimeLoss, TrajNll,
+    TrajReduction, Variant,
 };
 pub use error::NnError;
 pub use infer::{Decoding, ModePrediction, Prediction, Predictor};

@@ -222,8 +222,12 @@ mod tests {
         assert_eq!(&steps[..12], &[0u8; 12]);
         assert_eq!(&steps[12..], &[1u8; 13]);
         // Old checkpoints (no key) keep the rule they were made with; new ones the reference's.
-        assert_eq!(ModelConfig::paper().change_time_decoding, ChangeTimeDecoding::Reference);
-        let mut old: serde_json::Value = serde_json::from_str(&ModelConfig::paper().to_json()).unwrap();
+        assert_eq!(
+            ModelConfig::paper().change_time_decoding,
+            ChangeTimeDecoding::Reference
+        );
+        let mut old: serde_json::Value =
+            serde_json::from_str(&ModelConfig::paper().to_json()).unwrap();
         old.as_object_mut().unwrap().remove("change_time_decoding");
         let old: ModelConfig = serde_json::from_value(old).unwrap();
         assert_eq!(old.change_time_decoding, ChangeTimeDecoding::NoChange);

@@ -208,7 +208,10 @@ fn rust_checkpoint_predicts_the_same_in_pytorch() {
     let first_steps = |ckpt: &Path| {
         let c = load_checkpoint(ckpt).unwrap();
         let window: Vec<f32> = (0..15 * 18).map(|i| common::value(i)).collect();
-        Predictor::new(&c, 1).predict(&window, &[[0.5, 0.5]]).unwrap()[0].modes[0]
+        Predictor::new(&c, 1)
+            .predict(&window, &[[0.5, 0.5]])
+            .unwrap()[0]
+            .modes[0]
             .step_manoeuvres
             .clone()
     };
@@ -295,7 +298,11 @@ fn training_losses_match_pytorch() {
         let samples = common::samples(config, 6, i);
         let refs: Vec<_> = samples.iter().collect();
         let batch = Batch::new(config, &refs).with_normalisation(&norm);
-        let l = loss(&MmntpModel::new(config, &store), &batch, &ForwardCtx::eval());
+        let l = loss(
+            &MmntpModel::new(config, &store),
+            &batch,
+            &ForwardCtx::eval(),
+        );
         let json = serde_json::json!({
             "inputs": nested(&batch.inputs),
             "decoder_inputs": nested(&batch.decoder_inputs),
