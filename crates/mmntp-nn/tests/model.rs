@@ -24,8 +24,15 @@ fn gradient_check(config: ModelConfig) {
     gradient_check_with(config, 3e-3);
 }
 
-/// [`gradient_check`] with central differences of step `eps`.
+/// [`gradient_check`] with central differences of step `eps`. The trajectory NLL is averaged
+/// over the steps here: the paper's sum is 25 times larger, and at that size the f32 loss
+/// differences drown the derivative in rounding (the sum is the mean times `T`, checked exactly
+/// in `loss::tests`). The change-time loss is the config's (the paper's norm by default).
 fn gradient_check_with(config: ModelConfig, eps: f32) {
+    let config = ModelConfig {
+        traj_reduction: mmntp_nn::TrajReduction::Mean,
+        ..config
+    };
     let samples = common::samples(&config, 3, 0);
     let refs: Vec<_> = samples.iter().collect();
     let batch = Batch::new(&config, &refs);
