@@ -207,7 +207,7 @@ fn rust_checkpoint_predicts_the_same_in_pytorch() {
     // The two rules decode those outputs differently (LK against a lane change in period 0).
     let first_steps = |ckpt: &Path| {
         let c = load_checkpoint(ckpt).unwrap();
-        let window: Vec<f32> = (0..15 * 18).map(|i| common::value(i)).collect();
+        let window: Vec<f32> = (0..15 * 18).map(common::value).collect();
         Predictor::new(&c, 1)
             .predict(&window, &[[0.5, 0.5]])
             .unwrap()[0]
