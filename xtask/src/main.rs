@@ -8,6 +8,7 @@ mod experiment;
 mod flat_json;
 mod fuzz;
 mod provenance;
+mod python;
 
 use std::env;
 use std::path::PathBuf;
@@ -22,6 +23,7 @@ fn main() -> ExitCode {
     let result = match task.as_str() {
         "ci" => ci(),
         "test" => test(),
+        "python" => python::run_python(),
         "bench" => bench::run(rest),
         "train-and-evaluate" => experiment::run_experiment(rest),
         "fuzz" => fuzz::run_fuzz(rest),
@@ -45,8 +47,12 @@ const HELP: &str = "\
 usage: cargo xtask <task> [args]
 
 tasks:
-  ci                      rustfmt check, clippy with -D warnings, then the whole test suite
-  test                    the whole test suite only (what `ci` runs last)
+  ci                      rustfmt check, clippy with -D warnings, the whole test suite, then
+                          the Python package's tests
+  test                    the whole test suite only (what `ci` runs after clippy)
+  python                  build the Python wheel (python/) and run its pytest suite in
+                          target/py-venv (what `ci` runs last; MMNTP_PYTHON picks the
+                          interpreter, python3 by default)
   train-and-evaluate      the paper's experiment on the synthetic highway (see --help)
   fuzz [--seconds S] [TARGET]
                           random-mutation fuzzing of every reader and loader (see --help)
@@ -118,7 +124,8 @@ fn ci() -> Result<(), String> {
         "warnings",
     ]);
     run(clippy)?;
-    test()
+    test()?;
+    python::run_python()
 }
 
 fn test() -> Result<(), String> {

@@ -12,6 +12,7 @@ use mmntp_metrics::{
 use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
 
 use mmntp_cli::glue;
+use mmntp_cli::predictions::PredictionArrays;
 
 use crate::input::{read_inputs, InputFormat, ReadOptions};
 use crate::train::{run_name, write_atomic};
@@ -55,8 +56,16 @@ pub struct EvaluateArgs {
     #[arg(long)]
     set: Option<String>,
     /// One or more checkpoints (`.safetensors`).
-    #[arg(long, num_args = 1.., required_unless_present = "baseline")]
+    #[arg(long, num_args = 1.., required_unless_present_any = ["baseline", "predictions"])]
     checkpoint: Vec<PathBuf>,
+    /// Prediction files of other models (JSON or `.npz`, docs/PREDICTIONS.md), each scored
+    /// as the model named by its `model` key or its file stem: row `i` predicts window
+    /// `windows[i]` of the scored set (the test split, or every window of the recordings).
+    #[arg(long, num_args = 1..)]
+    predictions: Vec<PathBuf>,
+    /// Write one CSV row per model and scored window (ADE, FDE, NLL, ...) here.
+    #[arg(long, value_name = "FILE.csv")]
+    per_sample: Option<PathBuf>,
     /// Linear-baseline files (`linear.json`, written by `mmntp train` into its run
     /// directory) scored as the model `Linear`.
     #[arg(long, num_args = 1..)]
@@ -183,6 +192,42 @@ pub fn load_baselines(
         .collect()
 }
 
+/// Reads the prediction files and picks each one's predictions of the scored windows
+/// `indices`; names them by their `model` key or file stem, made distinct from the other
+/// models' names.
+fn external_predictions(
+    paths: &[PathBuf],
+    windows: &WindowSet,
+    indices: &[usize],
+    models: &[(String, Checkpoint)],
+) -> Result<Vec<(String, Vec<Prediction>)>, String> {
+    let mut out: Vec<(String, Vec<Prediction>)> = Vec::new();
+    for path in paths {
+        let what = path.display().to_string();
+        let arrays = PredictionArrays::read(path)?;
+        if arrays.steps != windows.predicted {
+            return Err(format!(
+                "{what}: {} predicted steps, the scored windows have {}",
+                arrays.steps, windows.predicted
+            ));
+        }
+        let preds = arrays.for_windows(indices, windows.len(), &what)?;
+        let base = arrays.model.clone().unwrap_or_else(|| "Predictions".into());
+        let mut name = base.clone();
+        let mut k = 2;
+        while name == "CV"
+            || name.starts_with("Linear")
+            || models.iter().any(|(n, _)| *n == name)
+            || out.iter().any(|(n, _)| *n == name)
+        {
+            name = format!("{base}#{k}");
+            k += 1;
+        }
+        out.push((name, preds));
+    }
+    Ok(out)
+}
+
 /// One line saying what a linear baseline is, for the tables.
 pub fn linear_note(name: &str, b: &LinearBaseline) -> String {
     format!(
@@ -236,6 +281,9 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     }
     let baselines = load_baselines(&args.baseline, test)?;
     let indices = glue::subset(test.len(), args.max_samples);
+    let external = external_predictions(&args.predictions, test, &indices, &models)?;
+    // Every scored model's predictions, for --per-sample.
+    let mut per_sample: Vec<(String, Vec<Prediction>)> = Vec::new();
     let truths: Vec<GroundTruth> = indices
         .iter()
         .map(|&w| glue::ground_truth(test, w))
@@ -254,6 +302,9 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         Ok((all, bal))
     };
     let (cv_all, cv_bal) = score("CV", &cv)?;
+    if args.per_sample.is_some() {
+        per_sample.push(("CV".into(), cv.clone()));
+    }
     let mut evaluations = vec![cv_all];
     let mut balanced_evals = vec![cv_bal];
     let mut notes = vec![glue::constant_velocity_note(test, &indices)];
@@ -267,6 +318,9 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         evaluations.push(all);
         balanced_evals.push(bal);
         notes.push(linear_note(name, baseline));
+        if args.per_sample.is_some() {
+            per_sample.push((name.clone(), preds));
+        }
     }
     for (name, ckpt) in &models {
         let started = std::time::Instant::now();
@@ -283,6 +337,23 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         let (all, bal) = score(name, &preds)?;
         evaluations.push(all);
         balanced_evals.push(bal);
+        if args.per_sample.is_some() {
+            per_sample.push((name.clone(), preds));
+        }
+    }
+    for (name, preds) in &external {
+        let (all, bal) = score(name, preds)?;
+        evaluations.push(all);
+        balanced_evals.push(bal);
+    }
+    if let Some(path) = &args.per_sample {
+        per_sample.extend(external);
+        let models: Vec<(&str, &[Prediction])> = per_sample
+            .iter()
+            .map(|(n, p)| (n.as_str(), p.as_slice()))
+            .collect();
+        let csv = mmntp_cli::scoring::per_sample_csv(test, &indices, &truths, &models);
+        write_atomic(path, csv.as_bytes())?;
     }
     let report = Report::new(evaluations)
         .with_balanced(balanced_evals)
@@ -332,6 +403,7 @@ impl EvaluateArgs {
             .chain(&self.inputs)
             .chain(&self.checkpoint)
             .chain(&self.baseline)
+            .chain(&self.predictions)
             .cloned()
             .collect()
     }

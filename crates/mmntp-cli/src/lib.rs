@@ -1,2 +1,4 @@
 pub mod glue;
+pub mod predictions;
+pub mod scoring;
 pub mod svg;

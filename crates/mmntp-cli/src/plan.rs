@@ -317,12 +317,10 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
             let covariances = cov
                 .iter()
                 .map(|c| {
-                    let (sl, sg, rho) = (
-                        c[0].as_f64().unwrap_or(f64::NAN),
-                        c[1].as_f64().unwrap_or(f64::NAN),
-                        c[2].as_f64().unwrap_or(f64::NAN),
-                    );
-                    [[sg * sg, rho * sl * sg], [rho * sl * sg, sl * sl]]
+                    // `[[lat lat, lat long], [long lat, long long]]` to the planner's
+                    // `[long, lat]` order.
+                    let at = |i: usize, j: usize| c[i][j].as_f64().unwrap_or(f64::NAN);
+                    [[at(1, 1), at(1, 0)], [at(0, 1), at(0, 0)]]
                 })
                 .collect();
             let probability = m["probability"].as_f64().unwrap_or(f64::NAN);

@@ -128,6 +128,9 @@ impl PredictionRecord {
 
 #[derive(Serialize)]
 struct OutputFile {
+    schema_version: u32,
+    /// Seconds per predicted step.
+    step_s: f64,
     predictions: Vec<PredictionRecord>,
 }
 
@@ -216,6 +219,8 @@ fn predict_windows_file(
         )
     })?;
     let out = OutputFile {
+        schema_version: SCHEMA_VERSION,
+        step_s: glue::STEP_S,
         predictions: predictions
             .iter()
             .map(|p| PredictionRecord::new(p, !args.raw))
@@ -251,26 +256,66 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), String> {
 
 // Recording mode.
 
+/// The `schema_version` of both JSON forms `predict` writes (`docs/predict.schema.json`).
+pub const SCHEMA_VERSION: u32 = 2;
+
+/// The short names of the manoeuvre codes 0, 1, 2.
+const MANOEUVRE_NAMES: [&str; 3] = ["LK", "RLC", "LLC"];
+
+fn names(codes: &[u8]) -> Vec<&'static str> {
+    codes
+        .iter()
+        .map(|&c| MANOEUVRE_NAMES.get(c as usize).copied().unwrap_or("?"))
+        .collect()
+}
+
 #[derive(Serialize)]
 struct ModeOut {
     probability: f64,
     /// Index in the model's output.
     output_index: usize,
+    /// The manoeuvre vector's `C + 1` types (0 LK, 1 RLC, 2 LLC) and their names.
     manoeuvre_types: Vec<u8>,
+    manoeuvre_type_names: Vec<&'static str>,
+    /// Per change period: the normalised change time, -1 where the period's two types are
+    /// the same (no change predicted).
     change_times: Vec<f32>,
+    /// Per change period: seconds after the last observation at which the step of the new
+    /// type starts (the per-step manoeuvres' switch), -1 where no change.
+    change_times_s: Vec<f64>,
     step_manoeuvres: Vec<u8>,
+    step_manoeuvre_names: Vec<&'static str>,
     /// `[lat, long]` per step, metres, relative to the last observed centre, road frame.
     positions_road_m: Vec<[f64; 2]>,
-    /// `[sigma_lat, sigma_long, rho]` of the position per step, road frame.
-    covariances_road: Vec<[f64; 3]>,
+    /// The position covariance per step in the road frame, `[[lat lat, lat long], [long lat,
+    /// long long]]` (m^2), the same axis order as `positions_road_m`.
+    covariances_road: Vec<[[f64; 2]; 2]>,
     /// `[x, y]` per step in the input file's coordinates (see [`Coordinates`]).
     positions: Vec<[f64; 2]>,
-    /// `[[var_x, cov_xy], [cov_xy, var_y]]` per step in the file's coordinates (unit squared).
+    /// `[[var_x, cov_xy], [cov_xy, var_y]]` per step in the file's coordinates (unit squared),
+    /// the same axis order as `positions`.
     covariances: Vec<[[f64; 2]; 2]>,
     /// CommonRoad: the heading of each predicted step (from the previous position; a step
     /// of under 1 cm keeps the previous heading), radians in `(-pi, pi]`, scenario frame.
     #[serde(skip_serializing_if = "Option::is_none")]
     orientations_rad: Option<Vec<f64>>,
+}
+
+/// A change period's change time: `-1` where the period keeps its type, else the normalised
+/// time and the seconds after the last observation at which the first step of the new type
+/// starts (step `t` is at `(t + 1) * step_s`), by the per-step rule of
+/// [`mmntp_nn::ManoeuvreVector::steps_before_change`].
+fn change_time(
+    config: &mmntp_nn::ModelConfig,
+    v: &mmntp_nn::ManoeuvreVector,
+    i: usize,
+) -> (f32, f64) {
+    if v.types[i] == v.types[i + 1] {
+        return (-1.0, -1.0);
+    }
+    let (start, len) = config.change_period(i);
+    let k = mmntp_nn::ManoeuvreVector::steps_before_change(v.change_times[i], len);
+    (v.change_times[i], (start + k + 1) as f64 * glue::STEP_S)
 }
 
 #[derive(Serialize)]
@@ -296,10 +341,17 @@ struct Coordinates {
 
 #[derive(Serialize)]
 struct RecordingOut {
+    schema_version: u32,
     recording: String,
     checkpoint: String,
     frame: i64,
+    /// The recording's frame rate (Hz) and the frame's time in it, `frame / frame_rate_hz`.
+    frame_rate_hz: f64,
+    time_s: f64,
     step_s: f64,
+    /// Per predicted step: seconds after `time_s`, and the recording time.
+    step_offsets_s: Vec<f64>,
+    step_times_s: Vec<f64>,
     frame_choice: &'static str,
     coordinates: Coordinates,
     vehicles: Vec<VehicleOut>,
@@ -516,16 +568,28 @@ pub fn predict_recording(
                         })
                         .collect()
                 });
+                let (change_times, change_times_s) = (0..m.manoeuvre.change_times.len())
+                    .map(|i| change_time(config, &m.manoeuvre, i))
+                    .unzip();
                 ModeOut {
                     probability: g.probability,
                     output_index: m.mode,
                     manoeuvre_types: m.manoeuvre.types.clone(),
-                    change_times: m.manoeuvre.change_times.clone(),
+                    manoeuvre_type_names: names(&m.manoeuvre.types),
+                    change_times,
+                    change_times_s,
                     step_manoeuvres: m.step_manoeuvres.clone(),
+                    step_manoeuvre_names: names(&m.step_manoeuvres),
                     positions_road_m: g.positions.iter().map(|q| [q.lat, q.long]).collect(),
                     covariances_road: covs
                         .iter()
-                        .map(|c| [c.sigma_lat, c.sigma_long, c.rho])
+                        .map(|c| {
+                            let cov = c.rho * c.sigma_lat * c.sigma_long;
+                            [
+                                [c.sigma_lat * c.sigma_lat, cov],
+                                [cov, c.sigma_long * c.sigma_long],
+                            ]
+                        })
                         .collect(),
                     positions: image.iter().map(|&(x, y)| to_file(x, y)).collect(),
                     // Image frame first: Jacobian diag(-s, s) on (long, lat) gives
@@ -564,11 +628,20 @@ pub fn predict_recording(
             modes,
         });
     }
+    let time_s = frame as f64 / recording.frame_rate;
+    let step_offsets_s: Vec<f64> = (1..=config.pred_len)
+        .map(|t| t as f64 * glue::STEP_S)
+        .collect();
     let out = RecordingOut {
+        schema_version: SCHEMA_VERSION,
         recording: recording.name.clone(),
         checkpoint: args_checkpoint_name(args),
         frame,
+        frame_rate_hz: recording.frame_rate,
+        time_s,
         step_s: glue::STEP_S,
+        step_times_s: step_offsets_s.iter().map(|d| time_s + d).collect(),
+        step_offsets_s,
         frame_choice: choice,
         coordinates: Coordinates {
             description: file_frame.description(),

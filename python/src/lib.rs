@@ -1,0 +1,657 @@
+//! `import mmntp`: the project's readers, preparation, predictor and metrics for Python, numpy
+//! arrays in and out. Thin: every computation is the library crates' (and `mmntp_cli`'s glue
+//! and scoring), the same code the `mmntp` binary runs.
+
+use std::path::{Path, PathBuf};
+
+use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyKeyError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+use mmntp_cli::predictions::PredictionArrays;
+use mmntp_cli::{glue, scoring};
+use mmntp_data::source::{Format, ReadOptions, SourceRecording};
+use mmntp_data::{Recording, Split, WindowSet, FEATURES, FEATURE_NAMES};
+
+fn err(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// A flat vector as a numpy array of `shape`.
+fn array<'py, T: numpy::Element>(
+    py: Python<'py>,
+    values: Vec<T>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyArray1::from_vec(py, values).reshape(shape)?.into_any())
+}
+
+/// Any array-like as C-ordered `dtype` values and its shape.
+fn values<T: numpy::Element + Copy>(
+    obj: &Bound<'_, PyAny>,
+    dtype: &str,
+    what: &str,
+) -> PyResult<(Vec<usize>, Vec<T>)> {
+    let np = obj.py().import("numpy")?;
+    let a = np
+        .call_method1("ascontiguousarray", (obj, dtype))
+        .map_err(|e| err(format!("{what}: not a numeric array ({e})")))?;
+    let a = a.downcast::<PyArrayDyn<T>>()?;
+    let ro = a.readonly();
+    Ok((a.shape().to_vec(), ro.as_slice()?.to_vec()))
+}
+
+fn item<'py>(d: &Bound<'py, PyDict>, key: &str, what: &str) -> PyResult<Bound<'py, PyAny>> {
+    d.get_item(key)?
+        .ok_or_else(|| PyKeyError::new_err(format!("{what} has no `{key}` array")))
+}
+
+fn parse_format(name: &str) -> PyResult<Format> {
+    match name.to_ascii_lowercase().replace('-', "").as_str() {
+        "highd" | "synthetic" => Ok(Format::Highd),
+        "ngsim" => Ok(Format::Ngsim),
+        "commonroad" => Ok(Format::CommonRoad),
+        "exid" => Ok(Format::Exid),
+        _ => Err(err(format!(
+            "unknown format {name:?}: use highd, ngsim, commonroad or exid"
+        ))),
+    }
+}
+
+/// The format of `path` when it can be told: XML is CommonRoad; a `*_tracks.csv` (or a
+/// directory of them) is exiD when its header has `xCenter`, else highD; another `.csv` or
+/// `.txt` file is NGSIM.
+fn detect_format(path: &Path) -> PyResult<Format> {
+    let unknown = || {
+        err(format!(
+            "{}: cannot tell the format; pass format= (highd, ngsim, commonroad, exid)",
+            path.display()
+        ))
+    };
+    let tracks_header = |file: &Path| -> PyResult<Format> {
+        let text = std::fs::read(file).map_err(|e| err(format!("{}: {e}", file.display())))?;
+        let line = text.split(|&b| b == b'\n').next().unwrap_or_default();
+        Ok(if String::from_utf8_lossy(line).contains("xCenter") {
+            Format::Exid
+        } else {
+            Format::Highd
+        })
+    };
+    if path.is_dir() {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(path)
+            .map_err(|e| err(format!("{}: {e}", path.display())))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
+        entries.sort();
+        if let Some(t) = entries
+            .iter()
+            .find(|p| p.to_string_lossy().ends_with("_tracks.csv"))
+        {
+            return tracks_header(t);
+        }
+        if entries
+            .iter()
+            .any(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("xml")))
+        {
+            return Ok(Format::CommonRoad);
+        }
+        return Err(unknown());
+    }
+    let name = path.to_string_lossy().to_ascii_lowercase();
+    if name.ends_with(".xml") {
+        Ok(Format::CommonRoad)
+    } else if name.ends_with("_tracks.csv") {
+        tracks_header(path)
+    } else if name.ends_with(".csv") || name.ends_with(".txt") {
+        Ok(Format::Ngsim)
+    } else {
+        Err(unknown())
+    }
+}
+
+fn paths_of(inputs: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
+    if let Ok(p) = inputs.extract::<PathBuf>() {
+        return Ok(vec![p]);
+    }
+    inputs
+        .extract::<Vec<PathBuf>>()
+        .map_err(|_| err("inputs: a path or a list of paths"))
+}
+
+/// Reads every input in `format` (detected from the first input when `None`), each
+/// recording's motion checked (or repaired) as the CLI does, with unique recording names.
+fn read_sources(
+    paths: &[PathBuf],
+    format: Option<&str>,
+    location: Option<String>,
+    repair: bool,
+) -> PyResult<Vec<SourceRecording>> {
+    let first = paths.first().ok_or_else(|| err("no input paths"))?;
+    let format = match format {
+        Some(f) => parse_format(f)?,
+        None => detect_format(first)?,
+    };
+    let options = ReadOptions { location, repair };
+    let mut out = Vec::new();
+    for unit in format.inputs(paths).map_err(err)? {
+        for mut input in format.read(&unit, &options).map_err(err)? {
+            let path = input.path.display().to_string();
+            if repair {
+                input.motion = Some(
+                    mmntp_data::repair_motion(&mut input.recording)
+                        .map_err(|e| err(format!("{path}: {e}")))?,
+                );
+            } else {
+                mmntp_data::check_motion(&input.recording)
+                    .map_err(|e| err(format!("{path}: {e} (repair=True mends short glitches)")))?;
+            }
+            out.push(input);
+        }
+    }
+    if out.is_empty() {
+        return Err(err(format!("no {} recordings in the inputs", format.name())));
+    }
+    let names: Vec<String> = out.iter().map(|s| s.recording.name.clone()).collect();
+    let files: Vec<&Path> = out.iter().map(|s| s.path.as_path()).collect();
+    let unique = mmntp_data::source::unique_names(&names, &files);
+    for (s, name) in out.iter_mut().zip(unique) {
+        s.recording.name = name;
+    }
+    Ok(out)
+}
+
+fn recording_dict<'py>(py: Python<'py>, r: &Recording) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("name", &r.name)?;
+    d.set_item("source", format!("{:?}", r.source))?;
+    d.set_item("frame_rate", r.frame_rate)?;
+    d.set_item(
+        "upper_lane_markings",
+        array(py, r.upper_lane_markings.clone(), &[r.upper_lane_markings.len()])?,
+    )?;
+    d.set_item(
+        "lower_lane_markings",
+        array(py, r.lower_lane_markings.clone(), &[r.lower_lane_markings.len()])?,
+    )?;
+    let tracks = PyList::empty(py);
+    for t in &r.tracks {
+        let n = t.len();
+        let td = PyDict::new(py);
+        td.set_item("id", t.id)?;
+        td.set_item("length", t.length)?;
+        td.set_item("width", t.width)?;
+        td.set_item("class", t.class.highd_name())?;
+        td.set_item("direction", t.direction.code())?;
+        td.set_item("frame", array(py, t.frame.clone(), &[n])?)?;
+        for (key, v) in [
+            ("x", &t.x),
+            ("y", &t.y),
+            ("x_velocity", &t.x_velocity),
+            ("y_velocity", &t.y_velocity),
+            ("x_acceleration", &t.x_acceleration),
+            ("y_acceleration", &t.y_acceleration),
+        ] {
+            td.set_item(key, array(py, v.clone(), &[v.len()])?)?;
+        }
+        td.set_item("lane_id", array(py, t.lane_id.clone(), &[t.lane_id.len()])?)?;
+        let neighbours: Vec<u32> = t.neighbours.iter().flatten().copied().collect();
+        td.set_item("neighbours", array(py, neighbours, &[t.neighbours.len(), 8])?)?;
+        tracks.append(td)?;
+    }
+    d.set_item("tracks", tracks)?;
+    Ok(d)
+}
+
+/// read(path, format=None, location=None, repair=False) -> list of recordings.
+///
+/// Each recording is a dict (`name`, `source`, `frame_rate`, `upper_lane_markings`,
+/// `lower_lane_markings`, `tracks`); each track a dict of numpy arrays in highD axes (metres,
+/// y down, box upper-left corner: `frame`, `x`, `y`, `x_velocity`, ..., `lane_id`,
+/// `neighbours` n x 8) plus `id`, `length`, `width`, `class`, `direction`.
+#[pyfunction]
+#[pyo3(signature = (path, format=None, location=None, repair=false))]
+fn read<'py>(
+    py: Python<'py>,
+    path: &Bound<'py, PyAny>,
+    format: Option<&str>,
+    location: Option<String>,
+    repair: bool,
+) -> PyResult<Bound<'py, PyList>> {
+    let paths = paths_of(path)?;
+    let sources = py.allow_threads(|| read_sources(&paths, format, location, repair))?;
+    let out = PyList::empty(py);
+    for s in &sources {
+        out.append(recording_dict(py, &s.recording)?)?;
+    }
+    Ok(out)
+}
+
+/// A prepared dataset: the windows of the train, val and test splits and the training
+/// split's statistics, as `mmntp prepare` writes them.
+#[pyclass(module = "mmntp", frozen)]
+struct Dataset {
+    inner: mmntp_data::Dataset,
+}
+
+fn split_of(name: &str) -> PyResult<Split> {
+    Split::ALL
+        .into_iter()
+        .find(|s| s.name() == name)
+        .ok_or_else(|| err(format!("unknown split {name:?}: train, val or test")))
+}
+
+/// The arrays of a window set under the NPZ export's names (`inputs`, `history`, ...).
+fn windows_dict<'py>(py: Python<'py>, set: &WindowSet) -> PyResult<Bound<'py, PyDict>> {
+    let (n, o, p, c) = (
+        set.len(),
+        set.observed,
+        set.predicted,
+        set.change_periods,
+    );
+    let d = PyDict::new(py);
+    d.set_item("inputs", array(py, set.inputs.clone(), &[n, o, FEATURES])?)?;
+    d.set_item(
+        "inputs_normalised",
+        array(py, set.inputs_normalised.clone(), &[n, o, FEATURES])?,
+    )?;
+    d.set_item("history", array(py, set.history.clone(), &[n, o, 2])?)?;
+    d.set_item("targets", array(py, set.targets.clone(), &[n, p, 2])?)?;
+    d.set_item("labels", array(py, set.labels.clone(), &[n, o + p])?)?;
+    d.set_item("man_types", array(py, set.man_types.clone(), &[n, c + 1])?)?;
+    d.set_item("man_times", array(py, set.man_times.clone(), &[n, c])?)?;
+    d.set_item("track_id", array(py, set.track_id.clone(), &[n])?)?;
+    d.set_item("recording", array(py, set.recording.clone(), &[n])?)?;
+    d.set_item("frame", array(py, set.last_observed_frame.clone(), &[n])?)?;
+    d.set_item("direction", array(py, set.direction.clone(), &[n])?)?;
+    d.set_item("origin_x", array(py, set.origin_x.clone(), &[n])?)?;
+    d.set_item("origin_y", array(py, set.origin_y.clone(), &[n])?)?;
+    d.set_item("last_velocity", array(py, set.last_velocity.clone(), &[n, 2])?)?;
+    Ok(d)
+}
+
+#[pymethods]
+impl Dataset {
+    /// Dataset.load(dir): a dataset directory written by `mmntp prepare` (or `save`).
+    #[staticmethod]
+    fn load(py: Python<'_>, dir: PathBuf) -> PyResult<Self> {
+        let inner = py
+            .allow_threads(|| mmntp_data::Dataset::load(&dir))
+            .map_err(err)?;
+        Ok(Self { inner })
+    }
+
+    /// Writes the dataset directory (the one `mmntp train --data` reads).
+    fn save(&self, py: Python<'_>, dir: PathBuf) -> PyResult<()> {
+        py.allow_threads(|| self.inner.save(&dir)).map_err(err)
+    }
+
+    /// split(name) -> dict of numpy arrays: `inputs` n x 15 x 18 (raw features),
+    /// `inputs_normalised`, `history` n x 15 x 2, `targets` n x 25 x 2 (per-step displacements
+    /// `[lat, long]`, metres), `labels` n x 40, `man_types` n x (C+1), `man_times` n x C
+    /// (the manoeuvre vectors), `track_id`, `recording`, `frame`, `direction`, `origin_x`,
+    /// `origin_y`, `last_velocity` n x 2.
+    fn split<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyDict>> {
+        windows_dict(py, self.inner.split(split_of(name)?))
+    }
+
+    /// The training split's min-max statistics: `input_min`, `input_max` (18), `target_min`,
+    /// `target_max` (2).
+    #[getter]
+    fn statistics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = &self.inner.statistics;
+        let d = PyDict::new(py);
+        d.set_item("input_min", array(py, s.input_min.to_vec(), &[FEATURES])?)?;
+        d.set_item("input_max", array(py, s.input_max.to_vec(), &[FEATURES])?)?;
+        d.set_item("target_min", array(py, s.target_min.to_vec(), &[2])?)?;
+        d.set_item("target_max", array(py, s.target_max.to_vec(), &[2])?)?;
+        Ok(d)
+    }
+
+    #[getter]
+    fn recordings(&self) -> Vec<String> {
+        self.inner.recordings.clone()
+    }
+
+    #[getter]
+    fn feature_names(&self) -> Vec<&'static str> {
+        FEATURE_NAMES.to_vec()
+    }
+
+    /// Windows per split.
+    #[getter]
+    fn counts(&self) -> std::collections::BTreeMap<&'static str, usize> {
+        Split::ALL
+            .iter()
+            .map(|&s| (s.name(), self.inner.split(s).len()))
+            .collect()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "mmntp.Dataset({} recordings, {} train / {} val / {} test windows)",
+            self.inner.recordings.len(),
+            self.inner.train.len(),
+            self.inner.val.len(),
+            self.inner.test.len()
+        )
+    }
+}
+
+/// prepare(inputs, format=None, seed=0, balance=True, location=None, repair=False, out=None)
+/// -> Dataset: the windows, labels, manoeuvre vectors, split and statistics `mmntp prepare`
+/// makes of the same inputs; with `out`, also writes the dataset directory.
+#[pyfunction]
+#[pyo3(signature = (inputs, format=None, seed=0, balance=true, location=None, repair=false, out=None))]
+#[allow(clippy::too_many_arguments)]
+fn prepare(
+    py: Python<'_>,
+    inputs: &Bound<'_, PyAny>,
+    format: Option<&str>,
+    seed: u64,
+    balance: bool,
+    location: Option<String>,
+    repair: bool,
+    out: Option<PathBuf>,
+) -> PyResult<Dataset> {
+    let paths = paths_of(inputs)?;
+    let format = format.map(str::to_owned);
+    py.allow_threads(|| {
+        let sources = read_sources(&paths, format.as_deref(), location, repair)?;
+        let recordings: Vec<Recording> = sources.into_iter().map(|s| s.recording).collect();
+        let config = mmntp_data::PrepareConfig {
+            split: mmntp_data::SplitConfig {
+                seed,
+                balance,
+                ..mmntp_data::SplitConfig::default()
+            },
+            ..mmntp_data::PrepareConfig::default()
+        };
+        let inner = mmntp_data::prepare(&recordings, &config).map_err(err)?;
+        if let Some(dir) = &out {
+            inner.save(dir).map_err(err)?;
+        }
+        Ok(Dataset { inner })
+    })
+}
+
+/// load_dataset(dir) -> Dataset.
+#[pyfunction]
+fn load_dataset(py: Python<'_>, dir: PathBuf) -> PyResult<Dataset> {
+    Dataset::load(py, dir)
+}
+
+/// A trained checkpoint ready to predict.
+#[pyclass(module = "mmntp", frozen)]
+struct Predictor {
+    checkpoint: mmntp_nn::Checkpoint,
+    predictor: mmntp_nn::Predictor,
+    stats: mmntp_data::Statistics,
+}
+
+#[pymethods]
+impl Predictor {
+    #[new]
+    #[pyo3(signature = (checkpoint, threads=1))]
+    fn new(checkpoint: PathBuf, threads: usize) -> PyResult<Self> {
+        let ckpt = mmntp_nn::load_checkpoint(&checkpoint).map_err(err)?;
+        let stats = glue::checkpoint_statistics(&ckpt.normalisation)
+            .map_err(|e| err(format!("{}: {e}", checkpoint.display())))?;
+        let predictor = mmntp_nn::Predictor::new(&ckpt, threads.max(1));
+        Ok(Self {
+            checkpoint: ckpt,
+            predictor,
+            stats,
+        })
+    }
+
+    /// The model's configuration as a dict (its TOML keys).
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let json = serde_json::to_string(&self.checkpoint.config).map_err(err)?;
+        py.import("json")?.call_method1("loads", (json,))
+    }
+
+    /// predict(windows) -> dict of arrays. `windows` holds `inputs` (n x 15 x 18 raw
+    /// features) and `history` (n x 15 x 2), and optionally `last_velocity` (n x 2, NaN
+    /// where the format records none), as `Dataset.split` gives them; they are normalised with
+    /// the checkpoint's statistics, as `mmntp evaluate` does. Returns, modes most probable
+    /// first: `probabilities` n x M, `means` n x M x 25 x 2 (positions `[lat, long]` in
+    /// metres from the last observed position), `covariances` n x M x 25 x 2 x 2 (position
+    /// covariances, same axis order), `manoeuvres` n x M x 25 (0 LK, 1 RLC, 2 LLC),
+    /// `manoeuvre_types` n x M x (C+1), `change_times` n x M x C (normalised), `mode_index`
+    /// n x M (the mode's output index). The first four are the prediction file's arrays:
+    /// `numpy.savez(f, **p)` writes a file `mmntp evaluate --predictions` reads.
+    fn predict<'py>(
+        &self,
+        py: Python<'py>,
+        windows: &Bound<'py, PyDict>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let c = &self.checkpoint.config;
+        let (shape, inputs) = values::<f32>(&item(windows, "inputs", "windows")?, "float32", "inputs")?;
+        if shape.len() != 3 || shape[1] != c.obs_len || shape[2] != FEATURES {
+            return Err(err(format!(
+                "inputs is {shape:?}, the model takes n x {} x {FEATURES}",
+                c.obs_len
+            )));
+        }
+        let n = shape[0];
+        let (hshape, history) =
+            values::<f32>(&item(windows, "history", "windows")?, "float32", "history")?;
+        if hshape != [n, c.obs_len, 2] {
+            return Err(err(format!(
+                "history is {hshape:?}, expected [{n}, {}, 2]",
+                c.obs_len
+            )));
+        }
+        let velocity = match windows.get_item("last_velocity")? {
+            None => None,
+            Some(v) => {
+                let (vshape, v) = values::<f32>(&v, "float32", "last_velocity")?;
+                if vshape != [n, 2] {
+                    return Err(err(format!(
+                        "last_velocity is {vshape:?}, expected [{n}, 2]"
+                    )));
+                }
+                Some(v)
+            }
+        };
+        let per = c.obs_len * FEATURES;
+        let predictions = py.allow_threads(|| {
+            let mut flat = Vec::with_capacity(n * per);
+            let mut last = Vec::with_capacity(n);
+            for i in 0..n {
+                let h = &history[i * c.obs_len * 2..][..c.obs_len * 2];
+                let displacement = [h[h.len() - 2], h[h.len() - 1]];
+                let recorded = velocity
+                    .as_ref()
+                    .map(|v| [v[2 * i], v[2 * i + 1]])
+                    .filter(|v| v.iter().all(|x| x.is_finite()));
+                let anchor = glue::anchor_of(c.anchor, displacement, recorded);
+                let (x, l) =
+                    glue::normalise_observation(&self.stats, c, &inputs[i * per..][..per], anchor);
+                flat.extend_from_slice(&x);
+                last.push(l);
+            }
+            let mut out = Vec::with_capacity(n);
+            for (chunk, last) in flat.chunks(512 * per).zip(last.chunks(512)) {
+                out.extend(self.predictor.predict(chunk, last).map_err(err)?);
+            }
+            Ok::<_, PyErr>(out)
+        })?;
+        let arrays = PredictionArrays::from_model(&predictions).map_err(err)?;
+        let (m, t) = (c.modes, c.pred_len);
+        let d = PyDict::new(py);
+        let probabilities: Vec<f32> = predictions
+            .iter()
+            .flat_map(|p| p.modes.iter().map(|m| m.probability))
+            .collect();
+        d.set_item("probabilities", array(py, probabilities, &[n, m])?)?;
+        d.set_item("means", array(py, arrays.means, &[n, m, t, 2])?)?;
+        d.set_item(
+            "covariances",
+            array(py, arrays.covariances.unwrap_or_default(), &[n, m, t, 2, 2])?,
+        )?;
+        d.set_item(
+            "manoeuvres",
+            array(py, arrays.manoeuvres.unwrap_or_default(), &[n, m, t])?,
+        )?;
+        let modes = predictions.iter().flat_map(|p| &p.modes);
+        let types: Vec<u8> = modes
+            .clone()
+            .flat_map(|m| m.manoeuvre.types.iter().copied())
+            .collect();
+        let times: Vec<f32> = modes
+            .clone()
+            .flat_map(|m| m.manoeuvre.change_times.iter().copied())
+            .collect();
+        let index: Vec<i64> = modes.map(|m| m.mode as i64).collect();
+        let cp = c.change_periods;
+        d.set_item("manoeuvre_types", array(py, types, &[n, m, cp + 1])?)?;
+        d.set_item("change_times", array(py, times, &[n, m, cp])?)?;
+        d.set_item("mode_index", array(py, index, &[n, m])?)?;
+        Ok(d)
+    }
+}
+
+/// The prediction arrays of a dict (`probabilities`, `means`, optional `covariances`,
+/// `manoeuvres`, `windows`).
+fn prediction_arrays(p: &Bound<'_, PyDict>, name: &str) -> PyResult<PredictionArrays> {
+    let (pshape, probabilities) =
+        values::<f64>(&item(p, "probabilities", "predictions")?, "float64", "probabilities")?;
+    let (mshape, means) = values::<f64>(&item(p, "means", "predictions")?, "float64", "means")?;
+    if pshape.len() != 2 || mshape.len() != 4 || mshape[..2] != pshape[..] || mshape[3] != 2 {
+        return Err(err(format!(
+            "probabilities must be n x M and means n x M x T x 2; got {pshape:?} and {mshape:?}"
+        )));
+    }
+    let (n, m, t) = (mshape[0], mshape[1], mshape[2]);
+    let covariances = match p.get_item("covariances")? {
+        None => None,
+        Some(c) => {
+            let (shape, c) = values::<f64>(&c, "float64", "covariances")?;
+            if shape != [n, m, t, 2, 2] {
+                return Err(err(format!(
+                    "covariances is {shape:?}, expected [{n}, {m}, {t}, 2, 2]"
+                )));
+            }
+            Some(c)
+        }
+    };
+    let manoeuvres = match p.get_item("manoeuvres")? {
+        None => None,
+        Some(l) => {
+            let (shape, l) = values::<i64>(&l, "int64", "manoeuvres")?;
+            if shape != [n, m, t] {
+                return Err(err(format!(
+                    "manoeuvres is {shape:?}, expected [{n}, {m}, {t}]"
+                )));
+            }
+            Some(
+                l.into_iter()
+                    .map(|v| {
+                        u8::try_from(v)
+                            .ok()
+                            .filter(|&v| v <= 2)
+                            .ok_or_else(|| err(format!("manoeuvre label {v} is not 0, 1 or 2")))
+                    })
+                    .collect::<PyResult<Vec<u8>>>()?,
+            )
+        }
+    };
+    let windows = match p.get_item("windows")? {
+        None => None,
+        Some(w) => {
+            let (shape, w) = values::<i64>(&w, "int64", "windows")?;
+            if shape != [n] {
+                return Err(err(format!("windows is {shape:?}, expected [{n}]")));
+            }
+            Some(
+                w.into_iter()
+                    .map(|v| usize::try_from(v).map_err(|_| err(format!("window {v} < 0"))))
+                    .collect::<PyResult<Vec<_>>>()?,
+            )
+        }
+    };
+    Ok(PredictionArrays {
+        samples: n,
+        modes: m,
+        steps: t,
+        model: Some(name.to_string()),
+        windows,
+        probabilities,
+        means,
+        covariances,
+        manoeuvres,
+    })
+}
+
+/// evaluate(predictions, ground_truth, split="test", name="model", balance_seed=42,
+/// max_samples=None) -> dict.
+///
+/// Scores `predictions` (a dict of arrays as `Predictor.predict` returns and the prediction
+/// file holds; row `i` predicts window `windows[i]` of the split, or window `i`) against the
+/// windows of `split` of `ground_truth` (a `Dataset` or a dataset directory), with CV beside
+/// it, exactly as `mmntp evaluate` does (the same windows with `max_samples`, the same
+/// balanced subset for maxACC). Returns `results` (the rows of `results.json`) and `tables`
+/// (the printed tables).
+#[pyfunction]
+#[pyo3(signature = (predictions, ground_truth, split="test", name="model", balance_seed=42, max_samples=None))]
+fn evaluate<'py>(
+    py: Python<'py>,
+    predictions: &Bound<'py, PyDict>,
+    ground_truth: &Bound<'py, PyAny>,
+    split: &str,
+    name: &str,
+    balance_seed: u64,
+    max_samples: Option<usize>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let split = split_of(split)?;
+    let arrays = prediction_arrays(predictions, name)?;
+    let owned;
+    let dataset: &mmntp_data::Dataset = match ground_truth.downcast::<Dataset>() {
+        Ok(d) => &d.get().inner,
+        Err(_) => {
+            let dir: PathBuf = ground_truth
+                .extract()
+                .map_err(|_| err("ground_truth: a mmntp.Dataset or a dataset directory"))?;
+            owned = py
+                .allow_threads(|| mmntp_data::Dataset::load_splits(&dir, &[split]))
+                .map_err(err)?;
+            &owned
+        }
+    };
+    let windows = dataset.split(split);
+    if windows.is_empty() {
+        return Err(err(format!("the {} split holds no windows", split.name())));
+    }
+    let scored = py.allow_threads(|| {
+        let indices = glue::subset(windows.len(), max_samples);
+        let preds = arrays
+            .for_windows(&indices, windows.len(), "predictions")
+            .map_err(err)?;
+        scoring::score(windows, &indices, &[(name.to_string(), preds)], balance_seed).map_err(err)
+    })?;
+    let json = scored.report.results().to_json().map_err(err)?;
+    let d = PyDict::new(py);
+    d.set_item("results", py.import("json")?.call_method1("loads", (json,))?)?;
+    d.set_item("tables", scored.text)?;
+    d.set_item("balanced_windows", scored.balanced.indices.len())?;
+    Ok(d)
+}
+
+#[pymodule]
+fn mmntp(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(read, m)?)?;
+    m.add_function(wrap_pyfunction!(prepare, m)?)?;
+    m.add_function(wrap_pyfunction!(load_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add_class::<Dataset>()?;
+    m.add_class::<Predictor>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add(
+        "FEATURE_NAMES",
+        FEATURE_NAMES.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+    )?;
+    Ok(())
+}

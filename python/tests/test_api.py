@@ -1,0 +1,115 @@
+"""The Python package against the CLI and against independent readings of the same files."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import mmntp
+from conftest import cli_results, run
+
+
+def rows_of(rows, model):
+    """A model's rows keyed by everything but the value, for comparing two runs."""
+    out = {}
+    for r in rows:
+        if r["model"] != model:
+            continue
+        key = json.dumps({k: v for k, v in r.items() if k not in ("model", "value")}, sort_keys=True)
+        out[key] = r["value"]
+    return out
+
+
+def assert_same_rows(a, b, rel=1e-9):
+    assert a.keys() == b.keys()
+    assert len(a) > 20
+    for key in a:
+        x, y = a[key], b[key]
+        assert len(x) == len(y), key
+        for u, v in zip(x, y):
+            if u is None or v is None:
+                assert u is None and v is None, key
+            else:
+                assert u == pytest.approx(v, rel=rel, abs=1e-12), key
+
+
+def test_read_matches_the_csv_file(fixture):
+    recordings = mmntp.read(fixture["highd"])
+    assert len(recordings) == 1
+    rec = recordings[0]
+    assert rec["frame_rate"] > 0
+    # The tracks file read with the csv module: highD's x, y are the box's upper-left corner.
+    with open(fixture["highd"] / "01_tracks.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    by_id = {}
+    for r in rows:
+        by_id.setdefault(int(r["id"]), []).append(r)
+    assert len(rec["tracks"]) == len(by_id)
+    track = rec["tracks"][0]
+    file_rows = by_id[track["id"]]
+    assert track["frame"].dtype == np.int64 and len(track["frame"]) == len(file_rows)
+    np.testing.assert_array_equal(track["frame"], [int(r["frame"]) for r in file_rows])
+    np.testing.assert_allclose(track["x"], [float(r["x"]) for r in file_rows], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(track["y"], [float(r["y"]) for r in file_rows], rtol=0, atol=1e-9)
+    assert track["neighbours"].shape == (len(file_rows), 8)
+    with pytest.raises(ValueError, match="format"):
+        mmntp.read(fixture["root"] / "tiny.toml")
+
+
+def test_prepare_gives_the_cli_datasets_arrays(fixture, tmp_path):
+    ds = mmntp.prepare(fixture["highd"], format="highd", out=tmp_path / "ds")
+    assert set(ds.counts) == {"train", "val", "test"} and ds.counts["test"] > 0
+    npz = np.load(fixture["cli_npz"])
+    for split in ("train", "val", "test"):
+        arrays = ds.split(split)
+        for key, value in arrays.items():
+            np.testing.assert_array_equal(value, npz[f"{split}/{key}"], err_msg=f"{split}/{key}")
+    for key, value in ds.statistics.items():
+        np.testing.assert_array_equal(value, npz[f"stats/{key}"])
+    assert list(npz["feature_names"]) == ds.feature_names == mmntp.FEATURE_NAMES
+    # The written directory is one the CLI reads and it holds the same windows.
+    again = mmntp.load_dataset(tmp_path / "ds")
+    np.testing.assert_array_equal(again.split("test")["targets"], ds.split("test")["targets"])
+    with pytest.raises(ValueError, match="split"):
+        ds.split("nope")
+
+
+def test_predictor_and_evaluate_give_the_cli_numbers(fixture, tmp_path):
+    ds = mmntp.load_dataset(fixture["cli_dataset"])
+    test = ds.split("test")
+    predictor = mmntp.Predictor(fixture["checkpoint"])
+    p = predictor.predict(test)
+    n, m = len(test["targets"]), predictor.config["modes"]
+    assert p["probabilities"].shape == (n, m)
+    assert p["means"].shape == (n, m, 25, 2) and p["covariances"].shape == (n, m, 25, 2, 2)
+    np.testing.assert_allclose(p["probabilities"].sum(axis=1), 1.0, atol=1e-5)
+    assert (np.diff(p["probabilities"], axis=1) <= 0).all(), "modes come most probable first"
+    cov = p["covariances"]
+    np.testing.assert_array_equal(cov[..., 0, 1], cov[..., 1, 0])
+    assert (np.linalg.det(cov) > 0).all() and (cov[..., 0, 0] > 0).all()
+
+    cli = cli_results("--checkpoint", fixture["checkpoint"], "--data", fixture["cli_dataset"])
+    ours = mmntp.evaluate(p, ds, name="Tiny")
+    assert "Tiny" in ours["tables"] and "CV" in ours["tables"]
+    assert_same_rows(rows_of(ours["results"]["rows"], "Tiny"), rows_of(cli, "Tiny"))
+    assert_same_rows(rows_of(ours["results"]["rows"], "CV"), rows_of(cli, "CV"), rel=0)
+    # A directory works as the ground truth too, and a subset scores the CLI's subset.
+    sub = mmntp.evaluate(p, fixture["cli_dataset"], name="Tiny", max_samples=7)
+    cli_sub = cli_results("--checkpoint", fixture["checkpoint"], "--data", fixture["cli_dataset"],
+                          "--max-samples", 7)
+    assert_same_rows(rows_of(sub["results"]["rows"], "Tiny"), rows_of(cli_sub, "Tiny"))
+
+    # The same arrays saved by numpy are a prediction file the CLI scores to the same numbers.
+    f = tmp_path / "theirs.npz"
+    np.savez(f, **{k: p[k] for k in ("probabilities", "means", "covariances", "manoeuvres")})
+    both = cli_results("--checkpoint", fixture["checkpoint"], "--data", fixture["cli_dataset"],
+                       "--predictions", f)
+    assert_same_rows(rows_of(both, "theirs"), rows_of(both, "Tiny"))
+
+    with pytest.raises(KeyError, match="means"):
+        mmntp.evaluate({"probabilities": p["probabilities"]}, ds)
+    bad = dict(p)
+    bad["covariances"] = -p["covariances"]
+    with pytest.raises(ValueError, match="positive definite"):
+        mmntp.evaluate(bad, ds)
