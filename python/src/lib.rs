@@ -150,7 +150,10 @@ fn read_sources(
         }
     }
     if out.is_empty() {
-        return Err(err(format!("no {} recordings in the inputs", format.name())));
+        return Err(err(format!(
+            "no {} recordings in the inputs",
+            format.name()
+        )));
     }
     let names: Vec<String> = out.iter().map(|s| s.recording.name.clone()).collect();
     let files: Vec<&Path> = out.iter().map(|s| s.path.as_path()).collect();
@@ -168,11 +171,19 @@ fn recording_dict<'py>(py: Python<'py>, r: &Recording) -> PyResult<Bound<'py, Py
     d.set_item("frame_rate", r.frame_rate)?;
     d.set_item(
         "upper_lane_markings",
-        array(py, r.upper_lane_markings.clone(), &[r.upper_lane_markings.len()])?,
+        array(
+            py,
+            r.upper_lane_markings.clone(),
+            &[r.upper_lane_markings.len()],
+        )?,
     )?;
     d.set_item(
         "lower_lane_markings",
-        array(py, r.lower_lane_markings.clone(), &[r.lower_lane_markings.len()])?,
+        array(
+            py,
+            r.lower_lane_markings.clone(),
+            &[r.lower_lane_markings.len()],
+        )?,
     )?;
     let tracks = PyList::empty(py);
     for t in &r.tracks {
@@ -196,7 +207,10 @@ fn recording_dict<'py>(py: Python<'py>, r: &Recording) -> PyResult<Bound<'py, Py
         }
         td.set_item("lane_id", array(py, t.lane_id.clone(), &[t.lane_id.len()])?)?;
         let neighbours: Vec<u32> = t.neighbours.iter().flatten().copied().collect();
-        td.set_item("neighbours", array(py, neighbours, &[t.neighbours.len(), 8])?)?;
+        td.set_item(
+            "neighbours",
+            array(py, neighbours, &[t.neighbours.len(), 8])?,
+        )?;
         tracks.append(td)?;
     }
     d.set_item("tracks", tracks)?;
@@ -243,12 +257,7 @@ fn split_of(name: &str) -> PyResult<Split> {
 
 /// The arrays of a window set under the NPZ export's names (`inputs`, `history`, ...).
 fn windows_dict<'py>(py: Python<'py>, set: &WindowSet) -> PyResult<Bound<'py, PyDict>> {
-    let (n, o, p, c) = (
-        set.len(),
-        set.observed,
-        set.predicted,
-        set.change_periods,
-    );
+    let (n, o, p, c) = (set.len(), set.observed, set.predicted, set.change_periods);
     let d = PyDict::new(py);
     d.set_item("inputs", array(py, set.inputs.clone(), &[n, o, FEATURES])?)?;
     d.set_item(
@@ -266,7 +275,10 @@ fn windows_dict<'py>(py: Python<'py>, set: &WindowSet) -> PyResult<Bound<'py, Py
     d.set_item("direction", array(py, set.direction.clone(), &[n])?)?;
     d.set_item("origin_x", array(py, set.origin_x.clone(), &[n])?)?;
     d.set_item("origin_y", array(py, set.origin_y.clone(), &[n])?)?;
-    d.set_item("last_velocity", array(py, set.last_velocity.clone(), &[n, 2])?)?;
+    d.set_item(
+        "last_velocity",
+        array(py, set.last_velocity.clone(), &[n, 2])?,
+    )?;
     Ok(d)
 }
 
@@ -428,7 +440,8 @@ impl Predictor {
         windows: &Bound<'py, PyDict>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let c = &self.checkpoint.config;
-        let (shape, inputs) = values::<f32>(&item(windows, "inputs", "windows")?, "float32", "inputs")?;
+        let (shape, inputs) =
+            values::<f32>(&item(windows, "inputs", "windows")?, "float32", "inputs")?;
         if shape.len() != 3 || shape[1] != c.obs_len || shape[2] != FEATURES {
             return Err(err(format!(
                 "inputs is {shape:?}, the model takes n x {} x {FEATURES}",
@@ -517,8 +530,11 @@ impl Predictor {
 /// The prediction arrays of a dict (`probabilities`, `means`, optional `covariances`,
 /// `manoeuvres`, `windows`).
 fn prediction_arrays(p: &Bound<'_, PyDict>, name: &str) -> PyResult<PredictionArrays> {
-    let (pshape, probabilities) =
-        values::<f64>(&item(p, "probabilities", "predictions")?, "float64", "probabilities")?;
+    let (pshape, probabilities) = values::<f64>(
+        &item(p, "probabilities", "predictions")?,
+        "float64",
+        "probabilities",
+    )?;
     let (mshape, means) = values::<f64>(&item(p, "means", "predictions")?, "float64", "means")?;
     if pshape.len() != 2 || mshape.len() != 4 || mshape[..2] != pshape[..] || mshape[3] != 2 {
         return Err(err(format!(
@@ -630,11 +646,20 @@ fn evaluate<'py>(
         let preds = arrays
             .for_windows(&indices, windows.len(), "predictions")
             .map_err(err)?;
-        scoring::score(windows, &indices, &[(name.to_string(), preds)], balance_seed).map_err(err)
+        scoring::score(
+            windows,
+            &indices,
+            &[(name.to_string(), preds)],
+            balance_seed,
+        )
+        .map_err(err)
     })?;
     let json = scored.report.results().to_json().map_err(err)?;
     let d = PyDict::new(py);
-    d.set_item("results", py.import("json")?.call_method1("loads", (json,))?)?;
+    d.set_item(
+        "results",
+        py.import("json")?.call_method1("loads", (json,))?,
+    )?;
     d.set_item("tables", scored.text)?;
     d.set_item("balanced_windows", scored.balanced.indices.len())?;
     Ok(d)
@@ -651,7 +676,10 @@ fn mmntp(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add(
         "FEATURE_NAMES",
-        FEATURE_NAMES.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+        FEATURE_NAMES
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>(),
     )?;
     Ok(())
 }

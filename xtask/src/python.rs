@@ -61,8 +61,11 @@ pub fn run_python() -> Result<(), String> {
     }
     // The base interpreter's torch, if it has one, for the PyTorch tests.
     if ask(&base, "import torch").is_some() && ask(&python, "import torch").is_none() {
-        let dirs = ask(&base, "import site; print('\\n'.join(site.getsitepackages()))")
-            .unwrap_or_default();
+        let dirs = ask(
+            &base,
+            "import site; print('\\n'.join(site.getsitepackages()))",
+        )
+        .unwrap_or_default();
         let own = ask(&python, "import site; print(site.getsitepackages()[0])")
             .ok_or("cannot find the venv's site-packages")?;
         std::fs::write(Path::new(&own).join("mmntp-base-site.pth"), dirs + "\n")
@@ -70,7 +73,15 @@ pub fn run_python() -> Result<(), String> {
     }
     // The binary the tests drive: the one `cargo test` builds (test profile, target/debug).
     let mut bin = cargo();
-    bin.args(["build", "--profile", "test", "-p", "mmntp-cli", "--bin", "mmntp"]);
+    bin.args([
+        "build",
+        "--profile",
+        "test",
+        "-p",
+        "mmntp-cli",
+        "--bin",
+        "mmntp",
+    ]);
     run(bin)?;
     let wheels = target.join("wheels");
     let mut build = Command::new(&python);

@@ -31,7 +31,13 @@ What is scored: --data DIR scores the dataset's test split; --format F INPUT... 
 window of those recordings (every track with 8 s, no split, no balancing), read as `mmntp \
 prepare` reads them. Either way each model's inputs are the windows' raw features normalised \
 with the statistics stored in its checkpoint (those of its own training split), never the \
-dataset's, so a model is scored on data from other recordings as it would predict them.")]
+dataset's, so a model is scored on data from other recordings as it would predict them.
+
+Other models: --predictions FILE... scores prediction files (JSON or NumPy .npz: \
+probabilities n x M, means n x M x 25 x 2 [lat, long] metres from the last observed position, \
+optional covariances n x M x 25 x 2 x 2, manoeuvres n x M x 25 and windows n; \
+docs/PREDICTIONS.md) by the same code, on the same windows, beside the checkpoints. \
+--per-sample FILE.csv writes one row per model and scored window (ADE, FDE, NLL).")]
 pub struct EvaluateArgs {
     /// Prepared dataset directory; its test split is scored.
     #[arg(long, required_unless_present = "format", conflicts_with = "format")]

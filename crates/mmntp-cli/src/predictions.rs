@@ -156,7 +156,12 @@ impl PredictionArrays {
             )?;
         }
         if let Some(l) = &self.manoeuvres {
-            check("manoeuvres", l.len(), &format!("{n} x {m} x {t}"), n * m * t)?;
+            check(
+                "manoeuvres",
+                l.len(),
+                &format!("{n} x {m} x {t}"),
+                n * m * t,
+            )?;
             if let Some(bad) = l.iter().position(|&v| v > 2) {
                 return Err(format!(
                     "{what}: `manoeuvres` value {} at flat index {bad} is not 0 (LK), 1 (RLC) \
@@ -321,7 +326,9 @@ impl PredictionArrays {
             .first()
             .and_then(|m| m.first())
             .map_or(0, Vec::len);
-        let ragged = |key: &str| format!("{what}: `{key}` is ragged: every row needs {modes} modes of {steps} steps");
+        let ragged = |key: &str| {
+            format!("{what}: `{key}` is ragged: every row needs {modes} modes of {steps} steps")
+        };
         if json.probabilities.iter().any(|p| p.len() != modes) {
             return Err(ragged("probabilities"));
         }
@@ -342,7 +349,14 @@ impl PredictionArrays {
                 {
                     return Err(ragged("covariances"));
                 }
-                Some(c.into_iter().flatten().flatten().flatten().flatten().collect())
+                Some(
+                    c.into_iter()
+                        .flatten()
+                        .flatten()
+                        .flatten()
+                        .flatten()
+                        .collect(),
+                )
             }
         };
         let manoeuvres = match json.manoeuvres {
@@ -364,7 +378,13 @@ impl PredictionArrays {
             model: json.model,
             windows: json.windows,
             probabilities: json.probabilities.into_iter().flatten().collect(),
-            means: json.means.into_iter().flatten().flatten().flatten().collect(),
+            means: json
+                .means
+                .into_iter()
+                .flatten()
+                .flatten()
+                .flatten()
+                .collect(),
             covariances,
             manoeuvres,
         })
@@ -446,7 +466,9 @@ impl PredictionArrays {
             if found == expected {
                 Ok(())
             } else {
-                Err(format!("{what}: `{key}` is {found:?}, expected {expected:?}"))
+                Err(format!(
+                    "{what}: `{key}` is {found:?}, expected {expected:?}"
+                ))
             }
         };
         let covariances = match entry("covariances")? {
@@ -500,7 +522,11 @@ impl PredictionArrays {
             }
             .map_err(|e| e.to_string())
         };
-        put("probabilities", &[n, m], NumberRef::F64(&self.probabilities))?;
+        put(
+            "probabilities",
+            &[n, m],
+            NumberRef::F64(&self.probabilities),
+        )?;
         put("means", &[n, m, t, 2], NumberRef::F64(&self.means))?;
         if let Some(c) = &self.covariances {
             put("covariances", &[n, m, t, 2, 2], NumberRef::F64(c))?;
@@ -561,7 +587,9 @@ impl Number {
                     if x.fract() == 0.0 && x.is_finite() {
                         Ok(x as i64)
                     } else {
-                        Err(format!("{what}: value {x} at flat index {i} is not an integer"))
+                        Err(format!(
+                            "{what}: value {x} at flat index {i} is not an integer"
+                        ))
                     }
                 })
                 .collect(),
@@ -685,7 +713,10 @@ mod tests {
     fn json_and_npz_round_trip_the_same_arrays() {
         let a = sample();
         let json = a.to_json().unwrap();
-        assert_eq!(PredictionArrays::from_json(json.as_bytes(), "x").unwrap(), a);
+        assert_eq!(
+            PredictionArrays::from_json(json.as_bytes(), "x").unwrap(),
+            a
+        );
         let bytes = a
             .write_npz(std::io::Cursor::new(Vec::new()))
             .unwrap()
@@ -714,13 +745,20 @@ mod tests {
         let mut a = sample();
         a.covariances.as_mut().unwrap()[1] = 5.0;
         let e = a.to_metrics("f.npz").unwrap_err();
-        assert!(e.contains("f.npz") && e.contains("row 0, mode 0, step 0"), "{e}");
+        assert!(
+            e.contains("f.npz") && e.contains("row 0, mode 0, step 0"),
+            "{e}"
+        );
         let mut a = sample();
         a.means.pop();
         assert!(a.validate("f").unwrap_err().contains("`means`"));
         let e = sample().window_indices(3, "f").unwrap_err();
         assert!(e.contains("windows[0]"), "{e}");
-        let e = PredictionArrays::from_json(br#"{"format":"other","version":1,"probabilities":[],"means":[]}"#, "f.json").unwrap_err();
+        let e = PredictionArrays::from_json(
+            br#"{"format":"other","version":1,"probabilities":[],"means":[]}"#,
+            "f.json",
+        )
+        .unwrap_err();
         assert!(e.contains("f.json") && e.contains("format"), "{e}");
     }
 }

@@ -118,9 +118,7 @@ pub fn per_sample_csv(
             let nll = mixture_nll_per_step(p, truth)
                 .map(|v| format!("{}", v.iter().sum::<f64>() / v.len().max(1) as f64))
                 .unwrap_or_default();
-            let class = truth
-                .manoeuvre_class()
-                .map_or("", Manoeuvre::short_name);
+            let class = truth.manoeuvre_class().map_or("", Manoeuvre::short_name);
             out.push_str(&format!(
                 "{},{w},{},{},{},{class},{},{},{},{},{min_ade},{min_fde},{nll}\n",
                 csv_field(name),

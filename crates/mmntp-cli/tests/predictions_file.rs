@@ -21,8 +21,22 @@ fn same_rows(r: &Results, x: &str, y: &str, rel: f64) {
     assert_eq!(a.len(), b.len());
     for (p, q) in a.iter().zip(&b) {
         assert_eq!(
-            (&p.table, p.k, p.convention, p.manoeuvre, &p.test_set, p.sigma),
-            (&q.table, q.k, q.convention, q.manoeuvre, &q.test_set, q.sigma)
+            (
+                &p.table,
+                p.k,
+                p.convention,
+                p.manoeuvre,
+                &p.test_set,
+                p.sigma
+            ),
+            (
+                &q.table,
+                q.k,
+                q.convention,
+                q.manoeuvre,
+                &q.test_set,
+                q.sigma
+            )
         );
         assert_eq!(p.n_samples, q.n_samples);
         for (u, v) in p.value.iter().zip(&q.value) {
@@ -63,9 +77,10 @@ fn exported_predictions_score_as_the_checkpoint() {
         probabilities: reverse(&arrays.probabilities, m),
         means: reverse(&arrays.means, m * t * 2),
         covariances: arrays.covariances.as_ref().map(|c| reverse(c, m * t * 4)),
-        manoeuvres: arrays.manoeuvres.as_ref().map(|l| {
-            l.chunks(m * t).rev().flatten().copied().collect()
-        }),
+        manoeuvres: arrays
+            .manoeuvres
+            .as_ref()
+            .map(|l| l.chunks(m * t).rev().flatten().copied().collect()),
         ..arrays.clone()
     };
     let json = dir.join("exported.json");
@@ -93,7 +108,10 @@ fn exported_predictions_score_as_the_checkpoint() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("exported") && text.contains("FromJson"), "{text}");
+    assert!(
+        text.contains("exported") && text.contains("FromJson"),
+        "{text}"
+    );
     let r = results(&both);
     let model = r
         .rows
