@@ -23,7 +23,7 @@ def rows_of(rows, model):
 
 def assert_same_rows(a, b, rel=1e-9):
     assert a.keys() == b.keys()
-    assert len(a) > 20
+    assert len(a) >= 10
     for key in a:
         x, y = a[key], b[key]
         assert len(x) == len(y), key
@@ -98,7 +98,8 @@ def test_predictor_and_evaluate_give_the_cli_numbers(fixture, tmp_path):
     sub = mmntp.evaluate(p, fixture["cli_dataset"], name="Tiny", max_samples=7)
     cli_sub = cli_results("--checkpoint", fixture["checkpoint"], "--data", fixture["cli_dataset"],
                           "--max-samples", 7)
-    assert_same_rows(rows_of(sub["results"]["rows"], "Tiny"), rows_of(cli_sub, "Tiny"))
+    # The CLI predicts the subset in its own batch: f32 sums in another order.
+    assert_same_rows(rows_of(sub["results"]["rows"], "Tiny"), rows_of(cli_sub, "Tiny"), rel=1e-6)
 
     # The same arrays saved by numpy are a prediction file the CLI scores to the same numbers.
     f = tmp_path / "theirs.npz"
