@@ -12,7 +12,7 @@ import train_torch  # noqa: E402
 
 
 def test_example_trains_and_is_scored(fixture):
-    scored, losses = train_torch.main([str(fixture["highd"]), "--format", "highd", "--epochs", 40])
+    scored, losses = train_torch.main([str(fixture["highd"]), "--format", "highd", "--epochs", "40"])
     assert losses[-1] < losses[0], losses
     rows = [r for r in scored["results"]["rows"] if r["model"] == "TorchMLP"]
     rmse = [r for r in rows if r["table"] == "minRMSE" and r.get("K") == 1 and "test_set" not in r]
