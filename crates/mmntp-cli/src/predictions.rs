@@ -50,6 +50,9 @@ pub struct PredictionArrays {
     pub manoeuvres: Option<Vec<u8>>,
 }
 
+/// Per window, per mode, per step: a 2 x 2 matrix.
+type Matrices = Vec<Vec<Vec<[[f64; 2]; 2]>>>;
+
 /// The JSON form: the same arrays, nested.
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -63,7 +66,7 @@ struct PredictionJson {
     probabilities: Vec<Vec<f64>>,
     means: Vec<Vec<Vec<[f64; 2]>>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    covariances: Option<Vec<Vec<Vec<[[f64; 2]; 2]>>>>,
+    covariances: Option<Matrices>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     manoeuvres: Option<Vec<Vec<Vec<u8>>>>,
 }
