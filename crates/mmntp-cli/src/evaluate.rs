@@ -12,6 +12,7 @@ use mmntp_metrics::{
 use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
 
 use mmntp_cli::glue;
+use mmntp_cli::predictions::PredictionArrays;
 
 use crate::input::{read_inputs, InputFormat, ReadOptions};
 use crate::train::{run_name, write_atomic};
@@ -31,7 +32,13 @@ What is scored: --data DIR scores the dataset's test split, and its validation s
 III; --format F INPUT... scores every window of those recordings (every track with 8 s, no split, no balancing), read as `mmntp \
 prepare` reads them. Either way each model's inputs are the windows' raw features normalised \
 with the statistics stored in its checkpoint (those of its own training split), never the \
-dataset's, so a model is scored on data from other recordings as it would predict them.")]
+dataset's, so a model is scored on data from other recordings as it would predict them.
+
+Other models: --predictions FILE... scores prediction files (JSON or NumPy .npz: \
+probabilities n x M, means n x M x 25 x 2 [lat, long] metres from the last observed position, \
+optional covariances n x M x 25 x 2 x 2, manoeuvres n x M x 25 and windows n; \
+docs/PREDICTIONS.md) by the same code, on the same windows, beside the checkpoints. \
+--per-sample FILE.csv writes one row per model and scored window (ADE, FDE, NLL).")]
 pub struct EvaluateArgs {
     /// Prepared dataset directory; its test split is scored.
     #[arg(long, required_unless_present = "format", conflicts_with = "format")]
@@ -56,8 +63,16 @@ pub struct EvaluateArgs {
     #[arg(long)]
     set: Option<String>,
     /// One or more checkpoints (`.safetensors`).
-    #[arg(long, num_args = 1.., required_unless_present = "baseline")]
+    #[arg(long, num_args = 1.., required_unless_present_any = ["baseline", "predictions"])]
     checkpoint: Vec<PathBuf>,
+    /// Prediction files of other models (JSON or `.npz`, docs/PREDICTIONS.md), each scored
+    /// as the model named by its `model` key or its file stem: row `i` predicts window
+    /// `windows[i]` of the scored set (the test split, or every window of the recordings).
+    #[arg(long, num_args = 1..)]
+    predictions: Vec<PathBuf>,
+    /// Write one CSV row per model and scored window (ADE, FDE, NLL, ...) here.
+    #[arg(long, value_name = "FILE.csv")]
+    per_sample: Option<PathBuf>,
     /// Linear-baseline files (`linear.json`, written by `mmntp train` into its run
     /// directory) scored as the model `Linear`.
     #[arg(long, num_args = 1..)]
@@ -273,6 +288,42 @@ pub fn load_baselines(
         .collect()
 }
 
+/// Reads the prediction files and picks each one's predictions of the scored windows
+/// `indices`; names them by their `model` key or file stem, made distinct from the other
+/// models' names.
+fn external_predictions(
+    paths: &[PathBuf],
+    windows: &WindowSet,
+    indices: &[usize],
+    models: &[(String, Checkpoint)],
+) -> Result<Vec<(String, Vec<Prediction>)>, String> {
+    let mut out: Vec<(String, Vec<Prediction>)> = Vec::new();
+    for path in paths {
+        let what = path.display().to_string();
+        let arrays = PredictionArrays::read(path)?;
+        if arrays.steps != windows.predicted {
+            return Err(format!(
+                "{what}: {} predicted steps, the scored windows have {}",
+                arrays.steps, windows.predicted
+            ));
+        }
+        let preds = arrays.for_windows(indices, windows.len(), &what)?;
+        let base = arrays.model.clone().unwrap_or_else(|| "Predictions".into());
+        let mut name = base.clone();
+        let mut k = 2;
+        while name == "CV"
+            || name.starts_with("Linear")
+            || models.iter().any(|(n, _)| *n == name)
+            || out.iter().any(|(n, _)| *n == name)
+        {
+            name = format!("{base}#{k}");
+            k += 1;
+        }
+        out.push((name, preds));
+    }
+    Ok(out)
+}
+
 /// One line saying what a linear baseline is, for the tables.
 pub fn linear_note(name: &str, b: &LinearBaseline) -> String {
     format!(
@@ -333,6 +384,9 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         ),
         None => None,
     };
+    let external = external_predictions(&args.predictions, test, &indices, &models)?;
+    // Every scored model's predictions, for --per-sample.
+    let mut per_sample: Vec<(String, Vec<Prediction>)> = Vec::new();
     let truths: Vec<GroundTruth> = indices
         .iter()
         .map(|&w| match &scene {
@@ -391,6 +445,9 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         score_val("CV", &cv)?;
     }
     let (cv_all, cv_bal) = score("CV", &cv)?;
+    if args.per_sample.is_some() {
+        per_sample.push(("CV".into(), cv.clone()));
+    }
     let mut evaluations = vec![cv_all];
     let mut balanced_evals = vec![cv_bal];
     let mut notes = vec![glue::constant_velocity_note(test, &indices)];
@@ -411,6 +468,9 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
                 .collect::<Result<Vec<_>, _>>()
                 .map_err(|e| format!("{}: {e}", path.display()))?;
             score_val(name, &preds)?;
+        }
+        if args.per_sample.is_some() {
+            per_sample.push((name.clone(), preds));
         }
     }
     for (name, ckpt) in &models {
@@ -435,6 +495,23 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
                 .collect::<Result<Vec<_>, _>>()?;
             score_val(name, &preds)?;
         }
+        if args.per_sample.is_some() {
+            per_sample.push((name.clone(), preds));
+        }
+    }
+    for (name, preds) in &external {
+        let (all, bal) = score(name, preds)?;
+        evaluations.push(all);
+        balanced_evals.push(bal);
+    }
+    if let Some(path) = &args.per_sample {
+        per_sample.extend(external);
+        let models: Vec<(&str, &[Prediction])> = per_sample
+            .iter()
+            .map(|(n, p)| (n.as_str(), p.as_slice()))
+            .collect();
+        let csv = mmntp_cli::scoring::per_sample_csv(test, &indices, &truths, &models);
+        write_atomic(path, csv.as_bytes())?;
     }
     notes.push(if scene.is_some() {
         format!(
@@ -512,6 +589,7 @@ impl EvaluateArgs {
             .chain(&self.inputs)
             .chain(&self.checkpoint)
             .chain(&self.baseline)
+            .chain(&self.predictions)
             .cloned()
             .collect()
     }
