@@ -168,7 +168,13 @@ distances = \"proximity\"
 # The runs under-fit rather than over-fit.
 dropout = 0.0
 # Not set, so the paper's: time_loss = \"paper\" (||V - V^||_2), traj_reduction = \"sum\" (over the
-# 25 steps), mtp_winner = \"metres\", change_time_decoding = \"reference\" (`mmntp train --help`).
+# 25 steps), change_time_decoding = \"reference\" (`mmntp train --help`).
+# Not the paper's: its MTP winner (L1 of the final position in metres) lets the longitudinal
+# error pick the winner, so in a 1500-step run one head always wins and the other two never
+# train (measured at 0468623: MTP-N3's minRMSE-1, -2 and -3 all 3.41 m on the real US-101
+# scenes, 45 % of its top-3 modes off the road). The winner by normalised displacements does
+# not collapse. Only the MTP model reads this key.
+mtp_winner = \"normalised\"
 
 [training]
 # Peak 1e-3 after 30 steps, then half a cosine down to 1e-5 at step 1500: the run ends at a
