@@ -238,6 +238,11 @@ fn combine(results: &[Round]) -> String {
         ),
         format!("\"rounds\": {}", results.len()),
     ];
+    // The instruction sets each kernel family ran with (the benchmark reports them).
+    for key in ["simd_kernels", "simd_faer_matmul"] {
+        let value = flat_json::field(&first.ours, key).unwrap_or_else(|| "unknown".into());
+        top.push(format!("\"{key}\": \"{}\"", value.replace('"', "'")));
+    }
     let mut per_round: Vec<Vec<String>> = vec![Vec::new(); results.len()];
     for (ours_key, peer_key, many, higher, ratio_key) in FIGURES {
         let compared: Vec<[Option<f64>; 3]> = results
@@ -320,7 +325,8 @@ mod tests {
     fn round(train: f64, one_ms: f64, peer_train: f64, peer_one_ms: f64) -> Round {
         Round {
             ours: format!(
-                "{{\"preset\": \"paper\", \"train_samples_per_s\": {train}, \
+                "{{\"preset\": \"paper\", \"simd_kernels\": \"v4 (avx512)\", \
+                 \"train_samples_per_s\": {train}, \
                  \"infer_one_ms\": {one_ms}, \"infer_64_ms\": 300}}"
             ),
             peer: Ok((
@@ -357,6 +363,10 @@ mod tests {
         ];
         let json = combine(&rounds);
         assert_eq!(flat_json::number(&json, "rounds"), Some(3.0));
+        assert_eq!(
+            flat_json::field(&json, "simd_kernels").as_deref(),
+            Some("v4 (avx512)")
+        );
         assert_eq!(flat_json::number(&json, "train_samples_per_s"), Some(150.0));
         assert_eq!(flat_json::number(&json, "speedup_train"), Some(1.5));
         assert_eq!(flat_json::number(&json, "infer_one_ms"), Some(6.0));

@@ -466,6 +466,8 @@ pub fn predict_recording(
     let (flat, last) = normalise(&checkpoint.normalisation, &checkpoint.config, &flat, &last)
         .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
     let predictor = Predictor::new(checkpoint, args.threads());
+    // The model's time for the frame (every vehicle in one call), reported on stderr.
+    let started = std::time::Instant::now();
     // Sample k is target k: a failure names the checkpoint, the recording and the vehicle.
     let predictions = predictor.predict(&flat, &last).map_err(|e| {
         let at = format!(
@@ -481,6 +483,7 @@ pub fn predict_recording(
             other => format!("{at}: {other}"),
         }
     })?;
+    let model_ms = started.elapsed().as_secs_f64() * 1e3;
     let mut vehicles = Vec::with_capacity(targets.len());
     for (p, (track, (ox, oy), rows)) in predictions.iter().zip(meta) {
         let sign = mmntp_data::features::direction_sign(track.direction);
@@ -577,9 +580,11 @@ pub fn predict_recording(
         vehicles,
     };
     eprintln!(
-        "predicted {} vehicles at frame {frame} of {} ({choice})",
+        "predicted {} vehicles at frame {frame} of {} ({choice}) in {:.1} ms (the model, {} thread(s))",
         out.vehicles.len(),
-        recording.name
+        recording.name,
+        model_ms,
+        args.threads()
     );
     write_json(args.out(), &out)
 }

@@ -138,6 +138,10 @@ fn main() {
     let json = serde_json::json!({
         "impl": "mmntp-nn",
         "preset": preset,
+        // Which instruction set each kernel family ran with: mmntp's own kernels
+        // (`mmntp_tensor::simd`, capped by MMNTP_SIMD) and faer's matrix products.
+        "simd_kernels": mmntp_tensor::simd::level().name(),
+        "simd_faer_matmul": mmntp_tensor::simd::faer_instruction_set(),
         "d": c.d_model, "heads": c.heads, "ff": c.ff, "layers": c.layers, "modes": c.modes,
         "params": c.parameter_count(),
         "train_batch": batch,
@@ -154,6 +158,11 @@ fn main() {
         println!(
             "MMnTP {preset}: d {} heads {} ff {} layers {} N {}",
             c.d_model, c.heads, c.ff, c.layers, c.modes
+        );
+        println!(
+            "kernels: {}; faer matmul: {}",
+            mmntp_tensor::simd::level().name(),
+            mmntp_tensor::simd::faer_instruction_set()
         );
         println!("train step (batch {batch}, {train_threads} threads): {step_ms:.1} ms");
         for (t, a, b, _) in &infer {

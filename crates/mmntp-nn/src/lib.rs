@@ -6,7 +6,6 @@
 pub mod checkpoint;
 pub mod config;
 mod error;
-mod few_rows;
 pub mod infer;
 mod kernels;
 pub mod layers;

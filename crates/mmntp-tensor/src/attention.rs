@@ -183,39 +183,6 @@ impl Tensor {
     }
 }
 
-/// `softmax(scale * scores + mask)` over every row of `s` scores, in place. A
-/// [`pulp::WithSimd`] so that the whole loop, exponentials included, is inlined into the
-/// AVX2 entry point (a closure this size would stay a separate baseline-SSE function).
-struct ScaledSoftmax<'a> {
-    scores: &'a mut [f32],
-    s: usize,
-    scale: f32,
-    mask: Option<&'a [f32]>,
-}
-
-impl pulp::WithSimd for ScaledSoftmax<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        let ScaledSoftmax {
-            scores,
-            s,
-            scale,
-            mask,
-        } = self;
-        for (row, r) in scores.chunks_exact_mut(s).enumerate() {
-            r.iter_mut().for_each(|x| *x *= scale);
-            if let Some(m) = mask {
-                r.iter_mut()
-                    .zip(&m[row * s..(row + 1) * s])
-                    .for_each(|(x, m)| *x += m);
-            }
-            crate::fused::softmax_row(r);
-        }
-    }
-}
-
 /// Output `[B, T, d]` and the attention weights `[B, H, T, S]` (before dropout).
 fn attention_forward(
     dims: &AttnDims,
@@ -245,12 +212,7 @@ fn attention_forward(
                 head(data[0], dims, 0, b, h),
                 head(data[1], dims, 1, b, h).transpose(),
             );
-            pulp::Arch::new().dispatch(ScaledSoftmax {
-                scores: wh,
-                s,
-                scale,
-                mask,
-            });
+            crate::simd::softmax::scaled_softmax(wh, s, scale, mask);
             let base = (b * heads + h) * t * s;
             let a = dropped(wh, &mut scratch, dims.dropout, base);
             let dst = MatMut::from_row_major_slice_mut(out, t, d).subcols_mut(h * hd, hd);

@@ -34,7 +34,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 /// Columns of `n` per panel of the dropped-entry kernels: eight AVX2 registers of
 /// accumulators, and 128 KiB of `W^T` (at `d = 512`) per panel.
-const BLOCK: usize = 64;
+pub(crate) const BLOCK: usize = 64;
 
 /// The embedding, positions, dropout and projection of one [`Tensor::embedded_projection`].
 #[derive(Clone, Copy, Debug)]
@@ -55,13 +55,13 @@ pub struct EmbeddedProjection<'a> {
 }
 
 #[derive(Clone, Copy, Debug)]
-struct Dims {
-    tokens: usize,
+pub(crate) struct Dims {
+    pub(crate) tokens: usize,
     /// Positions (tokens per batch item); token `i` sits at position `i % t`.
-    t: usize,
-    k: usize,
-    d: usize,
-    n: usize,
+    pub(crate) t: usize,
+    pub(crate) k: usize,
+    pub(crate) d: usize,
+    pub(crate) n: usize,
 }
 
 /// What the backward pass needs besides the op's inputs.
@@ -73,16 +73,16 @@ pub(crate) struct Saved {
 }
 
 /// The dropped entries of the embedded tokens, per token (CSR), with `W^T` for their passes.
-struct Dropped {
-    scale: f32,
+pub(crate) struct Dropped {
+    pub(crate) scale: f32,
     /// `W^T` by panels: `[ceil(n / BLOCK), d, BLOCK]`, zero past column `n`; a dropped
     /// entry `j` uses row `j` of every panel.
-    panels: Vec<f32>,
+    pub(crate) panels: Vec<f32>,
     /// Entries `start[i]..start[i + 1]` belong to token `i`.
-    start: Vec<usize>,
-    feature: Vec<u32>,
+    pub(crate) start: Vec<usize>,
+    pub(crate) feature: Vec<u32>,
     /// `z_tj`, the embedded value before dropout.
-    value: Vec<f32>,
+    pub(crate) value: Vec<f32>,
 }
 
 impl Drop for Saved {
@@ -121,7 +121,7 @@ fn rows_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_row_major_slice_mut(data, rows, cols)
 }
 
-fn panel_count(n: usize) -> usize {
+pub(crate) fn panel_count(n: usize) -> usize {
     n.div_ceil(BLOCK)
 }
 
@@ -310,7 +310,7 @@ fn find_dropped(u: &[f32], lifted: &[f32], dims: Dims, p: f32, seed: u64, w: &[f
 
 /// `y_t = (y_t - sum_{j in D_t} z_tj W^T[j]) / (1 - p) + b` for every token.
 fn subtract_dropped(y: &mut [f32], dropped: &Dropped, bias: &[f32], dims: Dims) {
-    pulp::Arch::new().dispatch(Subtract {
+    crate::simd::dropped::dispatch_subtract(crate::simd::dropped::Subtract {
         y,
         dropped,
         bias,
@@ -318,56 +318,11 @@ fn subtract_dropped(y: &mut [f32], dropped: &Dropped, bias: &[f32], dims: Dims) 
     })
 }
 
-/// A [`pulp::WithSimd`] rather than a closure for [`crate::vectorised`]: a closure this
-/// large is not inlined into the dispatcher and would run the baseline SSE2 code.
-struct Subtract<'a> {
-    y: &'a mut [f32],
-    dropped: &'a Dropped,
-    bias: &'a [f32],
-    dims: Dims,
-}
-
-impl pulp::WithSimd for Subtract<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
-        let Subtract {
-            y,
-            dropped,
-            bias,
-            dims,
-        } = self;
-        let Dims { tokens, d, n, .. } = dims;
-        for b in 0..panel_count(n) {
-            let (c0, width) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-            let panel = &dropped.panels[b * d * BLOCK..(b + 1) * d * BLOCK];
-            let bias = &bias[c0..c0 + width];
-            for i in 0..tokens {
-                let row = &mut y[i * n + c0..i * n + c0 + width];
-                let mut acc = [0.0f32; BLOCK];
-                acc[..width].copy_from_slice(row);
-                for e in dropped.start[i]..dropped.start[i + 1] {
-                    let (j, z) = (dropped.feature[e] as usize, dropped.value[e]);
-                    let w: &[f32; BLOCK] = panel[j * BLOCK..(j + 1) * BLOCK]
-                        .try_into()
-                        .expect("panel row");
-                    for c in 0..BLOCK {
-                        acc[c] -= z * w[c];
-                    }
-                }
-                for ((o, &a), &bc) in row.iter_mut().zip(&acc).zip(bias) {
-                    *o = a * dropped.scale + bc;
-                }
-            }
-        }
-    }
-}
-
 /// The dropped entries regrouped by feature `j` (tokens ascending within each).
-struct ByFeature {
-    start: Vec<usize>,
-    token: Vec<u32>,
-    value: Vec<f32>,
+pub(crate) struct ByFeature {
+    pub(crate) start: Vec<usize>,
+    pub(crate) token: Vec<u32>,
+    pub(crate) value: Vec<f32>,
 }
 
 fn by_feature(dropped: &Dropped, dims: Dims) -> ByFeature {
@@ -407,7 +362,7 @@ fn backward_dropped(
     dots: Option<&mut [f32]>,
     dw: Option<&mut [f32]>,
 ) {
-    pulp::Arch::new().dispatch(Backward {
+    crate::simd::dropped::dispatch_backward(crate::simd::dropped::Backward {
         g,
         dropped,
         groups,
@@ -415,97 +370,6 @@ fn backward_dropped(
         dots,
         dw,
     })
-}
-
-/// See [`Subtract`].
-struct Backward<'a> {
-    g: &'a [f32],
-    dropped: &'a Dropped,
-    groups: &'a ByFeature,
-    dims: Dims,
-    dots: Option<&'a mut [f32]>,
-    dw: Option<&'a mut [f32]>,
-}
-
-impl pulp::WithSimd for Backward<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
-        let Backward {
-            g,
-            dropped,
-            groups,
-            dims,
-            mut dots,
-            mut dw,
-        } = self;
-        let Dims { tokens, d, n, .. } = dims;
-        // One panel of dy, and of sum_t z_tj dy_t per feature, contiguous.
-        let mut g_panel = vec![0.0f32; tokens * BLOCK];
-        let mut q_panel = vec![0.0f32; d * BLOCK];
-        for b in 0..panel_count(n) {
-            let (c0, width) = (b * BLOCK, BLOCK.min(n - b * BLOCK));
-            let panel = &dropped.panels[b * d * BLOCK..(b + 1) * d * BLOCK];
-            for (i, dst) in g_panel.chunks_exact_mut(BLOCK).enumerate() {
-                dst[..width].copy_from_slice(&g[i * n + c0..i * n + c0 + width]);
-                // The padding multiplies the zero padding of `W^T`: keep it finite.
-                dst[width..].fill(0.0);
-            }
-            for j in 0..d {
-                let w: &[f32; BLOCK] = panel[j * BLOCK..(j + 1) * BLOCK]
-                    .try_into()
-                    .expect("panel row");
-                let mut q = [0.0f32; BLOCK];
-                for e in groups.start[j]..groups.start[j + 1] {
-                    let i = groups.token[e] as usize;
-                    let gi: &[f32; BLOCK] = g_panel[i * BLOCK..(i + 1) * BLOCK]
-                        .try_into()
-                        .expect("panel row");
-                    if dw.is_some() {
-                        let z = groups.value[e];
-                        for c in 0..BLOCK {
-                            q[c] += z * gi[c];
-                        }
-                    }
-                    if let Some(dots) = dots.as_deref_mut() {
-                        dots[e] += dot(w, gi);
-                    }
-                }
-                q_panel[j * BLOCK..(j + 1) * BLOCK].copy_from_slice(&q);
-            }
-            if let Some(dw) = dw.as_deref_mut() {
-                // dW rows c0.. take the panel's columns: eight features at a time, so each
-                // dW row gets a contiguous run and each q row is reread from L1.
-                for j0 in (0..d).step_by(8) {
-                    let j1 = (j0 + 8).min(d);
-                    for c in 0..width {
-                        let row = &mut dw[(c0 + c) * d + j0..(c0 + c) * d + j1];
-                        for (jj, o) in row.iter_mut().enumerate() {
-                            *o -= dropped.scale * q_panel[(j0 + jj) * BLOCK + c];
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// `w . g` as eight products of eight lanes summed in a fixed tree: vector instructions
-/// without a loop-carried chain, and the same rounding on every instruction set.
-#[inline(always)]
-fn dot(w: &[f32; BLOCK], g: &[f32; BLOCK]) -> f32 {
-    let mut p = [[0.0f32; 8]; 8];
-    for v in 0..8 {
-        for l in 0..8 {
-            p[v][l] = w[v * 8 + l] * g[v * 8 + l];
-        }
-    }
-    let mut s = [0.0f32; 8];
-    for l in 0..8 {
-        s[l] = ((p[0][l] + p[1][l]) + (p[2][l] + p[3][l]))
-            + ((p[4][l] + p[5][l]) + (p[6][l] + p[7][l]));
-    }
-    ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]))
 }
 
 /// Pushes the gradients of `W_emb`, `b_emb`, `W` and `b` (those that need one) for the output

@@ -25,6 +25,7 @@ mod ops;
 mod pool;
 mod rng;
 mod shape;
+pub mod simd;
 mod tensor;
 
 pub use attention::AttentionSpec;
@@ -36,17 +37,7 @@ pub use ops::Reduction;
 pub use shape::{Shape, MAX_RANK};
 pub use tensor::{is_grad_enabled, no_grad, sequential, NoGradGuard, Tensor, TensorId};
 
-/// Runs `f` compiled for the best instruction set this CPU has (runtime detection through
-/// `pulp`; AVX2 and FMA on current x86-64), so plain loops inlined into it vectorise eight
-/// `f32` wide instead of the baseline SSE2's four. Arithmetic is unchanged: Rust never fuses
-/// a multiply and an add on its own, so results are bit-identical on every path.
-///
-/// Only code inlined into `f` benefits: keep the loop in the closure (or in
-/// `#[inline(always)]` helpers), not behind a call.
-#[inline(always)]
-pub fn vectorised<R>(f: impl FnOnce() -> R) -> R {
-    pulp::Arch::new().dispatch(f)
-}
+pub use simd::vectorised;
 
 #[cfg(test)]
 mod send_sync {

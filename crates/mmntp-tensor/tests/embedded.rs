@@ -261,6 +261,39 @@ fn wide_projection_uses_every_block_width() {
     check_case(&no_bias_grad).unwrap();
 }
 
+/// The dropped-feature kernels (`simd/dropped.rs`) on every instruction set this CPU has:
+/// each meets the f64 reference, and they agree bit for bit (their sums are fixed-width
+/// arrays, not vector lanes). `sequential` keeps every op on this thread, where the level is
+/// forced.
+#[test]
+fn every_instruction_set_meets_the_reference_and_agrees() {
+    use mmntp_tensor::simd::{supported_levels, with_level};
+    let case = Case {
+        b: 2,
+        t: 5,
+        k: 3,
+        d: 17,
+        n: 64 + 33,
+        dropout: Some((0.2, 78)),
+        trainable: [true; 4],
+        seed: 6,
+    };
+    let runs: Vec<_> = supported_levels()
+        .into_iter()
+        .map(|level| {
+            with_level(level, || {
+                mmntp_tensor::sequential(|| {
+                    check_case(&case).unwrap();
+                    run(&case, folded)
+                })
+            })
+        })
+        .collect();
+    for r in &runs[1..] {
+        assert_eq!(r, &runs[0]);
+    }
+}
+
 #[test]
 fn zero_dropout_is_no_dropout() {
     let case = Case {

@@ -6,7 +6,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::plan::DecLayer;
 use super::Predictor;
-use crate::few_rows::{rows_times_kn, rows_times_nk, NkOperands, FEW_ROWS};
+use mmntp_tensor::simd::{rows_times_kn, rows_times_nk, NkOperands, FEW_ROWS};
 use crate::kernels::linear;
 
 /// Cross-attention of one decoder layer folded into per-target tables (the memory is fixed):

@@ -7,7 +7,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::cross::CrossTables;
 use super::Predictor;
-use crate::few_rows::{rows_times_nk, NkOperands, FEW_ROWS};
+use mmntp_tensor::simd::{rows_times_nk, NkOperands, FEW_ROWS};
 use crate::kernels::{add_layer_norm, attention, linear, relu, AttentionInputs};
 
 /// Scratch buffers of one decoder run, allocated once per call.

@@ -34,7 +34,7 @@
 //!    (`schedule`).
 //!
 //! Products with at most 16 rows (every decoder step, one target's encoder and manoeuvre
-//! generator) go through `few_rows.rs` instead of faer. [`Decoding::FullPrefix`] keeps an
+//! generator) go through `mmntp_tensor::simd::few_rows` instead of faer. [`Decoding::FullPrefix`] keeps an
 //! uncached, unshared path for comparison.
 
 mod cross;

@@ -4,22 +4,22 @@
 //! faer packs its right-hand side for every call; with 1-6 rows that packing costs as much as
 //! the product itself (14 % of one-target inference on the paper preset). These kernels read
 //! the weight in place, once per block of up to four rows, keeping the block's accumulators in
-//! registers (runtime SIMD dispatch through `pulp`, no unsafe). Each output sums its products
+//! registers (runtime SIMD dispatch, [`super::dispatch`], no unsafe). Each output sums its products
 //! in increasing `k` order, with fused multiply-adds where the CPU has them.
 
-use pulp::{Arch, Simd, WithSimd};
+use pulp::{Simd, WithSimd};
 
 /// Largest row count these kernels are meant for; callers use faer above it. Measured on the
 /// paper's shapes: the `nk` kernel beats faer from 1 row (2-3x for the manoeuvre generator's
 /// 7680-wide weight) to 15 (one target's encoder, 1.2-1.4x).
-pub(crate) const FEW_ROWS: usize = 16;
+pub const FEW_ROWS: usize = 16;
 
 /// `out[r, :] = bias + x[r, :n_in] w` for `r < rows`, with `w` row-major `[n_in, n_out]`
 /// (the `k`-major layout: a pre-transposed `Linear` weight, or a table of output rows),
 /// row `r` of `x` at `x[r * x_stride..]` and `out` row-major `[rows, n_out]`. Without a
 /// bias the outputs start at zero.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn rows_times_kn(
+pub fn rows_times_kn(
     out: &mut [f32],
     x: &[f32],
     x_stride: usize,
@@ -32,7 +32,7 @@ pub(crate) fn rows_times_kn(
     assert!(x_stride >= n_in && w.len() >= n_in * n_out && out.len() >= rows * n_out);
     assert!(rows == 0 || x.len() >= (rows - 1) * x_stride + n_in);
     assert!(bias.is_none_or(|b| b.len() >= n_out));
-    Arch::new().dispatch(Kn {
+    super::dispatch(Kn {
         out,
         x,
         x_stride,
@@ -45,8 +45,8 @@ pub(crate) fn rows_times_kn(
 }
 
 /// Where the rows of an `nk` product's operands live.
-#[derive(Clone, Copy)]
-pub(crate) struct NkOperands<'a> {
+#[derive(Clone, Copy, Debug)]
+pub struct NkOperands<'a> {
     /// Row `r` at `x[r * x_stride..][..n_in]`.
     pub x: &'a [f32],
     pub x_stride: usize,
@@ -60,7 +60,7 @@ pub(crate) struct NkOperands<'a> {
 /// `[rows, n_out]`. Weight rows are taken in groups and every block of up to four input rows
 /// runs over a group while it sits in cache: each weight row is read from memory once for
 /// all rows, the way a memory-bound weight with a few inputs wants.
-pub(crate) fn rows_times_nk(
+pub fn rows_times_nk(
     out: &mut [f32],
     rows: usize,
     n_out: usize,
@@ -78,7 +78,7 @@ pub(crate) fn rows_times_nk(
     assert!(rows == 0 || x.len() >= (rows - 1) * x_stride + n_in);
     assert!(n_out == 0 || w.len() >= (n_out - 1) * w_stride + n_in);
     assert!(bias.is_none_or(|b| b.len() >= n_out));
-    Arch::new().dispatch(Nk {
+    super::dispatch(Nk {
         out,
         rows,
         n_out,
@@ -88,7 +88,7 @@ pub(crate) fn rows_times_nk(
 }
 
 /// [`rows_times_nk`] for a dense `Linear`: `x [rows, n_in]`, `w [n_out, n_in]`.
-pub(crate) fn linear_few_rows(
+pub fn linear_few_rows(
     out: &mut [f32],
     x: &[f32],
     rows: usize,
@@ -364,6 +364,8 @@ fn nk_tile<S: Simd, const R: usize, const O: usize>(
 
 #[cfg(test)]
 mod tests {
+    use super::super::testing::{cases, values, SIZES};
+    use super::super::{supported_levels, with_level};
     use super::*;
 
     /// `x w` in f64 with `w` `[n_in, n_out]`, and the sum of the products' magnitudes.
@@ -373,8 +375,8 @@ mod tests {
         rows: usize,
         w: &[f32],
         n_in: usize,
+        n_out: usize,
     ) -> (Vec<f64>, Vec<f64>) {
-        let n_out = w.len() / n_in;
         let mut out = vec![0.0; rows * n_out];
         let mut magnitude = vec![0.0; rows * n_out];
         for r in 0..rows {
@@ -389,18 +391,6 @@ mod tests {
         (out, magnitude)
     }
 
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut state = seed | 1;
-        (0..n)
-            .map(|_| {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-            })
-            .collect()
-    }
-
     /// The classic bound of a recursive f32 sum of `n` terms: `n u` times the sum of their
     /// magnitudes (`u = 2^-24`; a fused multiply-add rounds once per term, a split one twice,
     /// hence the factor 2), the bias being one more term.
@@ -413,42 +403,91 @@ mod tests {
     fn kn_of_a_hand_product() {
         // x = [[1, 2], [3, -1]], w = [[1, 0, 2], [0.5, 1, -1]] (n_in 2, n_out 3), b = [1, 0, 0]:
         // row 0: [1 + 1 + 1, 2, 2 - 2] = [3, 2, 0]; row 1: [1 + 3 - 0.5, -1, 6 + 1] = [3.5, -1, 7].
-        let mut out = [9.0; 6];
-        let w = [1.0, 0.0, 2.0, 0.5, 1.0, -1.0];
-        rows_times_kn(
-            &mut out,
-            &[1.0, 2.0, 3.0, -1.0],
-            2,
-            2,
-            &w,
-            2,
-            3,
-            Some(&[1.0, 0.0, 0.0]),
-        );
-        assert_eq!(out, [3.0, 2.0, 0.0, 3.5, -1.0, 7.0]);
-        // Same product written as x w^T with w^T = [[1, 0.5], [0, 1], [2, -1]].
-        let mut nk = [9.0; 6];
-        let wt = [1.0, 0.5, 0.0, 1.0, 2.0, -1.0];
-        linear_few_rows(
-            &mut nk,
-            &[1.0, 2.0, 3.0, -1.0],
-            2,
-            &wt,
-            &[1.0, 0.0, 0.0],
-            3,
-            2,
-        );
-        assert_eq!(nk, out);
+        for level in supported_levels() {
+            with_level(level, || {
+                let mut out = [9.0; 6];
+                let w = [1.0, 0.0, 2.0, 0.5, 1.0, -1.0];
+                let x = [1.0, 2.0, 3.0, -1.0];
+                rows_times_kn(&mut out, &x, 2, 2, &w, 2, 3, Some(&[1.0, 0.0, 0.0]));
+                assert_eq!(out, [3.0, 2.0, 0.0, 3.5, -1.0, 7.0], "{level:?}");
+                // Same product written as x w^T with w^T = [[1, 0.5], [0, 1], [2, -1]].
+                let mut nk = [9.0; 6];
+                let wt = [1.0, 0.5, 0.0, 1.0, 2.0, -1.0];
+                linear_few_rows(&mut nk, &x, 2, &wt, &[1.0, 0.0, 0.0], 3, 2);
+                assert_eq!(nk, out, "{level:?}");
+            });
+        }
     }
 
-    use crate::kernels::tests::cases;
+    /// Both layouts on every level against the f64 product; `x` strided by `pad`, the `nk`
+    /// weight with its own row padding.
+    #[allow(clippy::too_many_arguments)]
+    fn check(rows: usize, n_in: usize, n_out: usize, pad: usize, with_bias: bool, seed: u64) {
+        let stride = n_in + pad;
+        let x = values(rows * stride, seed);
+        let w = values(n_in * n_out, seed ^ 0x9e37);
+        let b = values(n_out, seed ^ 0x51);
+        let (want, magnitude) = reference_kn(&x, stride, rows, &w, n_in, n_out);
+        let w_stride = n_in + (pad + 1) % 3;
+        let mut wt = vec![f32::NAN; n_out * w_stride];
+        for c in 0..n_out {
+            for k in 0..n_in {
+                wt[c * w_stride + k] = w[k * n_out + c];
+            }
+        }
+        let bias = with_bias.then_some(&b[..]);
+        for level in supported_levels() {
+            let (got, got_nk) = with_level(level, || {
+                let mut got = vec![f32::NAN; rows * n_out];
+                rows_times_kn(&mut got, &x, stride, rows, &w, n_in, n_out, bias);
+                let mut got_nk = vec![f32::NAN; rows * n_out];
+                let operands = NkOperands {
+                    x: &x,
+                    x_stride: stride,
+                    w: &wt,
+                    w_stride,
+                    n_in,
+                };
+                rows_times_nk(&mut got_nk, rows, n_out, operands, bias);
+                (got, got_nk)
+            });
+            for i in 0..rows * n_out {
+                let bias = if with_bias { b[i % n_out] as f64 } else { 0.0 };
+                let want = want[i] + bias;
+                let tol = tolerance(n_in, magnitude[i] + bias.abs());
+                assert!(
+                    (got[i] as f64 - want).abs() <= tol,
+                    "{level:?} kn {rows}x{n_in}x{n_out} [{i}]: {} vs {want} (tolerance {tol})",
+                    got[i]
+                );
+                assert!(
+                    (got_nk[i] as f64 - want).abs() <= tol,
+                    "{level:?} nk {rows}x{n_in}x{n_out} [{i}]: {} vs {want} (tolerance {tol})",
+                    got_nk[i]
+                );
+            }
+        }
+    }
+
+    /// Every awkward width for the inputs and the outputs (tails of 8- and 16-lane vectors,
+    /// every narrower tile), the row counts of every row block and the largest.
+    #[test]
+    fn few_row_products_on_awkward_sizes() {
+        for rows in [0, 1, 2, 3, 4, 5, 7, FEW_ROWS] {
+            for n_in in SIZES {
+                for n_out in SIZES.into_iter().chain([129, 143]) {
+                    check(rows, n_in, n_out, 1, true, (rows * 1000 + n_in * 10 + n_out) as u64);
+                }
+            }
+        }
+    }
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(cases()))]
 
-        /// Every row count 1-9 (row blocks of 4, 3, 2, 1), output widths that leave every
+        /// Every row count 1-17 (row blocks of 4, 3, 2, 1), output widths that leave every
         /// narrower tile and a sub-vector tail, a strided `x` (the decoder reads a prefix of
-        /// each feature row), with and without bias; both layouts against the f64 product.
+        /// each feature row), with and without bias.
         #[test]
         fn few_row_products_match_the_f64_product(
             rows in 1usize..18,
@@ -458,34 +497,7 @@ mod tests {
             with_bias in proptest::prelude::any::<bool>(),
             seed in proptest::prelude::any::<u64>(),
         ) {
-            let stride = n_in + pad;
-            let x = values(rows * stride, seed);
-            let w = values(n_in * n_out, seed ^ 0x9e37);
-            let b = values(n_out, seed ^ 0x51);
-            let (want, magnitude) = reference_kn(&x, stride, rows, &w, n_in);
-            let mut got = vec![f32::NAN; rows * n_out];
-            rows_times_kn(&mut got, &x, stride, rows, &w, n_in, n_out,
-                with_bias.then_some(&b[..]));
-            // The nk layout: w^T with its own row padding, the same strided x.
-            let w_stride = n_in + (pad + 1) % 3;
-            let mut wt = vec![f32::NAN; n_out * w_stride];
-            for c in 0..n_out {
-                for k in 0..n_in {
-                    wt[c * w_stride + k] = w[k * n_out + c];
-                }
-            }
-            let mut got_nk = vec![f32::NAN; rows * n_out];
-            let operands = NkOperands { x: &x, x_stride: stride, w: &wt, w_stride, n_in };
-            rows_times_nk(&mut got_nk, rows, n_out, operands, with_bias.then_some(&b[..]));
-            for i in 0..rows * n_out {
-                let bias = if with_bias { b[i % n_out] as f64 } else { 0.0 };
-                let want = want[i] + bias;
-                let tol = tolerance(n_in, magnitude[i] + bias.abs());
-                proptest::prop_assert!((got[i] as f64 - want).abs() <= tol,
-                    "kn {}: {} vs {} (tolerance {})", i, got[i], want, tol);
-                proptest::prop_assert!((got_nk[i] as f64 - want).abs() <= tol,
-                    "nk {}: {} vs {} (tolerance {})", i, got_nk[i], want, tol);
-            }
+            check(rows, n_in, n_out, pad, with_bias, seed);
         }
     }
 }
