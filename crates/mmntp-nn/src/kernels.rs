@@ -161,5 +161,4 @@ mod tests {
         assert!((pe[4 + 3] - 0.01f32.cos()).abs() < 1e-7);
         assert_eq!(pe[0..4], [0.0, 1.0, 0.0, 1.0]);
     }
-
 }

@@ -6,8 +6,8 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::plan::DecLayer;
 use super::Predictor;
-use mmntp_tensor::simd::{rows_times_kn, rows_times_nk, NkOperands, FEW_ROWS};
 use crate::kernels::linear;
+use mmntp_tensor::simd::{rows_times_kn, rows_times_nk, NkOperands, FEW_ROWS};
 
 /// Cross-attention of one decoder layer folded into per-target tables (the memory is fixed):
 /// `score[h, s] = x . G[h, s] + g0[h, s]` with `G[h, s] = Wq_h^T K[s, h]`, and the attended

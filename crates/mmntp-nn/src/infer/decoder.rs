@@ -7,8 +7,8 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::cross::CrossTables;
 use super::Predictor;
-use mmntp_tensor::simd::{rows_times_nk, NkOperands, FEW_ROWS};
 use crate::kernels::{add_layer_norm, attention, linear, relu, AttentionInputs};
+use mmntp_tensor::simd::{rows_times_nk, NkOperands, FEW_ROWS};
 
 /// Scratch buffers of one decoder run, allocated once per call.
 pub(super) struct DecoderScratch {

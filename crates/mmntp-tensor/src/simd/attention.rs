@@ -169,28 +169,52 @@ mod tests {
             let a = values(n, n as u64 + 1);
             let b = values(n + 3, n as u64 + 2);
             let want: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
-            let magnitude: f64 = a.iter().zip(&b).map(|(x, y)| (*x as f64 * *y as f64).abs()).sum();
+            let magnitude: f64 = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| (*x as f64 * *y as f64).abs())
+                .sum();
             let tol = (n + 1) as f64 * f64::from(f32::EPSILON) * magnitude;
             for level in supported_levels() {
                 // `b` is longer: the product runs over `a`'s length.
                 let got = with_level(level, || dot(&a, &b));
-                assert!((got as f64 - want).abs() <= tol, "{level:?} n {n}: {got} vs {want}");
+                assert!(
+                    (got as f64 - want).abs() <= tol,
+                    "{level:?} n {n}: {got} vs {want}"
+                );
             }
         }
     }
 
     /// Attention in f64, the textbook formula, for one query row against its keys.
     #[allow(clippy::too_many_arguments)]
-    fn reference(q: &[f32], k: &[f32], v: &[f32], n_keys: usize, stride: usize, h: usize, hd: usize) -> Vec<f64> {
+    fn reference(
+        q: &[f32],
+        k: &[f32],
+        v: &[f32],
+        n_keys: usize,
+        stride: usize,
+        h: usize,
+        hd: usize,
+    ) -> Vec<f64> {
         let scale = 1.0 / (hd as f64).sqrt();
         let scores: Vec<f64> = (0..n_keys)
-            .map(|s| (0..hd).map(|j| q[h * hd + j] as f64 * k[s * stride + h * hd + j] as f64).sum::<f64>() * scale)
+            .map(|s| {
+                (0..hd)
+                    .map(|j| q[h * hd + j] as f64 * k[s * stride + h * hd + j] as f64)
+                    .sum::<f64>()
+                    * scale
+            })
             .collect();
         let max = scores.iter().fold(f64::NEG_INFINITY, |m, s| m.max(*s));
         let e: Vec<f64> = scores.iter().map(|s| (s - max).exp()).collect();
         let total: f64 = e.iter().sum();
         (0..hd)
-            .map(|j| (0..n_keys).map(|s| e[s] / total * v[s * stride + h * hd + j] as f64).sum())
+            .map(|j| {
+                (0..n_keys)
+                    .map(|s| e[s] / total * v[s * stride + h * hd + j] as f64)
+                    .sum()
+            })
             .collect()
     }
 
@@ -204,7 +228,14 @@ mod tests {
                 let q = values(2 * tq * stride, (hd * 100 + kv_len) as u64);
                 let k = values(2 * kv_len * stride, 3 + hd as u64);
                 let v = values(2 * kv_len * stride, 5 + kv_len as u64);
-                let inp = AttentionInputs { q: &q, q_stride: stride, k: &k, v: &v, kv_stride: stride, kv_len };
+                let inp = AttentionInputs {
+                    q: &q,
+                    q_stride: stride,
+                    k: &k,
+                    v: &v,
+                    kv_stride: stride,
+                    kv_len,
+                };
                 for causal in [false, true] {
                     let t0 = kv_len - tq;
                     for level in supported_levels() {
@@ -212,7 +243,18 @@ mod tests {
                         let mut scores = vec![0.0; kv_len];
                         // Query row r reads key row 1 - r.
                         with_level(level, || {
-                            attention(&mut out, &inp, 2, tq, t0, causal, |r| 1 - r, heads, hd, &mut scores)
+                            attention(
+                                &mut out,
+                                &inp,
+                                2,
+                                tq,
+                                t0,
+                                causal,
+                                |r| 1 - r,
+                                heads,
+                                hd,
+                                &mut scores,
+                            )
                         });
                         for r in 0..2 {
                             for i in 0..tq {
@@ -220,7 +262,15 @@ mod tests {
                                 let qrow = &q[(r * tq + i) * stride..];
                                 let kr = 1 - r;
                                 for h in 0..heads {
-                                    let want = reference(qrow, &k[kr * kv_len * stride..], &v[kr * kv_len * stride..], n_keys, stride, h, hd);
+                                    let want = reference(
+                                        qrow,
+                                        &k[kr * kv_len * stride..],
+                                        &v[kr * kv_len * stride..],
+                                        n_keys,
+                                        stride,
+                                        h,
+                                        hd,
+                                    );
                                     for (j, w) in want.iter().enumerate() {
                                         let o = out[(r * tq + i) * d + h * hd + j];
                                         assert!((o as f64 - w).abs() <= 1e-5, "{level:?} hd {hd} kv {kv_len} causal {causal}: {o} vs {w}");

@@ -476,7 +476,14 @@ mod tests {
         for rows in [0, 1, 2, 3, 4, 5, 7, FEW_ROWS] {
             for n_in in SIZES {
                 for n_out in SIZES.into_iter().chain([129, 143]) {
-                    check(rows, n_in, n_out, 1, true, (rows * 1000 + n_in * 10 + n_out) as u64);
+                    check(
+                        rows,
+                        n_in,
+                        n_out,
+                        1,
+                        true,
+                        (rows * 1000 + n_in * 10 + n_out) as u64,
+                    );
                 }
             }
         }

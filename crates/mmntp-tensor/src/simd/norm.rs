@@ -113,7 +113,10 @@ mod tests {
     fn layer_norm_on_awkward_widths() {
         for d in SIZES.into_iter().filter(|&d| d > 0) {
             let rows = 3;
-            let x: Vec<f32> = values(rows * d, d as u64).iter().map(|v| 20.0 * v).collect();
+            let x: Vec<f32> = values(rows * d, d as u64)
+                .iter()
+                .map(|v| 20.0 * v)
+                .collect();
             let res = values(rows * d, 7 + d as u64);
             let g = values(d, 11 + d as u64);
             let b = values(d, 13 + d as u64);
@@ -122,10 +125,14 @@ mod tests {
                 with_level(level, || add_layer_norm(&mut got, &res, &g, &b, d, 1e-5));
                 for r in 0..rows {
                     let span = r * d..(r + 1) * d;
-                    let want = layer_norm_reference(&x[span.clone()], &res[span.clone()], &g, &b, 1e-5);
+                    let want =
+                        layer_norm_reference(&x[span.clone()], &res[span.clone()], &g, &b, 1e-5);
                     for (i, (o, w)) in got[span].iter().zip(&want).enumerate() {
                         let tol = 1e-4 * (d as f64).sqrt() * (1.0 + g[i].abs() as f64);
-                        assert!((*o as f64 - w).abs() <= tol, "{level:?} d {d} row {r} col {i}: {o} vs {w}");
+                        assert!(
+                            (*o as f64 - w).abs() <= tol,
+                            "{level:?} d {d} row {r} col {i}: {o} vs {w}"
+                        );
                     }
                 }
             }
@@ -201,5 +208,4 @@ mod tests {
             }
         }
     }
-
 }

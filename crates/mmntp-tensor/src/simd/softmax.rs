@@ -67,7 +67,9 @@ mod tests {
                     with_level(level, || scaled_softmax(&mut got, s, 0.5, m));
                     for r in 0..rows {
                         let z: Vec<f64> = (0..s)
-                            .map(|j| 0.5 * x[r * s + j] as f64 + m.map_or(0.0, |m| m[r * s + j] as f64))
+                            .map(|j| {
+                                0.5 * x[r * s + j] as f64 + m.map_or(0.0, |m| m[r * s + j] as f64)
+                            })
                             .collect();
                         let max = z.iter().fold(f64::NEG_INFINITY, |a, b| a.max(*b));
                         if max == f64::NEG_INFINITY {
@@ -77,7 +79,10 @@ mod tests {
                         for j in 0..s {
                             let want = (z[j] - max).exp() / total;
                             let o = got[r * s + j] as f64;
-                            assert!((o - want).abs() <= 1e-6, "{level:?} s {s} [{r},{j}]: {o} vs {want}");
+                            assert!(
+                                (o - want).abs() <= 1e-6,
+                                "{level:?} s {s} [{r},{j}]: {o} vs {want}"
+                            );
                         }
                     }
                 }
