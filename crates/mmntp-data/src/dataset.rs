@@ -4,7 +4,8 @@
 //! `meta.json`. Each `.bin` file is 8 magic bytes `MMNTPDS\0`, the format version (`u32`),
 //! the payload's length (`u64`) and checksum (`u64`, see [`checksum`]), all little-endian,
 //! then the payload: chunks, one per recording, each in bincode 2's standard configuration
-//! through serde: the surrounding vehicles' centres ([`SvTracks`]) in `surroundings.bin`, a
+//! through serde: every vehicle's box centres at each step ([`SvTracks`]) in
+//! `surroundings.bin` (the SV boxes and the scene boxes are rebuilt from them), a
 //! compacted [`WindowSet`] in the split files (see [`crate::store`]: the SV boxes and the
 //! steps consecutive windows share are rebuilt on load, bit for bit). Chunks let
 //! [`crate::stream`] write a recording's windows as soon as they are built. The checksum catches flipped bytes that would still decode.
@@ -36,7 +37,10 @@ use crate::windows::{
 /// 4: each window keeps the recorded velocity at its last observed step
 /// ([`WindowSet::last_velocity`], for the constant-velocity baseline).
 /// 5: `meta.json` lists every `.bin` file's length and checksum (the directory is one unit).
-pub const FORMAT_VERSION: u32 = 5;
+/// 6: `surroundings.bin` holds every track of each recording at every step (not only the
+/// SVs' needed steps), so that a window's scene boxes (every vehicle around it,
+/// [`SvTracks::scene_boxes`]) are rebuilt from the dataset.
+pub const FORMAT_VERSION: u32 = 6;
 const MAGIC: [u8; 8] = *b"MMNTPDS\0";
 const HEADER: usize = 8 + 4 + 8 + 8;
 pub const META_FILE: &str = "meta.json";
@@ -147,8 +151,9 @@ pub struct Dataset {
     pub train: WindowSet,
     pub val: WindowSet,
     pub test: WindowSet,
-    /// The surrounding vehicles' box centres the splits' `sv_boxes` were computed from: what
-    /// the directory stores instead of the boxes.
+    /// Every vehicle's box centres at each step: what the splits' `sv_boxes` were computed
+    /// from (the directory stores them instead of the boxes) and the scene boxes
+    /// ([`SvTracks::scene_boxes`]) the collision check uses.
     pub surroundings: SvTracks,
 }
 
@@ -303,7 +308,7 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
     for set in &mut sets {
         statistics.normalise_inputs(set);
     }
-    let surroundings = SvTracks::of(&indexes, &[&sets[0], &sets[1], &sets[2]]);
+    let surroundings = SvTracks::of(&indexes);
     let [train, val, test] = sets;
     Ok(Dataset {
         config: config.clone(),

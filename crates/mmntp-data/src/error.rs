@@ -173,9 +173,9 @@ pub enum DataError {
 
     // Prepared datasets and the sample pipeline.
     #[error(
-        "{}: dataset format version {found}, this build reads version {expected}; \
-         prepare the dataset again",
-        path.display()
+        "{}: dataset format version {found}, this build reads version {expected}; {}",
+        path.display(),
+        version_advice(*found, *expected)
     )]
     FormatVersion {
         path: PathBuf,
@@ -233,3 +233,12 @@ pub enum DataError {
 }
 
 pub type Result<T, E = DataError> = std::result::Result<T, E>;
+
+/// What to do about a dataset of another format version.
+fn version_advice(found: u32, expected: u32) -> &'static str {
+    if found < expected {
+        "prepared by an older mmntp: run mmntp prepare again"
+    } else {
+        "prepared by a newer mmntp: use that build or run mmntp prepare again"
+    }
+}

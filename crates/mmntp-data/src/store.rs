@@ -23,6 +23,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::features::{to_common, RecordingIndex, FEATURES, SV_SLOTS};
+use crate::scene::{SceneBox, SCENE_RANGE_M};
 use crate::split::Statistics;
 use crate::windows::{bulk, WindowSet, BOX_FIELDS};
 
@@ -57,47 +58,30 @@ pub struct SvTracks {
 }
 
 impl SvTracks {
-    /// The centres the SV boxes of `sets` need, taken from the recordings.
-    pub(crate) fn of(indexes: &[RecordingIndex<'_>], sets: &[&WindowSet]) -> SvTracks {
-        Self::of_recordings(0, indexes, sets)
+    /// The centres of every track of the recordings at each of its steps: what the SV boxes
+    /// and the scene boxes ([`SvTracks::scene_boxes`]) are rebuilt from.
+    pub(crate) fn of(indexes: &[RecordingIndex<'_>]) -> SvTracks {
+        Self::of_recordings(0, indexes)
     }
 
-    /// [`SvTracks::of`] where `indexes[k]` is recording `first + k`: windows of other
-    /// recordings are skipped, so one recording's part can be built on its own.
-    pub(crate) fn of_recordings(
-        first: u32,
-        indexes: &[RecordingIndex<'_>],
-        sets: &[&WindowSet],
-    ) -> SvTracks {
-        // Needed step frames per SV, as an inclusive range clipped to the track.
+    /// [`SvTracks::of`] where `indexes[k]` is recording `first + k`, so that one recording's
+    /// part can be built on its own.
+    pub(crate) fn of_recordings(first: u32, indexes: &[RecordingIndex<'_>]) -> SvTracks {
+        // Every step frame of every track, as an inclusive range. Each vehicle may be an
+        // obstacle of some window (scene boxes), so all of them are kept.
         let mut ranges: BTreeMap<(u32, u32), (i64, i64)> = BTreeMap::new();
-        for set in sets {
-            let p = set.predicted as i64;
-            for w in 0..set.len() {
-                let r = set.recording[w];
-                let Some(index) = r.checked_sub(first).and_then(|k| indexes.get(k as usize)) else {
+        for (k, index) in indexes.iter().enumerate() {
+            let r = first + k as u32;
+            let dec = index.decimation;
+            for track in &index.recording.tracks {
+                let (Some(&f0), Some(&f1)) = (track.frame.first(), track.frame.last()) else {
                     continue;
                 };
-                let dec = index.decimation;
-                let last = set.last_observed_frame[w];
-                for &id in set.sv_ids(w) {
-                    let Some(track) = index.track(id) else {
-                        continue;
-                    };
-                    let (Some(&f0), Some(&f1)) = (track.frame.first(), track.frame.last()) else {
-                        continue;
-                    };
-                    // Step frames are the multiples of `dec`; the window's are `last + k dec`.
-                    let first_step = f0 + (dec - f0.rem_euclid(dec)) % dec;
-                    let last_step = f1 - f1.rem_euclid(dec);
-                    let lo = (last + dec).max(first_step);
-                    let hi = (last + p * dec).min(last_step);
-                    if lo > hi {
-                        continue;
-                    }
-                    let range = ranges.entry((r, id)).or_insert((lo, hi));
-                    range.0 = range.0.min(lo);
-                    range.1 = range.1.max(hi);
+                // Step frames are the multiples of `dec`.
+                let lo = f0 + (dec - f0.rem_euclid(dec)) % dec;
+                let hi = f1 - f1.rem_euclid(dec);
+                if lo <= hi {
+                    ranges.insert((r, track.id), (lo, hi));
                 }
             }
         }
@@ -108,7 +92,7 @@ impl SvTracks {
         };
         for ((r, id), (lo, hi)) in ranges {
             let index = &indexes[(r - first) as usize];
-            let track = index.track(id).expect("ranges hold located tracks only");
+            let track = index.track(id).expect("ranges hold the recording's tracks only");
             let dec = index.decimation;
             out.key.push((r, id));
             out.first_frame.push(lo);
@@ -236,6 +220,66 @@ impl SvTracks {
 
     pub fn is_empty(&self) -> bool {
         self.key.is_empty()
+    }
+
+    /// Window `w`'s obstacles at each of its predicted steps, as
+    /// [`crate::scene::SceneIndex::boxes`] computes them from the recording (the same boxes,
+    /// bit for bit, ordered by track id): every other vehicle present at the step's frame
+    /// within [`crate::scene::SCENE_RANGE_M`] along the road of the target's true position.
+    /// `None` when this table does not cover the window's recording.
+    pub fn scene_boxes(&self, set: &WindowSet, w: usize) -> Option<Vec<Vec<SceneBox>>> {
+        let r = set.recording[w];
+        let dec = self.decimation_of(r)?;
+        let start = self.key.partition_point(|k| k.0 < r);
+        let end = start + self.key[start..].partition_point(|k| k.0 == r);
+        let direction = set.driving_direction(w);
+        let (origin_lat, origin_long) = to_common(direction, set.origin_x[w], set.origin_y[w]);
+        let (tv, last) = (set.track_id[w], set.last_observed_frame[w]);
+        let horizon = (set.predicted as i64).saturating_mul(dec);
+        // The tracks present at some predicted step: (table index, stored index of the
+        // window's first predicted step).
+        let present: Vec<(usize, i64)> = (start..end)
+            .filter(|&t| self.key[t].1 != tv)
+            .filter_map(|t| {
+                let first = self.first_frame[t];
+                let stored_last =
+                    first.saturating_add((i64::from(self.steps[t]) - 1).saturating_mul(dec));
+                let delta = last.saturating_add(dec).saturating_sub(first);
+                (delta.rem_euclid(dec) == 0
+                    && first <= last.saturating_add(horizon)
+                    && stored_last > last)
+                    .then_some((t, delta.div_euclid(dec)))
+            })
+            .collect();
+        let mut truth_long = 0.0f64;
+        Some(
+            set.target(w)
+                .chunks_exact(2)
+                .enumerate()
+                .map(|(step, d)| {
+                    truth_long += f64::from(d[1]);
+                    present
+                        .iter()
+                        .filter_map(|&(t, k0)| {
+                            let k = k0 + step as i64;
+                            if !(0..i64::from(self.steps[t])).contains(&k) {
+                                return None;
+                            }
+                            let k = self.offsets[t] + k as usize;
+                            let (lat, long) =
+                                to_common(direction, self.centre_x[k], self.centre_y[k]);
+                            let (lat, long) = (lat - origin_lat, long - origin_long);
+                            ((long - truth_long).abs() <= SCENE_RANGE_M).then_some([
+                                lat as f32,
+                                long as f32,
+                                self.length[t],
+                                self.width[t],
+                            ])
+                        })
+                        .collect()
+                })
+                .collect(),
+        )
     }
 
     /// Writes window `w`'s SV boxes (`predicted * 8 * 4` values, [`WindowSet::sv_boxes`]

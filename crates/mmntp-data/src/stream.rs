@@ -487,11 +487,7 @@ impl DatasetWriter {
         if let Some(part) = Statistics::from_windows(&sets[0]) {
             merge_statistics(&mut self.statistics, part);
         }
-        let surroundings = SvTracks::of_recordings(
-            r as u32,
-            std::slice::from_ref(&index),
-            &[&sets[0], &sets[1], &sets[2]],
-        );
+        let surroundings = SvTracks::of_recordings(r as u32, std::slice::from_ref(&index));
         let stored: Vec<Option<StoredSplit>> = sets
             .par_iter()
             .map(|set| {
