@@ -114,13 +114,30 @@ pub enum PlausibilityArg {
     All,
 }
 
-/// Window `w`'s ground truth with every vehicle of the recording around it as the collision
-/// check's obstacles (see `mmntp_data::scene`), instead of the eight SVs a dataset stores.
-fn truth_in_scene(
-    scene: &mmntp_data::scene::SceneIndex<'_>,
-    windows: &WindowSet,
-    w: usize,
-) -> Result<GroundTruth, String> {
+/// Where the collision check's obstacles come from: every vehicle around a window, from the
+/// recordings (`--format`) or from the dataset's `surroundings.bin` (`--data`); the eight SVs
+/// a window stores only when neither is at hand.
+enum Scene<'a> {
+    Recordings(mmntp_data::scene::SceneIndex<'a>),
+    Dataset(&'a mmntp_data::store::SvTracks),
+}
+
+impl Scene<'_> {
+    fn boxes(
+        &self,
+        windows: &WindowSet,
+        w: usize,
+    ) -> Option<Vec<Vec<mmntp_data::scene::SceneBox>>> {
+        match self {
+            Scene::Recordings(index) => index.boxes(windows, w),
+            Scene::Dataset(table) => table.scene_boxes(windows, w),
+        }
+    }
+}
+
+/// Window `w`'s ground truth with every vehicle around it as the collision check's obstacles
+/// (see `mmntp_data::scene`), instead of the eight SVs a window stores.
+fn truth_in_scene(scene: &Scene<'_>, windows: &WindowSet, w: usize) -> Result<GroundTruth, String> {
     let truth = glue::ground_truth(windows, w)?;
     let Some(boxes) = scene.boxes(windows, w) else {
         return Ok(truth);
@@ -187,6 +204,8 @@ struct Scored {
     /// The recordings the windows were cut from, where they are at hand (`--format`): the
     /// collision check then sees every vehicle, not only the eight SVs.
     recordings: Option<Vec<mmntp_data::Recording>>,
+    /// The dataset's every-vehicle table (`--data`): the same obstacles as `recordings`.
+    surroundings: Option<mmntp_data::store::SvTracks>,
 }
 
 /// The windows to score.
@@ -208,6 +227,7 @@ fn scored_windows(args: &EvaluateArgs) -> Result<Scored, String> {
                 what: format!("test split of {}", dir.display()),
                 validation,
                 recordings: None,
+                surroundings: Some(dataset.surroundings),
             })
         }
         (None, Some(format)) => {
@@ -244,6 +264,7 @@ fn scored_windows(args: &EvaluateArgs) -> Result<Scored, String> {
                 what: format!("every window of {} recordings ({shown})", recordings.len()),
                 validation: None,
                 recordings: Some(recordings),
+                surroundings: None,
             })
         }
         _ => Err("give either --data DIR or --format FORMAT INPUT...".into()),
@@ -326,12 +347,13 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     }
     let baselines = load_baselines(&args.baseline, test)?;
     let indices = glue::subset(test.len(), args.max_samples);
-    let scene = match &scored.recordings {
-        Some(recordings) => Some(
+    let scene = match (&scored.recordings, &scored.surroundings) {
+        (Some(recordings), _) => Some(Scene::Recordings(
             mmntp_data::scene::SceneIndex::new(recordings, &WindowConfig::default())
                 .map_err(|e| e.to_string())?,
-        ),
-        None => None,
+        )),
+        (None, Some(table)) => Some(Scene::Dataset(table)),
+        (None, None) => None,
     };
     let truths: Vec<GroundTruth> = indices
         .iter()
@@ -439,12 +461,13 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     notes.push(if scene.is_some() {
         format!(
             "CollisionRate: against every vehicle of the recording present at each predicted \
-             step (within {} m along the road of the target's true position)",
+             step (within {} m along the road of the target's true position; from the \
+             recordings with --format, from the dataset's surroundings.bin with --data)",
             mmntp_data::scene::SCENE_RANGE_M
         )
     } else {
         "CollisionRate: against the eight surrounding vehicles chosen at the last observed \
-         step (a dataset stores no other vehicles; `--format` scores against every vehicle)"
+         step"
             .into()
     });
     match (&args.data, &validation) {

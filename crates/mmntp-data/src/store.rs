@@ -92,7 +92,9 @@ impl SvTracks {
         };
         for ((r, id), (lo, hi)) in ranges {
             let index = &indexes[(r - first) as usize];
-            let track = index.track(id).expect("ranges hold the recording's tracks only");
+            let track = index
+                .track(id)
+                .expect("ranges hold the recording's tracks only");
             let dec = index.decimation;
             out.key.push((r, id));
             out.first_frame.push(lo);
