@@ -1,4 +1,4 @@
-//! The compact on-disk form of a [`WindowSet`] (dataset format versions 2 to 4; 3 stores
+//! The compact on-disk form of a [`WindowSet`] (dataset format versions 2 to 6; 3 stores
 //! one such form per recording, 4 adds the recorded velocity at the last observed step).
 //!
 //! In memory a window holds everything the model and the metrics read directly, which repeats
@@ -6,9 +6,10 @@
 //! 40 steps, and the 25 x 8 surrounding-vehicle boxes (more than half of a window's bytes)
 //! are positions of other tracks that many windows see. On disk therefore:
 //!
-//! - [`SvTracks`]: the box centres of every surrounding vehicle at the steps some window needs,
-//!   once per track (the dataset's `surroundings.bin`). The boxes are rebuilt from it with the
-//!   arithmetic `prepare` used, so bit for bit.
+//! - [`SvTracks`]: the box centres of every track at each of its steps, once per track (the
+//!   dataset's `surroundings.bin`, format 6). The SV boxes are rebuilt from it with the
+//!   arithmetic `prepare` used, so bit for bit, and so are the scene boxes
+//!   ([`SvTracks::scene_boxes`]: every vehicle around a window, for the collision check).
 //! - per window, a `shift`: `d > 0` when the window repeats the previous one moved on by `d`
 //!   steps (same track; checked bit for bit), so that only the `d` new steps are stored;
 //!   `0` when everything is stored.
