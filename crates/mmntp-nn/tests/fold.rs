@@ -83,7 +83,9 @@ fn folded_and_plain_models_agree_in_training_with_dropout() {
 }
 
 /// Central differences of the whole model's training loss (a fixed dropout mask) with both
-/// first layers folded: every parameter, three coordinates each.
+/// first layers folded: every parameter, three coordinates each. The trajectory NLL is averaged
+/// over the steps, as in tests/model.rs: the paper's sum is 25 times larger and its f32 loss
+/// differences drown the derivative in rounding.
 #[test]
 fn whole_model_gradient_check_with_the_fold_and_dropout() {
     for c in [
@@ -93,6 +95,10 @@ fn whole_model_gradient_check_with_the_fold_and_dropout() {
             ..common::tiny(1)
         },
     ] {
+        let c = ModelConfig {
+            traj_reduction: mmntp_nn::TrajReduction::Mean,
+            ..c
+        };
         let samples = common::samples(&c, 3, 0);
         let refs: Vec<_> = samples.iter().collect();
         let batch = Batch::new(&c, &refs);
