@@ -278,6 +278,21 @@ fn npz_array<T: npyz::Deserialize>(path: &Path, name: &str) -> (Vec<u64>, Vec<T>
     (shape, npy.into_vec::<T>().unwrap())
 }
 
+/// `flat` holds `n` windows' rows one after another, each equal to `row(w)`.
+fn same_per_window<'a, T: PartialEq + std::fmt::Debug + 'a>(
+    flat: &[T],
+    n: usize,
+    row: impl Fn(usize) -> &'a [T],
+    split: &str,
+    name: &str,
+) {
+    assert_eq!(flat.len() % n.max(1), 0, "{split}/{name}");
+    let width = flat.len() / n.max(1);
+    for (w, chunk) in flat.chunks(width.max(1)).enumerate() {
+        assert_eq!(chunk, row(w), "{split}/{name}, window {w}");
+    }
+}
+
 /// The NPZ read back without numpy (so the check runs on every machine): shapes, and every
 /// value of the arrays a user trains on, against the dataset in memory.
 fn npz_reads_back_in_rust(data: &Dataset, path: &Path) {
@@ -298,28 +313,11 @@ fn npz_reads_back_in_rust(data: &Dataset, path: &Path) {
         let (shape, track) = npz_array::<u32>(path, &format!("{split}/track_id"));
         assert_eq!(shape, [n], "{split}/track_id");
         assert_eq!(track, windows.track_id, "{split}/track_id");
-        for w in 0..windows.len() {
-            assert_eq!(
-                &inputs[w * 270..(w + 1) * 270],
-                windows.input(w),
-                "{split} window {w}"
-            );
-            assert_eq!(
-                &targets[w * 50..(w + 1) * 50],
-                windows.target(w),
-                "{split} window {w}"
-            );
-            assert_eq!(
-                &history[w * 30..(w + 1) * 30],
-                windows.history(w),
-                "{split} window {w}"
-            );
-            assert_eq!(
-                &labels[w * 40..(w + 1) * 40],
-                windows.labels(w),
-                "{split} window {w}"
-            );
-        }
+        let each = windows.len();
+        same_per_window(&inputs, each, |w| windows.input(w), split, "inputs");
+        same_per_window(&targets, each, |w| windows.target(w), split, "targets");
+        same_per_window(&history, each, |w| windows.history(w), split, "history");
+        same_per_window(&labels, each, |w| windows.labels(w), split, "labels");
     }
     let (shape, input_max) = npz_array::<f32>(path, "stats/input_max");
     assert_eq!(shape, [18]);
