@@ -6,9 +6,10 @@
 //!   installs maturin, pytest, numpy and jsonschema into it (once; later runs reuse it).
 //!   Where that interpreter can import `torch` (a venv of its own, say), its site-packages
 //!   are added to the venv by a `.pth` file, so the PyTorch tests run; otherwise they skip.
-//! - The wheel is a dev build (`maturin build --profile dev`, every dependency optimised, see
-//!   `python/Cargo.toml`) in the workspace's `target/`, so the crates `cargo test` already
-//!   built are reused; a release build of the extension takes several minutes more.
+//! - The wheel is a dev build (`maturin build --profile dev`, every dependency optimised, line
+//!   tables only, see `python/Cargo.toml`) in the workspace's `target/`, so the registry crates
+//!   `cargo test` already built with the same settings are reused; the mmntp crates are built
+//!   again for the python workspace. A release build of the extension takes several minutes more.
 //! - The tests drive the `mmntp` binary of `cargo test` (`target/debug/mmntp`).
 
 use std::path::{Path, PathBuf};
