@@ -397,8 +397,7 @@ fn load_dataset(py: Python<'_>, dir: PathBuf) -> PyResult<Dataset> {
 #[pyclass(module = "mmntp", frozen)]
 struct Predictor {
     checkpoint: mmntp_nn::Checkpoint,
-    predictor: mmntp_nn::Predictor,
-    stats: mmntp_data::Statistics,
+    forecaster: glue::Forecaster,
 }
 
 #[pymethods]
@@ -407,13 +406,11 @@ impl Predictor {
     #[pyo3(signature = (checkpoint, threads=1))]
     fn new(checkpoint: PathBuf, threads: usize) -> PyResult<Self> {
         let ckpt = mmntp_nn::load_checkpoint(&checkpoint).map_err(err)?;
-        let stats = glue::checkpoint_statistics(&ckpt.normalisation)
+        let forecaster = glue::Forecaster::new(&ckpt, threads)
             .map_err(|e| err(format!("{}: {e}", checkpoint.display())))?;
-        let predictor = mmntp_nn::Predictor::new(&ckpt, threads.max(1));
         Ok(Self {
             checkpoint: ckpt,
-            predictor,
-            stats,
+            forecaster,
         })
     }
 
@@ -471,26 +468,21 @@ impl Predictor {
         };
         let per = c.obs_len * FEATURES;
         let predictions = py.allow_threads(|| {
-            let mut flat = Vec::with_capacity(n * per);
-            let mut last = Vec::with_capacity(n);
-            for i in 0..n {
-                let h = &history[i * c.obs_len * 2..][..c.obs_len * 2];
-                let displacement = [h[h.len() - 2], h[h.len() - 1]];
-                let recorded = velocity
-                    .as_ref()
-                    .map(|v| [v[2 * i], v[2 * i + 1]])
-                    .filter(|v| v.iter().all(|x| x.is_finite()));
-                let anchor = glue::anchor_of(c.anchor, displacement, recorded);
-                let (x, l) =
-                    glue::normalise_observation(&self.stats, c, &inputs[i * per..][..per], anchor);
-                flat.extend_from_slice(&x);
-                last.push(l);
-            }
-            let mut out = Vec::with_capacity(n);
-            for (chunk, last) in flat.chunks(512 * per).zip(last.chunks(512)) {
-                out.extend(self.predictor.predict(chunk, last).map_err(err)?);
-            }
-            Ok::<_, PyErr>(out)
+            let observations: Vec<glue::Observation<'_>> = (0..n)
+                .map(|i| {
+                    let h = &history[i * c.obs_len * 2..][..c.obs_len * 2];
+                    glue::Observation {
+                        features: &inputs[i * per..][..per],
+                        last_displacement: [h[h.len() - 2], h[h.len() - 1]],
+                        history: Some(h),
+                        recorded_velocity: velocity
+                            .as_ref()
+                            .map(|v| [v[2 * i], v[2 * i + 1]])
+                            .filter(|v| v.iter().all(|x| x.is_finite())),
+                    }
+                })
+                .collect();
+            self.forecaster.predict(&observations).map_err(err)
         })?;
         let arrays = PredictionArrays::from_model(&predictions).map_err(err)?;
         let (m, t) = (c.modes, c.pred_len);

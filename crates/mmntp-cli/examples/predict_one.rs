@@ -4,9 +4,8 @@
 //! (after `cargo xtask train-and-evaluate`: `out/train-and-evaluate/dataset` and
 //! `out/train-and-evaluate/runs/MMnTP-N6/best.safetensors`).
 
-use mmntp_cli::glue;
 use mmntp_data::Dataset;
-use mmntp_nn::{load_checkpoint, Predictor};
+use mmntp_nn::load_checkpoint;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -16,11 +15,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dataset = Dataset::load(dataset.as_ref())?;
     let checkpoint = load_checkpoint(checkpoint.as_ref())?;
     let (windows, w) = (&dataset.test, 0); // the first test window: one target vehicle
-                                           // The window's raw inputs, normalised with the checkpoint's statistics.
-    let (inputs, last) =
-        glue::model_inputs(windows, &checkpoint.normalisation, &checkpoint.config, &[w])?;
-    let predictor = Predictor::new(&checkpoint, 1);
-    let prediction = &predictor.predict(&inputs, &last)?[0];
+                                           // The window's raw inputs normalised with the checkpoint's statistics, the model run, and
+                                           // its prior (if it has one) added.
+    let forecaster = mmntp_cli::glue::Forecaster::new(&checkpoint, 1)?;
+    let prediction = &forecaster.predict_windows(windows, &[w])?[0];
     for mode in &prediction.modes {
         let [lat, long] = mode.positions_m[24]; // metres after 5 s, road frame
         println!(

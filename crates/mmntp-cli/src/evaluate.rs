@@ -9,7 +9,7 @@ use mmntp_metrics::{
     balance_test_set, evaluate, BalanceRule, EvalConfig, Evaluation, GroundTruth, LinearBaseline,
     PlausibilityModes, Position, Prediction, Report, VehicleBox, VehicleSize,
 };
-use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
+use mmntp_nn::{load_checkpoint, Checkpoint};
 
 use mmntp_cli::glue;
 use mmntp_cli::predictions::PredictionArrays;
@@ -177,26 +177,15 @@ fn truth_in_scene(scene: &Scene<'_>, windows: &WindowSet, w: usize) -> Result<Gr
     Ok(truth.with_surrounding(size, boxes))
 }
 
-/// Predictions of a checkpoint on windows `indices`, in batches: the windows' raw inputs
-/// normalised with the checkpoint's own statistics.
+/// Predictions of a checkpoint on windows `indices` ([`glue::Forecaster::predict_windows`]:
+/// the raw inputs normalised with the checkpoint's own statistics, its prior added).
 pub fn predict_windows(
     checkpoint: &Checkpoint,
     windows: &WindowSet,
     indices: &[usize],
     threads: usize,
 ) -> Result<Vec<mmntp_nn::Prediction>, String> {
-    let predictor = Predictor::new(checkpoint, threads.max(1));
-    let mut out = Vec::with_capacity(indices.len());
-    for chunk in indices.chunks(512) {
-        let (flat, last) = glue::model_inputs(
-            windows,
-            &checkpoint.normalisation,
-            &checkpoint.config,
-            chunk,
-        )?;
-        out.extend(predictor.predict(&flat, &last).map_err(|e| e.to_string())?);
-    }
-    Ok(out)
+    glue::Forecaster::new(checkpoint, threads)?.predict_windows(windows, indices)
 }
 
 /// Loads a checkpoint and checks that it can consume `windows` (their inputs are normalised

@@ -14,7 +14,7 @@ use mmntp_metrics::{
     LinearLayout, LinearSample, LinearWindow, Manoeuvre, Mode, Position, Prediction, RoadBounds,
     StepGaussian, TimeGrid, VehicleBox, VehicleSize, Velocity,
 };
-use mmntp_nn::{Anchor, Distances, ModelConfig, Normalisation, TrainingSample};
+use mmntp_nn::{Anchor, Checkpoint, Distances, ModelConfig, Normalisation, Prior, TrainingSample};
 
 /// Seconds per step after decimation to 5 Hz (SPEC 1.2).
 pub const STEP_S: f64 = 0.2;
@@ -155,29 +155,168 @@ pub fn anchor_of(
 
 /// The trainer's sample of window `w` for a model configured as `model`: its raw inputs
 /// normalised with `stats` (when training starts, the training split's statistics, which the
-/// checkpoint then stores), its decoder input by the model's anchor.
+/// checkpoint then stores), its decoder input by the model's anchor, its targets less the
+/// `prior`'s offsets where the model has one ([`prior_targets`]).
 pub fn training_sample(
     windows: &WindowSet,
     stats: &Statistics,
     model: &ModelConfig,
+    prior: Option<&LinearBaseline>,
     w: usize,
-) -> TrainingSample {
-    let (inputs, history_last) = normalise_observation(
-        stats,
-        model,
-        windows.input(w),
-        anchor_displacement(model.anchor, windows, w),
-    );
-    TrainingSample {
+) -> Result<TrainingSample, String> {
+    let anchor = anchor_displacement(model.anchor, windows, w);
+    let (inputs, history_last) = normalise_observation(stats, model, windows.input(w), anchor);
+    let targets = match prior {
+        Some(prior) => {
+            let offsets = prior_positions(prior, linear_window(windows, w), anchor)
+                .map_err(|e| format!("window {w}: {e}"))?;
+            prior_targets(windows.target(w), &offsets)
+        }
+        None => windows.target(w).to_vec(),
+    };
+    Ok(TrainingSample {
         inputs,
         history_last,
-        targets: stats.normalise_targets(windows.target(w)),
+        targets: stats.normalise_targets(&targets),
         labels: windows.future_labels(w).to_vec(),
         man_types: windows.man_types[w * (windows.change_periods + 1)..]
             [..windows.change_periods + 1]
             .to_vec(),
         man_times: windows.man_times[w * windows.change_periods..][..windows.change_periods]
             .to_vec(),
+    })
+}
+
+/// One observation in physical units, as every prediction path hands it to a model: a
+/// dataset window ([`observation`]), a vehicle at a frame of a recording, a windows file or
+/// Python's arrays.
+#[derive(Clone, Copy, Debug)]
+pub struct Observation<'a> {
+    /// `observed x 18` raw features, oldest step first.
+    pub features: &'a [f32],
+    /// The displacement `[lat, long]` into the last observed step, m.
+    pub last_displacement: [f32; 2],
+    /// The `observed` per-step displacements `[d_lat, d_long]` (m), oldest first, where the
+    /// caller has them: only a model with a prior needs them.
+    pub history: Option<&'a [f32]>,
+    /// The recorded velocity `[lat, long]` at the last observed step (m/s), where the format
+    /// records one.
+    pub recorded_velocity: Option<[f32; 2]>,
+}
+
+/// Window `w` as an [`Observation`].
+pub fn observation(windows: &WindowSet, w: usize) -> Observation<'_> {
+    Observation {
+        features: windows.input(w),
+        last_displacement: last_displacement(windows, w),
+        history: Some(windows.history(w)),
+        recorded_velocity: windows.recorded_velocity(w),
+    }
+}
+
+/// A checkpoint ready to predict from raw observations: its network, its statistics (every
+/// input is normalised with them, [`normalise_observation`]) and its prior, added to every
+/// output ([`prior_positions`]). Every path that runs a model goes through
+/// [`Forecaster::predict`].
+#[derive(Debug)]
+pub struct Forecaster {
+    config: ModelConfig,
+    stats: Statistics,
+    prior: Option<LinearBaseline>,
+    predictor: mmntp_nn::Predictor,
+}
+
+impl Forecaster {
+    /// Fails when the checkpoint's statistics or stored prior do not fit the pipeline.
+    pub fn new(checkpoint: &Checkpoint, threads: usize) -> Result<Self, String> {
+        Ok(Self {
+            config: checkpoint.config.clone(),
+            stats: checkpoint_statistics(&checkpoint.normalisation)?,
+            prior: checkpoint_prior(checkpoint)?,
+            predictor: mmntp_nn::Predictor::new(checkpoint, threads.max(1)),
+        })
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The predictions of `observations`, in batches of 512. An observation the model cannot
+    /// take is [`mmntp_nn::NnError::InvalidSample`] with its index.
+    pub fn predict(
+        &self,
+        observations: &[Observation<'_>],
+    ) -> Result<Vec<mmntp_nn::Prediction>, mmntp_nn::NnError> {
+        let c = &self.config;
+        let per = c.obs_len * c.features;
+        let invalid =
+            |index: usize, reason: String| mmntp_nn::NnError::InvalidSample { index, reason };
+        let mut out = Vec::with_capacity(observations.len());
+        for (k, chunk) in observations.chunks(512).enumerate() {
+            let mut flat = Vec::with_capacity(chunk.len() * per);
+            let mut last = Vec::with_capacity(chunk.len());
+            let mut anchors = Vec::with_capacity(chunk.len());
+            for (i, o) in chunk.iter().enumerate() {
+                if o.features.len() != per {
+                    return Err(invalid(
+                        k * 512 + i,
+                        format!(
+                            "{} raw features, the model takes {} x {}",
+                            o.features.len(),
+                            c.obs_len,
+                            c.features
+                        ),
+                    ));
+                }
+                let anchor = anchor_of(c.anchor, o.last_displacement, o.recorded_velocity);
+                let (x, l) = normalise_observation(&self.stats, c, o.features, anchor);
+                flat.extend_from_slice(&x);
+                last.push(l);
+                anchors.push(anchor);
+            }
+            let mut predictions = self.predictor.predict(&flat, &last).map_err(|e| match e {
+                mmntp_nn::NnError::InvalidSample { index, reason } => {
+                    invalid(k * 512 + index, reason)
+                }
+                other => other,
+            })?;
+            if let Some(prior) = &self.prior {
+                for (i, (p, o)) in predictions.iter_mut().zip(chunk).enumerate() {
+                    let index = k * 512 + i;
+                    let history = o.history.ok_or_else(|| {
+                        invalid(
+                            index,
+                            "the model's linear prior needs the observation's history".into(),
+                        )
+                    })?;
+                    let window = LinearWindow {
+                        features: o.features,
+                        history,
+                    };
+                    let offsets = prior_positions(prior, window, anchors[i])
+                        .map_err(|e| invalid(index, e))?;
+                    add_prior(p, &offsets);
+                }
+            }
+            out.extend(predictions);
+        }
+        Ok(out)
+    }
+
+    /// The predictions of dataset windows `indices` ([`observation`]).
+    pub fn predict_windows(
+        &self,
+        windows: &WindowSet,
+        indices: &[usize],
+    ) -> Result<Vec<mmntp_nn::Prediction>, String> {
+        let observations: Vec<Observation<'_>> =
+            indices.iter().map(|&w| observation(windows, w)).collect();
+        self.predict(&observations).map_err(|e| match e {
+            mmntp_nn::NnError::InvalidSample { index, reason } => {
+                format!("window {}: {reason}", indices[index])
+            }
+            other => other.to_string(),
+        })
     }
 }
 
@@ -187,12 +326,90 @@ pub fn training_samples(
     windows: &WindowSet,
     stats: &Statistics,
     model: &ModelConfig,
+    prior: Option<&LinearBaseline>,
     limit: Option<usize>,
-) -> Vec<TrainingSample> {
+) -> Result<Vec<TrainingSample>, String> {
     subset(windows.len(), limit)
         .into_iter()
-        .map(|w| training_sample(windows, stats, model, w))
+        .map(|w| training_sample(windows, stats, model, prior, w))
         .collect()
+}
+
+/// The fitted prior of a checkpoint whose config names one ([`mmntp_nn::Prior`]): its linear
+/// baseline, read from the checkpoint's metadata.
+pub fn checkpoint_prior(checkpoint: &Checkpoint) -> Result<Option<LinearBaseline>, String> {
+    parse_prior(&checkpoint.config, checkpoint.prior.as_deref())
+}
+
+/// The prior a model configured as `config` stores as `json` ([`checkpoint_prior`]; a
+/// resumed trainer's [`mmntp_nn::Trainer::prior`]).
+pub fn parse_prior(
+    config: &ModelConfig,
+    json: Option<&str>,
+) -> Result<Option<LinearBaseline>, String> {
+    match (config.prior, json) {
+        (Prior::None, _) => Ok(None),
+        (Prior::Linear, Some(json)) => {
+            let key = mmntp_nn::checkpoint::PRIOR_KEY;
+            let baseline = LinearBaseline::from_json(json)
+                .map_err(|e| format!("the stored prior ({key}): {e}"))?;
+            baseline
+                .check_layout(config.obs_len, config.features, config.pred_len)
+                .map_err(|e| format!("the stored prior ({key}): {e}"))?;
+            Ok(Some(baseline))
+        }
+        (Prior::Linear, None) => Err("the config names a linear prior but none is stored".into()),
+    }
+}
+
+/// The positions a model with a `prior` adds to its own, for one observation (`window`: raw
+/// features and history displacements) with decoder input `anchor` (m): at step `t` the
+/// baseline's position less `(t + 1) * anchor`, the running sum of the baseline's per-step
+/// displacements less the anchor. The network is trained to predict the rest
+/// ([`prior_targets`]), so where it predicts the anchor at every step the sum is the baseline.
+pub fn prior_positions(
+    prior: &LinearBaseline,
+    window: LinearWindow<'_>,
+    anchor: [f32; 2],
+) -> Result<Vec<[f32; 2]>, String> {
+    let positions = prior.predict_positions(window).map_err(|e| e.to_string())?;
+    Ok(positions
+        .iter()
+        .enumerate()
+        .map(|(t, p)| {
+            let k = (t + 1) as f64;
+            [
+                (p.lat - k * anchor[0] as f64) as f32,
+                (p.long - k * anchor[1] as f64) as f32,
+            ]
+        })
+        .collect())
+}
+
+/// Per-step target displacements (`[d_lat, d_long]`, m) less the per-step increments of
+/// [`prior_positions`]: what a model with a prior is trained on.
+pub fn prior_targets(targets: &[f32], offsets: &[[f32; 2]]) -> Vec<f32> {
+    let mut previous = [0.0f32; 2];
+    targets
+        .chunks_exact(2)
+        .zip(offsets)
+        .flat_map(|(d, o)| {
+            let step = [o[0] - previous[0], o[1] - previous[1]];
+            previous = *o;
+            [d[0] - step[0], d[1] - step[1]]
+        })
+        .collect()
+}
+
+/// Adds [`prior_positions`] to every mode's positions (the Gaussians, the network's spread of
+/// the residual, are the position's spread around the sum and stay).
+pub fn add_prior(prediction: &mut mmntp_nn::Prediction, offsets: &[[f32; 2]]) {
+    for mode in &mut prediction.modes {
+        for (p, o) in mode.positions_m.iter_mut().zip(offsets) {
+            p[0] += o[0];
+            p[1] += o[1];
+        }
+    }
 }
 
 /// `n` indices, or `limit` evenly spaced ones.

@@ -7,7 +7,7 @@ use clap::Args;
 use mmntp_data::at_frame::{eligible_frames, windows_at};
 use mmntp_data::{RecordingIndex, WindowConfig, FEATURES};
 use mmntp_nn::infer::StepGaussian;
-use mmntp_nn::{load_checkpoint, Checkpoint, Normalisation, Prediction, Predictor};
+use mmntp_nn::{load_checkpoint, Checkpoint, Prediction, Predictor};
 use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
@@ -60,7 +60,9 @@ pub struct PredictArgs {
     repair: bool,
     /// Input JSON: `{"windows": [[[features] x obs_len], ...], "last_displacements": [[d_lat, d_long], ...]}`.
     /// `last_displacements` are the decoder inputs in metres: the last observed displacement,
-    /// or for a checkpoint with `anchor = "velocity"` the recorded velocity times 0.2 s.
+    /// or for a checkpoint with `anchor = "velocity"` the recorded velocity times 0.2 s. A
+    /// checkpoint with `prior = "linear"` also needs `"histories": [[[d_lat, d_long] x obs_len], ...]`,
+    /// the displacement into every observed step.
     #[arg(long, required_unless_present = "format")]
     windows: Option<PathBuf>,
     /// Inputs are already normalised model inputs and outputs stay normalised; without it,
@@ -79,6 +81,8 @@ pub struct PredictArgs {
 struct WindowsFile {
     windows: Vec<Vec<Vec<f32>>>,
     last_displacements: Vec<[f32; 2]>,
+    #[serde(default)]
+    histories: Option<Vec<Vec<[f32; 2]>>>,
 }
 
 /// The JSON record of one target written by `mmntp predict` (and read by the PyTorch
@@ -205,19 +209,63 @@ fn predict_windows_file(
             flat.extend_from_slice(step);
         }
     }
-    let mut last = input.last_displacements.clone();
-    if !args.raw {
-        (flat, last) = normalise(&checkpoint.normalisation, &checkpoint.config, &flat, &last)
-            .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
-    }
-    let predictor = Predictor::new(checkpoint, args.threads);
-    let predictions = predictor.predict(&flat, &last).map_err(|e| {
+    let histories: Option<Vec<f32>> = match &input.histories {
+        None => None,
+        Some(h) => {
+            if h.len() != input.windows.len() {
+                return Err(format!(
+                    "{}: {} windows but {} histories",
+                    windows.display(),
+                    input.windows.len(),
+                    h.len()
+                ));
+            }
+            if let Some(i) = h.iter().position(|h| h.len() != config.obs_len) {
+                return Err(format!(
+                    "{}: history {i} has {} steps, the model observes {}",
+                    windows.display(),
+                    h[i].len(),
+                    config.obs_len
+                ));
+            }
+            Some(h.iter().flatten().flatten().copied().collect())
+        }
+    };
+    let failed = |e: mmntp_nn::NnError| {
         format!(
             "{} on {}: {e}",
             args.checkpoint_path().display(),
             windows.display()
         )
-    })?;
+    };
+    let predictions = if args.raw {
+        if config.prior != mmntp_nn::Prior::None {
+            return Err(format!(
+                "{}: --raw takes normalised inputs, but the model's linear prior reads the \
+                 physical ones; give them without --raw",
+                args.checkpoint_path().display()
+            ));
+        }
+        let last = input.last_displacements.clone();
+        Predictor::new(checkpoint, args.threads)
+            .predict(&flat, &last)
+            .map_err(failed)?
+    } else {
+        let forecaster = glue::Forecaster::new(checkpoint, args.threads)
+            .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
+        let per = config.obs_len * config.features;
+        let observations: Vec<glue::Observation<'_>> = (0..input.windows.len())
+            .map(|i| glue::Observation {
+                features: &flat[i * per..][..per],
+                last_displacement: input.last_displacements[i],
+                history: histories
+                    .as_ref()
+                    .map(|h| &h[i * config.obs_len * 2..][..config.obs_len * 2]),
+                recorded_velocity: None,
+            })
+            .collect();
+        forecaster.predict(&observations).map_err(failed)?
+    };
     let out = OutputFile {
         schema_version: SCHEMA_VERSION,
         step_s: glue::STEP_S,
@@ -227,26 +275,6 @@ fn predict_windows_file(
             .collect(),
     };
     write_json(&args.out, &out)
-}
-
-/// Raw windows (`18` features per step) and last displacements in metres, normalised with the
-/// checkpoint's statistics through the glue's one normalisation.
-pub fn normalise(
-    norm: &Normalisation,
-    model: &mmntp_nn::ModelConfig,
-    windows: &[f32],
-    last: &[[f32; 2]],
-) -> Result<(Vec<f32>, Vec<[f32; 2]>), String> {
-    let stats = glue::checkpoint_statistics(norm)?;
-    let per_window = windows.len() / last.len().max(1);
-    let mut flat = Vec::with_capacity(windows.len());
-    let mut out = Vec::with_capacity(last.len());
-    for (raw, &l) in windows.chunks(per_window.max(1)).zip(last) {
-        let (inputs, l) = glue::normalise_observation(&stats, model, raw, l);
-        flat.extend(inputs);
-        out.push(l);
-    }
-    Ok((flat, out))
 }
 
 pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), String> {
@@ -500,28 +528,33 @@ pub fn predict_recording(
     {
         return Err(format!("vehicle {id} has no step at frame {frame}"));
     }
-    let mut flat = Vec::with_capacity(targets.len() * config.obs_len * FEATURES);
-    let mut last = Vec::with_capacity(targets.len());
+    let per = config.obs_len * FEATURES;
+    let mut flat = Vec::with_capacity(targets.len() * per);
     let mut meta = Vec::with_capacity(targets.len());
     for w in &windows {
         for features in &w.features {
             flat.extend_from_slice(features);
         }
-        last.push(glue::anchor_of(
-            config.anchor,
-            w.last_displacement,
-            w.recorded_velocity,
-        ));
         let s = *w.rows.last().expect("a window observes at least one step");
         meta.push((w.track, w.track.centre(s), w.rows.clone()));
     }
-    let (flat, last) = normalise(&checkpoint.normalisation, &checkpoint.config, &flat, &last)
+    let observations: Vec<glue::Observation<'_>> = windows
+        .iter()
+        .enumerate()
+        .map(|(i, w)| glue::Observation {
+            features: &flat[i * per..][..per],
+            last_displacement: w.last_displacement,
+            history: Some(&w.history),
+            recorded_velocity: w.recorded_velocity,
+        })
+        .collect();
+    let forecaster = glue::Forecaster::new(checkpoint, args.threads())
         .map_err(|e| format!("{}: {e}", args.checkpoint_path().display()))?;
-    let predictor = Predictor::new(checkpoint, args.threads());
-    // The model's time for the frame (every vehicle in one call), reported on stderr.
+    // The model's time for the frame (every vehicle in one call, with the normalisation and
+    // the prior), reported on stderr.
     let started = std::time::Instant::now();
     // Sample k is target k: a failure names the checkpoint, the recording and the vehicle.
-    let predictions = predictor.predict(&flat, &last).map_err(|e| {
+    let predictions = forecaster.predict(&observations).map_err(|e| {
         let at = format!(
             "{} on {} at frame {frame}",
             args.checkpoint_path().display(),

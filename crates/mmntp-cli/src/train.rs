@@ -6,11 +6,11 @@ use std::time::Instant;
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use mmntp_data::{Dataset, Split, WindowSet};
-use mmntp_metrics::{NormalEquations, DEFAULT_LAMBDAS};
+use mmntp_metrics::{LinearBaseline, NormalEquations, DEFAULT_LAMBDAS};
 use mmntp_nn::optim::Decay;
 use mmntp_nn::train::FitReport;
 use mmntp_nn::{
-    Anchor, ChangeTimeDecoding, Distances, ModelConfig, MtpWinner, TimeLoss, TrainConfig,
+    Anchor, ChangeTimeDecoding, Distances, ModelConfig, MtpWinner, Prior, TimeLoss, TrainConfig,
     TrainEvent, Trainer, TrajNll, TrajReduction, Variant,
 };
 use serde::{Deserialize, Serialize};
@@ -74,7 +74,9 @@ metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.
                the decoder input plus the head's output), anchor (\"displacement\": the decoder
                input is the last observed displacement; \"velocity\": the recorded velocity
                times 0.2 s where the format has one), distances (\"metres\" | \"proximity\":
-               the longitudinal gaps as 10 / (10 + d)),
+               the longitudinal gaps as 10 / (10 + d)), prior (\"none\" | \"linear\": the
+               network predicts the residual of the run's linear baseline, which its
+               checkpoints store and every prediction adds back),
              time_loss (\"paper\": ||V - V^||_2 on the normalised times, eq. 7;
                \"reference\": squared error in frames, 144-169 times \"normalised_squared\";
                \"normalised_squared\": squared error on the normalised times),
@@ -180,6 +182,7 @@ pub struct ModelSection {
     cv_residual: Option<bool>,
     anchor: Option<String>,
     distances: Option<String>,
+    prior: Option<String>,
     time_loss: Option<String>,
     traj_reduction: Option<String>,
     mtp_winner: Option<String>,
@@ -387,6 +390,13 @@ fn effective_config(m: &ModelConfig, t: &TrainConfig, s: &Settings) -> ConfigFil
                 }
                 .into(),
             ),
+            prior: Some(
+                match m.prior {
+                    Prior::None => "none",
+                    Prior::Linear => "linear",
+                }
+                .into(),
+            ),
             time_loss: Some(choice_name(m.time_loss, TIME_LOSSES)),
             traj_reduction: Some(choice_name(m.traj_reduction, TRAJ_REDUCTIONS)),
             mtp_winner: Some(choice_name(m.mtp_winner, MTP_WINNERS)),
@@ -468,6 +478,7 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
         ("cv_residual", m.cv_residual.is_some()),
         ("anchor", m.anchor.is_some()),
         ("distances", m.distances.is_some()),
+        ("prior", m.prior.is_some()),
     ];
     s.model_keys = given.iter().filter(|(_, g)| *g).map(|(k, _)| *k).collect();
     let c = &mut s.model;
@@ -527,6 +538,18 @@ fn apply_file(path: &Path, s: &mut Settings) -> Result<(), String> {
             other => {
                 return Err(format!(
                     "{}: `model.anchor` is `{other}`, expected `displacement` or `velocity`",
+                    path.display()
+                ))
+            }
+        };
+    }
+    if let Some(v) = &m.prior {
+        c.prior = match v.as_str() {
+            "none" => Prior::None,
+            "linear" => Prior::Linear,
+            other => {
+                return Err(format!(
+                    "{}: `model.prior` is `{other}`, expected `none` or `linear`",
                     path.display()
                 ))
             }
@@ -844,27 +867,24 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         None => dataset.statistics.clone(),
     };
     let stats = &statistics;
-    let train = glue::training_samples(&dataset.train, stats, &s.model, s.max_train_samples);
     let layout = dataset.train.select(&[]);
     let linear_path = args.out.join(LINEAR_FILE);
     // The linear baseline beside the model (its normal equations from the whole training
-    // split, its lambda from the whole validation split); kept when resuming.
+    // split, its lambda from the whole validation split); kept when resuming. A model with
+    // `prior = "linear"` is trained on top of it (the same fit, stored in its checkpoints).
     let linear = if args.resume && linear_path.is_file() {
         None
     } else {
         Some(linear_normal_equations(&dataset.train)?)
     };
-    drop(dataset);
     let mut val_split = load(Split::Val)?.val;
-    if let Some(normal) = &linear {
-        fit_linear(normal, &val_split, &linear_path)?;
-    }
+    let fitted = match &linear {
+        Some(normal) => Some(fit_linear(normal, &val_split, &linear_path)?),
+        None => None,
+    };
     if init.is_some() {
         stats.normalise_inputs(&mut val_split);
     }
-    let val = glue::training_samples(&val_split, stats, &s.model, s.max_val_samples);
-    let val_windows = val.len();
-    drop(val_split);
     let resume_file = args.out.join("last.train.safetensors");
     let metrics_path = args.out.join("metrics.csv");
     let (mut trainer, mut csv_text) = if args.resume {
@@ -906,18 +926,42 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         (trainer, text)
     } else if let Some(ckpt) = &init {
         glue::check_layout(&s.model, &layout)?;
-        let trainer = Trainer::from_store(
+        let mut trainer = Trainer::from_store(
             &s.model,
             ckpt.normalisation.clone(),
             s.training.clone(),
             &ckpt.params,
         );
+        // A fine-tuned model keeps its prior, like its normalisation.
+        trainer.prior = ckpt.prior.clone();
         (trainer, METRICS_HEADER.to_string())
     } else {
-        let trainer = Trainer::new(&s.model, glue::normalisation(stats), s.training.clone())
+        let mut trainer = Trainer::new(&s.model, glue::normalisation(stats), s.training.clone())
             .map_err(|e| e.to_string())?;
+        if s.model.prior == mmntp_nn::Prior::Linear {
+            let baseline = fitted
+                .as_ref()
+                .ok_or("a new run with a linear prior fits its linear baseline")?;
+            trainer.prior = Some(baseline.to_json().map_err(|e| e.to_string())?);
+        }
         (trainer, METRICS_HEADER.to_string())
     };
+    let model = trainer.model.config.clone();
+    let prior = glue::parse_prior(&model, trainer.prior.as_deref())
+        .map_err(|e| format!("{}: {e}", args.out.display()))?;
+    let train = glue::training_samples(
+        &dataset.train,
+        stats,
+        &model,
+        prior.as_ref(),
+        s.max_train_samples,
+    )
+    .map_err(|e| format!("{} (training split): {e}", args.data.display()))?;
+    drop(dataset);
+    let val = glue::training_samples(&val_split, stats, &model, prior.as_ref(), s.max_val_samples)
+        .map_err(|e| format!("{} (validation split): {e}", args.data.display()))?;
+    let val_windows = val.len();
+    drop(val_split);
     let name = args
         .name
         .clone()
@@ -1147,8 +1191,12 @@ fn linear_normal_equations(train: &WindowSet) -> Result<NormalEquations, String>
     .map_err(|e| format!("training split: {e}"))
 }
 
-/// Chooses the linear baseline's lambda on `val`, writes it to `path` and says so.
-fn fit_linear(normal: &NormalEquations, val: &WindowSet, path: &Path) -> Result<(), String> {
+/// Chooses the linear baseline's lambda on `val`, writes it to `path`, says so and returns it.
+fn fit_linear(
+    normal: &NormalEquations,
+    val: &WindowSet,
+    path: &Path,
+) -> Result<LinearBaseline, String> {
     let started = Instant::now();
     let baseline = normal
         .select(&DEFAULT_LAMBDAS, val.len(), |w| glue::linear_sample(val, w))
@@ -1166,7 +1214,7 @@ fn fit_linear(normal: &NormalEquations, val: &WindowSet, path: &Path) -> Result<
         started.elapsed().as_secs_f64(),
         path.display()
     );
-    Ok(())
+    Ok(baseline)
 }
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {

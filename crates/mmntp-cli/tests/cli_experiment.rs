@@ -845,7 +845,14 @@ fn ground_truth_positions_are_the_recorded_future_positions() {
     assert!(note.contains("last observed displacement"), "{note}");
     // The trainer's sample holds the same targets, normalised with the dataset's statistics.
     let stats = &dataset.statistics;
-    let sample = glue::training_sample(&dataset.train, stats, &mmntp_nn::ModelConfig::small(), 0);
+    let sample = glue::training_sample(
+        &dataset.train,
+        stats,
+        &mmntp_nn::ModelConfig::small(),
+        None,
+        0,
+    )
+    .unwrap();
     let norm = glue::normalisation(stats);
     for (k, (&n, &m)) in sample
         .targets

@@ -13,7 +13,7 @@ use std::sync::OnceLock;
 
 use mmntp_cli::glue;
 use mmntp_data::{prepare, Dataset, PrepareConfig, SimulationConfig, WindowSet, FEATURES};
-use mmntp_metrics::{evaluate, Convention, EvalConfig, Results};
+use mmntp_metrics::{evaluate, Convention, EvalConfig, Position, Results};
 use mmntp_nn::{save_checkpoint, Checkpoint, ModelConfig, Normalisation, ParamStore, Predictor};
 
 mod common;
@@ -387,6 +387,41 @@ fn predict_at_a_window_equals_the_prediction_of_that_window() {
     assert!(checked >= 3, "{checked} windows checked");
 }
 
+/// The other recordings' highD file's own velocity columns: `(xVelocity, yVelocity)` by
+/// `(id, frame)`.
+fn file_velocities() -> std::collections::HashMap<(u32, i64), [f64; 2]> {
+    let text = std::fs::read_to_string(fixture().other_recordings.join("01_tracks.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (fc, ic, vx, vy) = (col("frame"), col("id"), col("xVelocity"), col("yVelocity"));
+    lines
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (
+                (c[ic].parse().unwrap(), c[fc].parse().unwrap()),
+                [c[vx].parse().unwrap(), c[vy].parse().unwrap()],
+            )
+        })
+        .collect()
+}
+
+/// The decoder input of a velocity-anchored model for `vehicle` at `frame`, m per 0.2 s
+/// `[lat, long]`, from the file's velocity: towards +x the driver's left is -y (highD's y
+/// points down), towards -x it is +y.
+fn velocity_anchor(
+    velocity: &std::collections::HashMap<(u32, i64), [f64; 2]>,
+    vehicle: u32,
+    frame: i64,
+) -> [f32; 2] {
+    let [x_velocity, y_velocity] = velocity[&(vehicle, frame)];
+    let sign = if x_velocity > 0.0 { -1.0 } else { 1.0 };
+    [
+        (sign * y_velocity * 0.2) as f32,
+        (x_velocity.abs() * 0.2) as f32,
+    ]
+}
+
 /// A checkpoint with `anchor = "velocity"`: its decoder input is the recorded velocity at the
 /// last observed step times 0.2 s, read here from the highD file itself (`xVelocity` and
 /// `yVelocity` of that vehicle at that frame; the simulated carriageway drives towards +x or
@@ -407,36 +442,12 @@ fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
     let norm = &ckpt.normalisation;
     let predictor = Predictor::new(&ckpt, 1);
     let test = &f.other.test;
-    // The highD file's own velocity columns, by (id, frame).
-    let text = std::fs::read_to_string(f.other_recordings.join("01_tracks.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let (fc, ic, vx, vy) = (col("frame"), col("id"), col("xVelocity"), col("yVelocity"));
-    let velocity = |id: u32, frame: i64| -> [f64; 2] {
-        let line = text
-            .lines()
-            .skip(1)
-            .find(|l| {
-                let c: Vec<&str> = l.split(',').collect();
-                c[ic].parse::<u32>().unwrap() == id && c[fc].parse::<i64>().unwrap() == frame
-            })
-            .unwrap();
-        let c: Vec<&str> = line.split(',').collect();
-        [c[vx].parse().unwrap(), c[vy].parse().unwrap()]
-    };
-    let _ = lines;
+    let velocity = file_velocities();
     let mut checked = 0;
     let mut differs = 0;
     for w in scored(test.len()).into_iter().step_by(20) {
         let (vehicle, frame) = (test.track_id[w], test.last_observed_frame[w]);
-        let [x_velocity, y_velocity] = velocity(vehicle, frame);
-        // Towards +x the driver's left is -y (highD's y points down), towards -x it is +y.
-        let sign = if x_velocity > 0.0 { -1.0 } else { 1.0 };
-        let anchor = [
-            (sign * y_velocity * 0.2) as f32,
-            (x_velocity.abs() * 0.2) as f32,
-        ];
+        let anchor = velocity_anchor(&velocity, vehicle, frame);
         let (x, displacement) = inputs_by_hand(test, w, norm);
         let last = [
             by_hand(anchor[0], norm.target_min[0], norm.target_max[0]),
@@ -450,8 +461,10 @@ fn a_velocity_anchored_checkpoint_takes_the_recorded_velocity_everywhere() {
             test,
             &glue::checkpoint_statistics(norm).unwrap(),
             &ckpt.config,
+            None,
             w,
-        );
+        )
+        .unwrap();
         for c in 0..2 {
             assert!(
                 (sample.history_last[c] - last[c]).abs() < 2e-4,
@@ -537,7 +550,7 @@ fn proximity_distances_are_normalised_proximities_of_the_gaps() {
             .zip(&plain)
             .filter(|(a, b)| (*a - *b).abs() > 1e-3)
             .count();
-        let sample = glue::training_sample(test, &stats, &config, w);
+        let sample = glue::training_sample(test, &stats, &config, None, w).unwrap();
         let (inputs, _) = glue::model_inputs(test, norm, &config, &[w]).unwrap();
         assert_eq!(sample.inputs.len(), want.len());
         for (k, ((a, b), c)) in sample.inputs.iter().zip(&inputs).zip(&want).enumerate() {
@@ -551,4 +564,132 @@ fn proximity_distances_are_normalised_proximities_of_the_gaps() {
         changed > 0,
         "proximity never changed an input: the test could not fail"
     );
+}
+
+/// `prior = "linear"`: every predicted position is the network's plus the linear baseline's
+/// position less `(t + 1)` anchors, and the trainer's targets are the true displacements less
+/// the baseline's per-step displacement plus the anchor. Checked against the same weights
+/// without the prior, the baseline's own `predict` and the anchor from the highD file's
+/// velocity, on the three paths: `predict --frame` from the recording, `evaluate`'s
+/// [`glue::Forecaster`] on dataset windows, and the trainer's samples.
+#[test]
+fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
+    let f = fixture();
+    let train = &f.other.train;
+    let baseline = mmntp_metrics::LinearBaseline::fit(
+        glue::linear_layout(train),
+        &[1.0],
+        train.len(),
+        |w| glue::linear_sample(train, w),
+        0,
+        |_| unreachable!("no validation windows"),
+    )
+    .unwrap();
+    let base_config = mmntp_nn::ModelConfig {
+        anchor: mmntp_nn::Anchor::Velocity,
+        ..f.ckpt.config.clone()
+    };
+    let config = mmntp_nn::ModelConfig {
+        prior: mmntp_nn::Prior::Linear,
+        ..base_config.clone()
+    };
+    let norm = &f.ckpt.normalisation;
+    // The prior must be stored exactly when the config names one.
+    let path = f.root.join("linear_prior.safetensors");
+    assert!(save_checkpoint(&path, &config, norm, &f.ckpt.params).is_err());
+    let json = baseline.to_json().unwrap();
+    mmntp_nn::save_checkpoint_with_prior(&path, &config, norm, Some(&json), &f.ckpt.params)
+        .unwrap();
+    let ckpt = mmntp_nn::load_checkpoint(&path).unwrap();
+    assert_eq!(ckpt.prior.as_deref(), Some(json.as_str()));
+    let base = Checkpoint {
+        config: base_config,
+        prior: None,
+        ..ckpt.clone()
+    };
+    let predictor = Predictor::new(&base, 1);
+    let forecaster = glue::Forecaster::new(&ckpt, 1).unwrap();
+    let stats = glue::checkpoint_statistics(norm).unwrap();
+    let velocity = file_velocities();
+    let test = &f.other.test;
+    let mut checked = 0;
+    let mut offset = 0.0f64;
+    for w in scored(test.len()).into_iter().step_by(20) {
+        let (vehicle, frame) = (test.track_id[w], test.last_observed_frame[w]);
+        let anchor = velocity_anchor(&velocity, vehicle, frame);
+        let (x, _) = inputs_by_hand(test, w, norm);
+        let last = [
+            by_hand(anchor[0], norm.target_min[0], norm.target_max[0]),
+            by_hand(anchor[1], norm.target_min[1], norm.target_max[1]),
+        ];
+        let network = &predictor.predict(&x, &[last]).unwrap()[0];
+        let linear = baseline
+            .predict_positions(glue::linear_window(test, w))
+            .unwrap();
+        let want: Vec<Vec<[f64; 2]>> = network
+            .modes
+            .iter()
+            .map(|m| {
+                m.positions_m
+                    .iter()
+                    .zip(&linear)
+                    .enumerate()
+                    .map(|(t, (p, l))| {
+                        let k = (t + 1) as f64;
+                        [
+                            p[0] as f64 + l.lat - k * anchor[0] as f64,
+                            p[1] as f64 + l.long - k * anchor[1] as f64,
+                        ]
+                    })
+                    .collect()
+            })
+            .collect();
+        // The test can fail: the prior moves the positions by more than the tolerance.
+        for (t, l) in linear.iter().enumerate() {
+            let k = (t + 1) as f64;
+            offset = offset.max((l.long - k * anchor[1] as f64).abs());
+        }
+        let near = |a: f64, b: f64, what: &str| {
+            assert!(
+                (a - b).abs() < 2e-3 * (1.0 + b.abs()),
+                "window {w}, {what}: {a} vs {b}"
+            )
+        };
+        // evaluate's path.
+        let ours = &forecaster.predict_windows(test, &[w]).unwrap()[0];
+        for (m, want) in ours.modes.iter().zip(&want) {
+            for (p, q) in m.positions_m.iter().zip(want) {
+                near(p[0] as f64, q[0], "evaluate lat");
+                near(p[1] as f64, q[1], "evaluate long");
+            }
+        }
+        // predict from the recording.
+        let json = predict_at(&path, vehicle, frame, &format!("predict_prior_{w}.json"));
+        let modes = json["vehicles"][0]["modes"].as_array().unwrap();
+        assert_eq!(modes.len(), want.len());
+        for (got, want) in modes.iter().zip(&want) {
+            let got = got["positions_road_m"].as_array().unwrap();
+            for (p, q) in got.iter().zip(want) {
+                near(p[0].as_f64().unwrap(), q[0], "predict lat");
+                near(p[1].as_f64().unwrap(), q[1], "predict long");
+            }
+        }
+        // The trainer's targets.
+        let sample = glue::training_sample(test, &stats, &ckpt.config, Some(&baseline), w).unwrap();
+        let mut previous = Position::new(0.0, 0.0);
+        for (t, (d, l)) in test.target(w).chunks_exact(2).zip(&linear).enumerate() {
+            let residual = [
+                d[0] as f64 - (l.lat - previous.lat) + anchor[0] as f64,
+                d[1] as f64 - (l.long - previous.long) + anchor[1] as f64,
+            ];
+            previous = *l;
+            for (c, &r) in residual.iter().enumerate() {
+                let want = by_hand(r as f32, norm.target_min[c], norm.target_max[c]);
+                near(sample.targets[2 * t + c] as f64, want as f64, "target");
+            }
+        }
+        checked += 1;
+    }
+    assert!(checked >= 3, "{checked} windows checked");
+    assert!(offset > 0.5, "the prior moved no position by more than {offset} m");
 }

@@ -159,3 +159,95 @@ fn init_keeps_weights_and_normalisation_and_freeze_keeps_the_encoder() {
     }
     assert!(frozen >= 8 && moved > 10, "{frozen} frozen, {moved} moved");
 }
+
+/// `prior = "linear"`: the run's checkpoints store the linear baseline the run fitted (the
+/// same one as its `linear.json`), a fine-tuned model keeps its prior (like its
+/// normalisation) even where the new data would fit another, and `evaluate` scores it.
+#[test]
+fn a_linear_prior_is_the_runs_baseline_and_fine_tuning_keeps_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let config = TINY.replace(
+        "cv_residual = true",
+        "cv_residual = true\nprior = \"linear\"",
+    );
+    let first = simulate_prepare_train(
+        root,
+        &root.join("recordings"),
+        &SimulationConfig {
+            seed: 13,
+            minutes: 2.0,
+            ..SimulationConfig::default()
+        },
+        &config,
+        &["--seed", "3"],
+    );
+    let ckpt = load_checkpoint(&first.run.join("best.safetensors")).unwrap();
+    assert_eq!(ckpt.config.prior, mmntp_nn::Prior::Linear);
+    let fitted =
+        mmntp_metrics::LinearBaseline::load(&first.run.join(mmntp_cli_linear_file())).unwrap();
+    let stored = mmntp_metrics::LinearBaseline::from_json(ckpt.prior.as_deref().unwrap()).unwrap();
+    assert_eq!(stored, fitted);
+    let out = mmntp(&[
+        "evaluate",
+        "--checkpoint",
+        s(&first.run.join("best.safetensors")),
+        "--data",
+        s(&first.dataset_dir),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("MMnTP-N2"));
+
+    // Fine-tuning on the same data with another seed's split keeps the stored prior.
+    let tuned = root.join("tuned");
+    std::fs::write(
+        root.join("dropout-only.toml"),
+        "[model]\ndropout = 0.0\n[training]\nthreads = 1\nbatch_size = 16\nmax_train_samples = 48\nmax_val_samples = 16\n",
+    )
+    .unwrap();
+    let other = root.join("other");
+    let dataset = mmntp_data::prepare(
+        &[mmntp_data::read_highd(&root.join("recordings"), "01").unwrap()],
+        &mmntp_data::PrepareConfig {
+            split: mmntp_data::SplitConfig {
+                seed: 99,
+                ..Default::default()
+            },
+            ..mmntp_data::PrepareConfig::default()
+        },
+    )
+    .unwrap();
+    dataset.save(&other).unwrap();
+    let out = mmntp(&[
+        "train",
+        "--data",
+        s(&other),
+        "--out",
+        s(&tuned),
+        "--init",
+        s(&first.run.join("best.safetensors")),
+        "--epochs",
+        "1",
+        "--config",
+        s(&root.join("dropout-only.toml")),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let after = load_checkpoint(&tuned.join("last.safetensors")).unwrap();
+    assert_eq!(after.prior, ckpt.prior);
+    let refitted =
+        mmntp_metrics::LinearBaseline::load(&tuned.join(mmntp_cli_linear_file())).unwrap();
+    assert_ne!(refitted, fitted, "the new split fits another baseline");
+}
+
+/// The linear baseline's file in a run directory (`mmntp train --help`).
+fn mmntp_cli_linear_file() -> &'static str {
+    "linear.json"
+}

@@ -27,6 +27,9 @@ pub struct ObservedWindow<'a> {
     pub features: Vec<[f32; FEATURES]>,
     /// The displacement `[lat, long]` into the last observed step, metres.
     pub last_displacement: [f32; 2],
+    /// The displacement into every observed step, `[d_lat, d_long]` flat, oldest first (a
+    /// dataset window's history, [`crate::WindowSet::history`]).
+    pub history: Vec<f32>,
     /// The recorded velocity `[lat, long]` at the last observed step (m/s), where the format
     /// records one (the rule of [`crate::WindowSet::recorded_velocity`]).
     pub recorded_velocity: Option<[f32; 2]>,
@@ -50,6 +53,9 @@ pub fn window_at<'a>(
         track,
         features: samples.features[a..=s].to_vec(),
         last_displacement: step_displacement(steps, s, config.step_seconds()),
+        history: (a..=s)
+            .flat_map(|i| step_displacement(steps, i, config.step_seconds()))
+            .collect(),
         recorded_velocity: index
             .recording
             .source

@@ -2,7 +2,8 @@
 //!
 //! Model files hold exactly the model's tensors, so `torch.load_state_dict(strict=True)`
 //! accepts them; the config and normalisation statistics are JSON strings in the metadata
-//! (`mmntp.config`, `mmntp.normalisation`). Training state for resuming lives in a separate
+//! (`mmntp.config`, `mmntp.normalisation`, and `mmntp.prior` for a model with a
+//! [`crate::Prior`]). Training state for resuming lives in a separate
 //! file (see [`crate::train`]) so that model files stay loadable by PyTorch unchanged.
 
 use std::collections::{HashMap, HashSet};
@@ -19,6 +20,8 @@ use crate::NnError;
 pub const CONFIG_KEY: &str = "mmntp.config";
 /// Metadata key of the normalisation statistics JSON.
 pub const NORMALISATION_KEY: &str = "mmntp.normalisation";
+/// Metadata key of the prior's JSON (present exactly when the config names a prior).
+pub const PRIOR_KEY: &str = "mmntp.prior";
 /// Metadata key of the format marker.
 pub const FORMAT_KEY: &str = "format";
 
@@ -31,6 +34,23 @@ pub struct Checkpoint {
     pub normalisation: Normalisation,
     /// Weights in `state_dict` order.
     pub params: ParamStore,
+    /// The fitted prior the outputs are added to, as the JSON its owner wrote (for
+    /// [`crate::Prior::Linear`] the CLI's linear baseline); `None` when the config names no
+    /// prior. This crate stores it and never reads it.
+    pub prior: Option<String>,
+}
+
+/// Checks that a prior is stored exactly when the config names one.
+pub(crate) fn check_prior(config: &ModelConfig, prior: Option<&str>) -> Result<(), String> {
+    match (config.prior, prior) {
+        (crate::Prior::None, Some(_)) => {
+            Err("holds a prior but the config names none (prior = \"none\")".into())
+        }
+        (p @ crate::Prior::Linear, None) => Err(format!(
+            "the config names the prior {p:?} but none is stored"
+        )),
+        _ => Ok(()),
+    }
 }
 
 /// Writes `bytes` to `path` through the project's one output module ([`mmntp_io::write_file`]:
@@ -63,18 +83,34 @@ pub(crate) fn serialise(
         .map_err(|e| NnError::Config(format!("serialising: {e}")))
 }
 
-/// Saves a model checkpoint atomically.
+/// Saves a model checkpoint without a prior atomically.
 pub fn save_checkpoint(
     path: &Path,
     config: &ModelConfig,
     normalisation: &Normalisation,
     params: &ParamStore,
 ) -> Result<(), NnError> {
+    save_checkpoint_with_prior(path, config, normalisation, None, params)
+}
+
+/// Saves a model checkpoint atomically, with the prior's JSON where the config names one.
+pub fn save_checkpoint_with_prior(
+    path: &Path,
+    config: &ModelConfig,
+    normalisation: &Normalisation,
+    prior: Option<&str>,
+    params: &ParamStore,
+) -> Result<(), NnError> {
+    check_prior(config, prior).map_err(|reason| NnError::Metadata {
+        path: path.to_path_buf(),
+        key: PRIOR_KEY.into(),
+        reason,
+    })?;
     let tensors: Vec<_> = params
         .iter()
         .map(|p| (p.name.clone(), p.shape.clone(), f32_bytes(&p.data)))
         .collect();
-    let metadata = HashMap::from([
+    let mut metadata = HashMap::from([
         (FORMAT_KEY.to_string(), "pt".to_string()),
         (CONFIG_KEY.to_string(), config.to_json()),
         (
@@ -82,6 +118,9 @@ pub fn save_checkpoint(
             serde_json::to_string(normalisation).expect("normalisation serialises"),
         ),
     ]);
+    if let Some(prior) = prior {
+        metadata.insert(PRIOR_KEY.to_string(), prior.to_string());
+    }
     write_atomically(path, &serialise(&tensors, metadata)?)
 }
 
@@ -277,11 +316,18 @@ pub fn load_checkpoint(path: &Path) -> Result<Checkpoint, NnError> {
             key: NORMALISATION_KEY.into(),
             reason: e.to_string(),
         })?;
+    let prior = metadata.get(PRIOR_KEY).cloned();
+    check_prior(&config, prior.as_deref()).map_err(|reason| NnError::Metadata {
+        path: path.to_path_buf(),
+        key: PRIOR_KEY.into(),
+        reason,
+    })?;
     let params = read_params(path, &tensors, &config, &[])?;
     Ok(Checkpoint {
         config,
         normalisation,
         params,
+        prior,
     })
 }
 

@@ -59,6 +59,24 @@ pub enum Anchor {
     Velocity,
 }
 
+/// What the model's trajectories are added to (**deviation** when not `none`). Only the code
+/// that builds the training targets and reads the outputs knows it; the network is the same.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Prior {
+    /// The network's trajectories are the prediction (the paper).
+    #[default]
+    None,
+    /// The network predicts the residual of the linear baseline (a ridge regression on the
+    /// training split's raw inputs, fitted before training and stored in the checkpoint,
+    /// [`crate::Checkpoint::prior`]): it is trained on the targets minus the baseline's
+    /// per-step displacements plus the anchor, and every predicted position is the network's
+    /// plus the baseline's minus the anchor's running sum. So a network that predicts the anchor
+    /// (with `cv_residual`, a head that outputs 0) predicts the linear baseline; its Gaussians
+    /// are the residual's, which is the position's spread around the sum.
+    Linear,
+}
+
 /// How the longitudinal distances to the surrounding vehicles (features 3-5, 400 m when the
 /// vehicle is absent) enter the model.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -251,6 +269,10 @@ pub struct ModelConfig {
     /// presets, `no_change` in checkpoints written before the option existed.
     #[serde(default = "ChangeTimeDecoding::legacy")]
     pub change_time_decoding: ChangeTimeDecoding,
+    /// What the trajectories are added to ([`Prior`]); `none` in the paper and in checkpoints
+    /// written before the option existed.
+    #[serde(default)]
+    pub prior: Prior,
 }
 
 impl Default for ModelConfig {
@@ -284,6 +306,7 @@ impl ModelConfig {
             traj_reduction: TrajReduction::Sum,
             mtp_winner: MtpWinner::Metres,
             change_time_decoding: ChangeTimeDecoding::Reference,
+            prior: Prior::None,
         }
     }
 

@@ -17,9 +17,11 @@ pub mod params;
 pub mod sample;
 pub mod train;
 
-pub use checkpoint::{load_checkpoint, load_checkpoint_for, save_checkpoint, Checkpoint};
+pub use checkpoint::{
+    load_checkpoint, load_checkpoint_for, save_checkpoint, save_checkpoint_with_prior, Checkpoint,
+};
 pub use config::{
-    Anchor, ChangeTimeDecoding, Distances, ModelConfig, MtpWinner, TimeLoss, TrajNll,
+    Anchor, ChangeTimeDecoding, Distances, ModelConfig, MtpWinner, Prior, TimeLoss, TrajNll,
     TrajReduction, Variant,
 };
 pub use error::NnError;

@@ -17,7 +17,9 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{self, f32_bytes, save_checkpoint, CONFIG_KEY, NORMALISATION_KEY};
+use crate::checkpoint::{
+    self, f32_bytes, save_checkpoint_with_prior, CONFIG_KEY, NORMALISATION_KEY,
+};
 use crate::config::ModelConfig;
 use crate::infer::Predictor;
 use crate::layers::{splitmix, ForwardCtx};
@@ -174,6 +176,9 @@ pub struct Trainer {
     pub adam: Adam,
     /// Epoch and batch position.
     pub state: TrainState,
+    /// The prior's JSON stored with every checkpoint ([`crate::Checkpoint::prior`]): set it
+    /// after construction where the config names a prior.
+    pub prior: Option<String>,
 }
 
 const STATE_KEY: &str = "mmntp.train_state";
@@ -215,6 +220,7 @@ impl Trainer {
             train_config,
             adam,
             state: TrainState::default(),
+            prior: None,
         }
     }
 
@@ -466,17 +472,19 @@ impl Trainer {
         })?;
         let store = self.model.to_store();
         if improved {
-            save_checkpoint(
+            save_checkpoint_with_prior(
                 &dir.join("best.safetensors"),
                 &self.model.config,
                 &self.normalisation,
+                self.prior.as_deref(),
                 &store,
             )?;
         }
-        save_checkpoint(
+        save_checkpoint_with_prior(
             &dir.join("last.safetensors"),
             &self.model.config,
             &self.normalisation,
+            self.prior.as_deref(),
             &store,
         )?;
         self.save_state(&dir.join("last.train.safetensors"))
@@ -526,7 +534,7 @@ impl Trainer {
             tensors.push((name, shape, f32_bytes(t.data())));
         }
         let json = |v: &dyn erased::Json| v.to_json();
-        let metadata = HashMap::from([
+        let mut metadata = HashMap::from([
             (CONFIG_KEY.to_string(), self.model.config.to_json()),
             (NORMALISATION_KEY.to_string(), json(&self.normalisation)),
             (TRAIN_CONFIG_KEY.to_string(), json(&self.train_config)),
@@ -538,6 +546,9 @@ impl Trainer {
                 }),
             ),
         ]);
+        if let Some(prior) = &self.prior {
+            metadata.insert(checkpoint::PRIOR_KEY.to_string(), prior.clone());
+        }
         checkpoint::write_atomically(path, &checkpoint::serialise(&tensors, metadata)?)
     }
 
@@ -576,6 +587,14 @@ impl Trainer {
         }
         trainer.adam.step = stored.step;
         trainer.state = stored.state;
+        trainer.prior = metadata.get(checkpoint::PRIOR_KEY).cloned();
+        checkpoint::check_prior(&config, trainer.prior.as_deref()).map_err(|reason| {
+            NnError::Metadata {
+                path: path.to_path_buf(),
+                key: checkpoint::PRIOR_KEY.into(),
+                reason,
+            }
+        })?;
         Ok(trainer)
     }
 }

@@ -241,8 +241,26 @@ pub struct LinearSample<'a> {
 pub struct LambdaScore {
     pub lambda: f64,
     /// RMSE (m) of the predicted positions over all steps and windows of the validation
-    /// split (NaN without validation windows).
+    /// split (NaN without validation windows, `null` in the file).
+    #[serde(with = "nan_as_null")]
     pub rmse_m: f64,
+}
+
+/// JSON has no NaN: an absent number is `null` in the file and NaN in memory.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
 }
 
 /// A fitted linear baseline: everything [`LinearBaseline::predict`] needs, and what the file
@@ -410,16 +428,22 @@ impl LinearBaseline {
             reason,
         };
         let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read: {e}")))?;
-        let value: serde_json::Value = serde_json::from_str(&text)
-            .map_err(|e| bad(format!("not a linear-baseline file (JSON: {e})")))?;
+        Self::from_json(&text).map_err(bad)
+    }
+
+    /// Parses [`LinearBaseline::to_json`]'s text with [`LinearBaseline::load`]'s checks; the
+    /// error says what is wrong (the caller names where the text came from).
+    pub fn from_json(text: &str) -> std::result::Result<Self, String> {
+        let value: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| format!("not a linear-baseline file (JSON: {e})"))?;
         if value.get("format").and_then(|f| f.as_str()) != Some(LINEAR_FORMAT) {
-            return Err(bad(format!(
+            return Err(format!(
                 "not a linear-baseline file (no \"format\": {LINEAR_FORMAT:?})"
-            )));
+            ));
         }
         let baseline: LinearBaseline =
-            serde_json::from_value(value).map_err(|e| bad(format!("malformed: {e}")))?;
-        baseline.consistency().map_err(bad)?;
+            serde_json::from_value(value).map_err(|e| format!("malformed: {e}"))?;
+        baseline.consistency()?;
         Ok(baseline)
     }
 }
