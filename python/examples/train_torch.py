@@ -75,7 +75,10 @@ def main(argv=None):
     dataset = mmntp.prepare(args.recordings, format=args.format)
     model, losses = train(dataset, epochs=args.epochs)
     print(f"training NLL {losses[0]:.3f} -> {losses[-1]:.3f}")
-    scored = mmntp.evaluate(predictions(model, dataset.split("test")), dataset, name="TorchMLP")
+    # Table III is on the val split, as `mmntp evaluate --data` scores it.
+    val = predictions(model, dataset.split("val")) if dataset.counts["val"] else None
+    scored = mmntp.evaluate(predictions(model, dataset.split("test")), dataset, name="TorchMLP",
+                            validation=val)
     print(scored["tables"])
     return scored, losses
 

@@ -10,7 +10,9 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 use mmntp_cli::predictions::PredictionArrays;
-use mmntp_cli::{glue, scoring};
+use mmntp_cli::protocol::{self, SplitArg};
+use mmntp_cli::scoring::{self, BalanceArg, ModelPredictions, PlausibilityArg, ScoreOptions};
+use mmntp_cli::glue;
 use mmntp_data::source::{Format, ReadOptions, SourceRecording};
 use mmntp_data::{Recording, Split, WindowSet, FEATURES, FEATURE_NAMES};
 
@@ -120,13 +122,14 @@ fn paths_of(inputs: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
 }
 
 /// Reads every input in `format` (detected from the first input when `None`), each
-/// recording's motion checked (or repaired) as the CLI does, with unique recording names.
+/// recording's motion checked (or repaired) as the CLI does, with unique recording names;
+/// and the format read.
 fn read_sources(
     paths: &[PathBuf],
     format: Option<&str>,
     location: Option<String>,
     repair: bool,
-) -> PyResult<Vec<SourceRecording>> {
+) -> PyResult<(Format, Vec<SourceRecording>)> {
     let first = paths.first().ok_or_else(|| err("no input paths"))?;
     let format = match format {
         Some(f) => parse_format(f)?,
@@ -161,7 +164,7 @@ fn read_sources(
     for (s, name) in out.iter_mut().zip(unique) {
         s.recording.name = name;
     }
-    Ok(out)
+    Ok((format, out))
 }
 
 fn recording_dict<'py>(py: Python<'py>, r: &Recording) -> PyResult<Bound<'py, PyDict>> {
@@ -233,7 +236,7 @@ fn read<'py>(
     repair: bool,
 ) -> PyResult<Bound<'py, PyList>> {
     let paths = paths_of(path)?;
-    let sources = py.allow_threads(|| read_sources(&paths, format, location, repair))?;
+    let (_, sources) = py.allow_threads(|| read_sources(&paths, format, location, repair))?;
     let out = PyList::empty(py);
     for s in &sources {
         out.append(recording_dict(py, &s.recording)?)?;
@@ -350,16 +353,19 @@ impl Dataset {
     }
 }
 
-/// prepare(inputs, format=None, seed=0, balance=True, location=None, repair=False, out=None)
-/// -> Dataset: the windows, labels, manoeuvre vectors, split and statistics `mmntp prepare`
-/// makes of the same inputs; with `out`, also writes the dataset directory.
+/// prepare(inputs, format=None, split=None, seed=0, balance=True, location=None,
+/// repair=False, out=None) -> Dataset: the windows, labels, manoeuvre vectors, split and
+/// statistics `mmntp prepare` makes of the same inputs (`split` is `prepare --split`:
+/// "cs-lstm" or "tracks"; `None` is the CLI's default for the format, cs-lstm for highD and
+/// NGSIM, tracks for CommonRoad and exiD); with `out`, also writes the dataset directory.
 #[pyfunction]
-#[pyo3(signature = (inputs, format=None, seed=0, balance=true, location=None, repair=false, out=None))]
+#[pyo3(signature = (inputs, format=None, split=None, seed=0, balance=true, location=None, repair=false, out=None))]
 #[allow(clippy::too_many_arguments)]
 fn prepare(
     py: Python<'_>,
     inputs: &Bound<'_, PyAny>,
     format: Option<&str>,
+    split: Option<&str>,
     seed: u64,
     balance: bool,
     location: Option<String>,
@@ -368,13 +374,18 @@ fn prepare(
 ) -> PyResult<Dataset> {
     let paths = paths_of(inputs)?;
     let format = format.map(str::to_owned);
+    let split = split
+        .map(|s| protocol::parse_value::<SplitArg>(s, "split"))
+        .transpose()
+        .map_err(err)?;
     py.allow_threads(|| {
-        let sources = read_sources(&paths, format.as_deref(), location, repair)?;
+        let (format, sources) = read_sources(&paths, format.as_deref(), location, repair)?;
         let recordings: Vec<Recording> = sources.into_iter().map(|s| s.recording).collect();
         let config = mmntp_data::PrepareConfig {
             split: mmntp_data::SplitConfig {
                 seed,
                 balance,
+                method: protocol::split_method(split, format),
                 ..mmntp_data::SplitConfig::default()
             },
             ..mmntp_data::PrepareConfig::default()
@@ -602,56 +613,153 @@ fn prediction_arrays(p: &Bound<'_, PyDict>, name: &str) -> PyResult<PredictionAr
     })
 }
 
-/// evaluate(predictions, ground_truth, split="test", name="model", balance_seed=42,
-/// max_samples=None) -> dict.
+/// The predictions of a dict for windows `indices` of `windows` (row `i` predicts window
+/// `windows[i]` of the split, or window `i`).
+fn predictions_for(
+    p: &Bound<'_, PyDict>,
+    name: &str,
+    windows: &WindowSet,
+    indices: &[usize],
+    what: &str,
+) -> PyResult<Vec<mmntp_metrics::Prediction>> {
+    let arrays = prediction_arrays(p, name)?;
+    if arrays.steps != windows.predicted {
+        return Err(err(format!(
+            "{what}: {} predicted steps, the windows have {}",
+            arrays.steps, windows.predicted
+        )));
+    }
+    arrays
+        .for_windows(indices, windows.len(), what)
+        .map_err(err)
+}
+
+/// evaluate(predictions, ground_truth, split="test", name="model", validation=None,
+/// balance=None, balance_seed=42, plausibility_modes=None, max_samples=None) -> dict.
 ///
 /// Scores `predictions` (a dict of arrays as `Predictor.predict` returns and the prediction
 /// file holds; row `i` predicts window `windows[i]` of the split, or window `i`) against the
 /// windows of `split` of `ground_truth` (a `Dataset` or a dataset directory), with CV beside
-/// it, exactly as `mmntp evaluate` does (the same windows with `max_samples`, the same
-/// balanced subset for maxACC). Returns `results` (the rows of `results.json`) and `tables`
-/// (the printed tables).
+/// it, by the code `mmntp evaluate --data` runs: collisions against every vehicle (the
+/// dataset's surroundings), Table II on the subset `balance` picks ("steps", the CLI's
+/// default, or "classes") with `balance_seed`, CollisionRate and OffroadRate over
+/// `plausibility_modes` ("top-3", the default, or "all"), and, for the test split of a
+/// dataset whose val split holds windows, Table III on the val split: CV's, and the model's
+/// when `validation` holds its predictions of the val split (same keys). `max_samples`
+/// scores the CLI's evenly spaced subset of each split. Returns `results` (the rows of
+/// `results.json`, each with its `split`), `tables` (the text the CLI prints) and
+/// `balanced_windows`.
 #[pyfunction]
-#[pyo3(signature = (predictions, ground_truth, split="test", name="model", balance_seed=42, max_samples=None))]
+#[pyo3(signature = (predictions, ground_truth, split="test", name="model", validation=None, balance=None, balance_seed=scoring::DEFAULT_BALANCE_SEED, plausibility_modes=None, max_samples=None))]
+#[allow(clippy::too_many_arguments)]
 fn evaluate<'py>(
     py: Python<'py>,
     predictions: &Bound<'py, PyDict>,
     ground_truth: &Bound<'py, PyAny>,
     split: &str,
     name: &str,
+    validation: Option<&Bound<'py, PyDict>>,
+    balance: Option<&str>,
     balance_seed: u64,
+    plausibility_modes: Option<&str>,
     max_samples: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let split = split_of(split)?;
-    let arrays = prediction_arrays(predictions, name)?;
+    let defaults = ScoreOptions::default();
+    let options = ScoreOptions {
+        balance: balance
+            .map(|b| protocol::parse_value::<BalanceArg>(b, "balance"))
+            .transpose()
+            .map_err(err)?
+            .unwrap_or(defaults.balance),
+        balance_seed,
+        plausibility_modes: plausibility_modes
+            .map(|m| protocol::parse_value::<PlausibilityArg>(m, "plausibility_modes"))
+            .transpose()
+            .map_err(err)?
+            .unwrap_or(defaults.plausibility_modes),
+    };
+    // Table III goes on the val split when the test split is scored, as `evaluate --data`.
+    let with_val = split == Split::Test;
     let owned;
-    let dataset: &mmntp_data::Dataset = match ground_truth.downcast::<Dataset>() {
-        Ok(d) => &d.get().inner,
+    let (dataset, what): (&mmntp_data::Dataset, String) = match ground_truth.downcast::<Dataset>()
+    {
+        Ok(d) => (&d.get().inner, format!("{} split", split.name())),
         Err(_) => {
             let dir: PathBuf = ground_truth
                 .extract()
                 .map_err(|_| err("ground_truth: a mmntp.Dataset or a dataset directory"))?;
+            let splits: &[Split] = if with_val {
+                &[split, Split::Val]
+            } else {
+                &[split]
+            };
             owned = py
-                .allow_threads(|| mmntp_data::Dataset::load_splits(&dir, &[split]))
+                .allow_threads(|| mmntp_data::Dataset::load_splits(&dir, splits))
                 .map_err(err)?;
-            &owned
+            (
+                &owned,
+                format!("{} split of {}", split.name(), dir.display()),
+            )
         }
     };
     let windows = dataset.split(split);
     if windows.is_empty() {
         return Err(err(format!("the {} split holds no windows", split.name())));
     }
+    let val_windows = (with_val && !dataset.val.is_empty()).then_some(&dataset.val);
+    if validation.is_some() && val_windows.is_none() {
+        return Err(err(if with_val {
+            "validation: the dataset's val split holds no windows".to_string()
+        } else {
+            format!(
+                "validation: Table III goes on the val split when the test split is scored,                  not the {} split",
+                split.name()
+            )
+        }));
+    }
+    let scene = scoring::Scene::Dataset(&dataset.surroundings);
+    let test_indices = glue::subset(windows.len(), max_samples);
+    let preds = predictions_for(predictions, name, windows, &test_indices, "predictions")?;
+    let val_part = match val_windows {
+        Some(val) => {
+            let indices = glue::subset(val.len(), max_samples);
+            let preds = validation
+                .map(|v| predictions_for(v, name, val, &indices, "validation"))
+                .transpose()?;
+            Some((val, indices, preds))
+        }
+        None => None,
+    };
+    let no_validation_note = if with_val {
+        "Table III is on the test split: the dataset's validation split holds no windows".into()
+    } else {
+        format!("Table III is on the {} split", split.name())
+    };
     let scored = py.allow_threads(|| {
-        let indices = glue::subset(windows.len(), max_samples);
-        let preds = arrays
-            .for_windows(&indices, windows.len(), "predictions")
+        let test = scoring::ScoredSplit::new(windows, test_indices, Some(&scene), split.name())
             .map_err(err)?;
-        scoring::score(
-            windows,
-            &indices,
-            &[(name.to_string(), preds)],
-            balance_seed,
-        )
+        let (val, val_preds) = match val_part {
+            Some((val, indices, preds)) => (
+                Some(scoring::ScoredSplit::new(val, indices, None, "val").map_err(err)?),
+                preds,
+            ),
+            None => (None, None),
+        };
+        let models = [ModelPredictions {
+            name: name.to_string(),
+            test: preds,
+            validation: val_preds,
+            note: None,
+        }];
+        scoring::score(&scoring::ScoreInput {
+            test: &test,
+            validation: val.as_ref(),
+            models: &models,
+            options,
+            what,
+            no_validation_note: Some(no_validation_note),
+        })
         .map_err(err)
     })?;
     let json = scored.report.results().to_json().map_err(err)?;

@@ -5,14 +5,15 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use mmntp_data::{Dataset, Split, WindowConfig, WindowSet};
-use mmntp_metrics::{
-    balance_test_set, evaluate, BalanceRule, EvalConfig, Evaluation, GroundTruth, LinearBaseline,
-    PlausibilityModes, Position, Prediction, Report, VehicleBox, VehicleSize,
-};
+use mmntp_metrics::{LinearBaseline, Prediction};
 use mmntp_nn::{load_checkpoint, Checkpoint, Predictor};
 
 use mmntp_cli::glue;
 use mmntp_cli::predictions::PredictionArrays;
+use mmntp_cli::scoring::{
+    self, BalanceArg, ModelPredictions, PlausibilityArg, Scene, ScoreInput, ScoreOptions,
+    ScoredSplit,
+};
 
 use crate::input::{read_inputs, InputFormat, ReadOptions};
 use crate::train::{run_name, write_atomic};
@@ -88,93 +89,21 @@ pub struct EvaluateArgs {
     #[arg(long)]
     max_samples: Option<usize>,
     /// Seed of the manoeuvre-balanced subset for maxACC.
-    #[arg(long, default_value_t = 42)]
+    #[arg(long, default_value_t = scoring::DEFAULT_BALANCE_SEED)]
     balance_seed: u64,
     /// How Table II's test set is balanced: `steps` (every lane-change window plus lane-keep
     /// windows until LK steps = LC steps, the reference's rule, the one that balances
     /// training) or `classes` (as many windows of each class, a window's class being its
     /// first predicted lane change, else LK).
-    #[arg(long, value_enum, default_value_t = BalanceArg::Steps)]
+    #[arg(long, value_enum, default_value_t)]
     balance: BalanceArg,
     /// The modes CollisionRate and OffroadRate count: the 3 most probable (the reference's
     /// choice) or all N (the paper's words).
-    #[arg(long, value_enum, default_value_t = PlausibilityArg::Top3)]
+    #[arg(long, value_enum, default_value_t)]
     plausibility_modes: PlausibilityArg,
     /// Threads for inference.
     #[arg(long, default_value_t = 2)]
     threads: usize,
-}
-
-/// `evaluate --balance`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum BalanceArg {
-    Steps,
-    Classes,
-}
-
-impl BalanceArg {
-    pub fn rule(self) -> BalanceRule {
-        match self {
-            BalanceArg::Steps => BalanceRule::Steps,
-            BalanceArg::Classes => BalanceRule::Classes,
-        }
-    }
-}
-
-/// `evaluate --plausibility-modes`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PlausibilityArg {
-    #[value(name = "top-3")]
-    Top3,
-    All,
-}
-
-/// Where the collision check's obstacles come from: every vehicle around a window, from the
-/// recordings (`--format`) or from the dataset's `surroundings.bin` (`--data`); the eight SVs
-/// a window stores only when neither is at hand.
-enum Scene<'a> {
-    Recordings(mmntp_data::scene::SceneIndex<'a>),
-    Dataset(&'a mmntp_data::store::SvTracks),
-}
-
-impl Scene<'_> {
-    fn boxes(
-        &self,
-        windows: &WindowSet,
-        w: usize,
-    ) -> Option<Vec<Vec<mmntp_data::scene::SceneBox>>> {
-        match self {
-            Scene::Recordings(index) => index.boxes(windows, w),
-            Scene::Dataset(table) => table.scene_boxes(windows, w),
-        }
-    }
-}
-
-/// Window `w`'s ground truth with every vehicle around it as the collision check's obstacles
-/// (see `mmntp_data::scene`), instead of the eight SVs a window stores.
-fn truth_in_scene(scene: &Scene<'_>, windows: &WindowSet, w: usize) -> Result<GroundTruth, String> {
-    let truth = glue::ground_truth(windows, w)?;
-    let Some(boxes) = scene.boxes(windows, w) else {
-        return Ok(truth);
-    };
-    let boxes = boxes
-        .into_iter()
-        .map(|step| {
-            step.into_iter()
-                .map(|b| {
-                    VehicleBox::new(
-                        Position::new(f64::from(b[0]), f64::from(b[1])),
-                        VehicleSize::new(f64::from(b[2]), f64::from(b[3])),
-                    )
-                })
-                .collect()
-        })
-        .collect();
-    let size = VehicleSize::new(
-        f64::from(windows.tv_length[w]),
-        f64::from(windows.tv_width[w]),
-    );
-    Ok(truth.with_surrounding(size, boxes))
 }
 
 /// Predictions of a checkpoint on windows `indices`, in batches: the windows' raw inputs
@@ -375,7 +304,7 @@ fn label_rows(json: &str, set: &str) -> Result<String, String> {
 
 pub fn run(args: &EvaluateArgs) -> Result<(), String> {
     let scored = scored_windows(args)?;
-    let (test, what) = (&scored.windows, scored.what.clone());
+    let test = &scored.windows;
     // Load every checkpoint before the slow part so a bad path fails at once.
     let mut models = Vec::new();
     for path in &args.checkpoint {
@@ -407,182 +336,111 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         (None, None) => None,
     };
     let external = external_predictions(&args.predictions, test, &indices, &models)?;
-    // Every scored model's predictions, for --per-sample.
-    let mut per_sample: Vec<(String, Vec<Prediction>)> = Vec::new();
-    let truths: Vec<GroundTruth> = indices
-        .iter()
-        .map(|&w| match &scene {
-            Some(scene) => truth_in_scene(scene, test, w),
-            None => glue::ground_truth(test, w),
-        })
-        .collect::<Result<_, _>>()?;
-    let config = EvalConfig {
-        plausibility_modes: match args.plausibility_modes {
-            PlausibilityArg::Top3 => PlausibilityModes::REFERENCE,
-            PlausibilityArg::All => PlausibilityModes::All,
-        },
-        ..EvalConfig::default()
-    };
-    let balanced = balance_test_set(&truths, args.balance.rule(), args.balance_seed)
-        .map_err(|e| e.to_string())?;
-    let balanced_truths = balanced.select(&truths);
-    let cv: Vec<Prediction> = indices
-        .iter()
-        .map(|&w| glue::constant_velocity(test, w))
-        .collect();
-    let score = |name: &str, preds: &[Prediction]| -> Result<(Evaluation, Evaluation), String> {
-        let all = evaluate(name, preds, &truths, &config).map_err(|e| format!("{name}: {e}"))?;
-        let bal = evaluate(name, &balanced.select(preds), &balanced_truths, &config)
-            .map_err(|e| format!("{name}: {e}"))?;
-        Ok((all, bal))
-    };
+    let test_split = ScoredSplit::new(test, indices, scene.as_ref(), scored.split)?;
     // Table III on the validation split (the paper's "validation set of highD"), where the
-    // dataset has one: every model again on its windows.
+    // dataset has one: every model again on its windows (prediction files predict the
+    // scored set only).
     let validation = match &scored.validation {
-        Some(val) => {
-            let val_indices = glue::subset(val.len(), args.max_samples);
-            let val_truths: Vec<GroundTruth> = val_indices
-                .iter()
-                .map(|&w| glue::ground_truth(val, w))
-                .collect::<Result<_, _>>()?;
-            Some((val, val_indices, val_truths))
-        }
+        Some(val) => Some(ScoredSplit::new(
+            val,
+            glue::subset(val.len(), args.max_samples),
+            None,
+            "val",
+        )?),
         None => None,
     };
-    let mut ablation = Vec::new();
-    let mut score_val = |name: &str, preds: &[Prediction]| -> Result<(), String> {
-        if let Some((_, _, val_truths)) = &validation {
-            ablation.push(
-                evaluate(name, preds, val_truths, &config)
-                    .map_err(|e| format!("{name} on the validation split: {e}"))?,
-            );
-        }
-        Ok(())
-    };
-    if let Some((val, val_indices, _)) = &validation {
-        let cv: Vec<Prediction> = val_indices
-            .iter()
-            .map(|&w| glue::constant_velocity(val, w))
-            .collect();
-        score_val("CV", &cv)?;
-    }
-    let (cv_all, cv_bal) = score("CV", &cv)?;
-    if args.per_sample.is_some() {
-        per_sample.push(("CV".into(), cv.clone()));
-    }
-    let mut evaluations = vec![cv_all];
-    let mut balanced_evals = vec![cv_bal];
-    let mut notes = vec![glue::constant_velocity_note(test, &indices)];
+    let mut scored_models = Vec::new();
     for (name, baseline, path) in &baselines {
-        let preds = indices
-            .iter()
-            .map(|&w| glue::linear_prediction(baseline, test, w))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| format!("{}: {e}", path.display()))?;
-        let (all, bal) = score(name, &preds)?;
-        evaluations.push(all);
-        balanced_evals.push(bal);
-        notes.push(linear_note(name, baseline));
-        if let Some((val, val_indices, _)) = &validation {
-            let preds = val_indices
+        let linear = |split: &ScoredSplit<'_>| {
+            split
+                .indices
                 .iter()
-                .map(|&w| glue::linear_prediction(baseline, val, w))
+                .map(|&w| glue::linear_prediction(baseline, split.windows, w))
                 .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| format!("{}: {e}", path.display()))?;
-            score_val(name, &preds)?;
-        }
-        if args.per_sample.is_some() {
-            per_sample.push((name.clone(), preds));
-        }
+                .map_err(|e| format!("{}: {e}", path.display()))
+        };
+        scored_models.push(ModelPredictions {
+            name: name.clone(),
+            test: linear(&test_split)?,
+            validation: validation.as_ref().map(linear).transpose()?,
+            note: Some(linear_note(name, baseline)),
+        });
     }
     for (name, ckpt) in &models {
-        let started = std::time::Instant::now();
-        let preds = predict_windows(ckpt, test, &indices, args.threads)?;
-        let preds = preds
-            .iter()
-            .map(|p| glue::metrics_prediction(p, &ckpt.normalisation))
-            .collect::<Result<Vec<_>, _>>()?;
-        eprintln!(
-            "{name}: {} test windows predicted in {:.1} s",
-            indices.len(),
-            started.elapsed().as_secs_f64()
-        );
-        let (all, bal) = score(name, &preds)?;
-        evaluations.push(all);
-        balanced_evals.push(bal);
-        if let Some((val, val_indices, _)) = &validation {
-            let preds = predict_windows(ckpt, val, val_indices, args.threads)?
+        let predict = |split: &ScoredSplit<'_>| -> Result<Vec<Prediction>, String> {
+            predict_windows(ckpt, split.windows, &split.indices, args.threads)?
                 .iter()
                 .map(|p| glue::metrics_prediction(p, &ckpt.normalisation))
-                .collect::<Result<Vec<_>, _>>()?;
-            score_val(name, &preds)?;
-        }
-        if args.per_sample.is_some() {
-            per_sample.push((name.clone(), preds));
-        }
+                .collect()
+        };
+        let started = std::time::Instant::now();
+        let preds = predict(&test_split)?;
+        eprintln!(
+            "{name}: {} test windows predicted in {:.1} s",
+            test_split.indices.len(),
+            started.elapsed().as_secs_f64()
+        );
+        scored_models.push(ModelPredictions {
+            name: name.clone(),
+            test: preds,
+            validation: validation.as_ref().map(predict).transpose()?,
+            note: None,
+        });
     }
-    for (name, preds) in &external {
-        let (all, bal) = score(name, preds)?;
-        evaluations.push(all);
-        balanced_evals.push(bal);
+    for (name, preds) in external {
+        scored_models.push(ModelPredictions {
+            name,
+            test: preds,
+            validation: None,
+            note: None,
+        });
     }
-    if let Some(path) = &args.per_sample {
-        per_sample.extend(external);
-        let models: Vec<(&str, &[Prediction])> = per_sample
-            .iter()
-            .map(|(n, p)| (n.as_str(), p.as_slice()))
-            .collect();
-        let csv = mmntp_cli::scoring::per_sample_csv(test, &indices, &truths, &models);
-        write_atomic(path, csv.as_bytes())?;
-    }
-    notes.push(if scene.is_some() {
-        format!(
-            "CollisionRate: against every vehicle of the recording present at each predicted \
-             step (within {} m along the road of the target's true position; from the \
-             recordings with --format, from the dataset's surroundings.bin with --data)",
-            mmntp_data::scene::SCENE_RANGE_M
-        )
-    } else {
-        "CollisionRate: against the eight surrounding vehicles chosen at the last observed \
-         step"
-            .into()
-    });
-    match (&args.data, &validation) {
-        (Some(_), None) => notes.push(
+    let what = match &args.set {
+        Some(set) => format!("set {set}: {}", scored.what),
+        None => scored.what.clone(),
+    };
+    let no_validation_note = match &args.data {
+        Some(_) => {
             "Table III is on the test split: the dataset's validation split holds no windows"
-                .into(),
-        ),
-        (None, _) => notes.push(
+        }
+        None => {
             "Table III is on the scored recordings (they have no split; the paper's ablation \
              is on a validation split)"
-                .into(),
-        ),
-        _ => {}
-    }
-    let mut report = Report::new(evaluations)
-        .with_balanced(balanced_evals)
-        .with_notes(notes)
-        .with_split(scored.split)
-        .with_balance_rule(balanced.describe());
-    if validation.is_some() {
-        report = report.with_ablation("val", ablation);
-    }
-    let heading = match &args.set {
-        Some(set) => format!("set {set}: {what}"),
-        None => what,
+        }
     };
-    let text = format!(
-        "{heading}: {} windows ({} in the subset for Table II, {})\n\n{}",
-        indices.len(),
-        balanced.indices.len(),
-        balanced.describe(),
-        report.render_text()
-    );
+    let result = scoring::score(&ScoreInput {
+        test: &test_split,
+        validation: validation.as_ref(),
+        models: &scored_models,
+        options: ScoreOptions {
+            balance: args.balance,
+            balance_seed: args.balance_seed,
+            plausibility_modes: args.plausibility_modes,
+        },
+        what,
+        no_validation_note: Some(no_validation_note.into()),
+    })?;
+    if let Some(path) = &args.per_sample {
+        let mut per_sample: Vec<(&str, &[Prediction])> = vec![("CV", result.cv.as_slice())];
+        per_sample.extend(
+            scored_models
+                .iter()
+                .map(|m| (m.name.as_str(), m.test.as_slice())),
+        );
+        let csv = scoring::per_sample_csv(
+            test,
+            &test_split.indices,
+            &test_split.truths,
+            &per_sample,
+        );
+        write_atomic(path, csv.as_bytes())?;
+    }
+    let (report, text) = (&result.report, &result.text);
     if args.json.as_deref() == Some(Path::new("-")) {
         // Standard output carries the JSON; the tables go to stderr.
         eprint!("{text}");
     } else {
-        crate::output::emit(&text)?;
+        crate::output::emit(text)?;
     }
     let mut json = report.results().to_json().map_err(|e| e.to_string())?;
     if let Some(set) = &args.set {

@@ -2,10 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
-use clap::{Args, ValueEnum};
+use clap::Args;
+use mmntp_cli::protocol::{split_method, SplitArg};
 use mmntp_data::{
     export_npz, DataError, Dataset, DatasetBuilder, PrepareConfig, SplitConfig, SplitCounts,
-    SplitMethod,
 };
 
 use crate::input::{
@@ -13,37 +13,6 @@ use crate::input::{
     ReadOptions,
 };
 use crate::output::{emit, outln};
-
-/// How `prepare --split` assigns tracks to train, val and test.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum SplitArg {
-    /// Per recording by vehicle id: ids up to 70 % of the largest go to train, up to 80 % to
-    /// val, the rest to test (the CS-LSTM protocol the paper follows).
-    CsLstm,
-    /// All tracks pooled, shuffled with --seed and cut 70/10/20 (the reference code's split).
-    Tracks,
-}
-
-impl SplitArg {
-    pub fn method(self) -> SplitMethod {
-        match self {
-            SplitArg::CsLstm => SplitMethod::CsLstm,
-            SplitArg::Tracks => SplitMethod::Tracks,
-        }
-    }
-}
-
-/// The split when `--split` is not given: the paper's (CS-LSTM) for highD and NGSIM, whose
-/// recordings are long and whose vehicle ids count up in time; shuffled tracks for CommonRoad
-/// (each scenario is a few seconds cut from a recording, with its own ids, so an id range
-/// within it is no time range) and exiD (the paper splits exiD by recording and scenario, a
-/// protocol not implemented here; see docs/PROTOCOL.md).
-pub fn default_split(format: InputFormat) -> SplitMethod {
-    match format {
-        InputFormat::Highd | InputFormat::Ngsim => SplitMethod::CsLstm,
-        InputFormat::Commonroad | InputFormat::Exid => SplitMethod::Tracks,
-    }
-}
 
 /// Reads every input, cuts windows (15 observed + 25 predicted steps at 5 Hz), splits the
 /// tracks 70/10/20, balances train and val, normalises, and writes the dataset directory.
@@ -120,9 +89,7 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         split: SplitConfig {
             seed: args.seed,
             balance: !args.no_balance,
-            method: args
-                .split
-                .map_or_else(|| default_split(args.format), SplitArg::method),
+            method: split_method(args.split, args.format.format()),
             ..SplitConfig::default()
         },
         ..PrepareConfig::default()
