@@ -9,10 +9,10 @@ use pyo3::exceptions::{PyKeyError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
+use mmntp_cli::glue;
 use mmntp_cli::predictions::PredictionArrays;
 use mmntp_cli::protocol::{self, SplitArg};
 use mmntp_cli::scoring::{self, BalanceArg, ModelPredictions, PlausibilityArg, ScoreOptions};
-use mmntp_cli::glue;
 use mmntp_data::source::{Format, ReadOptions, SourceRecording};
 use mmntp_data::{Recording, Split, WindowSet, FEATURES, FEATURE_NAMES};
 
@@ -682,8 +682,7 @@ fn evaluate<'py>(
     // Table III goes on the val split when the test split is scored, as `evaluate --data`.
     let with_val = split == Split::Test;
     let owned;
-    let (dataset, what): (&mmntp_data::Dataset, String) = match ground_truth.downcast::<Dataset>()
-    {
+    let (dataset, what): (&mmntp_data::Dataset, String) = match ground_truth.downcast::<Dataset>() {
         Ok(d) => (&d.get().inner, format!("{} split", split.name())),
         Err(_) => {
             let dir: PathBuf = ground_truth

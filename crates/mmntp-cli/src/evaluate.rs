@@ -427,12 +427,8 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
                 .iter()
                 .map(|m| (m.name.as_str(), m.test.as_slice())),
         );
-        let csv = scoring::per_sample_csv(
-            test,
-            &test_split.indices,
-            &test_split.truths,
-            &per_sample,
-        );
+        let csv =
+            scoring::per_sample_csv(test, &test_split.indices, &test_split.truths, &per_sample);
         write_atomic(path, csv.as_bytes())?;
     }
     let (report, text) = (&result.report, &result.text);
