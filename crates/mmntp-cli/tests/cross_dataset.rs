@@ -691,5 +691,77 @@ fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
         checked += 1;
     }
     assert!(checked >= 3, "{checked} windows checked");
-    assert!(offset > 0.5, "the prior moved no position by more than {offset} m");
+    assert!(
+        offset > 0.5,
+        "the prior moved no position by more than {offset} m"
+    );
+}
+
+/// A fresh model with a linear prior (position form, `cv_residual`) starts as its prior: its
+/// heads' mean outputs are 0, so every mode predicts the anchor at every step and the sum is
+/// the baseline's own prediction, checked against `LinearBaseline::predict_positions`.
+#[test]
+fn a_fresh_model_with_a_linear_prior_predicts_the_baseline() {
+    let f = fixture();
+    let train = &f.other.train;
+    let baseline = mmntp_metrics::LinearBaseline::fit(
+        glue::linear_layout(train),
+        &[1.0],
+        train.len(),
+        |w| glue::linear_sample(train, w),
+        0,
+        |_| unreachable!("no validation windows"),
+    )
+    .unwrap();
+    let config = mmntp_nn::ModelConfig {
+        traj_nll: mmntp_nn::TrajNll::Position,
+        cv_residual: true,
+        anchor: mmntp_nn::Anchor::Velocity,
+        prior: mmntp_nn::Prior::Linear,
+        ..f.ckpt.config.clone()
+    };
+    let ckpt = Checkpoint {
+        config: config.clone(),
+        params: ParamStore::init(&config, 4),
+        prior: Some(baseline.to_json().unwrap()),
+        ..f.ckpt.clone()
+    };
+    let test = &f.other.test;
+    let indices = scored(test.len());
+    let predictions = glue::Forecaster::new(&ckpt, 1)
+        .unwrap()
+        .predict_windows(test, &indices)
+        .unwrap();
+    for (p, &w) in predictions.iter().zip(&indices) {
+        let want = baseline
+            .predict_positions(glue::linear_window(test, w))
+            .unwrap();
+        assert_eq!(p.modes.len(), config.modes);
+        for m in &p.modes {
+            assert_eq!(m.positions_m.len(), want.len());
+            for (a, b) in m.positions_m.iter().zip(&want) {
+                assert!(
+                    (a[0] as f64 - b.lat).abs() < 1e-3 && (a[1] as f64 - b.long).abs() < 1e-3,
+                    "window {w}: {a:?} vs {b:?}"
+                );
+            }
+        }
+    }
+    // Without a prior the heads keep the paper's initialisation.
+    let plain = mmntp_nn::ModelConfig {
+        prior: mmntp_nn::Prior::None,
+        ..config
+    };
+    let params = ParamStore::init(&plain, 4);
+    let moved = params
+        .get("lk_trajectory_fc.bias")
+        .unwrap()
+        .data
+        .iter()
+        .take(2)
+        .any(|&b| b != 0.0);
+    assert!(
+        moved,
+        "a model without a prior keeps the paper's initialisation"
+    );
 }
