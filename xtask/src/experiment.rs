@@ -131,6 +131,12 @@ thousand CPU steps):
                    as a constant velocity it scores 0.65 m < 1 s on the synthetic test split,
                    the recorded velocity 0.31 m).
   distances proximity  the longitudinal gaps as 10 / (10 + d) before normalisation.
+  prior linear     the network predicts the residual of the run's linear baseline (the ridge
+                   regression `Linear` of the tables, fitted before training and stored in the
+                   checkpoints; the heads' mean outputs start at 0, so an untrained model
+                   predicts the baseline): the transformers under-fit the closed-form ridge in
+                   1500 steps (at f5096c2 without it: 3.41-3.86 m against the ridge's 3.10 m
+                   on the real US-101 scenes).
   dropout 0        the runs under-fit, they do not over-fit (0.1 gave 3.05 m against 2.65 m
                    validation minRMSE-1 at 5 s after 1500 steps).
   1500 steps       cosine decay from 1e-3 (after a 30-step warm-up) to 1e-5 at step 1500,
@@ -167,6 +173,9 @@ anchor = \"velocity\"
 distances = \"proximity\"
 # The runs under-fit rather than over-fit.
 dropout = 0.0
+# Deviation: the network predicts the residual of the run's linear baseline (ridge regression,
+# fitted before training, stored in the checkpoints), so it starts from the baseline.
+prior = \"linear\"
 # Not set, so the paper's: time_loss = \"paper\" (||V - V^||_2), traj_reduction = \"sum\" (over the
 # 25 steps), change_time_decoding = \"reference\" (`mmntp train --help`).
 # Not the paper's: its MTP winner (L1 of the final position in metres) lets the longitudinal
