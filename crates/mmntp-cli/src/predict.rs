@@ -100,7 +100,8 @@ struct PredictionRecord {
     change_times: Vec<Vec<f32>>,
     /// `N x pred_len` per-step manoeuvres.
     step_manoeuvres: Vec<Vec<u8>>,
-    /// `N x pred_len x 5` Gaussians `[mu_lat, mu_long, sigma_lat, sigma_long, rho]`.
+    /// `N x pred_len x 5` Gaussians `[mu_lat, mu_long, sigma_lat, sigma_long, rho]` (the
+    /// network's: for a model with a prior, of the residual; `positions_m` add the prior).
     gaussians: Vec<Vec<StepGaussian>>,
     /// `N x pred_len` positions in metres (omitted for raw runs).
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -765,3 +765,115 @@ fn a_fresh_model_with_a_linear_prior_predicts_the_baseline() {
         "a model without a prior keeps the paper's initialisation"
     );
 }
+
+/// `predict --windows FILE` on a checkpoint with a linear prior: with `histories` it gives the
+/// positions of `evaluate`'s path for the same windows; without them, or with `--raw`, it
+/// fails naming what is missing.
+#[test]
+fn a_windows_file_needs_histories_for_a_linear_prior() {
+    let f = fixture();
+    let train = &f.other.train;
+    let baseline = mmntp_metrics::LinearBaseline::fit(
+        glue::linear_layout(train),
+        &[1.0],
+        train.len(),
+        |w| glue::linear_sample(train, w),
+        0,
+        |_| unreachable!("no validation windows"),
+    )
+    .unwrap();
+    let config = mmntp_nn::ModelConfig {
+        prior: mmntp_nn::Prior::Linear,
+        ..f.ckpt.config.clone()
+    };
+    let path = f.root.join("windows_prior.safetensors");
+    let json = baseline.to_json().unwrap();
+    mmntp_nn::save_checkpoint_with_prior(
+        &path,
+        &config,
+        &f.ckpt.normalisation,
+        Some(&json),
+        &f.ckpt.params,
+    )
+    .unwrap();
+    let ckpt = mmntp_nn::load_checkpoint(&path).unwrap();
+    let test = &f.other.test;
+    let indices: Vec<usize> = scored(test.len()).into_iter().step_by(15).collect();
+    let rows = |width: usize, data: &[f32]| -> Vec<Vec<f32>> {
+        data.chunks_exact(width).map(<[f32]>::to_vec).collect()
+    };
+    let windows: Vec<_> = indices
+        .iter()
+        .map(|&w| rows(FEATURES, test.input(w)))
+        .collect();
+    let last: Vec<[f32; 2]> = indices
+        .iter()
+        .map(|&w| glue::anchor_displacement(config.anchor, test, w))
+        .collect();
+    let histories: Vec<_> = indices.iter().map(|&w| rows(2, test.history(w))).collect();
+    let run = |name: &str, body: serde_json::Value, raw: bool| {
+        let input = f.root.join(format!("{name}.json"));
+        std::fs::write(&input, body.to_string()).unwrap();
+        let out = f.root.join(format!("{name}.out.json"));
+        let mut args = vec![
+            "predict",
+            "--checkpoint",
+            s(&path),
+            "--windows",
+            s(&input),
+            "--out",
+            s(&out),
+        ];
+        if raw {
+            args.push("--raw");
+        }
+        let result = mmntp(&args);
+        (result, out)
+    };
+    let (result, out) = run(
+        "prior_windows",
+        serde_json::json!({ "windows": windows, "last_displacements": last, "histories": histories }),
+        false,
+    );
+    assert!(
+        result.status.success(),
+        "{}",
+        String::from_utf8_lossy(&result.stderr)
+    );
+    let got: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let want = glue::Forecaster::new(&ckpt, 1)
+        .unwrap()
+        .predict_windows(test, &indices)
+        .unwrap();
+    let records = got["predictions"].as_array().unwrap();
+    assert_eq!(records.len(), want.len());
+    for (record, want) in records.iter().zip(&want) {
+        let modes = record["positions_m"].as_array().unwrap();
+        assert_eq!(modes.len(), want.modes.len());
+        for (got, want) in modes.iter().zip(&want.modes) {
+            for (p, q) in got.as_array().unwrap().iter().zip(&want.positions_m) {
+                for c in 0..2 {
+                    let (a, b) = (p[c].as_f64().unwrap(), q[c] as f64);
+                    assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
+                }
+            }
+        }
+    }
+    let (result, _) = run(
+        "prior_windows_no_history",
+        serde_json::json!({ "windows": windows, "last_displacements": last }),
+        false,
+    );
+    assert!(!result.status.success());
+    let err = String::from_utf8_lossy(&result.stderr);
+    assert!(err.contains("history"), "{err}");
+    let (result, _) = run(
+        "prior_windows_raw",
+        serde_json::json!({ "windows": windows, "last_displacements": last, "histories": histories }),
+        true,
+    );
+    assert!(!result.status.success());
+    let err = String::from_utf8_lossy(&result.stderr);
+    assert!(err.contains("--raw"), "{err}");
+}
