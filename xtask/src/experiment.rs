@@ -133,8 +133,7 @@ thousand CPU steps):
   distances proximity  the longitudinal gaps as 10 / (10 + d) before normalisation.
   prior linear     the network predicts the residual of the run's linear baseline (the ridge
                    regression `Linear` of the tables, fitted before training and stored in the
-                   checkpoints; the heads' mean outputs start at 0, so an untrained model
-                   predicts the baseline): the transformers under-fit the closed-form ridge in
+                   checkpoints): the transformers under-fit the closed-form ridge in
                    1500 steps (at f5096c2 without it: 3.41-3.86 m against the ridge's 3.10 m
                    on the real US-101 scenes).
   dropout 0        the runs under-fit, they do not over-fit (0.1 gave 3.05 m against 2.65 m

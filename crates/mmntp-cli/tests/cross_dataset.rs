@@ -697,11 +697,11 @@ fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
     );
 }
 
-/// A fresh model with a linear prior (position form, `cv_residual`) starts as its prior: its
-/// heads' mean outputs are 0, so every mode predicts the anchor at every step and the sum is
-/// the baseline's own prediction, checked against `LinearBaseline::predict_positions`.
+/// A model with a linear prior (position form, `cv_residual`) whose heads' mean outputs are 0
+/// predicts the anchor at every step, so with the prior added its every mode is the
+/// baseline's own prediction, checked against `LinearBaseline::predict_positions`.
 #[test]
-fn a_fresh_model_with_a_linear_prior_predicts_the_baseline() {
+fn a_linear_prior_model_whose_heads_output_zero_predicts_the_baseline() {
     let f = fixture();
     let train = &f.other.train;
     let baseline = mmntp_metrics::LinearBaseline::fit(
@@ -720,9 +720,19 @@ fn a_fresh_model_with_a_linear_prior_predicts_the_baseline() {
         prior: mmntp_nn::Prior::Linear,
         ..f.ckpt.config.clone()
     };
+    // The heads' output channels 0 and 1 are the two mean displacements (SPEC section 7).
+    let mut params = ParamStore::init(&config, 4);
+    for p in params.iter_mut() {
+        if p.name.ends_with("_trajectory_fc.weight") {
+            let width = p.shape[1];
+            p.data[..2 * width].fill(0.0);
+        } else if p.name.ends_with("_trajectory_fc.bias") {
+            p.data[..2].fill(0.0);
+        }
+    }
     let ckpt = Checkpoint {
         config: config.clone(),
-        params: ParamStore::init(&config, 4),
+        params,
         prior: Some(baseline.to_json().unwrap()),
         ..f.ckpt.clone()
     };
@@ -732,6 +742,7 @@ fn a_fresh_model_with_a_linear_prior_predicts_the_baseline() {
         .unwrap()
         .predict_windows(test, &indices)
         .unwrap();
+    let mut furthest = 0.0f64;
     for (p, &w) in predictions.iter().zip(&indices) {
         let want = baseline
             .predict_positions(glue::linear_window(test, w))
@@ -744,25 +755,13 @@ fn a_fresh_model_with_a_linear_prior_predicts_the_baseline() {
                     (a[0] as f64 - b.lat).abs() < 1e-3 && (a[1] as f64 - b.long).abs() < 1e-3,
                     "window {w}: {a:?} vs {b:?}"
                 );
+                furthest = furthest.max(b.long.abs());
             }
         }
     }
-    // Without a prior the heads keep the paper's initialisation.
-    let plain = mmntp_nn::ModelConfig {
-        prior: mmntp_nn::Prior::None,
-        ..config
-    };
-    let params = ParamStore::init(&plain, 4);
-    let moved = params
-        .get("lk_trajectory_fc.bias")
-        .unwrap()
-        .data
-        .iter()
-        .take(2)
-        .any(|&b| b != 0.0);
     assert!(
-        moved,
-        "a model without a prior keeps the paper's initialisation"
+        furthest > 10.0,
+        "the baseline predicted no motion ({furthest} m)"
     );
 }
 

@@ -264,30 +264,7 @@ impl ParamStore {
                 }
             })
             .collect();
-        let mut store = Self { params };
-        if config.prior != crate::config::Prior::None {
-            store.zero_head_means();
-        }
-        store
-    }
-
-    /// Sets the trajectory heads' mean outputs (channels 0 and 1 of every head, see
-    /// [`crate::model::gaussian_params`]) to 0: with `cv_residual` every mean displacement is
-    /// then the decoder input, so a model with a prior starts as its prior (**deviation**, for
-    /// `prior != "none"` only: the paper initialises every head like any linear layer).
-    fn zero_head_means(&mut self) {
-        for head in HEAD_NAMES {
-            for (suffix, row) in [("weight", true), ("bias", false)] {
-                let name = format!("{head}.{suffix}");
-                let p = self
-                    .params
-                    .iter_mut()
-                    .find(|p| p.name == name)
-                    .expect("every model has the three trajectory heads");
-                let width = if row { p.shape[1] } else { 1 };
-                p.data[..2 * width].fill(0.0);
-            }
-        }
+        Self { params }
     }
 
     /// Builds a store from tensors already in `state_dict` order (used by the loader).
