@@ -19,7 +19,7 @@ mod train;
 #[derive(Parser, Debug)]
 #[command(
     name = "mmntp",
-    version,
+    version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("MMNTP_COMMIT"), ")"),
     about = "Multimodal manoeuvre and trajectory prediction for highways"
 )]
 struct Cli {
@@ -47,12 +47,21 @@ enum Command {
     Plot(plot::PlotArgs),
     /// Show a checkpoint's configuration, parameter count and normalisation.
     Info(info::InfoArgs),
+    /// Write a shell completion script to standard output (e.g. `mmntp completions bash >
+    /// ~/.local/share/bash-completion/completions/mmntp`).
+    Completions { shell: clap_complete::Shell },
+    /// Write the manual page (roff) to standard output (`mmntp man > mmntp.1; man ./mmntp.1`).
+    Man,
 }
 
 /// The files (or directories of files) a command reads besides recordings.
 fn inputs(command: &Command) -> Vec<std::path::PathBuf> {
     match command {
-        Command::Simulate(_) | Command::Inspect(_) | Command::Prepare(_) => Vec::new(),
+        Command::Simulate(_)
+        | Command::Inspect(_)
+        | Command::Prepare(_)
+        | Command::Completions { .. }
+        | Command::Man => Vec::new(),
         Command::Train(args) => args.inputs(),
         Command::Evaluate(args) => args.inputs(),
         Command::Predict(args) => args.inputs(),
@@ -79,6 +88,19 @@ fn main() -> ExitCode {
         Command::Plan(args) => plan::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Info(args) => info::run(&args),
+        Command::Completions { shell } => {
+            let mut command = <Cli as clap::CommandFactory>::command();
+            let mut out = Vec::new();
+            clap_complete::generate(shell, &mut command, "mmntp", &mut out);
+            output::emit(&String::from_utf8_lossy(&out))
+        }
+        Command::Man => {
+            let mut out = Vec::new();
+            clap_mangen::Man::new(<Cli as clap::CommandFactory>::command())
+                .render(&mut out)
+                .map_err(|e| e.to_string())
+                .and_then(|()| output::emit(&String::from_utf8_lossy(&out)))
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

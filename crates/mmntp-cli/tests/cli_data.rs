@@ -502,3 +502,47 @@ fn a_closed_stdout_is_not_a_panic() {
     // The work is done all the same.
     assert!(out.join("02_tracks.csv").is_file());
 }
+
+/// `mmntp --version` names the commit it was built from; `completions` and `man` write a
+/// script and a manual page that know every subcommand.
+#[test]
+fn version_names_the_commit_and_completions_and_man_page_list_the_subcommands() {
+    let out = mmntp(&["--version"]);
+    assert!(out.status.success());
+    let version = String::from_utf8_lossy(&out.stdout).into_owned();
+    let head = std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    match head {
+        // The binary of this test run was built from this checkout (cargo reruns the build
+        // script when HEAD moves).
+        Some(commit) => assert!(version.contains(&format!("(commit {commit})")), "{version}"),
+        None => assert!(version.contains("(commit unknown)"), "{version}"),
+    }
+    let subcommands = [
+        "simulate", "prepare", "train", "evaluate", "predict", "plot", "info",
+    ];
+    let out = mmntp(&["completions", "bash"]);
+    assert!(out.status.success());
+    let script = String::from_utf8_lossy(&out.stdout);
+    assert!(script.contains("complete -F"), "{script}");
+    for sub in subcommands {
+        assert!(script.contains(sub), "completions lack {sub}");
+    }
+    let out = mmntp(&["man"]);
+    assert!(out.status.success());
+    let page = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        page.starts_with(".ie") || page.contains(".TH mmntp"),
+        "{}",
+        &page[..200.min(page.len())]
+    );
+    for sub in subcommands {
+        assert!(page.contains(sub), "the man page lacks {sub}");
+    }
+    assert!(!mmntp(&["completions", "no-such-shell"]).status.success());
+}
