@@ -211,7 +211,7 @@ fn a_linear_prior_is_the_runs_baseline_and_fine_tuning_keeps_it() {
     .unwrap();
     let other = root.join("other");
     let dataset = mmntp_data::prepare(
-        &[mmntp_data::read_highd(&root.join("recordings"), "01").unwrap()],
+        &[mmntp_data::read_highd(root.join("recordings"), "01").unwrap()],
         &mmntp_data::PrepareConfig {
             split: mmntp_data::SplitConfig {
                 seed: 99,
