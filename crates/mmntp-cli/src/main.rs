@@ -13,6 +13,7 @@ mod plan;
 mod plot;
 mod predict;
 mod prepare;
+mod scene;
 mod simulate;
 mod train;
 

@@ -3,13 +3,17 @@
 use std::path::{Path, PathBuf};
 
 use clap::{Args, Subcommand};
-use mmntp_data::{Dataset, WindowSet};
-use mmntp_metrics::Mode;
+use mmntp_data::at_frame::windows_at;
+use mmntp_data::{Dataset, RecordingIndex, WindowConfig, FEATURES};
+use mmntp_nn::load_checkpoint;
 
 use mmntp_cli::glue;
-use mmntp_cli::svg::{sigma_ellipse, ticks, Svg};
+use mmntp_cli::svg::{ticks, Svg};
 
 use crate::evaluate::{load_for, predict_windows};
+use crate::input::{read_one, InputFormat};
+use crate::predict::change_time;
+use crate::scene::{self, SceneMode};
 use crate::train::write_atomic;
 
 #[derive(Args, Debug)]
@@ -47,27 +51,57 @@ struct TrainingArgs {
     /// Output SVG (default RUN_DIR/training.svg).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Also write a PNG beside the SVG (same name, `.png`), rendered with resvg.
+    #[arg(long)]
+    png: bool,
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "\
+Two sources of scenes: a prepared dataset's test split (--data DIR with --index or --count), \
+or a recording at a frame (--format FORMAT INPUT --frame N [--vehicle V]: every vehicle with \
+3 s of history at the frame, or only V), drawn on the recording's own lane markings. Every \
+prediction goes through the same path as `mmntp predict` and `evaluate`.")]
 struct SceneArgs {
     /// Prepared dataset directory; scenes come from its test split.
-    #[arg(long)]
-    data: PathBuf,
+    #[arg(long, conflicts_with_all = ["format", "input", "frame", "vehicle", "recording"])]
+    data: Option<PathBuf>,
+    /// Recording format of INPUT (draw a recording at --frame instead of a test window).
+    #[arg(long, value_enum, requires_all = ["input", "frame"])]
+    format: Option<InputFormat>,
+    /// Recording: a highD/exiD directory or `XX_tracks.csv`, an NGSIM file, a CommonRoad XML.
+    #[arg(requires = "format")]
+    input: Option<PathBuf>,
+    /// Recording id in a highD/exiD directory (default: the first), or NGSIM period (1-based).
+    #[arg(long, requires = "format")]
+    recording: Option<String>,
+    /// Frame to predict from (recording's own numbering, a multiple of the 5 Hz step).
+    #[arg(long, requires = "format")]
+    frame: Option<i64>,
+    /// Only this vehicle (track id).
+    #[arg(long, requires = "format")]
+    vehicle: Option<u32>,
     /// Model checkpoint.
     #[arg(long)]
     checkpoint: PathBuf,
     /// Test window to draw.
-    #[arg(long, conflicts_with = "count")]
+    #[arg(long, conflicts_with = "count", requires = "data")]
     index: Option<usize>,
     /// Draw this many windows, evenly spread over the test windows with a lane change
     /// (all windows when none has one).
-    #[arg(long, value_parser = clap::builder::TypedValueParser::map(
+    #[arg(long, requires = "data", value_parser = clap::builder::TypedValueParser::map(
         clap::value_parser!(u64).range(1..),
         |v| v as usize,
     ))]
     count: Option<usize>,
-    /// An `.svg` file (one scene) or a directory (scene_<index>.svg per scene).
+    /// Hide modes whose probability is below P (0 to 1); the legend counts them.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    min_probability: f64,
+    /// Also write a PNG beside every SVG (same name, `.png`), rendered with resvg.
+    #[arg(long)]
+    png: bool,
+    /// An `.svg` file (one scene) or a directory (scene_<index>.svg per test window,
+    /// scene_<frame>_v<vehicle>.svg per recorded vehicle).
     #[arg(long)]
     out: PathBuf,
 }
@@ -199,235 +233,109 @@ fn training(args: &TrainingArgs) -> Result<(), String> {
         .out
         .clone()
         .unwrap_or_else(|| args.run_dir.join("training.svg"));
-    write_atomic(&out, svg.finish().as_bytes())?;
-    eprintln!("wrote {}", out.display());
+    write_figure(&out, &svg.finish(), args.png)
+}
+
+pub(crate) use crate::scene::MODE_COLOURS;
+
+/// The plot's modes from a model prediction: probabilities renormalised and position spreads
+/// as the metrics see them ([`glue::metrics_prediction`]), manoeuvre vectors and change times
+/// in seconds as `mmntp predict` writes them.
+fn scene_modes(
+    p: &mmntp_nn::Prediction,
+    checkpoint: &mmntp_nn::Checkpoint,
+) -> Result<Vec<SceneMode>, String> {
+    let scored = glue::metrics_prediction(p, &checkpoint.normalisation)?;
+    Ok(p.modes
+        .iter()
+        .zip(&scored.modes)
+        .map(|(m, g)| SceneMode {
+            probability: g.probability,
+            positions: g.positions.iter().map(|q| (q.lat, q.long)).collect(),
+            spreads: g
+                .position_covariances
+                .iter()
+                .flatten()
+                .map(|c| (c.sigma_lat, c.sigma_long, c.rho))
+                .collect(),
+            types: m.manoeuvre.types.clone(),
+            change_times_s: (0..m.manoeuvre.change_times.len())
+                .map(|i| {
+                    let (_, s) = change_time(&checkpoint.config, &m.manoeuvre, i);
+                    (s >= 0.0).then_some(s)
+                })
+                .collect(),
+            step_manoeuvres: m.step_manoeuvres.clone(),
+        })
+        .collect())
+}
+
+/// Where the scenes go: one file, or a directory with one file per scene.
+fn scene_paths(out: &Path, names: &[String]) -> Result<Vec<PathBuf>, String> {
+    let stream = mmntp_io::is_stream(out);
+    if stream && names.len() > 1 {
+        return Err(format!(
+            "--out {}: standard output or a device takes one scene, not {}; give one scene \
+             or a directory",
+            out.display(),
+            names.len()
+        ));
+    }
+    let single_file = names.len() == 1
+        && (stream || out.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg")));
+    if single_file {
+        return Ok(vec![out.to_path_buf()]);
+    }
+    mmntp_io::create_dir(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    Ok(names.iter().map(|n| out.join(format!("{n}.svg"))).collect())
+}
+
+/// Writes `svg` to `path` and, with `png`, its rendering beside it.
+fn write_figure(path: &Path, svg: &str, png: bool) -> Result<(), String> {
+    write_atomic(path, svg.as_bytes())?;
+    eprintln!("wrote {}", path.display());
+    if png && !mmntp_io::is_stream(path) {
+        let png_path = path.with_extension("png");
+        let bytes = svg_to_png(svg).map_err(|e| format!("{}: {e}", png_path.display()))?;
+        write_atomic(&png_path, &bytes)?;
+        eprintln!("wrote {}", png_path.display());
+    }
     Ok(())
 }
 
-pub(crate) const MODE_COLOURS: [&str; 6] = [
-    "#d62728", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2",
-];
-
-/// The observed positions of window `w` relative to its last observed one (from the per-step
-/// displacements, walking backwards).
-fn history_positions(windows: &WindowSet, w: usize) -> Vec<(f64, f64)> {
-    let h = windows.history(w);
-    let n = h.len() / 2;
-    let mut pos = vec![(0.0, 0.0); n];
-    for k in (1..n).rev() {
-        pos[k - 1] = (pos[k].0 - h[2 * k] as f64, pos[k].1 - h[2 * k + 1] as f64);
-    }
-    pos
-}
-
-fn scene_svg(windows: &WindowSet, w: usize, modes: &[Mode], title: &str) -> String {
-    let truth: Vec<(f64, f64)> = {
-        let (mut lat, mut long) = (0.0, 0.0);
-        windows
-            .target(w)
-            .chunks_exact(2)
-            .map(|d| {
-                lat += d[0] as f64;
-                long += d[1] as f64;
-                (lat, long)
-            })
-            .collect()
-    };
-    let history = history_positions(windows, w);
-    let [right, left] = windows.road_bounds(w);
-    let (right, left) = (right as f64, left as f64);
-    // Longitudinal extent: everything drawn, with a margin.
-    let mut lo = history[0].1.min(0.0) - 15.0;
-    let mut hi = truth.last().map_or(0.0, |p| p.1) + 15.0;
-    for m in modes {
-        for p in &m.positions {
-            lo = lo.min(p.long - 10.0);
-            hi = hi.max(p.long + 10.0);
-        }
-    }
-    for t in [0, windows.predicted - 1] {
-        for slot in 0..windows.sv_ids(w).len() {
-            if let Some(b) = windows.sv_box(w, t, slot).filter(|b| b[1].is_finite()) {
-                lo = lo.min(b[1] as f64 - b[2] as f64);
-                hi = hi.max(b[1] as f64 + b[2] as f64);
-            }
-        }
-    }
-    let lo = lo.max(-150.0);
-    let hi = hi.min(250.0);
-    // Lateral is stretched 3x: a highway scene is ~200 m long and ~12 m wide.
-    let (sx, sy) = (1000.0 / (hi - lo), 3.0 * 1000.0 / (hi - lo));
-    let (margin, top) = (40.0, 60.0);
-    let width = 1000.0 + 2.0 * margin;
-    let height = top + (left - right) * sy + 90.0;
-    let x = |long: f64| margin + (long - lo) * sx;
-    // Image up = the driver's left, as in the paper's figures.
-    let y = |lat: f64| top + (left - lat) * sy;
-    let mut svg = Svg::new(width, height);
-    svg.text(width / 2.0, 20.0, 14.0, "middle", title);
-    svg.text(
-        width / 2.0,
-        38.0,
-        11.0,
-        "middle",
-        "road frame of the target vehicle, travel to the right; lateral axis stretched 3x",
-    );
-    svg.rect(
-        x(lo),
-        y(left),
-        x(hi) - x(lo),
-        (left - right) * sy,
-        "fill:#f2f2f2;stroke:none",
-    );
-    svg.line(x(lo), y(left), x(hi), y(left), "stroke:#333;stroke-width:2");
-    svg.line(
-        x(lo),
-        y(right),
-        x(hi),
-        y(right),
-        "stroke:#333;stroke-width:2",
-    );
-    // Inner markings from the TV's own lane (features 2 = lane width, 6 = distance to its
-    // left marking at the last observed step), repeated across the road: exact for the
-    // equal-width lanes of highD and the simulator.
-    let input = windows.input(w);
-    let last = &input[(windows.observed - 1) * mmntp_data::FEATURES..];
-    let (lane_width, to_left) = (last[2] as f64, last[6] as f64);
-    if lane_width > 0.5 {
-        let mut m = to_left;
-        while m < left - 0.3 {
-            m += lane_width;
-        }
-        m -= lane_width;
-        while m > right + 0.3 {
-            svg.line(
-                x(lo),
-                y(m),
-                x(hi),
-                y(m),
-                "stroke:#888;stroke-width:1;stroke-dasharray:8,8",
-            );
-            m -= lane_width;
-        }
-    }
-    let draw_box = |svg: &mut Svg, lat: f64, long: f64, len: f64, wid: f64, style: &str| {
-        svg.rect(
-            x(long - len / 2.0),
-            y(lat + wid / 2.0),
-            len * sx,
-            wid * sy,
-            style,
-        );
-    };
-    for slot in 0..windows.sv_ids(w).len() {
-        let track: Vec<(f64, f64)> = (0..windows.predicted)
-            .filter_map(|t| windows.sv_box(w, t, slot))
-            .filter(|b| b[0].is_finite())
-            .map(|b| (x(b[1] as f64), y(b[0] as f64)))
-            .collect();
-        svg.polyline(&track, "stroke:#1f77b4;stroke-width:1;stroke-opacity:0.4");
-        if let Some(b) = windows.sv_box(w, 0, slot).filter(|b| b[0].is_finite()) {
-            draw_box(
-                &mut svg,
-                b[0] as f64,
-                b[1] as f64,
-                b[2] as f64,
-                b[3] as f64,
-                "fill:#aec7e8;stroke:#1f77b4;stroke-width:1",
-            );
-        }
-    }
-    draw_box(
-        &mut svg,
-        0.0,
-        0.0,
-        windows.tv_length[w] as f64,
-        windows.tv_width[w] as f64,
-        "fill:#ffbb78;stroke:#333;stroke-width:1.5",
-    );
-    let hist: Vec<(f64, f64)> = history.iter().map(|p| (x(p.1), y(p.0))).collect();
-    svg.polyline(&hist, "stroke:#333;stroke-width:2");
-    let gt: Vec<(f64, f64)> = std::iter::once((0.0, 0.0))
-        .chain(truth.iter().copied())
-        .map(|p| (x(p.1), y(p.0)))
-        .collect();
-    svg.polyline(&gt, "stroke:#000;stroke-width:2.5;stroke-dasharray:6,4");
-    for (rank, m) in modes.iter().enumerate() {
-        let colour = MODE_COLOURS[rank % MODE_COLOURS.len()];
-        if let Some(covs) = &m.position_covariances {
-            for t in (4..m.positions.len()).step_by(5) {
-                let (a, b, angle) = sigma_ellipse(
-                    covs[t].sigma_long * sx,
-                    covs[t].sigma_lat * sy,
-                    -covs[t].rho,
-                );
-                svg.ellipse(
-                    x(m.positions[t].long),
-                    y(m.positions[t].lat),
-                    a,
-                    b,
-                    angle.to_degrees(),
-                    &format!("fill:{colour};fill-opacity:0.12;stroke:{colour};stroke-width:0.8"),
-                );
-            }
-        }
-        let pts: Vec<(f64, f64)> = std::iter::once((0.0, 0.0))
-            .chain(m.positions.iter().map(|p| (p.lat, p.long)))
-            .map(|p| (x(p.1), y(p.0)))
-            .collect();
-        let width = 1.0 + 3.0 * m.probability;
-        svg.polyline(&pts, &format!("stroke:{colour};stroke-width:{width:.2}"));
-        if let Some(&(px, py)) = pts.last() {
-            svg.text(
-                px + 4.0,
-                py + 4.0,
-                11.0,
-                "start",
-                &format!("{:.0}%", 100.0 * m.probability),
-            );
-        }
-    }
-    // Legend.
-    let ly = height - 30.0;
-    svg.line(margin, ly, margin + 30.0, ly, "stroke:#333;stroke-width:2");
-    svg.text(margin + 35.0, ly + 4.0, 11.0, "start", "observed 3 s");
-    svg.line(
-        margin + 140.0,
-        ly,
-        margin + 170.0,
-        ly,
-        "stroke:#000;stroke-width:2.5;stroke-dasharray:6,4",
-    );
-    svg.text(margin + 175.0, ly + 4.0, 11.0, "start", "ground truth 5 s");
-    svg.line(
-        margin + 300.0,
-        ly,
-        margin + 330.0,
-        ly,
-        "stroke:#d62728;stroke-width:3",
-    );
-    svg.text(
-        margin + 335.0,
-        ly + 4.0,
-        11.0,
-        "start",
-        "modes by probability (label %, 1-sigma ellipses at 1..5 s)",
-    );
-    let sx_tick = ticks(lo, hi, 8);
-    for t in sx_tick {
-        svg.text(x(t), y(right) + 16.0, 10.0, "middle", &format!("{t} m"));
-    }
-    svg.finish()
+/// Renders an SVG to PNG at its own size (text in the system's sans-serif font; without
+/// fonts on the machine the text is left out of the PNG, the SVG keeps it).
+pub(crate) fn svg_to_png(svg: &str) -> Result<Vec<u8>, String> {
+    use resvg::{tiny_skia, usvg};
+    let mut options = usvg::Options::default();
+    options.fontdb_mut().load_system_fonts();
+    let tree = usvg::Tree::from_str(svg, &options).map_err(|e| format!("not a valid SVG: {e}"))?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
+        .ok_or_else(|| format!("cannot render {}x{} pixels", size.width(), size.height()))?;
+    resvg::render(&tree, tiny_skia::Transform::identity(), &mut pixmap.as_mut());
+    pixmap.encode_png().map_err(|e| format!("cannot encode PNG: {e}"))
 }
 
 fn scenes(args: &SceneArgs) -> Result<(), String> {
-    let dataset = Dataset::load(&args.data).map_err(|e| e.to_string())?;
+    if !(0.0..=1.0).contains(&args.min_probability) {
+        return Err(format!(
+            "--min-probability {}: give a probability from 0 to 1",
+            args.min_probability
+        ));
+    }
+    match (&args.data, &args.format, &args.input) {
+        (Some(data), None, None) => dataset_scenes(args, data),
+        (None, Some(format), Some(input)) => recording_scenes(args, *format, input),
+        _ => Err("give either --data DIR or --format FORMAT INPUT --frame N".into()),
+    }
+}
+
+fn dataset_scenes(args: &SceneArgs, data: &Path) -> Result<(), String> {
+    let dataset = Dataset::load(data).map_err(|e| e.to_string())?;
     let test = &dataset.test;
     if test.is_empty() {
-        return Err(format!(
-            "{}: the test split holds no windows",
-            args.data.display()
-        ));
+        return Err(format!("{}: the test split holds no windows", data.display()));
     }
     let ckpt = load_for(&args.checkpoint, test)?;
     let chosen: Vec<usize> = match (args.index, args.count) {
@@ -456,30 +364,12 @@ fn scenes(args: &SceneArgs) -> Result<(), String> {
                 .collect()
         }
     };
-    let stream = mmntp_io::is_stream(&args.out);
-    if stream && chosen.len() > 1 {
-        return Err(format!(
-            "--out {}: standard output or a device takes one scene, not {}; give --index, \
-             --count 1, or a directory",
-            args.out.display(),
-            chosen.len()
-        ));
-    }
-    let single_file = chosen.len() == 1
-        && (stream
-            || args
-                .out
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("svg")));
-    if !single_file {
-        mmntp_io::create_dir(&args.out)
-            .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
-    }
+    let names: Vec<String> = chosen.iter().map(|w| format!("scene_{w}")).collect();
+    let paths = scene_paths(&args.out, &names)?;
     let preds = predict_windows(&ckpt, test, &chosen, 1)?;
     let name =
         crate::train::run_name(&args.checkpoint).unwrap_or_else(|| glue::model_name(&ckpt.config));
-    for (&w, p) in chosen.iter().zip(&preds) {
-        let prediction = glue::metrics_prediction(p, &ckpt.normalisation)?;
+    for ((&w, p), path) in chosen.iter().zip(&preds).zip(&paths) {
         let title = format!(
             "{name}: test window {w} (recording {}, track {}, frame {})",
             dataset
@@ -489,14 +379,98 @@ fn scenes(args: &SceneArgs) -> Result<(), String> {
             test.track_id[w],
             test.last_observed_frame[w]
         );
-        let svg = scene_svg(test, w, &prediction.modes, &title);
-        let path = if single_file {
-            args.out.clone()
-        } else {
-            args.out.join(format!("scene_{w}.svg"))
-        };
-        write_atomic(&path, svg.as_bytes())?;
-        eprintln!("wrote {}", path.display());
+        let view = scene::from_window(test, w, scene_modes(p, &ckpt)?, title);
+        write_figure(path, &scene::render(&view, args.min_probability), args.png)?;
+    }
+    Ok(())
+}
+
+/// Scenes of a recording at `--frame`: the model inputs of `mmntp predict`
+/// ([`windows_at`]), predicted by [`glue::Forecaster`], drawn on the recording's road.
+fn recording_scenes(args: &SceneArgs, format: InputFormat, input: &Path) -> Result<(), String> {
+    let frame = args.frame.ok_or("--format INPUT needs --frame N")?;
+    let ckpt = load_checkpoint(&args.checkpoint).map_err(|e| e.to_string())?;
+    let config = &ckpt.config;
+    if config.features != FEATURES {
+        return Err(format!(
+            "{}: the model takes {} features, the pipeline makes {FEATURES}",
+            args.checkpoint.display(),
+            config.features
+        ));
+    }
+    let read = read_one(format, input, args.recording.as_deref(), false)?;
+    let recording = &read.recording;
+    if let Some(v) = args.vehicle {
+        if recording.tracks.iter().all(|t| t.id != v) {
+            return Err(format!("{}: no vehicle {v}", input.display()));
+        }
+    }
+    let window = WindowConfig {
+        observed: config.obs_len,
+        ..WindowConfig::default()
+    };
+    let index = RecordingIndex::new(recording, window.step_rate).map_err(|e| e.to_string())?;
+    let dec = index.decimation;
+    if frame.rem_euclid(dec) != 0 {
+        return Err(format!(
+            "--frame {frame}: the model runs at 5 Hz, so the frame must be a multiple of {dec}"
+        ));
+    }
+    let windows = windows_at(&index, &window, frame, args.vehicle);
+    if windows.is_empty() {
+        return Err(format!(
+            "{}: no vehicle{} has {} s of history at frame {frame}",
+            input.display(),
+            args.vehicle.map_or(String::new(), |v| format!(" {v}")),
+            config.obs_len as f64 * glue::STEP_S
+        ));
+    }
+    let per = config.obs_len * FEATURES;
+    let flat: Vec<f32> = windows
+        .iter()
+        .flat_map(|w| w.features.iter().flatten().copied())
+        .collect();
+    let observations: Vec<glue::Observation<'_>> = windows
+        .iter()
+        .enumerate()
+        .map(|(i, w)| glue::Observation {
+            features: &flat[i * per..][..per],
+            last_displacement: w.last_displacement,
+            history: Some(&w.history),
+            recorded_velocity: w.recorded_velocity,
+        })
+        .collect();
+    let forecaster = glue::Forecaster::new(&ckpt, 1)
+        .map_err(|e| format!("{}: {e}", args.checkpoint.display()))?;
+    let predictions = forecaster.predict(&observations).map_err(|e| {
+        format!(
+            "{} on {} at frame {frame}: {e}",
+            args.checkpoint.display(),
+            read.path.display()
+        )
+    })?;
+    let names: Vec<String> = windows
+        .iter()
+        .map(|w| format!("scene_{frame}_v{}", w.track.id))
+        .collect();
+    let paths = scene_paths(&args.out, &names)?;
+    let name =
+        crate::train::run_name(&args.checkpoint).unwrap_or_else(|| glue::model_name(config));
+    for ((w, p), path) in windows.iter().zip(&predictions).zip(&paths) {
+        let title = format!(
+            "{name}: recording {}, vehicle {}, frame {frame}",
+            recording.name, w.track.id
+        );
+        let view = scene::from_recording(
+            recording,
+            w.track,
+            &w.rows,
+            dec,
+            config.pred_len,
+            scene_modes(p, &ckpt)?,
+            title,
+        );
+        write_figure(path, &scene::render(&view, args.min_probability), args.png)?;
     }
     Ok(())
 }
@@ -513,7 +487,13 @@ impl PlotArgs {
                 .map(|e| e.path())
                 .filter(|p| p.extension().is_none_or(|e| e != "svg"))
                 .collect(),
-            Figure::Scene(a) => vec![a.data.clone(), a.checkpoint.clone()],
+            Figure::Scene(a) => a
+                .data
+                .iter()
+                .chain(&a.input)
+                .chain([&a.checkpoint])
+                .cloned()
+                .collect(),
             Figure::Plan(a) => vec![a.plan.clone()],
         }
     }

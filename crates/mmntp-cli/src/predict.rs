@@ -333,7 +333,7 @@ struct ModeOut {
 /// time and the seconds after the last observation at which the first step of the new type
 /// starts (step `t` is at `(t + 1) * step_s`), by the per-step rule of
 /// [`mmntp_nn::ManoeuvreVector::steps_before_change`].
-fn change_time(
+pub(crate) fn change_time(
     config: &mmntp_nn::ModelConfig,
     v: &mmntp_nn::ManoeuvreVector,
     i: usize,

@@ -47,15 +47,20 @@ impl Svg {
 
     /// A polyline through finite points (non-finite ones are skipped).
     pub fn polyline(&mut self, points: &[(f64, f64)], style: &str) {
+        self.polyline_with(None, points, style);
+    }
+
+    fn polyline_with(&mut self, class: Option<&str>, points: &[(f64, f64)], style: &str) {
         let pts: Vec<String> = points
             .iter()
             .filter(|(x, y)| x.is_finite() && y.is_finite())
             .map(|(x, y)| format!("{x:.2},{y:.2}"))
             .collect();
+        let class = class.map_or(String::new(), |c| format!(r#"class="{c}" "#));
         if pts.len() >= 2 {
             let _ = writeln!(
                 self.body,
-                r#"<polyline points="{}" style="fill:none;{style}"/>"#,
+                r#"<polyline {class}points="{}" style="fill:none;{style}"/>"#,
                 pts.join(" ")
             );
         }
@@ -81,6 +86,46 @@ impl Svg {
         let _ = writeln!(
             self.body,
             r#"<text x="{x:.2}" y="{y:.2}" font-family="sans-serif" font-size="{size}" text-anchor="{anchor}">{}</text>"#,
+            escape(text)
+        );
+    }
+
+    /// [`Svg::rect`] with a `class` attribute (what tests and stylesheets select on).
+    pub fn rect_class(&mut self, class: &str, x: f64, y: f64, w: f64, h: f64, style: &str) {
+        let _ = writeln!(
+            self.body,
+            r#"<rect class="{class}" x="{x:.2}" y="{y:.2}" width="{w:.2}" height="{h:.2}" style="{style}"/>"#
+        );
+    }
+
+    /// [`Svg::polyline`] with a `class` attribute.
+    pub fn polyline_class(&mut self, class: &str, points: &[(f64, f64)], style: &str) {
+        self.polyline_with(Some(class), points, style);
+    }
+
+    /// [`Svg::ellipse`] with a `class` attribute.
+    #[allow(clippy::too_many_arguments)]
+    pub fn ellipse_class(
+        &mut self,
+        class: &str,
+        x: f64,
+        y: f64,
+        rx: f64,
+        ry: f64,
+        angle_deg: f64,
+        style: &str,
+    ) {
+        let _ = writeln!(
+            self.body,
+            r#"<ellipse class="{class}" cx="{x:.2}" cy="{y:.2}" rx="{rx:.2}" ry="{ry:.2}" transform="rotate({angle_deg:.2} {x:.2} {y:.2})" style="{style}"/>"#
+        );
+    }
+
+    /// [`Svg::text`] with a `class` attribute.
+    pub fn text_class(&mut self, class: &str, x: f64, y: f64, size: f64, anchor: &str, text: &str) {
+        let _ = writeln!(
+            self.body,
+            r#"<text class="{class}" x="{x:.2}" y="{y:.2}" font-family="sans-serif" font-size="{size}" text-anchor="{anchor}">{}</text>"#,
             escape(text)
         );
     }
