@@ -282,7 +282,10 @@ fn scene_paths(out: &Path, names: &[String]) -> Result<Vec<PathBuf>, String> {
         ));
     }
     let single_file = names.len() == 1
-        && (stream || out.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg")));
+        && (stream
+            || out
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("svg")));
     if single_file {
         return Ok(vec![out.to_path_buf()]);
     }
@@ -308,13 +311,32 @@ fn write_figure(path: &Path, svg: &str, png: bool) -> Result<(), String> {
 pub(crate) fn svg_to_png(svg: &str) -> Result<Vec<u8>, String> {
     use resvg::{tiny_skia, usvg};
     let mut options = usvg::Options::default();
-    options.fontdb_mut().load_system_fonts();
+    let fonts = options.fontdb_mut();
+    fonts.load_system_fonts();
+    // The SVGs ask for `sans-serif`, which fontdb maps to Arial: take DejaVu Sans or
+    // Liberation Sans where Arial is absent (most Linux machines).
+    let families: Vec<String> = fonts
+        .faces()
+        .flat_map(|f| f.families.iter().map(|(name, _)| name.clone()))
+        .collect();
+    if let Some(sans) = ["Arial", "DejaVu Sans", "Liberation Sans", "Noto Sans"]
+        .iter()
+        .find(|want| families.iter().any(|f| f == *want))
+    {
+        fonts.set_sans_serif_family(*sans);
+    }
     let tree = usvg::Tree::from_str(svg, &options).map_err(|e| format!("not a valid SVG: {e}"))?;
     let size = tree.size().to_int_size();
     let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
         .ok_or_else(|| format!("cannot render {}x{} pixels", size.width(), size.height()))?;
-    resvg::render(&tree, tiny_skia::Transform::identity(), &mut pixmap.as_mut());
-    pixmap.encode_png().map_err(|e| format!("cannot encode PNG: {e}"))
+    resvg::render(
+        &tree,
+        tiny_skia::Transform::identity(),
+        &mut pixmap.as_mut(),
+    );
+    pixmap
+        .encode_png()
+        .map_err(|e| format!("cannot encode PNG: {e}"))
 }
 
 fn scenes(args: &SceneArgs) -> Result<(), String> {
@@ -335,7 +357,10 @@ fn dataset_scenes(args: &SceneArgs, data: &Path) -> Result<(), String> {
     let dataset = Dataset::load(data).map_err(|e| e.to_string())?;
     let test = &dataset.test;
     if test.is_empty() {
-        return Err(format!("{}: the test split holds no windows", data.display()));
+        return Err(format!(
+            "{}: the test split holds no windows",
+            data.display()
+        ));
     }
     let ckpt = load_for(&args.checkpoint, test)?;
     let chosen: Vec<usize> = match (args.index, args.count) {
@@ -454,8 +479,7 @@ fn recording_scenes(args: &SceneArgs, format: InputFormat, input: &Path) -> Resu
         .map(|w| format!("scene_{frame}_v{}", w.track.id))
         .collect();
     let paths = scene_paths(&args.out, &names)?;
-    let name =
-        crate::train::run_name(&args.checkpoint).unwrap_or_else(|| glue::model_name(config));
+    let name = crate::train::run_name(&args.checkpoint).unwrap_or_else(|| glue::model_name(config));
     for ((w, p), path) in windows.iter().zip(&predictions).zip(&paths) {
         let title = format!(
             "{name}: recording {}, vehicle {}, frame {frame}",

@@ -83,7 +83,12 @@ fn manoeuvre_short(types: &[u8]) -> String {
 
 /// The scene of test window `w`: road bounds and the markings from the window's own lane
 /// features, the surrounding vehicles' boxes from the window.
-pub fn from_window(windows: &WindowSet, w: usize, modes: Vec<SceneMode>, title: String) -> SceneView {
+pub fn from_window(
+    windows: &WindowSet,
+    w: usize,
+    modes: Vec<SceneMode>,
+    title: String,
+) -> SceneView {
     let truth: Vec<(f64, f64)> = {
         let (mut lat, mut long) = (0.0, 0.0);
         windows
@@ -238,10 +243,22 @@ fn overlap(a: (f64, f64, f64, f64), b: (f64, f64, f64, f64)) -> bool {
 
 /// Places a `w x h` box as near `(x, y)` (its top-left corner) as possible, moving it down
 /// and up in steps of its height until it overlaps none of `placed`, inside `[top, bottom]`.
-fn place(placed: &[(f64, f64, f64, f64)], x: f64, y: f64, w: f64, h: f64, top: f64, bottom: f64) -> (f64, f64, f64, f64) {
+fn place(
+    placed: &[(f64, f64, f64, f64)],
+    x: f64,
+    y: f64,
+    w: f64,
+    h: f64,
+    top: f64,
+    bottom: f64,
+) -> (f64, f64, f64, f64) {
     let step = h + 2.0;
     for k in 0..200 {
-        let offset = if k % 2 == 0 { (k / 2) as f64 } else { -((k / 2 + 1) as f64) } * step;
+        let offset = if k % 2 == 0 {
+            (k / 2) as f64
+        } else {
+            -((k / 2 + 1) as f64)
+        } * step;
         let b = (x, (y + offset).clamp(top, (bottom - h).max(top)), w, h);
         if placed.iter().all(|&p| !overlap(p, b)) {
             return b;
@@ -299,7 +316,13 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
         "middle",
         "road frame of the target vehicle, travel to the right; lateral axis stretched 3x",
     );
-    svg.rect(x(lo), y(left), x(hi) - x(lo), road_h, "fill:#f2f2f2;stroke:none");
+    svg.rect(
+        x(lo),
+        y(left),
+        x(hi) - x(lo),
+        road_h,
+        "fill:#f2f2f2;stroke:none",
+    );
     for edge in [left, right] {
         svg.line(x(lo), y(edge), x(hi), y(edge), "stroke:#333;stroke-width:2");
     }
@@ -314,31 +337,83 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
     }
     // Axes: longitudinal metres under the road, lateral metres left of it.
     for t in ticks(lo, hi, 8) {
-        svg.line(x(t), y(right), x(t), y(right) + 4.0, "stroke:#333;stroke-width:1");
+        svg.line(
+            x(t),
+            y(right),
+            x(t),
+            y(right) + 4.0,
+            "stroke:#333;stroke-width:1",
+        );
         svg.text(x(t), y(right) + 16.0, 10.0, "middle", &format!("{t}"));
     }
     svg.text(x(hi), y(right) + 30.0, 10.0, "end", "longitudinal (m)");
-    svg.line(x(lo) - 6.0, y(left), x(lo) - 6.0, y(right), "stroke:#333;stroke-width:1");
+    svg.line(
+        x(lo) - 6.0,
+        y(left),
+        x(lo) - 6.0,
+        y(right),
+        "stroke:#333;stroke-width:1",
+    );
     for t in ticks(right, left, 4) {
-        svg.line(x(lo) - 10.0, y(t), x(lo) - 6.0, y(t), "stroke:#333;stroke-width:1");
+        svg.line(
+            x(lo) - 10.0,
+            y(t),
+            x(lo) - 6.0,
+            y(t),
+            "stroke:#333;stroke-width:1",
+        );
         svg.text(x(lo) - 12.0, y(t) + 3.5, 10.0, "end", &format!("{t}"));
     }
-    svg.text(12.0, y((left + right) / 2.0) - 6.0, 10.0, "start", "lateral");
+    svg.text(
+        12.0,
+        y((left + right) / 2.0) - 6.0,
+        10.0,
+        "start",
+        "lateral",
+    );
     svg.text(12.0, y((left + right) / 2.0) + 6.0, 10.0, "start", "(m)");
     let draw_box = |svg: &mut Svg, lat: f64, long: f64, len: f64, wid: f64, style: &str| {
-        svg.rect(x(long - len / 2.0), y(lat + wid / 2.0), len * sx, wid * sy, style);
+        svg.rect(
+            x(long - len / 2.0),
+            y(lat + wid / 2.0),
+            len * sx,
+            wid * sy,
+            style,
+        );
     };
     for v in &scene.vehicles {
         let track: Vec<(f64, f64)> = v.track.iter().map(|p| (x(p.1), y(p.0))).collect();
         svg.polyline(&track, "stroke:#1f77b4;stroke-width:1;stroke-opacity:0.4");
         if let Some((lat, long, len, wid)) = v.now {
-            draw_box(&mut svg, lat, long, len, wid, "fill:#aec7e8;stroke:#1f77b4;stroke-width:1");
+            draw_box(
+                &mut svg,
+                lat,
+                long,
+                len,
+                wid,
+                "fill:#aec7e8;stroke:#1f77b4;stroke-width:1",
+            );
         }
     }
     let (len, wid) = scene.target_size;
-    draw_box(&mut svg, 0.0, 0.0, len, wid, "fill:#ffbb78;stroke:#333;stroke-width:1.5");
+    draw_box(
+        &mut svg,
+        0.0,
+        0.0,
+        len,
+        wid,
+        "fill:#ffbb78;stroke:#333;stroke-width:1.5",
+    );
     let hist: Vec<(f64, f64)> = scene.history.iter().map(|p| (x(p.1), y(p.0))).collect();
     svg.polyline(&hist, "stroke:#333;stroke-width:2");
+    // Modes and truth are clipped to the road band (a wild mode would cover the legend).
+    svg.raw(&format!(
+        r#"<defs><clipPath id="road-band"><rect x="{:.2}" y="{:.2}" width="{:.2}" height="{:.2}"/></clipPath></defs><g clip-path="url(#road-band)">"#,
+        x(lo),
+        top - 20.0,
+        x(hi) - x(lo),
+        road_h + 40.0
+    ));
     // Ellipses first (all modes), then the mean paths, so no mode's spread hides a path.
     let per_second = (1.0 / scene.step_s).round().max(1.0) as usize;
     for &(rank, m) in &shown {
@@ -377,7 +452,11 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
             .map(|p| (x(p.1), y(p.0)))
             .collect();
         let stroke = 1.5 + 2.5 * m.probability;
-        svg.polyline_class("mode", &pts, &format!("stroke:{colour};stroke-width:{stroke:.2}"));
+        svg.polyline_class(
+            "mode",
+            &pts,
+            &format!("stroke:{colour};stroke-width:{stroke:.2}"),
+        );
         // Where the per-step manoeuvre changes: a marker on the path.
         for k in 1..m.step_manoeuvres.len().min(m.positions.len()) {
             if m.step_manoeuvres[k] != m.step_manoeuvres[k - 1] {
@@ -389,7 +468,13 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
                 );
             }
         }
-        if let Some(&end) = pts.last() {
+        // The label sits at the last point inside the band.
+        let band = (top - 20.0, top + road_h + 20.0);
+        let inside = pts
+            .iter()
+            .rev()
+            .find(|p| p.1 >= band.0 && p.1 <= band.1 && p.0 >= x(lo) && p.0 <= x(hi));
+        if let Some(&end) = inside.or(pts.first()) {
             ends.push((rank, m, end));
         }
     }
@@ -399,7 +484,12 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
         .map(|p| (x(p.1), y(p.0)))
         .collect();
     svg.polyline(&gt, "stroke:white;stroke-width:5;stroke-opacity:0.8");
-    svg.polyline_class("truth", &gt, "stroke:#000;stroke-width:2.5;stroke-dasharray:6,4");
+    svg.polyline_class(
+        "truth",
+        &gt,
+        "stroke:#000;stroke-width:2.5;stroke-dasharray:6,4",
+    );
+    svg.raw("</g>");
     // Probability labels at the path ends, moved apart so none prints over another.
     let mut placed: Vec<(f64, f64, f64, f64)> = Vec::new();
     let size = 11.0;
@@ -412,10 +502,24 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
             manoeuvre_short(&m.types)
         );
         let (w, h) = (text_width(&label, size) + 6.0, size + 4.0);
-        let b = place(&placed, ex + 6.0, ey - h / 2.0, w, h, top - 20.0, top + road_h + 20.0);
+        let b = place(
+            &placed,
+            ex + 6.0,
+            ey - h / 2.0,
+            w,
+            h,
+            top - 20.0,
+            top + road_h + 20.0,
+        );
         placed.push(b);
         if (b.1 + h / 2.0 - ey).abs() > 1.0 || (b.0 - ex - 6.0).abs() > 1.0 {
-            svg.line(ex, ey, b.0, b.1 + h / 2.0, &format!("stroke:{colour};stroke-width:1"));
+            svg.line(
+                ex,
+                ey,
+                b.0,
+                b.1 + h / 2.0,
+                &format!("stroke:{colour};stroke-width:1"),
+            );
         }
         svg.rect_class(
             "label-box",
@@ -432,7 +536,13 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
     let lx = margin;
     svg.line(lx, ly, lx + 30.0, ly, "stroke:#333;stroke-width:2");
     svg.text(lx + 35.0, ly + 4.0, 11.0, "start", "observed 3 s");
-    svg.line(lx + 130.0, ly, lx + 160.0, ly, "stroke:#000;stroke-width:2.5;stroke-dasharray:6,4");
+    svg.line(
+        lx + 130.0,
+        ly,
+        lx + 160.0,
+        ly,
+        "stroke:#000;stroke-width:2.5;stroke-dasharray:6,4",
+    );
     svg.text(lx + 165.0, ly + 4.0, 11.0, "start", "ground truth");
     svg.text(
         lx + 260.0,
@@ -444,7 +554,13 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
     for &(rank, m) in &shown {
         ly += 18.0;
         let colour = MODE_COLOURS[rank % MODE_COLOURS.len()];
-        svg.line(lx, ly, lx + 30.0, ly, &format!("stroke:{colour};stroke-width:3"));
+        svg.line(
+            lx,
+            ly,
+            lx + 30.0,
+            ly,
+            &format!("stroke:{colour};stroke-width:3"),
+        );
         let changes: Vec<String> = m
             .change_times_s
             .iter()
@@ -537,7 +653,10 @@ mod tests {
 
     #[test]
     fn modes_below_the_threshold_are_hidden_and_counted() {
-        let svg = render(&view(vec![mode(0.7, 3.5), mode(0.2, 0.0), mode(0.1, -3.5)]), 0.15);
+        let svg = render(
+            &view(vec![mode(0.7, 3.5), mode(0.2, 0.0), mode(0.1, -3.5)]),
+            0.15,
+        );
         assert_eq!(svg.matches(r#"class="mode""#).count(), 2);
         assert!(svg.contains("1 mode(s) below p = 15.0% hidden"));
         assert!(svg.contains("p = 70.0%, manoeuvre vector [LK &gt; RLC &gt; RLC &gt; RLC], change times [1.4 s, none, none]"));

@@ -130,6 +130,11 @@ impl Svg {
         );
     }
 
+    /// Raw markup (groups, clip paths), written as given.
+    pub fn raw(&mut self, markup: &str) {
+        let _ = writeln!(self.body, "{markup}");
+    }
+
     pub fn finish(self) -> String {
         format!(
             "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n{}</svg>\n",

@@ -691,5 +691,8 @@ fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
         checked += 1;
     }
     assert!(checked >= 3, "{checked} windows checked");
-    assert!(offset > 0.5, "the prior moved no position by more than {offset} m");
+    assert!(
+        offset > 0.5,
+        "the prior moved no position by more than {offset} m"
+    );
 }

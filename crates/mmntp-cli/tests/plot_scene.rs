@@ -105,12 +105,20 @@ fn check_scene(text: &str, expected_modes: usize) -> Vec<String> {
     let boxes: Vec<(f64, f64, f64, f64)> = nodes
         .iter()
         .filter(|n| class(n, "label-box"))
-        .map(|n| (num(*n, "x"), num(*n, "y"), num(*n, "width"), num(*n, "height")))
+        .map(|n| {
+            (
+                num(*n, "x"),
+                num(*n, "y"),
+                num(*n, "width"),
+                num(*n, "height"),
+            )
+        })
         .collect();
     assert_eq!(boxes.len(), expected_modes);
     for (i, a) in boxes.iter().enumerate() {
         for b in &boxes[i + 1..] {
-            let apart = a.0 + a.2 <= b.0 || b.0 + b.2 <= a.0 || a.1 + a.3 <= b.1 || b.1 + b.3 <= a.1;
+            let apart =
+                a.0 + a.2 <= b.0 || b.0 + b.2 <= a.0 || a.1 + a.3 <= b.1 || b.1 + b.3 <= a.1;
             assert!(apart, "label boxes {a:?} and {b:?} overlap");
         }
     }
@@ -238,12 +246,16 @@ fn a_recording_scene_matches_predict_and_the_recorded_road() {
     let dashed = doc
         .descendants()
         .filter(|n| n.has_tag_name("line"))
-        .filter(|n| n.attribute("style").is_some_and(|s| s.contains("stroke-dasharray:8,8")))
+        .filter(|n| {
+            n.attribute("style")
+                .is_some_and(|s| s.contains("stroke-dasharray:8,8"))
+        })
         .count();
     assert_eq!(dashed, f.recording.markings(track.direction).len() - 2);
     // The PNG beside it decodes to the SVG's size.
-    let png = resvg::tiny_skia::Pixmap::decode_png(&std::fs::read(svg.with_extension("png")).unwrap())
-        .expect("a PNG");
+    let png =
+        resvg::tiny_skia::Pixmap::decode_png(&std::fs::read(svg.with_extension("png")).unwrap())
+            .expect("a PNG");
     let root = doc.root_element();
     assert_eq!(png.width() as f64, num(root, "width").round());
     assert_eq!(png.height() as f64, num(root, "height").round());
