@@ -472,8 +472,9 @@ fn plots_are_svg_files() {
     assert_eq!(files.len(), 2);
     for file in files {
         let text = parse_svg(&file.unwrap().path());
-        // Three modes with ellipses at 1..5 s, the TV box and the probabilities.
-        assert_eq!(text.matches("<ellipse").count(), 15);
+        // Three modes with 1- and 2-sigma ellipses at 1..5 s, the TV box and the probabilities.
+        assert_eq!(text.matches(r#"<ellipse class="sigma1""#).count(), 15);
+        assert_eq!(text.matches(r#"<ellipse class="sigma2""#).count(), 15);
         assert!(text.contains('%'));
     }
     let one = f.root.join("one.svg");
