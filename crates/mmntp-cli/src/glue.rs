@@ -303,6 +303,31 @@ impl Forecaster {
         Ok(out)
     }
 
+    /// The predictions of the vehicles observed at one frame of a recording
+    /// ([`mmntp_data::at_frame::windows_at`]: what `predict` and `plot scene` feed the model),
+    /// prediction `i` of `windows[i]`.
+    pub fn predict_at_frame(
+        &self,
+        windows: &[mmntp_data::at_frame::ObservedWindow<'_>],
+    ) -> Result<Vec<mmntp_nn::Prediction>, mmntp_nn::NnError> {
+        let flat: Vec<f32> = windows
+            .iter()
+            .flat_map(|w| w.features.iter().flatten().copied())
+            .collect();
+        let per = flat.len() / windows.len().max(1);
+        let observations: Vec<Observation<'_>> = windows
+            .iter()
+            .enumerate()
+            .map(|(i, w)| Observation {
+                features: &flat[i * per..][..per],
+                last_displacement: w.last_displacement,
+                history: Some(&w.history),
+                recorded_velocity: w.recorded_velocity,
+            })
+            .collect();
+        self.predict(&observations)
+    }
+
     /// The predictions of dataset windows `indices` ([`observation`]).
     pub fn predict_windows(
         &self,

@@ -450,24 +450,9 @@ fn recording_scenes(args: &SceneArgs, format: InputFormat, input: &Path) -> Resu
             config.obs_len as f64 * glue::STEP_S
         ));
     }
-    let per = config.obs_len * FEATURES;
-    let flat: Vec<f32> = windows
-        .iter()
-        .flat_map(|w| w.features.iter().flatten().copied())
-        .collect();
-    let observations: Vec<glue::Observation<'_>> = windows
-        .iter()
-        .enumerate()
-        .map(|(i, w)| glue::Observation {
-            features: &flat[i * per..][..per],
-            last_displacement: w.last_displacement,
-            history: Some(&w.history),
-            recorded_velocity: w.recorded_velocity,
-        })
-        .collect();
     let forecaster = glue::Forecaster::new(&ckpt, 1)
         .map_err(|e| format!("{}: {e}", args.checkpoint.display()))?;
-    let predictions = forecaster.predict(&observations).map_err(|e| {
+    let predictions = forecaster.predict_at_frame(&windows).map_err(|e| {
         format!(
             "{} on {} at frame {frame}: {e}",
             args.checkpoint.display(),

@@ -529,24 +529,11 @@ pub fn predict_recording(
     {
         return Err(format!("vehicle {id} has no step at frame {frame}"));
     }
-    let per = config.obs_len * FEATURES;
-    let mut flat = Vec::with_capacity(targets.len() * per);
-    let mut meta = Vec::with_capacity(targets.len());
-    for w in &windows {
-        for features in &w.features {
-            flat.extend_from_slice(features);
-        }
-        let s = *w.rows.last().expect("a window observes at least one step");
-        meta.push((w.track, w.track.centre(s), w.rows.clone()));
-    }
-    let observations: Vec<glue::Observation<'_>> = windows
+    let meta: Vec<_> = windows
         .iter()
-        .enumerate()
-        .map(|(i, w)| glue::Observation {
-            features: &flat[i * per..][..per],
-            last_displacement: w.last_displacement,
-            history: Some(&w.history),
-            recorded_velocity: w.recorded_velocity,
+        .map(|w| {
+            let s = *w.rows.last().expect("a window observes at least one step");
+            (w.track, w.track.centre(s), w.rows.clone())
         })
         .collect();
     let forecaster = glue::Forecaster::new(checkpoint, args.threads())
@@ -555,7 +542,7 @@ pub fn predict_recording(
     // the prior), reported on stderr.
     let started = std::time::Instant::now();
     // Sample k is target k: a failure names the checkpoint, the recording and the vehicle.
-    let predictions = forecaster.predict(&observations).map_err(|e| {
+    let predictions = forecaster.predict_at_frame(&windows).map_err(|e| {
         let at = format!(
             "{} on {} at frame {frame}",
             args.checkpoint_path().display(),

@@ -566,6 +566,20 @@ fn proximity_distances_are_normalised_proximities_of_the_gaps() {
     );
 }
 
+/// A linear baseline fitted on the other dataset's training split (no validation windows).
+fn fitted_baseline() -> mmntp_metrics::LinearBaseline {
+    let train = &fixture().other.train;
+    mmntp_metrics::LinearBaseline::fit(
+        glue::linear_layout(train),
+        &[1.0],
+        train.len(),
+        |w| glue::linear_sample(train, w),
+        0,
+        |_| unreachable!("no validation windows"),
+    )
+    .unwrap()
+}
+
 /// `prior = "linear"`: every predicted position is the network's plus the linear baseline's
 /// position less `(t + 1)` anchors, and the trainer's targets are the true displacements less
 /// the baseline's per-step displacement plus the anchor. Checked against the same weights
@@ -575,16 +589,7 @@ fn proximity_distances_are_normalised_proximities_of_the_gaps() {
 #[test]
 fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
     let f = fixture();
-    let train = &f.other.train;
-    let baseline = mmntp_metrics::LinearBaseline::fit(
-        glue::linear_layout(train),
-        &[1.0],
-        train.len(),
-        |w| glue::linear_sample(train, w),
-        0,
-        |_| unreachable!("no validation windows"),
-    )
-    .unwrap();
+    let baseline = fitted_baseline();
     let base_config = mmntp_nn::ModelConfig {
         anchor: mmntp_nn::Anchor::Velocity,
         ..f.ckpt.config.clone()
@@ -703,16 +708,7 @@ fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
 #[test]
 fn a_linear_prior_model_whose_heads_output_zero_predicts_the_baseline() {
     let f = fixture();
-    let train = &f.other.train;
-    let baseline = mmntp_metrics::LinearBaseline::fit(
-        glue::linear_layout(train),
-        &[1.0],
-        train.len(),
-        |w| glue::linear_sample(train, w),
-        0,
-        |_| unreachable!("no validation windows"),
-    )
-    .unwrap();
+    let baseline = fitted_baseline();
     let config = mmntp_nn::ModelConfig {
         traj_nll: mmntp_nn::TrajNll::Position,
         cv_residual: true,
@@ -771,16 +767,7 @@ fn a_linear_prior_model_whose_heads_output_zero_predicts_the_baseline() {
 #[test]
 fn a_windows_file_needs_histories_for_a_linear_prior() {
     let f = fixture();
-    let train = &f.other.train;
-    let baseline = mmntp_metrics::LinearBaseline::fit(
-        glue::linear_layout(train),
-        &[1.0],
-        train.len(),
-        |w| glue::linear_sample(train, w),
-        0,
-        |_| unreachable!("no validation windows"),
-    )
-    .unwrap();
+    let baseline = fitted_baseline();
     let config = mmntp_nn::ModelConfig {
         prior: mmntp_nn::Prior::Linear,
         ..f.ckpt.config.clone()
