@@ -7,9 +7,9 @@
 //!   Where that interpreter can import `torch` (a venv of its own, say), its site-packages
 //!   are added to the venv by a `.pth` file, so the PyTorch tests run; otherwise they skip.
 //! - The wheel is a dev build (`maturin build --profile dev`, every dependency optimised, line
-//!   tables only, see `python/Cargo.toml`) in the workspace's `target/`, so the registry crates
-//!   `cargo test` already built with the same settings are reused; the mmntp crates are built
-//!   again for the python workspace. A release build of the extension takes several minutes more.
+//!   tables only, see `python/Cargo.toml`) in the workspace's `target/`; the python workspace
+//!   builds its own copies of the crates (the wheel took 449 s here after a main-workspace
+//!   change, 17 Dec 2026, the 2-core Xeon under load). A release build takes several minutes more.
 //! - The tests drive the `mmntp` binary of `cargo test` (`target/debug/mmntp`).
 
 use std::path::{Path, PathBuf};
