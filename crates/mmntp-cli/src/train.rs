@@ -82,7 +82,8 @@ metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.
                \"normalised_squared\": squared error on the normalised times),
              traj_reduction (\"sum\" over the 25 steps, the paper's eq. 3 | \"mean\", the
                reference's), mtp_winner (\"metres\": L1 of the final position in metres, eq. 8 |
-               \"normalised\": on the normalised sums), change_time_decoding (\"reference\": a
+               \"normalised\": on the normalised sums | \"reference\": L1 of the last step's
+               normalised displacement, TrajPred's), change_time_decoding (\"reference\": a
                predicted tau < 0 is 0, U_(i+1) for the whole period | \"no_change\": U_i)
   [training] epochs, batch_size, lr, warmup_steps, patience, seed, threads,
              skip_validation_epochs (the first E epochs are not validated),
@@ -289,6 +290,7 @@ const TRAJ_REDUCTIONS: Choices<TrajReduction> =
 const MTP_WINNERS: Choices<MtpWinner> = &[
     ("metres", MtpWinner::Metres),
     ("normalised", MtpWinner::Normalised),
+    ("reference", MtpWinner::Reference),
 ];
 const DECODINGS: Choices<ChangeTimeDecoding> = &[
     ("reference", ChangeTimeDecoding::Reference),

@@ -228,8 +228,12 @@ def training_loss(model, batch):
     if cfg["variant"] == "mtp":
         g = heads[:, :, :K]  # mode k = head k
         truth, ends = y.sum(1), g[..., :2].sum(1)  # B, 2 and B, K, 2
-        scale = torch.tensor(batch["target_range"] if cfg.get("mtp_winner", "normalised") == "metres" else [1.0, 1.0])
-        winners = ((ends - truth[:, None]).abs() * scale).sum(-1).argmin(1)
+        rule = cfg.get("mtp_winner", "normalised")
+        if rule == "reference":  # TrajPred's DMTP: L1 of the last step's displacement
+            winners = (g[:, -1, :, :2] - y[:, -1, None]).abs().sum(-1).argmin(1)
+        else:
+            scale = torch.tensor(batch["target_range"] if rule == "metres" else [1.0, 1.0])
+            winners = ((ends - truth[:, None]).abs() * scale).sum(-1).argmin(1)
         traj = reduce_steps(cfg, bivariate_nll(g[torch.arange(B), :, winners], y))
         man = ce(mo[:, :K], winners)
         return traj.item(), man.item()

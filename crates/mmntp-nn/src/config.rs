@@ -148,6 +148,10 @@ pub enum MtpWinner {
     /// displacement sums, each channel divided by its range, so the lateral axis counts
     /// about ten times more than in metres.
     Normalised,
+    /// The reference code's rule (TrajPred, `TPMs/DMTP/functions.py`): the L1 distance of the
+    /// last step's predicted displacement to the true last displacement, in normalised units
+    /// (the final step's velocity, not where the vehicle ends up).
+    Reference,
 }
 
 impl MtpWinner {

@@ -300,28 +300,75 @@ pub fn mmp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     }
 }
 
+/// What [`mtp_winners`] compares.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum WinnerDistance {
+    /// The final position, with `scale[0] |dx| + scale[1] |dy|` (the target ranges for metres,
+    /// ones for normalised units).
+    FinalPosition { scale: [f32; 2] },
+    /// The last step's displacement, `|dx| + |dy|` in normalised units (the reference's rule).
+    LastDisplacement,
+}
+
+impl WinnerDistance {
+    /// The distance of `rule` for a batch whose targets span `target_range` (m).
+    pub fn of(rule: MtpWinner, target_range: [f32; 2]) -> Self {
+        match rule {
+            // Normalised sums differ from metres by the channel's range (the minima cancel
+            // in the difference of two sums over the same steps).
+            MtpWinner::Metres => Self::FinalPosition {
+                scale: target_range,
+            },
+            MtpWinner::Normalised => Self::FinalPosition { scale: [1.0, 1.0] },
+            MtpWinner::Reference => Self::LastDisplacement,
+        }
+    }
+}
+
 /// The MTP winners `n*` of a batch: `gaussians` is `[B, T, N, 5]` (means first), `targets`
-/// `[B, T, 2]`, both normalised; the final position is the sum of the mean displacements
-/// (`summed`) or the last step's mean (the `position` form); the distance is
-/// `scale[0] |dx| + scale[1] |dy|` (the target ranges for metres, ones for normalised units).
+/// `[B, T, 2]` displacements, both normalised. The means are per-step displacements
+/// (`summed`: the final position is their sum) or positions (the `position` form: the final
+/// position is the last step's mean, the last displacement the difference of the last two).
 #[allow(clippy::needless_range_loop)]
 pub fn mtp_winners(
     gaussians: &[f32],
     targets: &[f32],
     [b, tp, n]: [usize; 3],
     summed: bool,
-    scale: [f32; 2],
+    distance: WinnerDistance,
 ) -> Vec<usize> {
     let (g, y) = (gaussians, targets);
+    let mean = |i: usize, t: usize, m: usize, ch: usize| g[((i * tp + t) * n + m) * 5 + ch];
     (0..b)
         .map(|i| {
+            let last = tp - 1;
+            if distance == WinnerDistance::LastDisplacement {
+                let dist: Vec<f32> = (0..n)
+                    .map(|m| {
+                        (0..2)
+                            .map(|ch| {
+                                let step = if summed || last == 0 {
+                                    mean(i, last, m, ch)
+                                } else {
+                                    mean(i, last, m, ch) - mean(i, last - 1, m, ch)
+                                };
+                                (step - y[(i * tp + last) * 2 + ch]).abs()
+                            })
+                            .sum()
+                    })
+                    .collect();
+                return argmin(&dist);
+            }
+            let WinnerDistance::FinalPosition { scale } = distance else {
+                unreachable!("the other distance returned above")
+            };
             let mut truth = [0.0f32; 2];
             let mut ends = vec![[0.0f32; 2]; n];
             for t in 0..tp {
                 for ch in 0..2 {
                     truth[ch] += y[(i * tp + t) * 2 + ch];
                     for (m, end) in ends.iter_mut().enumerate() {
-                        let v = g[((i * tp + t) * n + m) * 5 + ch];
+                        let v = mean(i, t, m, ch);
                         if summed {
                             end[ch] += v;
                         } else {
@@ -355,13 +402,8 @@ pub fn mtp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
     let gauss = trajectory_gaussians(c, &raw, &batch.decoder_inputs);
     let summed = c.traj_nll == TrajNll::Paper;
     let (g, y) = (gauss.data(), batch.targets.data());
-    // Normalised sums differ from metres by the channel's range (the minima cancel in the
-    // difference of two sums over the same steps).
-    let scale = match c.mtp_winner {
-        MtpWinner::Metres => batch.target_range,
-        MtpWinner::Normalised => [1.0, 1.0],
-    };
-    let winners = mtp_winners(g, y, [b, tp, n], summed, scale);
+    let distance = WinnerDistance::of(c.mtp_winner, batch.target_range);
+    let winners = mtp_winners(g, y, [b, tp, n], summed, distance);
     let per_step: Vec<usize> = winners
         .iter()
         .flat_map(|&w| std::iter::repeat_n(w, tp))
@@ -489,7 +531,54 @@ mod tests {
         // in normalised units 0.3 against 0.1, mode 1.
         let g = [0.3, 0.0, 1.0, 1.0, 0.0, 0.0, 0.1, 1.0, 1.0, 0.0];
         let y = [0.0, 0.0];
-        assert_eq!(mtp_winners(&g, &y, [1, 1, 2], true, [1.0, 10.0]), vec![0]);
-        assert_eq!(mtp_winners(&g, &y, [1, 1, 2], true, [1.0, 1.0]), vec![1]);
+        let metres = WinnerDistance::FinalPosition { scale: [1.0, 10.0] };
+        let normalised = WinnerDistance::FinalPosition { scale: [1.0, 1.0] };
+        assert_eq!(mtp_winners(&g, &y, [1, 1, 2], true, metres), vec![0]);
+        assert_eq!(mtp_winners(&g, &y, [1, 1, 2], true, normalised), vec![1]);
+    }
+
+    #[test]
+    fn the_reference_mtp_winner_is_the_closest_last_displacement() {
+        // One sample, three steps, two modes; the truth moves (0, 1) per step (normalised),
+        // so it ends at (0, 3) with a last displacement of (0, 1). Mode 0 ends exactly at
+        // (0, 3) but its last step moves 0.5; mode 1 ends 1.0 short and its last step moves 1.
+        let y = [0.0, 1.0, 0.0, 1.0, 0.0, 1.0];
+        // [T, N, 5] means as given, sigmas 1, rho 0.
+        let gaussians = |means: [[[f32; 2]; 2]; 3]| -> Vec<f32> {
+            means
+                .iter()
+                .flat_map(|modes| modes.iter().flat_map(|m| [m[0], m[1], 1.0, 1.0, 0.0]))
+                .collect()
+        };
+        // The `position` form: means are positions.
+        let positions = gaussians([
+            [[0.0, 1.0], [0.0, 0.5]],
+            [[0.0, 2.5], [0.0, 1.0]],
+            [[0.0, 3.0], [0.0, 2.0]],
+        ]);
+        // The displacement form: the same motion as per-step displacements.
+        let displacements = gaussians([
+            [[0.0, 1.0], [0.0, 0.5]],
+            [[0.0, 1.5], [0.0, 0.5]],
+            [[0.0, 0.5], [0.0, 1.0]],
+        ]);
+        let final_position = WinnerDistance::FinalPosition { scale: [1.0, 1.0] };
+        for (g, summed) in [(&positions, false), (&displacements, true)] {
+            let winner = |d| mtp_winners(g, &y, [1, 3, 2], summed, d);
+            assert_eq!(winner(final_position), vec![0], "summed {summed}");
+            assert_eq!(
+                winner(WinnerDistance::LastDisplacement),
+                vec![1],
+                "summed {summed}"
+            );
+        }
+        assert_eq!(
+            WinnerDistance::of(MtpWinner::Reference, [2.0, 30.0]),
+            WinnerDistance::LastDisplacement
+        );
+        assert_eq!(
+            WinnerDistance::of(MtpWinner::Metres, [2.0, 30.0]),
+            WinnerDistance::FinalPosition { scale: [2.0, 30.0] }
+        );
     }
 }

@@ -285,6 +285,11 @@ fn training_losses_match_pytorch() {
             traj_reduction: TrajReduction::Mean,
             ..base.clone()
         },
+        ModelConfig {
+            variant: Variant::Mtp,
+            mtp_winner: MtpWinner::Reference,
+            ..base.clone()
+        },
     ];
     let norm = Normalisation {
         target_min: [-0.4, 0.2],
