@@ -14,6 +14,9 @@ pub enum SplitArg {
     CsLstm,
     /// All tracks pooled, shuffled with --seed and cut 70/10/20 (the reference code's split).
     Tracks,
+    /// The paper's exiD protocol by recording: 39, 53, 61 and 78 test; 40-52, 54-60, 62-72
+    /// and 79-92 train and val (tracks shuffled with --seed, 90/10); other recordings refused.
+    Exid,
 }
 
 impl SplitArg {
@@ -21,6 +24,7 @@ impl SplitArg {
         match self {
             SplitArg::CsLstm => SplitMethod::CsLstm,
             SplitArg::Tracks => SplitMethod::Tracks,
+            SplitArg::Exid => SplitMethod::Exid,
         }
     }
 }
@@ -28,8 +32,9 @@ impl SplitArg {
 /// The split when none is named: the paper's (CS-LSTM) for highD and NGSIM, whose
 /// recordings are long and whose vehicle ids count up in time; shuffled tracks for CommonRoad
 /// (each scenario is a few seconds cut from a recording, with its own ids, so an id range
-/// within it is no time range) and exiD (the paper splits exiD by recording and scenario, a
-/// protocol not implemented here; see docs/PROTOCOL.md).
+/// within it is no time range) and exiD: the paper's exiD split by recording
+/// ([`SplitMethod::Exid`], `--split exid`) refuses every recording outside its lists, so it
+/// is asked for by name (see docs/PROTOCOL.md).
 pub fn default_split(format: Format) -> SplitMethod {
     match format {
         Format::Highd | Format::Ngsim => SplitMethod::CsLstm,

@@ -23,7 +23,7 @@ use crate::error::DataError;
 use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::{LK, MANOEUVRES};
 use crate::recording::Recording;
-use crate::split::{balance_by, split_tracks, Split, SplitConfig, Statistics};
+use crate::split::{balance_by, split_tracks, Split, SplitConfig, SplitRecording, Statistics};
 use crate::store::{NormalisedInputs, StoredSplit, SvTracks};
 use crate::windows::{
     track_labels, track_samples, track_windows, windows_from_samples, WindowConfig, WindowSet,
@@ -257,7 +257,14 @@ pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Datas
         .iter()
         .map(|r| r.tracks.iter().map(|t| t.id).max().unwrap_or(0))
         .collect();
-    let assignment = split_tracks(&keys, |r| largest[r as usize], &config.split);
+    let assignment = split_tracks(
+        &keys,
+        |r| SplitRecording {
+            name: &recordings[r as usize].name,
+            largest_id: largest[r as usize],
+        },
+        &config.split,
+    )?;
     // Per vehicle, the window numbers kept (ascending).
     let mut kept: Vec<Vec<usize>> = vec![Vec::new(); vehicles.len()];
     for split in Split::ALL {

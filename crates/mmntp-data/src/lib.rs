@@ -47,7 +47,7 @@ pub use ngsim::{
 pub use npz::export_npz;
 pub use recording::{DrivingDirection, Neighbour, Recording, SourceFormat, Track, VehicleClass};
 pub use source::{FileFrame, Format, ReadOptions, SourceRecording, Unit};
-pub use split::{Split, SplitConfig, SplitMethod, Statistics};
+pub use split::{Split, SplitConfig, SplitMethod, SplitRecording, Statistics};
 pub use stream::{prepare_into, DatasetBuilder, DatasetPlan, DatasetWriter};
 pub use synthetic::{simulate, write_synthetic, SimulationConfig};
 pub use windows::{WindowConfig, WindowSet};

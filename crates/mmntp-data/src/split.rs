@@ -45,16 +45,32 @@ pub enum SplitMethod {
     /// rest to test (fractions normalised to sum 1). Ids count up in order of appearance,
     /// so this is roughly a chronological split of each recording; no seed is involved.
     CsLstm,
+    /// The paper's exiD protocol, by recording (the reference's
+    /// `config/datasets/exid_{train,test}.yaml`, the four locations with a single-lane
+    /// merge): recordings [`EXID_TEST`] are the test set; [`EXID_TRAIN_VAL`] are train and
+    /// val, their tracks shuffled with the seed and cut 90/10 as the reference's
+    /// `train: 0.9, val: 0.1`. Any other recording (exiD 00-38 and 73-77 have no such merge)
+    /// is refused. A recording is known by its name, exiD's two-digit `recordingId`.
+    Exid,
 }
 
+/// The test recordings of [`SplitMethod::Exid`], one per merge location.
+pub const EXID_TEST: [u32; 4] = [39, 53, 61, 78];
+/// The train and val recordings of [`SplitMethod::Exid`] (recording 39's location less 39,
+/// and so on; the reference notes that recording 39 "has been deleted" from training).
+pub const EXID_TRAIN_VAL: [std::ops::RangeInclusive<u32>; 4] = [40..=52, 54..=60, 62..=72, 79..=92];
+/// The share of the train-and-val tracks that [`SplitMethod::Exid`] puts in train.
+pub const EXID_TRAIN_SHARE: f64 = 0.9;
+
 impl SplitMethod {
-    pub const ALL: [SplitMethod; 2] = [SplitMethod::Tracks, SplitMethod::CsLstm];
+    pub const ALL: [SplitMethod; 3] = [SplitMethod::Tracks, SplitMethod::CsLstm, SplitMethod::Exid];
 
     /// The name on the command line and in `meta.json` (`tracks`, `cs-lstm`).
     pub fn name(self) -> &'static str {
         match self {
             SplitMethod::Tracks => "tracks",
             SplitMethod::CsLstm => "cs-lstm",
+            SplitMethod::Exid => "exid",
         }
     }
 }
@@ -104,17 +120,28 @@ impl SplitConfig {
     }
 }
 
+/// What [`split_tracks`] needs to know of a recording.
+#[derive(Debug, Clone, Copy)]
+pub struct SplitRecording<'a> {
+    /// The recording's name ([`crate::Recording::name`]), read by [`SplitMethod::Exid`].
+    pub name: &'a str,
+    /// Its largest vehicle id (every vehicle of it, also those too short for a window), read
+    /// by [`SplitMethod::CsLstm`].
+    pub largest_id: u32,
+}
+
 /// Assigns each of `tracks` (the `(recording, track id)` keys, in any order) to a split by
-/// `config.method`; `largest_id(r)` is the largest vehicle id of recording `r` (every
-/// vehicle of it, also those too short for a window), which only [`SplitMethod::CsLstm`]
-/// reads. Returns one split per key, in the order given.
-pub fn split_tracks(
+/// `config.method`; `recording(r)` describes recording `r`. Returns one split per key, in
+/// the order given; [`SplitMethod::Exid`] refuses a recording outside its lists.
+pub fn split_tracks<'a>(
     tracks: &[(u32, u32)],
-    largest_id: impl Fn(u32) -> u32,
+    recording: impl Fn(u32) -> SplitRecording<'a>,
     config: &SplitConfig,
-) -> Vec<Split> {
-    match config.method {
+) -> Result<Vec<Split>, DataError> {
+    let largest_id = |r: u32| recording(r).largest_id;
+    Ok(match config.method {
         SplitMethod::Tracks => split_shuffled(tracks, config),
+        SplitMethod::Exid => split_exid(tracks, |r| recording(r).name, config.seed)?,
         SplitMethod::CsLstm => {
             let total = config.train + config.val + config.test;
             let (train, val) = (config.train / total, config.val / total);
@@ -135,7 +162,58 @@ pub fn split_tracks(
                 })
                 .collect()
         }
+    })
+}
+
+/// [`SplitMethod::Exid`]: the test recordings' tracks to test, the train-and-val recordings'
+/// tracks through [`split_shuffled`] at 90/10.
+fn split_exid<'a>(
+    tracks: &[(u32, u32)],
+    name: impl Fn(u32) -> &'a str,
+    seed: u64,
+) -> Result<Vec<Split>, DataError> {
+    let mut test = vec![false; tracks.len()];
+    for (i, &(r, _)) in tracks.iter().enumerate() {
+        let name = name(r);
+        let id: Option<u32> = name.parse().ok();
+        match id {
+            Some(id) if EXID_TEST.contains(&id) => test[i] = true,
+            Some(id) if EXID_TRAIN_VAL.iter().any(|range| range.contains(&id)) => {}
+            _ => {
+                return Err(DataError::InvalidConfig {
+                    reason: format!(
+                        "--split exid: recording {name:?} is not one of the paper's exiD \
+                         recordings (test {EXID_TEST:?}; train and val 40-52, 54-60, 62-72, \
+                         79-92); use --split tracks for other recordings"
+                    ),
+                })
+            }
+        }
     }
+    let rest: Vec<(u32, u32)> = tracks
+        .iter()
+        .zip(&test)
+        .filter(|(_, &t)| !t)
+        .map(|(&k, _)| k)
+        .collect();
+    let cut = SplitConfig {
+        train: EXID_TRAIN_SHARE,
+        val: 1.0 - EXID_TRAIN_SHARE,
+        test: 0.0,
+        seed,
+        ..SplitConfig::default()
+    };
+    let mut shuffled = split_shuffled(&rest, &cut).into_iter();
+    Ok(test
+        .iter()
+        .map(|&t| {
+            if t {
+                Split::Test
+            } else {
+                shuffled.next().expect("one split per train-and-val track")
+            }
+        })
+        .collect())
 }
 
 /// [`SplitMethod::Tracks`]: the keys are sorted, shuffled with `seed`, and cut at the
@@ -341,17 +419,20 @@ mod tests {
             method: SplitMethod::CsLstm,
             ..SplitConfig::default()
         };
-        let largest = |r: u32| [10, 25][r as usize];
+        let largest = |r: u32| SplitRecording {
+            name: "01",
+            largest_id: [10, 25][r as usize],
+        };
         use Split::{Test, Train, Val};
         assert_eq!(
-            split_tracks(&keys, largest, &config),
+            split_tracks(&keys, largest, &config).unwrap(),
             [Train, Train, Val, Test, Test, Train, Val, Val, Test]
         );
         // The seed plays no part.
         let seeded = SplitConfig { seed: 9, ..config };
         assert_eq!(
-            split_tracks(&keys, largest, &seeded),
-            split_tracks(&keys, largest, &config)
+            split_tracks(&keys, largest, &seeded).unwrap(),
+            split_tracks(&keys, largest, &config).unwrap()
         );
     }
 
@@ -365,11 +446,66 @@ mod tests {
                 seed,
                 ..SplitConfig::default()
             };
-            let s = split_tracks(&keys, |_| 10, &config);
+            let one = |_| SplitRecording {
+                name: "01",
+                largest_id: 10,
+            };
+            let s = split_tracks(&keys, one, &config).unwrap();
             assert_eq!(s.iter().filter(|&&x| x == Split::Train).count(), 7);
             assert_eq!(s.iter().filter(|&&x| x == Split::Val).count(), 1);
             s[..7].iter().all(|&x| x == Split::Train)
         });
         assert!(!by_id);
+    }
+
+    #[test]
+    fn the_exid_split_is_by_recording() {
+        // Recordings 39 (test), 40 and 92 (train and val), 20 tracks each.
+        let names = ["39", "40", "92"];
+        let keys: Vec<(u32, u32)> = (0..3u32)
+            .flat_map(|r| (1..=20).map(move |id| (r, id)))
+            .collect();
+        let recording = |r: u32| SplitRecording {
+            name: names[r as usize],
+            largest_id: 20,
+        };
+        let config = SplitConfig {
+            method: SplitMethod::Exid,
+            seed: 3,
+            ..SplitConfig::default()
+        };
+        let s = split_tracks(&keys, recording, &config).unwrap();
+        assert_eq!(s.len(), keys.len());
+        // Every track of 39 and only those are test.
+        for (&(r, _), split) in keys.iter().zip(&s) {
+            assert_eq!(
+                *split == Split::Test,
+                r == 0,
+                "recording {}",
+                names[r as usize]
+            );
+        }
+        // 40 tracks of train and val: 36 train, 4 val, drawn from both recordings.
+        let val: Vec<u32> = keys
+            .iter()
+            .zip(&s)
+            .filter(|(_, &x)| x == Split::Val)
+            .map(|(&(r, _), _)| r)
+            .collect();
+        assert_eq!(val.len(), 4);
+        assert_eq!(s.iter().filter(|&&x| x == Split::Train).count(), 36);
+        // A recording outside the protocol (no single-lane merge) is refused by name.
+        let other = |_| SplitRecording {
+            name: "75",
+            largest_id: 20,
+        };
+        let err = split_tracks(&keys, other, &config).unwrap_err().to_string();
+        assert!(err.contains("\"75\""), "{err}");
+        // The other methods ignore the names.
+        let tracks = SplitConfig {
+            method: SplitMethod::Tracks,
+            ..config
+        };
+        assert!(split_tracks(&keys, other, &tracks).is_ok());
     }
 }

@@ -32,7 +32,7 @@ use crate::error::DataError;
 use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::LK;
 use crate::recording::Recording;
-use crate::split::{split_tracks, Split, Statistics};
+use crate::split::{split_tracks, Split, SplitRecording, Statistics};
 use crate::store::{NormalisedInputs, StoredSplit, SvTracks};
 use crate::windows::{track_labels, track_samples, windows_from_samples, WindowSet};
 
@@ -229,9 +229,12 @@ impl DatasetBuilder {
             .collect();
         let assignment = split_tracks(
             &keys,
-            |r| self.recordings[r as usize].largest_id,
+            |r| SplitRecording {
+                name: &self.recordings[r as usize].name,
+                largest_id: self.recordings[r as usize].largest_id,
+            },
             &self.config.split,
-        );
+        )?;
         let vehicles: Vec<&SurveyedVehicle> = self
             .recordings
             .iter()

@@ -142,6 +142,39 @@ fn streaming_writes_the_in_memory_datasets_files_balanced_or_not() {
 }
 
 #[test]
+fn the_exid_split_puts_the_test_recordings_in_test_both_ways() {
+    // The three recordings named as exiD's: 39 is a test recording, 40 and 62 train and val.
+    let mut recs = recordings();
+    for (rec, name) in recs.iter_mut().zip(["39", "40", "62"]) {
+        rec.name = name.to_string();
+    }
+    let config = PrepareConfig {
+        split: SplitConfig {
+            method: SplitMethod::Exid,
+            balance: false,
+            ..SplitConfig::default()
+        },
+        ..PrepareConfig::default()
+    };
+    let dataset = prepare(&recs, &config).unwrap();
+    let name = |split: &mmntp_data::WindowSet, w: usize| {
+        dataset.recordings[split.recording[w] as usize].as_str()
+    };
+    assert!(!dataset.test.is_empty() && !dataset.val.is_empty());
+    assert!((0..dataset.test.len()).all(|w| name(&dataset.test, w) == "39"));
+    for split in [&dataset.train, &dataset.val] {
+        assert!((0..split.len()).all(|w| name(split, w) != "39"));
+    }
+    assert_same_as_in_memory(&recs, &config);
+    // A recording outside the protocol is refused, in memory and streaming.
+    recs[2].name = "75".into();
+    let err = prepare(&recs, &config).unwrap_err().to_string();
+    assert!(err.contains("\"75\""), "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    assert!(prepare_into(recs.len(), |k| Ok(&recs[k]), &config, &dir.path().join("d")).is_err());
+}
+
+#[test]
 fn a_recording_changed_between_the_passes_is_an_error_and_nothing_is_written() {
     let recs = recordings();
     let dir = tempfile::tempdir().unwrap();
