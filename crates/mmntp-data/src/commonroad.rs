@@ -495,6 +495,7 @@ impl<'input> Scenario<'_, 'input> {
                 frame_rate: 1.0 / step,
                 upper_lane_markings: Vec::new(),
                 lower_lane_markings: road.markings.clone(),
+                lower_road_edges: None,
                 tracks,
             },
             version: root

@@ -176,6 +176,9 @@ pub fn decimation_factor(recording: &Recording, step_rate: f64) -> Result<i64, D
 #[derive(Debug, Clone, PartialEq)]
 pub struct Carriageway {
     pub markings: Vec<f64>,
+    /// The drivable road's lateral extent `(right, left)`: the outermost markings, or wider
+    /// where the recording says so ([`Recording::road_edges`]).
+    pub edges: (f64, f64),
 }
 
 impl Carriageway {
@@ -195,7 +198,15 @@ impl Carriageway {
         let s = direction_sign(direction);
         let mut markings: Vec<f64> = image.iter().map(|y| s * y).collect();
         markings.sort_by(f64::total_cmp);
-        Ok(Carriageway { markings })
+        let [top, bottom] = recording
+            .road_edges(direction)
+            .filter(|e| e.iter().all(|y| y.is_finite()))
+            .unwrap_or([image[0], image[image.len() - 1]]);
+        let (a, b) = (s * top, s * bottom);
+        Ok(Carriageway {
+            markings,
+            edges: (a.min(b), a.max(b)),
+        })
     }
 
     pub fn lanes(&self) -> usize {
@@ -237,9 +248,10 @@ impl Carriageway {
         self.markings[lane + 1]
     }
 
-    /// Lateral positions of the outermost markings: `(right, left)`.
+    /// Lateral positions of the drivable road's edges, `(right, left)`: the outermost
+    /// markings unless the recording's road reaches beyond them ([`Carriageway::edges`]).
     pub fn bounds(&self) -> (f64, f64) {
-        (self.markings[0], self.markings[self.lanes()])
+        self.edges
     }
 }
 

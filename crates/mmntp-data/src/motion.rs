@@ -244,6 +244,7 @@ mod tests {
             frame_rate: 25.0,
             upper_lane_markings: vec![],
             lower_lane_markings: vec![8.0, 12.0],
+            lower_road_edges: None,
             tracks: vec![t],
         }
     }

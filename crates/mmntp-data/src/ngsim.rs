@@ -15,7 +15,9 @@
 //!   empty, so the first lower lane is 2). Lanes right of the main lanes (US-101 auxiliary 6,
 //!   ramps 7 and 8; I-80 on-ramp 7, shoulder 9) all become the single id just outside the
 //!   last marking, as highD's unusable edge lanes do; lanes left of lane 1 (none in the
-//!   data) become 1.
+//!   data) become 1. Those lanes stay drivable: [`Recording::lower_road_edges`] reaches half
+//!   a standard lane beyond each one's median lateral centre, so the off-road check counts
+//!   a vehicle on a ramp as on the road.
 //! - Lane markings are estimated: per main lane the median lateral centre of its rows, then
 //!   [`markings_from_centres`]; a main lane with no rows gets its centre from a
 //!   least-squares line through the others' (lanes are evenly spaced).
@@ -560,6 +562,7 @@ fn build(
     }
     // One road, so one set of markings for all periods.
     let lower_lane_markings = estimate_markings(&rows, main_lanes);
+    let lower_road_edges = estimate_road_edges(&rows, main_lanes, &lower_lane_markings);
 
     // Periods: `Global_Time - 100 Frame_ID` is the period's time origin; distinct origins
     // more than a second apart are different periods.
@@ -590,6 +593,7 @@ fn build(
             name,
             main_lanes,
             &lower_lane_markings,
+            lower_road_edges,
             vehicle_column,
         )?);
     }
@@ -615,6 +619,7 @@ fn build_period(
     name: String,
     main_lanes: (i32, i32),
     lower_lane_markings: &[f64],
+    lower_road_edges: Option<[f64; 2]>,
     vehicle_column: &str,
 ) -> Result<NgsimPeriod> {
     rows.sort_by_key(|r| (r.vehicle, r.frame));
@@ -668,11 +673,37 @@ fn build_period(
             frame_rate: NGSIM_FRAME_RATE,
             upper_lane_markings: Vec::new(),
             lower_lane_markings: lower_lane_markings.to_vec(),
+            lower_road_edges,
             tracks,
         },
         vehicle_ids,
         start_time_ms,
     })
+}
+
+/// The drivable road's image-y extent where lanes outside the main ones hold vehicles
+/// (US-101's auxiliary lane 6 and ramps 7 and 8, I-80's on-ramp 7): per such lane the median
+/// lateral centre of its rows, half a standard lane beyond it; `None` when every row is on a
+/// main lane.
+fn estimate_road_edges(
+    rows: &[RawRow],
+    (first, last): (i32, i32),
+    markings: &[f64],
+) -> Option<[f64; 2]> {
+    let mut per_lane: HashMap<i32, Vec<f64>> = HashMap::new();
+    for r in rows.iter().filter(|r| !(first..=last).contains(&r.lane)) {
+        per_lane.entry(r.lane).or_default().push(r.local_x * FOOT);
+    }
+    if per_lane.is_empty() {
+        return None;
+    }
+    let (mut top, mut bottom) = (markings[0], markings[markings.len() - 1]);
+    for xs in per_lane.values_mut() {
+        let centre = median(xs);
+        top = top.min(centre - DEFAULT_LANE_WIDTH / 2.0);
+        bottom = bottom.max(centre + DEFAULT_LANE_WIDTH / 2.0);
+    }
+    Some([top, bottom])
 }
 
 /// Marking y values (metres, image axes) for the main lanes.

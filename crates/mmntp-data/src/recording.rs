@@ -221,6 +221,12 @@ pub struct Recording {
     pub upper_lane_markings: Vec<f64>,
     /// Lane-marking y values of the lower carriageway, top to bottom.
     pub lower_lane_markings: Vec<f64>,
+    /// The image-y extent `[top, bottom]` of the drivable road of the lower carriageway where
+    /// it reaches beyond the outermost markings: lanes a reader keeps outside them (NGSIM's
+    /// auxiliary lanes and ramps). `None`: the outermost markings. Only the off-road check
+    /// ([`crate::WindowSet::road_bounds`]) reads it.
+    #[serde(default)]
+    pub lower_road_edges: Option<[f64; 2]>,
     pub tracks: Vec<Track>,
 }
 
@@ -244,6 +250,25 @@ impl Recording {
         let lanes = self.markings(direction).len().saturating_sub(1);
         let i = usize::try_from(lane_id - offset).ok()?;
         (i < lanes).then_some(i)
+    }
+
+    /// The drivable road's image-y extent `[top, bottom]` of a direction's carriageway: the
+    /// outermost markings, widened by [`Recording::lower_road_edges`] where it is set.
+    /// `None` without two markings.
+    pub fn road_edges(&self, direction: DrivingDirection) -> Option<[f64; 2]> {
+        let markings = self.markings(direction);
+        if markings.len() < 2 {
+            return None;
+        }
+        let (top, bottom) = markings
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| {
+                (a.min(m), b.max(m))
+            });
+        Some(match (direction, self.lower_road_edges) {
+            (DrivingDirection::Lower, Some([t, b])) => [top.min(t), bottom.max(b)],
+            _ => [top, bottom],
+        })
     }
 
     /// Total number of rows over all tracks.

@@ -236,6 +236,7 @@ fn one_track_recording() -> Recording {
         frame_rate: 25.0,
         upper_lane_markings: vec![8.5, 12.5, 16.5],
         lower_lane_markings: vec![21.0, 25.0, 29.0],
+        lower_road_edges: None,
         tracks: vec![t],
     }
 }
@@ -400,6 +401,7 @@ mod property {
             frame_rate: 25.0,
             upper_lane_markings: vec![8.5, 12.5, 16.5],
             lower_lane_markings: vec![21.0, 25.0],
+            lower_road_edges: None,
             tracks,
         }
     }

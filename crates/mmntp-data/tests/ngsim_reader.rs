@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use mmntp_data::{
-    read_ngsim, read_ngsim_portal_csv, read_ngsim_text, DataError, DrivingDirection, Neighbour,
-    NgsimOptions, Recording, Track, VehicleClass,
+    read_ngsim, read_ngsim_portal_csv, read_ngsim_text, Carriageway, DataError, DrivingDirection,
+    Neighbour, NgsimOptions, Recording, Track, VehicleClass,
 };
 
 const FT: f64 = 0.3048;
@@ -116,6 +116,24 @@ fn ramp_lanes_map_outside_the_markings() {
     assert_eq!(v5.lane_id, vec![7; 5]);
     assert_eq!(rec.lane_index(DrivingDirection::Lower, 7), None);
     assert_eq!(v5.class, VehicleClass::Truck);
+    // The ramp stays drivable: its rows' median centre is 66 ft, so the road reaches half a
+    // 12 ft lane beyond it, 72 ft, past the last marking (60 ft); the left edge stays the
+    // first marking.
+    let edges = rec.road_edges(DrivingDirection::Lower).unwrap();
+    assert!(
+        close(edges[0], 0.0) && close(edges[1], 72.0 * FT),
+        "{edges:?}"
+    );
+    // The off-road bounds of the lower carriageway (common frame, right of travel first):
+    // lateral = -image y, so (-72 ft, 0).
+    let road = Carriageway::new(rec, DrivingDirection::Lower).unwrap();
+    let (right, left) = road.bounds();
+    assert!(
+        close(right, -72.0 * FT) && close(left, 0.0),
+        "{:?}",
+        road.bounds()
+    );
+    assert!(close(road.markings[0], -60.0 * FT));
 }
 
 #[test]

@@ -375,6 +375,7 @@ pub fn read_exid_files(
             frame_rate: meta.frame_rate,
             upper_lane_markings,
             lower_lane_markings,
+            lower_road_edges: None,
             tracks: out,
         },
         track_ids,

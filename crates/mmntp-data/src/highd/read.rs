@@ -42,6 +42,7 @@ pub fn read_highd_with(
             frame_rate: recording_meta.frame_rate,
             upper_lane_markings: recording_meta.upper,
             lower_lane_markings: recording_meta.lower,
+            lower_road_edges: None,
             tracks,
         },
         meta: recording_meta.meta,

@@ -240,6 +240,7 @@ pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, Simulati
         frame_rate: config.frame_rate,
         upper_lane_markings: sim.upper_markings,
         lower_lane_markings: sim.lower_markings,
+        lower_road_edges: None,
         tracks: sim.tracks,
     };
     (recording, sim.stats)

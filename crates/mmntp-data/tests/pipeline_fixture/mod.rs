@@ -149,6 +149,7 @@ pub fn recording(
         frame_rate,
         upper_lane_markings: upper.to_vec(),
         lower_lane_markings: lower.to_vec(),
+        lower_road_edges: None,
         tracks: vehicles
             .into_iter()
             .map(|v| v.into_track(upper, lower, frame_rate))
