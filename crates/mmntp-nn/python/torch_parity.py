@@ -217,10 +217,20 @@ def reduce_steps(cfg, nll):
 
 @torch.no_grad()
 def training_loss(model, batch):
+    """The two loss terms of a batch Rust wrote, as floats."""
+    traj, man = loss_terms(model, batch)
+    return traj.item(), man.item()
+
+
+def loss_terms(model, batch):
+    """The trajectory and manoeuvre loss terms (tensors, with gradients) of a batch: `inputs`
+    B x obs x F, `decoder_inputs` and `targets` B x T x 2 (normalised displacements),
+    `labels` B x T, `man_types` B x (C+1), `man_times` and `time_mask` B x C, `target_range`
+    2; lists or tensors. Also what python/examples/train_ddp.py trains with."""
     cfg = model.cfg
-    x = torch.tensor(batch["inputs"])
-    dec_in = torch.tensor(batch["decoder_inputs"])
-    y = torch.tensor(batch["targets"])
+    x = torch.as_tensor(batch["inputs"])
+    dec_in = torch.as_tensor(batch["decoder_inputs"])
+    y = torch.as_tensor(batch["targets"])
     B, T, K, P, C = x.shape[0], model.pred, model.modes, model.periods + 1, model.periods
     mem, mo = model.encode(x)
     heads = model.decode(mem, dec_in)  # B, T, 3, 5
@@ -232,22 +242,22 @@ def training_loss(model, batch):
         if rule == "reference":  # TrajPred's DMTP: L1 of the last step's displacement
             winners = (g[:, -1, :, :2] - y[:, -1, None]).abs().sum(-1).argmin(1)
         else:
-            scale = torch.tensor(batch["target_range"] if rule == "metres" else [1.0, 1.0])
+            scale = torch.as_tensor(batch["target_range"] if rule == "metres" else [1.0, 1.0])
             winners = ((ends - truth[:, None]).abs() * scale).sum(-1).argmin(1)
         traj = reduce_steps(cfg, bivariate_nll(g[torch.arange(B), :, winners], y))
         man = ce(mo[:, :K], winners)
-        return traj.item(), man.item()
-    labels = torch.tensor(batch["labels"]).reshape(B, T)
+        return traj, man
+    labels = torch.as_tensor(batch["labels"]).reshape(B, T)
     sel = heads.gather(2, labels[:, :, None, None].expand(B, T, 1, 5))[:, :, 0]
     traj = reduce_steps(cfg, bivariate_nll(sel, y))
     logits = mo[:, K:K + K * P * 3].reshape(B, K, P, 3)
-    types = torch.tensor(batch["man_types"]).reshape(B, P)
+    types = torch.as_tensor(batch["man_types"]).reshape(B, P)
     type_ce = ce(logits.permute(0, 3, 1, 2), types[:, None, :].expand(B, K, P), reduction="none").sum(-1)
     winners = type_ce.argmin(1)
     l_u = type_ce[torch.arange(B), winners].mean()
     l_p = ce(mo[:, :K], winners)
     raw = mo[:, K + K * P * 3:].reshape(B, K, C)[torch.arange(B), winners]  # B, C
-    v, mask = torch.tensor(batch["man_times"]), torch.tensor(batch["time_mask"])
+    v, mask = torch.as_tensor(batch["man_times"]), torch.as_tensor(batch["time_mask"])
     rule = cfg.get("time_loss", "normalised_squared")
     if rule == "paper":  # eq. 7: ||V - V^||_2 over the periods with a change
         l_v = torch.linalg.vector_norm((raw / 2 + 0.5 - v) * mask, dim=1).mean()
@@ -257,7 +267,7 @@ def training_loss(model, batch):
         l_v = (((frames_pred - frames_true) ** 2) * (mask != 0)).sum(-1).mean()
     else:
         l_v = (((raw / 2 + 0.5 - v) ** 2) * mask).sum(-1).mean()
-    return traj.item(), (l_p + l_u + l_v).item()
+    return traj, l_p + l_u + l_v
 
 
 def cmd_loss(a):
