@@ -88,7 +88,7 @@ With no argument: simulate the embedded synthetic highway, prepare it, train the
 preset as ED-N1, MMnTP-N3, MMnTP-N6 and MMnTP-MTP-N3, evaluate them beside the constant-velocity
 baseline (CV, from the recorded velocity) and the linear baseline (Linear, a ridge regression
 fitted on the training split by `mmntp train`, linear.json) and write tables, curves and scene
-plots to out/train-and-evaluate/.
+plots to out/train-and-evaluate/, all of them on one page in report.html (`mmntp report`).
 --data highd:DIR (or ngsim:, commonroad:, exid:) runs the same protocol on real recordings;
 --dataset DIR skips simulate and prepare and uses a prepared dataset directory.
 --eval FORMAT:PATH (repeatable; PATH a file or a directory, for commonroad a directory of XML
@@ -369,6 +369,8 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
     ])?;
     let seconds = started.elapsed().as_secs_f64();
     write_provenance(&o.out, provenance, seconds)?;
+    // One page with the tables, curves and scenes: report.html.
+    mmntp(&["report", o.out.to_str().unwrap_or(".")])?;
     report(&o.out, seconds);
     Ok(())
 }
@@ -473,6 +475,7 @@ fn report(out: &Path, seconds: f64) {
         out.display()
     );
     for f in [
+        "report.html",
         "tables.txt",
         "tables.md",
         "results.json",

@@ -13,6 +13,7 @@ mod plan;
 mod plot;
 mod predict;
 mod prepare;
+mod report;
 mod scene;
 mod simulate;
 mod train;
@@ -48,6 +49,9 @@ enum Command {
     Plot(plot::PlotArgs),
     /// Show a checkpoint's configuration, parameter count and normalisation.
     Info(info::InfoArgs),
+    /// Write one self-contained HTML page of a run or main-job folder: tables, training
+    /// curves and scenes.
+    Report(report::ReportArgs),
     /// Write a shell completion script to standard output (e.g. `mmntp completions bash >
     /// ~/.local/share/bash-completion/completions/mmntp`).
     Completions { shell: clap_complete::Shell },
@@ -69,6 +73,7 @@ fn inputs(command: &Command) -> Vec<std::path::PathBuf> {
         Command::Plan(args) => args.inputs(),
         Command::Plot(args) => args.inputs(),
         Command::Info(args) => args.inputs(),
+        Command::Report(args) => args.inputs(),
     }
 }
 
@@ -89,6 +94,7 @@ fn main() -> ExitCode {
         Command::Plan(args) => plan::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Info(args) => info::run(&args),
+        Command::Report(args) => report::run(&args),
         Command::Completions { shell } => {
             let mut command = <Cli as clap::CommandFactory>::command();
             let mut out = Vec::new();

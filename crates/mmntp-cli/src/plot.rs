@@ -167,8 +167,19 @@ fn read_curve(path: &Path) -> Result<Curve, String> {
     Ok(curve)
 }
 
-/// One panel: a line chart of `y` over `x` inside the rectangle at `(left, top)`.
-fn panel(svg: &mut Svg, left: f64, top: f64, x: &[f64], y: &[f64], title: &str, colour: &str) {
+/// One panel: a line chart of `y` over `x` inside the rectangle at `(left, top)`; with
+/// `mark_best` the least finite `y` is ringed and labelled (the epoch `best.safetensors` keeps).
+#[allow(clippy::too_many_arguments)]
+fn panel(
+    svg: &mut Svg,
+    left: f64,
+    top: f64,
+    x: &[f64],
+    y: &[f64],
+    title: &str,
+    colour: &str,
+    mark_best: bool,
+) {
     let (w, h) = (340.0, 220.0);
     let finite: Vec<f64> = y.iter().copied().filter(|v| v.is_finite()).collect();
     let (mut y0, mut y1) = finite
@@ -203,13 +214,45 @@ fn panel(svg: &mut Svg, left: f64, top: f64, x: &[f64], y: &[f64], title: &str, 
     for &(a, b) in pts.iter().filter(|(a, b)| a.is_finite() && b.is_finite()) {
         svg.circle(a, b, 2.5, &format!("fill:{colour}"));
     }
+    let best = (0..y.len())
+        .filter(|&i| y[i].is_finite())
+        .min_by(|&i, &j| y[i].total_cmp(&y[j]));
+    if let (true, Some(i)) = (mark_best, best) {
+        let (a, b) = pts[i];
+        svg.circle(a, b, 6.0, "fill:none;stroke:#111;stroke-width:1.5");
+        // Inside the panel, on the side away from the point.
+        let (tx, anchor) = if a > left + w / 2.0 {
+            (a - 9.0, "end")
+        } else {
+            (a + 9.0, "start")
+        };
+        let ty = if b > top + h / 2.0 { b - 9.0 } else { b + 16.0 };
+        svg.text(
+            tx,
+            ty,
+            11.0,
+            anchor,
+            &format!("best: epoch {}, {:.3}", x[i], y[i]),
+        );
+    }
 }
 
 fn training(args: &TrainingArgs) -> Result<(), String> {
-    let curve = read_curve(&args.run_dir.join("metrics.csv"))?;
+    let svg = training_svg(&args.run_dir)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.run_dir.join("training.svg"));
+    write_figure(&out, &svg, args.png)
+}
+
+/// The training figure of a run directory (its `metrics.csv`): the loss and the validation
+/// minRMSE-1 per epoch, the best epoch marked.
+pub(crate) fn training_svg(run_dir: &Path) -> Result<String, String> {
+    let curve = read_curve(&run_dir.join("metrics.csv"))?;
     let mut svg = Svg::new(820.0, 320.0);
-    let name = crate::train::run_name(&args.run_dir.join("best.safetensors"))
-        .unwrap_or_else(|| args.run_dir.display().to_string());
+    let name = crate::train::run_name(&run_dir.join("best.safetensors"))
+        .unwrap_or_else(|| run_dir.display().to_string());
     svg.text(410.0, 18.0, 14.0, "middle", &name);
     panel(
         &mut svg,
@@ -219,6 +262,7 @@ fn training(args: &TrainingArgs) -> Result<(), String> {
         &curve.train_loss,
         "training loss",
         "#1f77b4",
+        false,
     );
     panel(
         &mut svg,
@@ -228,12 +272,9 @@ fn training(args: &TrainingArgs) -> Result<(), String> {
         &curve.val,
         "validation minRMSE-1 at 5 s (m)",
         "#d62728",
+        true,
     );
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| args.run_dir.join("training.svg"));
-    write_figure(&out, &svg.finish(), args.png)
+    Ok(svg.finish())
 }
 
 pub(crate) use crate::scene::MODE_COLOURS;
