@@ -49,7 +49,9 @@ usage: cargo xtask <task> [args]
 tasks:
   ci                      rustfmt check, clippy with -D warnings, the whole test suite, then
                           the Python package's tests
-  test                    the whole test suite only (what `ci` runs after clippy)
+  test                    the whole test suite only (what `ci` runs after clippy), with a
+                          fixed proptest seed (PROPTEST_RNG_SEED overrides it); ends with the
+                          count and list of checks the tests skipped (data, numpy, torch absent)
   python                  build the Python wheel (python/) and run its pytest suite in
                           target/py-venv (what `ci` runs last; MMNTP_PYTHON picks the
                           interpreter, python3 by default)
@@ -128,15 +130,71 @@ fn ci() -> Result<(), String> {
     python::run_python()
 }
 
+/// The proptest seed of `cargo xtask test` and `ci`, so a CI failure replays; `cargo test`
+/// itself keeps proptest's random seeds (the hunt), and `PROPTEST_RNG_SEED` set by the caller
+/// wins. A failure is kept by proptest in the `.proptest-regressions` file beside the test,
+/// which is committed and replayed first on every run.
+const PROPTEST_SEED: &str = "20261217";
+
 fn test() -> Result<(), String> {
+    let skips = skip_dir()?;
     let mut t = cargo();
     t.args(["test", "--workspace"]);
-    run(t)
+    t.env(mmntp_io::SKIP_LOG_ENV, &skips);
+    if env::var_os("PROPTEST_RNG_SEED").is_none() {
+        t.env("PROPTEST_RNG_SEED", PROPTEST_SEED);
+    }
+    let result = run(t);
+    eprint!("{}", skip_summary(&skips)?);
+    result
+}
+
+/// A fresh, empty `target/test-skips`, where the tests' `mmntp_io::report_skip` leave one
+/// file per skipped check.
+fn skip_dir() -> Result<PathBuf, String> {
+    let target = env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| project_root().join("target"));
+    let dir = target.join("test-skips");
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(|e| format!("cannot clear {}: {e}", dir.display()))?;
+    }
+    std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    Ok(dir)
+}
+
+/// The skip count and one line per skipped check, sorted.
+fn skip_summary(dir: &std::path::Path) -> Result<String, String> {
+    let mut lines = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| format!("cannot read {}: {e}", dir.display()))? {
+        let path = entry.map_err(|e| e.to_string())?.path();
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        lines.extend(text.lines().map(str::to_owned));
+    }
+    lines.sort();
+    let mut out = format!("xtask: {} skipped checks\n", lines.len());
+    for line in &lines {
+        out.push_str(&format!("  {line}\n"));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{copy_atomic, write_atomic};
+    use super::{copy_atomic, skip_summary, write_atomic};
+
+    #[test]
+    fn the_skip_summary_counts_and_lists_every_skip_file() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(skip_summary(dir.path()).unwrap(), "xtask: 0 skipped checks\n");
+        std::fs::write(dir.path().join("skip-b"), "SKIP: t::b: numpy is absent\n").unwrap();
+        std::fs::write(dir.path().join("skip-a"), "SKIP: t::a: data is absent\n").unwrap();
+        assert_eq!(
+            skip_summary(dir.path()).unwrap(),
+            "xtask: 2 skipped checks\n  SKIP: t::a: data is absent\n  SKIP: t::b: numpy is absent\n"
+        );
+    }
 
     #[cfg(unix)]
     #[test]

@@ -47,10 +47,10 @@ fn real_data() -> Option<PathBuf> {
     if dir.is_dir() {
         Some(dir)
     } else {
-        println!(
-            "skipped: {} is absent (a user's clone has no shared data)",
+        mmntp_io::report_skip(&format!(
+            "{} is absent (a user's clone has no shared data)",
             dir.display()
-        );
+        ));
         None
     }
 }

@@ -344,7 +344,9 @@ fn commonroad_real_us101_scenes_keep_their_coordinates() {
         "/../../../shared/data/real/commonroad_ngsim_us101"
     );
     if !Path::new(base).is_dir() {
-        eprintln!("SKIPPED: {base} is absent (no real CommonRoad scenes to check)");
+        mmntp_io::report_skip(&format!(
+            "{base} is absent (no real CommonRoad scenes to check)"
+        ));
         return;
     }
     let dir = tempfile::tempdir().unwrap();

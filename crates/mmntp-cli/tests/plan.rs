@@ -25,7 +25,7 @@ fn plan_on_a_real_scene_and_plot_it() {
         "/../../../shared/data/real/commonroad_ngsim_us101/USA_US101-24_2_T-1.xml"
     );
     if !Path::new(scene).exists() {
-        eprintln!("skipping: {scene} is absent");
+        mmntp_io::report_skip(&format!("{scene} is absent"));
         return;
     }
     let dir = tempfile::tempdir().unwrap();

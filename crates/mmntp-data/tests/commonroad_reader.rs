@@ -29,7 +29,7 @@ fn lane_changes(rec: &Recording) -> Vec<(u32, Side, i64)> {
 fn real(name: &str) -> Option<PathBuf> {
     let base = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data"));
     if !base.is_dir() {
-        println!("skipping: {} is absent", base.display());
+        mmntp_io::report_skip(&format!("{} is absent", base.display()));
         return None;
     }
     Some(base.join("real/commonroad_ngsim_us101").join(name))

@@ -340,7 +340,7 @@ fn npz_export_loads_in_numpy() {
         .map(|o| !o.status.success())
         .unwrap_or(true)
     {
-        println!("note: numpy is not installed; skipping the numpy load check");
+        mmntp_io::report_skip("numpy is not installed: the numpy load check (the Rust read-back ran)");
         return;
     }
     let (train, test) = (&data.train, &data.test);

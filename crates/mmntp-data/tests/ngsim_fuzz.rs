@@ -4,6 +4,8 @@ use std::path::Path;
 
 use mmntp_data::{read_exid, read_ngsim, ExidOptions, NgsimOptions};
 use proptest::prelude::*;
+use proptest::test_runner::TestRunner;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 const TOKENS: [&str; 12] = [
     "NaN",
@@ -40,11 +42,35 @@ fn fixture(rel: &str) -> String {
     .unwrap()
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+/// Runs `check` on 64 draws of `strategy` (proptest's runner: the seed and the regression
+/// file as for `proptest!`) and returns how many it rejected (`check` gave `Err`).
+fn rejections<S: Strategy>(strategy: S, check: impl Fn(S::Value) -> bool) -> usize {
+    let rejected = AtomicUsize::new(0);
+    let mut runner = TestRunner::new(ProptestConfig {
+        cases: CASES,
+        source_file: Some(file!()),
+        ..ProptestConfig::default()
+    });
+    runner
+        .run(&strategy, |value| {
+            if !check(value) {
+                rejected.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(())
+        })
+        .unwrap();
+    rejected.into_inner()
+}
 
-    #[test]
-    fn corrupted_ngsim_text_never_panics(edits in prop::collection::vec((0usize..100_000, 0usize..12, 0usize..12), 1..4)) {
+const CASES: u32 = 64;
+
+fn edits() -> impl Strategy<Value = Vec<(usize, usize, usize)>> {
+    prop::collection::vec((0usize..100_000, 0usize..12, 0usize..12), 1..4)
+}
+
+#[test]
+fn corrupted_ngsim_text_never_panics() {
+    let rejected = rejections(edits(), |edits| {
         let dir = tempfile::tempdir().unwrap();
         let mut text = fixture("ngsim/us101_small.txt");
         for (at, len, token) in edits {
@@ -52,11 +78,15 @@ proptest! {
         }
         let p = dir.path().join("t.txt");
         std::fs::write(&p, &text).unwrap();
-        let _ = read_ngsim(&p, &NgsimOptions::default());
-    }
+        read_ngsim(&p, &NgsimOptions::default()).is_ok()
+    });
+    // A reader that accepted garbage would reject nothing.
+    assert!(rejected >= CASES as usize / 2, "rejected {rejected} of {CASES}");
+}
 
-    #[test]
-    fn corrupted_exid_never_panics(file in 0usize..4, edits in prop::collection::vec((0usize..100_000, 0usize..12, 0usize..12), 1..4)) {
+#[test]
+fn corrupted_exid_never_panics() {
+    let rejected = rejections((0usize..4, edits()), |(file, edits)| {
         let dir = tempfile::tempdir().unwrap();
         let names = ["01_tracks.csv", "01_tracksMeta.csv", "01_recordingMeta.csv", "tiny_map.osm"];
         for (k, name) in names.iter().enumerate() {
@@ -68,8 +98,13 @@ proptest! {
             }
             std::fs::write(dir.path().join(name), text).unwrap();
         }
-        let options = ExidOptions { map: Some(dir.path().join("tiny_map.osm")), ..Default::default() };
-        let _ = read_exid(dir.path(), "01", &options);
-        let _ = read_exid(dir.path(), "01", &ExidOptions::default());
-    }
+        let options = ExidOptions {
+            map: Some(dir.path().join("tiny_map.osm")),
+            ..Default::default()
+        };
+        let with_map = read_exid(dir.path(), "01", &options).is_ok();
+        let without = read_exid(dir.path(), "01", &ExidOptions::default()).is_ok();
+        with_map && without
+    });
+    assert!(rejected >= CASES as usize / 2, "rejected {rejected} of {CASES}");
 }

@@ -191,7 +191,7 @@ fn read_ngsim_detects_the_layout() {
 fn real(rel: &str) -> Option<PathBuf> {
     let base = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data"));
     if !base.is_dir() {
-        println!("skipping: {} is absent", base.display());
+        mmntp_io::report_skip(&format!("{} is absent", base.display()));
         return None;
     }
     Some(base.join(rel))

@@ -609,9 +609,64 @@ pub fn read_input(path: &Path, limit: u64) -> io::Result<Vec<u8>> {
     read_limited(file, limit)
 }
 
+/// The environment variable naming a directory where [`report_skip`] leaves one file per
+/// skipped check; `cargo xtask test` (and so `ci`) sets it and lists the files at the end.
+pub const SKIP_LOG_ENV: &str = "MMNTP_SKIP_LOG";
+
+/// Reports, from a test, that it skipped some or all of its checks (shared data, numpy,
+/// torch or a solver absent), so the skip shows up in a normal run instead of passing as `ok`.
+///
+/// The line `SKIP: <test binary>::<test>: <why>` goes to the process's standard error through
+/// `std::io::stderr()` itself, which the test harness does not capture (it captures only the
+/// `print!` family), and, when [`SKIP_LOG_ENV`] names a directory, into a new file there.
+/// The test's name is the harness's name for the running thread.
+pub fn report_skip(why: &str) {
+    let test = std::thread::current()
+        .name()
+        .unwrap_or("unnamed test")
+        .to_owned();
+    // The test binary is `<name>-<hash>`.
+    let binary = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))
+        .map(|s| s.rsplit_once('-').map_or(s.clone(), |(a, _)| a.to_owned()))
+        .unwrap_or_default();
+    let line = format!("SKIP: {binary}::{test}: {why}\n");
+    let _ = io::stderr().write_all(line.as_bytes());
+    if let Some(dir) = std::env::var_os(SKIP_LOG_ENV) {
+        if let Err(e) = record_skip(Path::new(&dir), &line) {
+            let _ = writeln!(io::stderr(), "SKIP: cannot record the skip in {dir:?}: {e}");
+        }
+    }
+}
+
+/// Leaves `line` in a new file `skip-*` of `dir` (one file per skip: tests run in parallel).
+fn record_skip(dir: &Path, line: &str) -> io::Result<()> {
+    let (mut file, _) = tempfile::Builder::new()
+        .prefix("skip-")
+        .tempfile_in(dir)?
+        .keep()
+        .map_err(|e| e.error)?;
+    file.write_all(line.as_bytes())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_recorded_skip_is_its_own_file() {
+        let dir = tempfile::tempdir().unwrap();
+        record_skip(dir.path(), "SKIP: a::b: one\n").unwrap();
+        record_skip(dir.path(), "SKIP: a::c: two\n").unwrap();
+        let mut lines: Vec<String> = fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| fs::read_to_string(e.unwrap().path()).unwrap())
+            .collect();
+        lines.sort();
+        assert_eq!(lines, ["SKIP: a::b: one\n", "SKIP: a::c: two\n"]);
+        assert!(record_skip(&dir.path().join("missing"), "x").is_err());
+    }
 
     #[test]
     fn a_regular_file_is_replaced_whole_and_a_long_name_fits() {

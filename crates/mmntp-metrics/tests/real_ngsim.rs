@@ -50,7 +50,7 @@ fn cv_on_real_ngsim_trajectories() {
         "/../../../shared/data/real/ngsim_portal_export_sample/ngsim_peachtree_portal_export_first5000.csv"
     ));
     if !path.exists() {
-        println!("skipping: {} not found", path.display());
+        mmntp_io::report_skip(&format!("{} not found", path.display()));
         return;
     }
     let time = TimeGrid::default();

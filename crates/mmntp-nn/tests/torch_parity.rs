@@ -25,7 +25,7 @@ fn torch_available() -> bool {
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !ok {
-        println!("skipping: python3 with torch and safetensors is not available");
+        mmntp_io::report_skip("python3 with torch and safetensors is not available");
     }
     ok
 }

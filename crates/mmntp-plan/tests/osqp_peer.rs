@@ -22,7 +22,9 @@ fn osqp_agrees_on_the_objective() {
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !ok {
-        eprintln!("skipping the OSQP peer: `{py} -c 'import osqp, scipy, numpy'` failed (pip install osqp)");
+        mmntp_io::report_skip(&format!(
+            "the OSQP peer: `{py} -c 'import osqp, scipy, numpy'` failed (pip install osqp)"
+        ));
         return;
     }
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/osqp_peer.py");

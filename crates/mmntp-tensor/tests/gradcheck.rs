@@ -287,13 +287,15 @@ proptest! {
     }
 
     #[test]
-    fn attention_cross_separate(b in 1usize..3, t in 1usize..4, s in 1usize..5, heads in 1usize..3, hd in 1usize..3, seed in any::<u64>()) {
-        // q on its own, k and v packed side by side in one [B, S, 2d + 1] input (a spare
-        // column first, so the offsets are not multiples of d).
+    fn attention_cross_separate(b in 1usize..3, t in 1usize..4, extra in 1usize..4, heads in 1usize..3, hd in 1usize..3, seed in any::<u64>(), drop in any::<bool>()) {
+        // The decoder's training path: q on its own, k and v packed side by side in one
+        // [B, S, 2d + 1] input (a spare column first, so the offsets are not multiples of d),
+        // S != T, with or without dropout on the attention weights.
         let d = heads * hd;
+        let s = t + extra;
         let q = (Tensor::rand_uniform(&[b, t, d], -1.5, 1.5, seed).to_vec(), vec![b, t, d]);
         let kv = (Tensor::rand_uniform(&[b, s, 2 * d + 1], -1.5, 1.5, seed ^ 1).to_vec(), vec![b, s, 2 * d + 1]);
-        let spec = AttentionSpec { d, heads, mask: None, dropout: None };
+        let spec = AttentionSpec { d, heads, mask: None, dropout: drop.then_some((0.3, seed ^ 7)) };
         check_grad(&[q, kv], |x| Tensor::attention((&x[0], 0), (&x[1], 1), (&x[1], 1 + d), &spec))?;
     }
 }
@@ -319,4 +321,112 @@ fn check_bivariate_nll(n: usize, seed: u64) -> Result<(), TestCaseError> {
 #[test]
 fn bivariate_nll_strong_curvature_regression() {
     check_bivariate_nll(3, 12847906049960496033).unwrap();
+}
+
+/// One gradient check at sizes where the backward code takes its parallel and pooled paths,
+/// run in an explicit 4-thread pool so a 2-core machine splits the work too:
+/// - elementwise ops (mul, div, exp) and row ops (softmax, layer norm) on 65,536 values,
+///   above the rayon split at 32,768 (`ops::PAR_MIN_ELEMS`), with pooled buffers (1,024 and
+///   more);
+/// - a shared-weight product folded to one 256 x 256 x 256 GEMM, faer with rayon from 256^3
+///   multiply-adds (`matmul::PAR_MIN_FLOPS`);
+/// - attention with 4 * B * T * S * d = 1,048,576 above its batch split at 2^18
+///   (`attention::PAR_MIN_WORK`).
+///
+/// Every gradient equals, bit for bit, the same graph computed under
+/// `mmntp_tensor::sequential` (no op split: the paths the small proptest checks above
+/// cover), and a central difference at four probed coordinates of every input.
+#[test]
+fn gradients_at_sizes_that_take_the_parallel_and_pooled_paths() {
+    const B: usize = 8;
+    const T: usize = 32;
+    const D: usize = 256;
+    const HEADS: usize = 4;
+    const DA: usize = 32;
+    let inputs: Vec<Input> = vec![
+        (Tensor::rand_uniform(&[B, T, D], -2.0, 2.0, 11).to_vec(), vec![B, T, D]),
+        (Tensor::rand_uniform(&[D], 0.5, 1.5, 12).to_vec(), vec![D]),
+        (Tensor::rand_uniform(&[D], -0.5, 0.5, 13).to_vec(), vec![D]),
+        (Tensor::rand_uniform(&[D, D], -0.1, 0.1, 14).to_vec(), vec![D, D]),
+    ];
+    let graph = |x: &[Tensor]| -> Tensor {
+        let h = x[0].layer_norm(&x[1], &x[2], 1e-5);
+        let y = h.matmul(&x[3]);
+        let spec = AttentionSpec {
+            d: DA,
+            heads: HEADS,
+            mask: None,
+            dropout: None,
+        };
+        let a = Tensor::attention((&y, 0), (&y, DA), (&y, 2 * DA), &spec);
+        let s = y.mul(&h).softmax();
+        let e = y.mul_scalar(0.5).exp().add_scalar(1.0);
+        let q = s.mul_scalar(D as f32).div(&e);
+        Tensor::cat(&[&q, &a], 2)
+    };
+    let params: Vec<Tensor> = inputs
+        .iter()
+        .map(|(d, s)| Tensor::param(d.clone(), s))
+        .collect();
+    let weights = Tensor::rand_uniform(&[B, T, D + DA], -1.0, 1.0, 0xC0FFEE);
+    let gradients = |f: &dyn Fn() -> Tensor| -> Vec<Vec<f32>> {
+        let grads = f().backward_with(&weights);
+        params
+            .iter()
+            .map(|p| grads.get(p).expect("every input has a gradient").to_vec())
+            .collect()
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(4)
+        .build()
+        .unwrap();
+    let parallel = pool.install(|| gradients(&|| graph(&params)));
+    let sequential = mmntp_tensor::sequential(|| gradients(&|| graph(&params)));
+    assert_eq!(parallel.len(), inputs.len());
+    for (i, (p, s)) in parallel.iter().zip(&sequential).enumerate() {
+        assert_eq!(p.len(), inputs[i].0.len(), "input {i}");
+        assert_eq!(s.len(), p.len(), "input {i}");
+        // Bit for bit: no op's arithmetic depends on how its work is split.
+        for (j, (a, b)) in p.iter().zip(s).enumerate() {
+            assert!(
+                a.to_bits() == b.to_bits(),
+                "input {i} element {j}: parallel {a} vs sequential {b}"
+            );
+        }
+    }
+    // Central differences (Richardson, in f64 over the f32 forward) at probed coordinates.
+    let r = weights.to_vec();
+    let loss = |xs: &[Tensor]| -> f64 {
+        let out = pool.install(|| graph(xs)).to_vec();
+        assert_eq!(out.len(), r.len());
+        out.iter().zip(&r).map(|(&o, &w)| o as f64 * w as f64).sum()
+    };
+    let mut checked = 0;
+    for (i, (data, shape)) in inputs.iter().enumerate() {
+        let n = data.len();
+        for j in [1, n / 3 + 5, n / 2 + 17, n - 2] {
+            let central = |h: f32| -> f64 {
+                let with = |delta: f32| -> Vec<Tensor> {
+                    let mut xs: Vec<Tensor> = params.clone();
+                    let mut d = data.clone();
+                    d[j] += delta;
+                    xs[i] = Tensor::new(d, shape);
+                    xs
+                };
+                let step = (data[j] + h) as f64 - (data[j] - h) as f64;
+                (loss(&with(h)) - loss(&with(-h))) / step
+            };
+            let h = 2e-2 * data[j].abs().max(1.0);
+            let numeric = (4.0 * central(h / 2.0) - central(h)) / 3.0;
+            let a = parallel[i][j] as f64;
+            // The probes are 0.12 to 72: none compares zero with zero.
+            assert!(numeric.abs() > 0.05, "input {i} element {j}: {numeric}");
+            assert!(
+                (a - numeric).abs() <= 2e-3 + 2e-2 * numeric.abs(),
+                "input {i} element {j}: analytic {a} vs numeric {numeric}"
+            );
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 16);
 }
