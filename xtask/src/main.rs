@@ -157,7 +157,8 @@ fn skip_dir() -> Result<PathBuf, String> {
         .unwrap_or_else(|| project_root().join("target"));
     let dir = target.join("test-skips");
     if dir.exists() {
-        std::fs::remove_dir_all(&dir).map_err(|e| format!("cannot clear {}: {e}", dir.display()))?;
+        std::fs::remove_dir_all(&dir)
+            .map_err(|e| format!("cannot clear {}: {e}", dir.display()))?;
     }
     std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     Ok(dir)
@@ -166,7 +167,9 @@ fn skip_dir() -> Result<PathBuf, String> {
 /// The skip count and one line per skipped check, sorted.
 fn skip_summary(dir: &std::path::Path) -> Result<String, String> {
     let mut lines = Vec::new();
-    for entry in std::fs::read_dir(dir).map_err(|e| format!("cannot read {}: {e}", dir.display()))? {
+    for entry in
+        std::fs::read_dir(dir).map_err(|e| format!("cannot read {}: {e}", dir.display()))?
+    {
         let path = entry.map_err(|e| e.to_string())?.path();
         let text = std::fs::read_to_string(&path)
             .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -187,7 +190,10 @@ mod tests {
     #[test]
     fn the_skip_summary_counts_and_lists_every_skip_file() {
         let dir = tempfile::tempdir().unwrap();
-        assert_eq!(skip_summary(dir.path()).unwrap(), "xtask: 0 skipped checks\n");
+        assert_eq!(
+            skip_summary(dir.path()).unwrap(),
+            "xtask: 0 skipped checks\n"
+        );
         std::fs::write(dir.path().join("skip-b"), "SKIP: t::b: numpy is absent\n").unwrap();
         std::fs::write(dir.path().join("skip-a"), "SKIP: t::a: data is absent\n").unwrap();
         assert_eq!(

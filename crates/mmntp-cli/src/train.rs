@@ -1039,6 +1039,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
             .fit(&train, &val, &mut |event| match event {
                 TrainEvent::Step { step, loss, .. } => {
                     last_step = step;
+                    abort_hook("step", step);
                     bar.set_message(format!("{loss:.3}"));
                     bar.inc(1);
                 }
@@ -1067,6 +1068,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
                     if written.is_ok() {
                         written = write_atomic(&metrics_path, csv_text.as_bytes());
                     }
+                    abort_hook("epoch", epoch as u64 + 1);
                 }
             })
             .map_err(|e| e.to_string())?;
@@ -1228,5 +1230,21 @@ impl TrainArgs {
             .chain(self.config.as_deref())
             .map(Path::to_path_buf)
             .collect()
+    }
+}
+
+/// Test hook for the resume tests: `MMNTP_TEST_ABORT=step:N` aborts the process right after
+/// optimiser step N, `MMNTP_TEST_ABORT=epoch:N` right after epoch N's metrics.csv line and
+/// before that epoch's checkpoints, as a kill landing there would. The tests interrupt a run
+/// at a fixed point instead of racing a timer. Unset, it costs one comparison per step.
+fn abort_hook(kind: &str, n: u64) {
+    static AT: std::sync::OnceLock<Option<(String, u64)>> = std::sync::OnceLock::new();
+    let at = AT.get_or_init(|| {
+        let value = std::env::var("MMNTP_TEST_ABORT").ok()?;
+        let (k, n) = value.split_once(':')?;
+        Some((k.to_owned(), n.parse().ok()?))
+    });
+    if at.as_ref().is_some_and(|(k, m)| k == kind && *m == n) {
+        std::process::abort();
     }
 }

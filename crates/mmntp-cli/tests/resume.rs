@@ -1,7 +1,8 @@
 //! Interrupted and repeated runs of the real `mmntp train` binary (issue #7): a run killed
-//! with SIGKILL in the middle of an epoch and resumed with `--resume` ends with the same
-//! weights as an uninterrupted one; the same seed, data and thread count give the same
-//! metrics.
+//! in the middle of an epoch, or between an epoch's metrics.csv line and its checkpoints, and
+//! resumed with `--resume` ends with the same weights and metrics as an uninterrupted one;
+//! the same seed, data and thread count give the same metrics. The interruptions are the
+//! binary's `MMNTP_TEST_ABORT` hook (an abort at a fixed step or epoch), not timed kills.
 #![cfg(unix)]
 
 use std::collections::BTreeMap;
@@ -9,13 +10,10 @@ use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
 
 use mmntp_data::{prepare, write_synthetic, PrepareConfig, SimulationConfig};
 
-/// Twenty epochs of up to 15 batches (about 45 ms each on the idle CI machine): the kill comes
-/// right after epoch 1's checkpoint, so nineteen epochs (close to a second) of slack lie between
-/// it and the end of the run, enough for a poller starved by a loaded machine. No early stop.
+/// Twenty epochs of up to 15 batches (about 45 ms each on the idle CI machine), no early stop.
 const CONFIG: &str = "\
 [model]
 d_model = 16
@@ -137,38 +135,24 @@ fn metrics(run: &Path) -> Vec<String> {
 #[test]
 fn a_run_killed_mid_epoch_resumes_to_the_same_weights() {
     let f = fixture();
-    let whole = f.root.join("whole");
-    train(&whole, 1, false);
-    assert_eq!(metrics(&whole).len(), 21, "header + 20 epochs");
+    let whole = whole();
 
+    // Aborted (no cleanup, as a SIGKILL) right after step 20: in epoch 2 of 15 steps each,
+    // after epoch 1's resume state. A fixed point, not a race against a timer.
     let killed = f.root.join("killed");
-    let mut child = train_command(&killed, 1, false)
+    let status = train_command(&killed, 1, false)
+        .env("MMNTP_TEST_ABORT", "step:20")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
+        .status()
         .unwrap();
-    // The resume state appears (atomically, by rename) at the end of epoch 1; killing right
-    // then lands in epoch 2.
-    let state = killed.join("last.train.safetensors");
-    let started = Instant::now();
-    while !state.exists() {
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "training ended before its first checkpoint"
-        );
-        assert!(
-            started.elapsed() < Duration::from_secs(120),
-            "no checkpoint"
-        );
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    child.kill().unwrap();
-    let status = child.wait().unwrap();
     assert_eq!(
         status.signal(),
-        Some(9),
-        "the run finished before it was killed ({status})"
+        Some(6),
+        "the run was not aborted ({status})"
     );
+    assert!(killed.join("last.train.safetensors").exists());
+    assert_eq!(metrics(&killed).len(), 2, "header + epoch 1");
 
     let out = train(&killed, 1, true);
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -185,6 +169,44 @@ fn a_run_killed_mid_epoch_resumes_to_the_same_weights() {
     // The epochs before the kill come from the first process, the rest from the resumed one;
     // together they are the uninterrupted run's lines.
     assert_eq!(metrics(&whole), metrics(&killed));
+}
+
+/// The uninterrupted run, trained once for the tests that compare with it.
+fn whole() -> &'static Path {
+    static WHOLE: OnceLock<PathBuf> = OnceLock::new();
+    WHOLE.get_or_init(|| {
+        let whole = fixture().root.join("whole");
+        train(&whole, 1, false);
+        assert_eq!(metrics(&whole).len(), 21, "header + 20 epochs");
+        whole
+    })
+}
+
+#[test]
+fn a_run_killed_after_an_epochs_line_and_before_its_state_drops_the_line_on_resume() {
+    let f = fixture();
+    let killed = f.root.join("killed-at-epoch");
+    // Aborted after epoch 3's metrics.csv line, before epoch 3's checkpoints: the state is
+    // epoch 2's, so the resumed run repeats epoch 3 and must drop the line it had.
+    let status = train_command(&killed, 1, false)
+        .env("MMNTP_TEST_ABORT", "epoch:3")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert_eq!(
+        status.signal(),
+        Some(6),
+        "the run was not aborted ({status})"
+    );
+    assert_eq!(metrics(&killed).len(), 4, "header + epochs 1 to 3");
+    train(&killed, 1, true);
+    let (whole, got) = (metrics(whole()), metrics(&killed));
+    assert_eq!(got.len(), whole.len(), "one line per epoch: {got:#?}");
+    assert_eq!(whole, got);
+    let (a, _) = tensors(&whole().join("last.safetensors"));
+    let (b, _) = tensors(&killed.join("last.safetensors"));
+    assert!(a == b, "the resumed weights differ");
 }
 
 #[test]

@@ -71,5 +71,8 @@ fn corrupted_scenarios_never_panic() {
         .unwrap();
     let rejected = rejected.into_inner();
     // A reader that accepted garbage would reject nothing.
-    assert!(rejected >= CASES as usize / 2, "rejected {rejected} of {CASES}");
+    assert!(
+        rejected >= CASES as usize / 2,
+        "rejected {rejected} of {CASES}"
+    );
 }

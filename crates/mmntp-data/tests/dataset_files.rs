@@ -340,7 +340,9 @@ fn npz_export_loads_in_numpy() {
         .map(|o| !o.status.success())
         .unwrap_or(true)
     {
-        mmntp_io::report_skip("numpy is not installed: the numpy load check (the Rust read-back ran)");
+        mmntp_io::report_skip(
+            "numpy is not installed: the numpy load check (the Rust read-back ran)",
+        );
         return;
     }
     let (train, test) = (&data.train, &data.test);

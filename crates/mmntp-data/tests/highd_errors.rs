@@ -440,6 +440,16 @@ fn large_recording() -> (TempDir, usize) {
     (dir, synthetic.recording.rows())
 }
 
+/// Runs `f` in a 4-thread pool: the reader cuts a large file into one chunk per thread of
+/// the current pool, so the chunked path runs as such on a 1- or 2-core machine too.
+fn in_four_threads<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(4)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
 fn quote_header(dir: &TempDir) {
     edit(dir, "tracks", |lines| {
         lines[0] = lines[0].replacen("frame", "\"frame\"", 1)
@@ -448,63 +458,69 @@ fn quote_header(dir: &TempDir) {
 
 #[test]
 fn chunked_and_single_piece_parsing_agree() {
-    let (dir, rows) = large_recording();
-    let chunked = read_highd(dir.path(), "01").unwrap();
-    assert_eq!(chunked.rows(), rows);
-    quote_header(&dir);
-    let single = read_highd(dir.path(), "01").unwrap();
-    assert_eq!(chunked, single);
+    in_four_threads(|| {
+        let (dir, rows) = large_recording();
+        let chunked = read_highd(dir.path(), "01").unwrap();
+        assert_eq!(chunked.rows(), rows);
+        quote_header(&dir);
+        let single = read_highd(dir.path(), "01").unwrap();
+        assert_eq!(chunked, single);
+    })
 }
 
 #[test]
 fn a_quoted_cell_deep_in_a_large_file_is_read_by_the_csv_parser() {
-    // The chunk holding the quote finds it on its own thread; the whole file then goes
-    // through the csv crate, which strips the quotes: the same recording either way.
-    let (dir, rows) = large_recording();
-    let chunked = read_highd(dir.path(), "01").unwrap();
-    edit(&dir, "tracks", |lines| {
-        let line = rows - 10;
-        let (frame, rest) = lines[line].split_once(',').unwrap();
-        lines[line] = format!("\"{frame}\",{rest}");
-    });
-    let text = fs::read_to_string(file(&dir, "tracks")).unwrap();
-    assert_eq!(text.matches('"').count(), 2);
-    assert_eq!(read_highd(dir.path(), "01").unwrap(), chunked);
+    in_four_threads(|| {
+        // The chunk holding the quote finds it on its own thread; the whole file then goes
+        // through the csv crate, which strips the quotes: the same recording either way.
+        let (dir, rows) = large_recording();
+        let chunked = read_highd(dir.path(), "01").unwrap();
+        edit(&dir, "tracks", |lines| {
+            let line = rows - 10;
+            let (frame, rest) = lines[line].split_once(',').unwrap();
+            lines[line] = format!("\"{frame}\",{rest}");
+        });
+        let text = fs::read_to_string(file(&dir, "tracks")).unwrap();
+        assert_eq!(text.matches('"').count(), 2);
+        assert_eq!(read_highd(dir.path(), "01").unwrap(), chunked);
+    })
 }
 
 #[test]
 fn errors_deep_in_a_large_file_name_the_right_line_in_both_parsers() {
-    for quoted in [false, true] {
-        let (dir, rows) = large_recording();
-        let last_line = rows + 1;
-        set_cell(&dir, "tracks", last_line - 3, "yVelocity", "fast");
-        if quoted {
-            quote_header(&dir);
-        }
-        match read_err(&dir) {
-            DataError::InvalidNumber { row, column, .. } => {
-                assert_eq!(
-                    (row, column.as_str()),
-                    (last_line - 3, "yVelocity"),
-                    "quoted={quoted}"
-                );
+    in_four_threads(|| {
+        for quoted in [false, true] {
+            let (dir, rows) = large_recording();
+            let last_line = rows + 1;
+            set_cell(&dir, "tracks", last_line - 3, "yVelocity", "fast");
+            if quoted {
+                quote_header(&dir);
             }
-            other => panic!("quoted={quoted}: {other:?}"),
-        }
-        // An earlier error of another kind wins, as it would reading line by line.
-        set_cell(&dir, "tracks", 10, "id", "999999");
-        assert!(
-            matches!(
-                read_err(&dir),
-                DataError::UnknownTrack {
-                    row: 10,
-                    id: 999999,
-                    ..
+            match read_err(&dir) {
+                DataError::InvalidNumber { row, column, .. } => {
+                    assert_eq!(
+                        (row, column.as_str()),
+                        (last_line - 3, "yVelocity"),
+                        "quoted={quoted}"
+                    );
                 }
-            ),
-            "quoted={quoted}"
-        );
-    }
+                other => panic!("quoted={quoted}: {other:?}"),
+            }
+            // An earlier error of another kind wins, as it would reading line by line.
+            set_cell(&dir, "tracks", 10, "id", "999999");
+            assert!(
+                matches!(
+                    read_err(&dir),
+                    DataError::UnknownTrack {
+                        row: 10,
+                        id: 999999,
+                        ..
+                    }
+                ),
+                "quoted={quoted}"
+            );
+        }
+    })
 }
 
 #[test]

@@ -81,14 +81,22 @@ fn corrupted_ngsim_text_never_panics() {
         read_ngsim(&p, &NgsimOptions::default()).is_ok()
     });
     // A reader that accepted garbage would reject nothing.
-    assert!(rejected >= CASES as usize / 2, "rejected {rejected} of {CASES}");
+    assert!(
+        rejected >= CASES as usize / 2,
+        "rejected {rejected} of {CASES}"
+    );
 }
 
 #[test]
 fn corrupted_exid_never_panics() {
     let rejected = rejections((0usize..4, edits()), |(file, edits)| {
         let dir = tempfile::tempdir().unwrap();
-        let names = ["01_tracks.csv", "01_tracksMeta.csv", "01_recordingMeta.csv", "tiny_map.osm"];
+        let names = [
+            "01_tracks.csv",
+            "01_tracksMeta.csv",
+            "01_recordingMeta.csv",
+            "tiny_map.osm",
+        ];
         for (k, name) in names.iter().enumerate() {
             let mut text = fixture(&format!("exid/{name}"));
             if k == file {
@@ -106,5 +114,8 @@ fn corrupted_exid_never_panics() {
         let without = read_exid(dir.path(), "01", &ExidOptions::default()).is_ok();
         with_map && without
     });
-    assert!(rejected >= CASES as usize / 2, "rejected {rejected} of {CASES}");
+    assert!(
+        rejected >= CASES as usize / 2,
+        "rejected {rejected} of {CASES}"
+    );
 }

@@ -76,6 +76,11 @@ fn assert_same_as_in_memory(recs: &[Recording], config: &PrepareConfig) {
             "val.bin"
         ]
     );
+    assert_eq!(
+        stream.iter().map(|f| &f.0).collect::<Vec<_>>(),
+        memory.iter().map(|f| &f.0).collect::<Vec<_>>(),
+        "the streamed directory holds the same files"
+    );
     for ((name, a), (_, b)) in memory.iter().zip(&stream) {
         assert!(a == b, "{name} differs ({} and {} bytes)", a.len(), b.len());
     }

@@ -183,7 +183,12 @@ fn parallel_and_sequential_sums_agree_exactly() {
         horizons_s: vec![1.0, 5.0],
         ..EvalConfig::default()
     };
-    let parallel = evaluate("m", &preds, &truths, &config).unwrap();
+    // An explicit 4-thread pool, so the split happens on a 1- or 2-core machine too.
+    let parallel = rayon::ThreadPoolBuilder::new()
+        .num_threads(4)
+        .build()
+        .unwrap()
+        .install(|| evaluate("m", &preds, &truths, &config).unwrap());
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()

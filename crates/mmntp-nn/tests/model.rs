@@ -203,6 +203,8 @@ fn two_thread_gradients_equal_one_thread_without_dropout() {
     // Parameters are not compared: Adam turns the rounding noise of exactly-zero gradients
     // (the key bias, to which softmax is invariant) into full-size steps. Later losses
     // depend on every earlier update, so they catch a wrong half weighting.
+    assert_eq!(la.len(), 4, "one loss per step");
+    assert_eq!(lb.len(), la.len());
     for (a, b) in la.iter().zip(&lb) {
         assert!((a - b).abs() < 1e-4 * a.abs().max(1.0), "{la:?} vs {lb:?}");
     }

@@ -41,35 +41,46 @@ fn batched_matmul_matches_per_item_products() {
     }
 }
 
+fn in_four_threads<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(4)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
 #[test]
 fn large_batches_of_small_products_match_per_item_products() {
-    // 64 items of 16x16x16 = 2^18 multiply-adds: the batch is split across threads, in the
-    // forward and in both gradients; the per-item products run one by one.
-    let a = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 21).to_param();
-    let b = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 22).to_param();
-    let w = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 23);
-    let c = a.matmul_t(&b);
-    let g = c.mul(&w).sum_all().backward();
-    let mut items = Vec::new();
-    for i in 0..64 {
-        let ai = a.narrow(0, i, 1).reshape(&[16, 16]);
-        let bi = b.narrow(0, i, 1).reshape(&[16, 16]);
-        items.push(ai.matmul(&bi.t()).unsqueeze(0));
-    }
-    let refs: Vec<&Tensor> = items.iter().collect();
-    let c_ref = Tensor::cat(&refs, 0);
-    close(&c.to_vec(), &c_ref.to_vec(), 1e-5);
-    let g_ref = c_ref.mul(&w).sum_all().backward();
-    close(
-        &g.get(&a).unwrap().to_vec(),
-        &g_ref.get(&a).unwrap().to_vec(),
-        1e-5,
-    );
-    close(
-        &g.get(&b).unwrap().to_vec(),
-        &g_ref.get(&b).unwrap().to_vec(),
-        1e-5,
-    );
+    // In an explicit 4-thread pool: the split happens on a 1- or 2-core machine too.
+    in_four_threads(|| {
+        // 64 items of 16x16x16 = 2^18 multiply-adds: the batch is split across threads, in the
+        // forward and in both gradients; the per-item products run one by one.
+        let a = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 21).to_param();
+        let b = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 22).to_param();
+        let w = Tensor::rand_uniform(&[64, 16, 16], -1.0, 1.0, 23);
+        let c = a.matmul_t(&b);
+        let g = c.mul(&w).sum_all().backward();
+        let mut items = Vec::new();
+        for i in 0..64 {
+            let ai = a.narrow(0, i, 1).reshape(&[16, 16]);
+            let bi = b.narrow(0, i, 1).reshape(&[16, 16]);
+            items.push(ai.matmul(&bi.t()).unsqueeze(0));
+        }
+        let refs: Vec<&Tensor> = items.iter().collect();
+        let c_ref = Tensor::cat(&refs, 0);
+        close(&c.to_vec(), &c_ref.to_vec(), 1e-5);
+        let g_ref = c_ref.mul(&w).sum_all().backward();
+        close(
+            &g.get(&a).unwrap().to_vec(),
+            &g_ref.get(&a).unwrap().to_vec(),
+            1e-5,
+        );
+        close(
+            &g.get(&b).unwrap().to_vec(),
+            &g_ref.get(&b).unwrap().to_vec(),
+            1e-5,
+        );
+    })
 }
 
 #[test]
@@ -340,38 +351,41 @@ fn reused_output_buffers_never_leak_stale_values() {
 
 #[test]
 fn large_elementwise_and_row_ops_match_per_element_math() {
-    // 20000 values: pooled buffer, one thread; 40000: pooled and split across threads.
-    for rows in [200usize, 400] {
-        for seed in 0..3 {
-            drop(Tensor::rand_uniform(&[rows, 100], 7.0, 8.0, seed).exp());
+    // In an explicit 4-thread pool: the split happens on a 1- or 2-core machine too.
+    in_four_threads(|| {
+        // 20000 values: pooled buffer, one thread; 40000: pooled and split across threads.
+        for rows in [200usize, 400] {
+            for seed in 0..3 {
+                drop(Tensor::rand_uniform(&[rows, 100], 7.0, 8.0, seed).exp());
+            }
+            let x = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 40);
+            let y = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 41);
+            let (xd, yd) = (x.data(), y.data());
+            let e = x.exp();
+            let s = x.add(&y);
+            let p = x.mul(&y);
+            for i in 0..xd.len() {
+                assert_eq!(e.data()[i], xd[i].exp());
+                assert_eq!(s.data()[i], xd[i] + yd[i]);
+                assert_eq!(p.data()[i], xd[i] * yd[i]);
+            }
+            for row in x.softmax().data().chunks(100) {
+                assert_abs_diff_eq!(row.iter().sum::<f32>(), 1.0, epsilon = 1e-5);
+            }
+            // Dropout: the mask regenerated in backward is the forward's (scale 1/(1-0.2) = 1.25).
+            let xp = x.to_param();
+            let dropped = xp.dropout(0.2, 77);
+            let g = dropped.sum_all().backward();
+            for (o, gv) in dropped.data().iter().zip(g.get(&xp).unwrap().data()) {
+                assert_eq!(*gv, if *o != 0.0 { 1.25 } else { 0.0 });
+            }
+            let ls = x.log_softmax();
+            let sm = x.softmax();
+            for (a, b) in ls.data().iter().zip(sm.data()) {
+                assert_abs_diff_eq!(*a, b.ln(), epsilon = 1e-4);
+            }
         }
-        let x = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 40);
-        let y = Tensor::rand_uniform(&[rows, 100], -2.0, 2.0, 41);
-        let (xd, yd) = (x.data(), y.data());
-        let e = x.exp();
-        let s = x.add(&y);
-        let p = x.mul(&y);
-        for i in 0..xd.len() {
-            assert_eq!(e.data()[i], xd[i].exp());
-            assert_eq!(s.data()[i], xd[i] + yd[i]);
-            assert_eq!(p.data()[i], xd[i] * yd[i]);
-        }
-        for row in x.softmax().data().chunks(100) {
-            assert_abs_diff_eq!(row.iter().sum::<f32>(), 1.0, epsilon = 1e-5);
-        }
-        // Dropout: the mask regenerated in backward is the forward's (scale 1/(1-0.2) = 1.25).
-        let xp = x.to_param();
-        let dropped = xp.dropout(0.2, 77);
-        let g = dropped.sum_all().backward();
-        for (o, gv) in dropped.data().iter().zip(g.get(&xp).unwrap().data()) {
-            assert_eq!(*gv, if *o != 0.0 { 1.25 } else { 0.0 });
-        }
-        let ls = x.log_softmax();
-        let sm = x.softmax();
-        for (a, b) in ls.data().iter().zip(sm.data()) {
-            assert_abs_diff_eq!(*a, b.ln(), epsilon = 1e-4);
-        }
-    }
+    })
 }
 
 #[test]

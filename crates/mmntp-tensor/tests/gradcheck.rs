@@ -344,10 +344,16 @@ fn gradients_at_sizes_that_take_the_parallel_and_pooled_paths() {
     const HEADS: usize = 4;
     const DA: usize = 32;
     let inputs: Vec<Input> = vec![
-        (Tensor::rand_uniform(&[B, T, D], -2.0, 2.0, 11).to_vec(), vec![B, T, D]),
+        (
+            Tensor::rand_uniform(&[B, T, D], -2.0, 2.0, 11).to_vec(),
+            vec![B, T, D],
+        ),
         (Tensor::rand_uniform(&[D], 0.5, 1.5, 12).to_vec(), vec![D]),
         (Tensor::rand_uniform(&[D], -0.5, 0.5, 13).to_vec(), vec![D]),
-        (Tensor::rand_uniform(&[D, D], -0.1, 0.1, 14).to_vec(), vec![D, D]),
+        (
+            Tensor::rand_uniform(&[D, D], -0.1, 0.1, 14).to_vec(),
+            vec![D, D],
+        ),
     ];
     let graph = |x: &[Tensor]| -> Tensor {
         let h = x[0].layer_norm(&x[1], &x[2], 1e-5);

@@ -27,11 +27,20 @@ fn inputs(b: usize, c: &ModelConfig) -> (Vec<f32>, Vec<[f32; 2]>) {
     (w, l)
 }
 
+/// The largest difference of two prediction lists, after checking that they have the same
+/// number of predictions, modes and steps (and at least one of each).
 fn max_diff(a: &[Prediction], b: &[Prediction]) -> f32 {
+    assert!(!a.is_empty());
+    assert_eq!(a.len(), b.len(), "predictions");
     let mut m = 0.0f32;
     for (pa, pb) in a.iter().zip(b) {
+        assert!(!pa.modes.is_empty());
+        assert_eq!(pa.modes.len(), pb.modes.len(), "modes");
         for (ma, mb) in pa.modes.iter().zip(&pb.modes) {
             assert_eq!(ma.mode, mb.mode);
+            assert!(!ma.gaussians.is_empty());
+            assert_eq!(ma.gaussians.len(), mb.gaussians.len(), "steps");
+            assert_eq!(ma.positions_m.len(), mb.positions_m.len(), "steps");
             for (ga, gb) in ma.gaussians.iter().zip(&mb.gaussians) {
                 for k in 0..5 {
                     m = m.max((ga[k] - gb[k]).abs());
@@ -103,6 +112,8 @@ fn batched_modes_and_targets_equal_one_at_a_time() {
             |_| r / per,
             Decoding::KvCache,
         );
+        assert_eq!(alone.len(), c.pred_len, "row {r}");
+        assert!(together.len() >= (r + 1) * c.pred_len);
         for (a, b) in alone.iter().zip(&together[r * c.pred_len..]) {
             for k in 0..5 {
                 assert!((a[k] - b[k]).abs() < 1e-6, "row {r}: {a:?} vs {b:?}");
@@ -112,6 +123,8 @@ fn batched_modes_and_targets_equal_one_at_a_time() {
     // And the encoder: target 1 alone gives the same manoeuvre output as in the batch.
     let (_, man1) = pred.encode(&w[c.obs_len * c.features..2 * c.obs_len * c.features], 1);
     let lay = c.manoeuvre_outputs();
+    assert_eq!(man1.len(), lay);
+    assert_eq!(man.len(), 3 * lay);
     for (a, b) in man1.iter().zip(&man[lay..2 * lay]) {
         assert!((a - b).abs() < 1e-5);
     }
