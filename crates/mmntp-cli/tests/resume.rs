@@ -201,9 +201,9 @@ fn a_run_killed_after_an_epochs_line_and_before_its_state_drops_the_line_on_resu
     );
     assert_eq!(metrics(&killed).len(), 4, "header + epochs 1 to 3");
     train(&killed, 1, true);
-    let (whole, got) = (metrics(whole()), metrics(&killed));
-    assert_eq!(got.len(), whole.len(), "one line per epoch: {got:#?}");
-    assert_eq!(whole, got);
+    let (want, got) = (metrics(whole()), metrics(&killed));
+    assert_eq!(got.len(), want.len(), "one line per epoch: {got:#?}");
+    assert_eq!(want, got);
     let (a, _) = tensors(&whole().join("last.safetensors"));
     let (b, _) = tensors(&killed.join("last.safetensors"));
     assert!(a == b, "the resumed weights differ");

@@ -511,3 +511,278 @@ fn max_steps_ends_the_run_and_cosine_reaches_the_final_rate() {
     assert_eq!((report.steps, report.epochs), (6, 2));
     assert_eq!(t.schedule().lr(6), 1e-5);
 }
+
+/// SPEC section 7's tensor names, copied from the SPEC as brace patterns (`{i}` a layer), and
+/// the shapes its layout rules give (`Linear(in, out).weight` is `[out, in]`,
+/// `in_proj_weight` `[3d, d]`): the checkpoint's full name set, checked without torch.
+#[test]
+fn checkpoint_names_and_shapes_are_spec_section_7() {
+    const PATTERNS: [&str; 9] = [
+        "encoder_embedding.{weight,bias}",
+        "transformer_encoder.layers.{i}.self_attn.{in_proj_weight,in_proj_bias,out_proj.weight,out_proj.bias}",
+        "transformer_encoder.layers.{i}.{linear1,linear2,norm1,norm2}.{weight,bias}",
+        "decoder_embedding.{weight,bias}",
+        "transformer_decoder.layers.{i}.{self_attn,multihead_attn}.{in_proj_weight,in_proj_bias,out_proj.weight,out_proj.bias}",
+        "transformer_decoder.layers.{i}.{linear1,linear2,norm1,norm2,norm3}.{weight,bias}",
+        "dec_man_fc1.{weight,bias}",
+        "dec_man_fc2.{weight,bias}",
+        "{lk,rlc,llc}_trajectory_fc.{weight,bias}",
+    ];
+    // The copy is the SPEC's text, where the SPEC is at hand.
+    let spec = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/docs/SPEC.md"
+    ));
+    match std::fs::read_to_string(spec) {
+        Ok(text) => {
+            for p in PATTERNS {
+                assert!(text.contains(&format!("`{p}`")), "not in the SPEC: {p}");
+            }
+        }
+        Err(_) => mmntp_io::report_skip(&format!(
+            "{} is absent: the patterns are not compared with it",
+            spec.display()
+        )),
+    }
+    /// Every expansion of the first `{a,b,...}` group, recursively; `{i}` is each layer.
+    fn expand(pattern: &str, layers: usize) -> Vec<String> {
+        let Some(open) = pattern.find('{') else {
+            return vec![pattern.to_string()];
+        };
+        let close = open + pattern[open..].find('}').unwrap();
+        let inner = &pattern[open + 1..close];
+        let choices: Vec<String> = if inner == "i" {
+            (0..layers).map(|i| i.to_string()).collect()
+        } else {
+            inner.split(',').map(str::to_string).collect()
+        };
+        choices
+            .iter()
+            .flat_map(|c| {
+                expand(
+                    &format!("{}{c}{}", &pattern[..open], &pattern[close + 1..]),
+                    layers,
+                )
+            })
+            .collect()
+    }
+    let c = ModelConfig {
+        d_model: 8,
+        heads: 2,
+        ff: 12,
+        layers: 2,
+        man_hidden: 6,
+        modes: 3,
+        ..ModelConfig::small()
+    };
+    let (d, ff) = (c.d_model, c.ff);
+    // SPEC 2: 12N manoeuvre outputs (N mode logits, N x 3 x 3 type logits, N x 2 times).
+    let man_out = 12 * c.modes;
+    let shape = |name: &str| -> Vec<usize> {
+        let leaf = name.rsplit('.').next().unwrap();
+        let module = name.rsplit('.').nth(1).unwrap();
+        let (inp, out) = match module {
+            "encoder_embedding" => (c.features, d),
+            "decoder_embedding" => (2, d),
+            "linear1" => (d, ff),
+            "linear2" => (ff, d),
+            "out_proj" => (d, d),
+            "dec_man_fc1" => (c.obs_len * d, c.man_hidden),
+            "dec_man_fc2" => (c.man_hidden, man_out),
+            "lk_trajectory_fc" | "rlc_trajectory_fc" | "llc_trajectory_fc" => (d, 5),
+            "norm1" | "norm2" | "norm3" => return vec![d],
+            _ => match leaf {
+                "in_proj_weight" => return vec![3 * d, d],
+                "in_proj_bias" => return vec![3 * d],
+                other => panic!("no rule for {name} ({other})"),
+            },
+        };
+        if leaf == "weight" {
+            vec![out, inp]
+        } else {
+            vec![out]
+        }
+    };
+    let mut want: Vec<(String, Vec<usize>)> = PATTERNS
+        .iter()
+        .flat_map(|p| expand(p, c.layers))
+        .map(|n| {
+            let s = shape(&n);
+            (n, s)
+        })
+        .collect();
+    want.sort();
+    // 2 + 2 x 4 + 2 x 8 + 2 + 2 x 8 + 2 x 10 + 2 + 2 + 6 = 74 tensors for two layers.
+    assert_eq!(want.len(), 74);
+    let mut got: Vec<(String, Vec<usize>)> = ParamStore::init(&c, 1)
+        .iter()
+        .map(|p| (p.name.clone(), p.shape.clone()))
+        .collect();
+    got.sort();
+    assert_eq!(got.len(), want.len());
+    assert_eq!(got, want);
+}
+
+/// A store whose three trajectory heads output the constants `r[h]` (zero weights), and
+/// whose manoeuvre generator outputs the constants `man` (zero `dec_man_fc2` weights).
+fn constant_outputs(c: &ModelConfig, r: &[[f32; 5]; 3], man: Option<&[f32]>) -> ParamStore {
+    let mut store = ParamStore::init(c, 5);
+    let heads = ["lk_trajectory_fc", "rlc_trajectory_fc", "llc_trajectory_fc"];
+    for p in store.iter_mut() {
+        let module = p.name.rsplit_once('.').unwrap().0.to_string();
+        if let Some(h) = heads.iter().position(|&h| h == module) {
+            if p.name.ends_with(".weight") {
+                p.data.fill(0.0);
+            } else {
+                p.data.copy_from_slice(&r[h]);
+            }
+        } else if let (Some(man), "dec_man_fc2") = (man, module.as_str()) {
+            if p.name.ends_with(".weight") {
+                p.data.fill(0.0);
+            } else {
+                assert_eq!(p.data.len(), man.len());
+                p.data.copy_from_slice(man);
+            }
+        }
+    }
+    store
+}
+
+/// SPEC 2's head channel order by hand: raw `r0..r4` give `mu_lat = r1, mu_long = r0,
+/// sigma_lat = exp r3, sigma_long = exp r2, rho = tanh r4`, in the autograd model's
+/// `gaussian_params` and in every step of the inference path, each step from the head of
+/// its manoeuvre.
+#[test]
+fn head_outputs_follow_the_spec_channel_order() {
+    let r: [[f32; 5]; 3] = [
+        [0.2, 0.1, 0.3, -0.2, 0.4],
+        [0.5, -0.3, -0.1, 0.2, -0.6],
+        [-0.4, 0.6, 0.05, 0.15, 0.2],
+    ];
+    let hand = |r: &[f32; 5]| [r[1], r[0], r[3].exp(), r[2].exp(), r[4].tanh()];
+    let g = gaussian_params(&Tensor::new(r.concat(), &[3, 5])).to_vec();
+    assert_eq!(g.len(), 15);
+    for (h, rh) in r.iter().enumerate() {
+        let want = hand(rh);
+        for k in 0..5 {
+            assert!(
+                (g[h * 5 + k] - want[k]).abs() < 1e-6,
+                "head {h} channel {k}"
+            );
+        }
+    }
+    let c = ModelConfig { modes: 3, ..tiny() };
+    let store = constant_outputs(&c, &r, None);
+    let samples = common::samples(&c, 2, 3);
+    let windows: Vec<f32> = samples.iter().flat_map(|s| s.inputs.clone()).collect();
+    let last: Vec<[f32; 2]> = samples.iter().map(|s| s.history_last).collect();
+    let predictions = Predictor::from_parts(&c, &Normalisation::identity(18), &store, 1)
+        .predict(&windows, &last)
+        .unwrap();
+    assert_eq!(predictions.len(), 2);
+    let mut heads_seen = [0usize; 3];
+    for p in &predictions {
+        assert_eq!(p.modes.len(), 3);
+        for m in &p.modes {
+            assert_eq!(m.gaussians.len(), c.pred_len);
+            assert_eq!(m.step_manoeuvres.len(), c.pred_len);
+            for (g, &h) in m.gaussians.iter().zip(&m.step_manoeuvres) {
+                let want = hand(&r[h as usize]);
+                heads_seen[h as usize] += 1;
+                for k in 0..5 {
+                    assert!((g[k] - want[k]).abs() < 1e-6, "head {h}: {g:?} vs {want:?}");
+                }
+            }
+        }
+    }
+    assert!(heads_seen[0] > 0, "{heads_seen:?}");
+}
+
+/// The MMP loss worked by hand (SPEC 3) on a model whose outputs are constants: two modes,
+/// three samples. Winner-takes-all picks the mode with the smallest summed type CE, not the
+/// most probable one; periods whose true time is -1 add nothing to `L_V`; each step's NLL uses
+/// the head of its ground-truth label.
+#[test]
+fn mmp_loss_by_hand_winner_takes_all_and_masked_change_periods() {
+    let c = ModelConfig {
+        modes: 2,
+        traj_reduction: mmntp_nn::TrajReduction::Sum,
+        time_loss: mmntp_nn::TimeLoss::Paper,
+        ..tiny()
+    };
+    assert_eq!((c.change_periods, c.type_positions()), (2, 3));
+    // [2 mode logits | 2 x 3 x 3 type logits | 2 x 2 raw times].
+    let mut man = vec![0.0f32, 3f32.ln()];
+    for mode in 0..2 {
+        for _ in 0..3 {
+            let mut logits = [0.0f32; 3];
+            logits[mode] = 2.0;
+            man.extend_from_slice(&logits);
+        }
+    }
+    man.extend_from_slice(&[0.0, 0.0, 0.6, -0.2]);
+    assert_eq!(man.len(), c.manoeuvre_outputs());
+    let r: [[f32; 5]; 3] = [
+        [0.2, 0.1, 0.3, -0.2, 0.4],
+        [0.5, -0.3, -0.1, 0.2, -0.6],
+        [-0.4, 0.6, 0.05, 0.15, 0.2],
+    ];
+    let store = constant_outputs(&c, &r, Some(&man));
+    let mut samples = common::samples(&c, 3, 4);
+    // Types (0 0 0), (1 1 1), (0 1 1); true times (0.25, -1), (-1, -1), (0.5, 0.6).
+    let types = [[0u8, 0, 0], [1, 1, 1], [0, 1, 1]];
+    let times = [[0.25f32, -1.0], [-1.0, -1.0], [0.5, 0.6]];
+    for (k, s) in samples.iter_mut().enumerate() {
+        s.man_types = types[k].to_vec();
+        s.man_times = times[k].to_vec();
+        // Every head somewhere: labels cycle 0, 1, 2 shifted per sample.
+        s.labels = (0..c.pred_len).map(|t| ((t + k) % 3) as u8).collect();
+    }
+    let refs: Vec<_> = samples.iter().collect();
+    let batch = Batch::new(&c, &refs);
+    let got = loss(&MmntpModel::new(&c, &store), &batch, &ForwardCtx::eval());
+
+    // CE([2, 0, 0], 0) = ln(e^2 + 2) - 2 = 0.239574; CE([2, 0, 0], 1) = ln(e^2 + 2) = 2.239574.
+    let (hit, miss) = ((2f64.exp() + 2.0).ln() - 2.0, (2f64.exp() + 2.0).ln());
+    // L_U per sample and mode: sample 0 (3 hit, 3 miss) -> mode 0; sample 1 -> mode 1;
+    // sample 2 (mode 0: 1 hit 2 miss = 4.72, mode 1: 1 miss 2 hit = 2.72) -> mode 1, though
+    // sample 0 has the same mode probabilities (0.25, 0.75) and takes mode 0.
+    let l_u = (3.0 * hit + 3.0 * hit + (miss + 2.0 * hit)) / 3.0;
+    // CE of the mode logits (0, ln 3) for winners 0, 1, 1: ln 4, ln 4 - ln 3 twice.
+    let l_mode = (4f64.ln() + 2.0 * (4f64.ln() - 3f64.ln())) / 3.0;
+    // tau = r / 2 + 0.5: mode 0 (0.5, 0.5), mode 1 (0.8, 0.4). Sample 0 (mode 0): only
+    // period 0 counts, |0.5 - 0.25|; sample 1: no change, the norm's 1e-6 floor; sample 2
+    // (mode 1): sqrt(0.3^2 + 0.2^2).
+    let l_v = (0.25 + 1e-6 + (0.09f64 + 0.04).sqrt()) / 3.0;
+    let manoeuvre = l_u + l_mode + l_v;
+    assert!(
+        (got.manoeuvre as f64 - manoeuvre).abs() < 1e-5,
+        "manoeuvre loss {} vs {manoeuvre} by hand",
+        got.manoeuvre
+    );
+    // The trajectory NLL: SPEC 3's formula with the ground-truth label's head at each step,
+    // summed over the steps and averaged over the samples.
+    let mut nll = 0.0f64;
+    for s in &samples {
+        for t in 0..c.pred_len {
+            let h = &r[s.labels[t] as usize];
+            let (mx, my) = (h[1] as f64, h[0] as f64);
+            let (sx, sy) = ((h[3] as f64).exp(), (h[2] as f64).exp());
+            let rho = (h[4] as f64).tanh();
+            let (dx, dy) = (
+                s.targets[2 * t] as f64 - mx,
+                s.targets[2 * t + 1] as f64 - my,
+            );
+            let z = dx * dx / (sx * sx) + dy * dy / (sy * sy) - 2.0 * rho * dx * dy / (sx * sy);
+            let one = 1.0 - rho * rho;
+            nll += (2.0 * std::f64::consts::PI * sx * sy * one.sqrt()).ln() + z / (2.0 * one);
+        }
+    }
+    let nll = nll / 3.0;
+    assert!(
+        (got.trajectory as f64 - nll).abs() < 1e-4 * nll.abs(),
+        "trajectory NLL {} vs {nll} by hand",
+        got.trajectory
+    );
+    assert!((got.total.item() as f64 - nll - manoeuvre).abs() < 1e-4 * nll.abs());
+}
