@@ -863,3 +863,36 @@ fn a_windows_file_needs_histories_for_a_linear_prior() {
     let err = String::from_utf8_lossy(&result.stderr);
     assert!(err.contains("--raw"), "{err}");
 }
+
+/// The trainer's early-stopping number (`mmntp_nn::train::min_rmse_1`, minRMSE-1 over the
+/// 5 s horizon) is mmntp-metrics' cumulative minRMSE-1 at 5 s on the same windows: two crates,
+/// one definition. The windows are the other dataset's, normalised with the checkpoint's
+/// statistics, as the trainer's validation samples are.
+#[test]
+fn the_trainers_validation_metric_is_the_metrics_crates_min_rmse_1() {
+    let f = fixture();
+    let windows = &f.other.test;
+    let indices = scored(windows.len());
+    assert!(indices.len() >= 30, "{} windows", indices.len());
+    let stats = glue::checkpoint_statistics(&f.ckpt.normalisation).unwrap();
+    let samples: Vec<_> = indices
+        .iter()
+        .map(|&w| glue::training_sample(windows, &stats, &f.ckpt.config, None, w).unwrap())
+        .collect();
+    let trainer = mmntp_nn::train::min_rmse_1(
+        &Predictor::new(&f.ckpt, 1),
+        &f.ckpt.normalisation,
+        &samples,
+    )
+    .unwrap() as f64;
+    let (metrics, _) = one_by_one(&f.ckpt, windows, &indices, |w| {
+        inputs_by_hand(windows, w, &f.ckpt.normalisation)
+    });
+    assert_eq!(EvalConfig::default().horizons_s.last(), Some(&5.0));
+    let at_5s = *metrics.last().unwrap();
+    assert!(at_5s > 0.1, "{at_5s}");
+    assert!(
+        (trainer - at_5s).abs() <= 1e-4 * at_5s,
+        "trainer {trainer} m, mmntp-metrics {at_5s} m"
+    );
+}
