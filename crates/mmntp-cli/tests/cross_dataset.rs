@@ -879,12 +879,9 @@ fn the_trainers_validation_metric_is_the_metrics_crates_min_rmse_1() {
         .iter()
         .map(|&w| glue::training_sample(windows, &stats, &f.ckpt.config, None, w).unwrap())
         .collect();
-    let trainer = mmntp_nn::train::min_rmse_1(
-        &Predictor::new(&f.ckpt, 1),
-        &f.ckpt.normalisation,
-        &samples,
-    )
-    .unwrap() as f64;
+    let trainer =
+        mmntp_nn::train::min_rmse_1(&Predictor::new(&f.ckpt, 1), &f.ckpt.normalisation, &samples)
+            .unwrap() as f64;
     let (metrics, _) = one_by_one(&f.ckpt, windows, &indices, |w| {
         inputs_by_hand(windows, w, &f.ckpt.normalisation)
     });

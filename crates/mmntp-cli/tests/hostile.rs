@@ -513,6 +513,37 @@ fn a_full_disk_leaves_the_old_dataset_and_output() {
     assert_eq!(leftovers.len(), 1, "the temporary directory is removed");
 }
 
+/// A write that fails part way (a file-size limit of 512 bytes: the disk fills up under the
+/// predictions file) leaves the old file as it was and no temporary file beside it: the one
+/// writer every output goes through (`mmntp_io::write_file`: checkpoints, resume state,
+/// metrics.csv, predictions, tables, plots).
+#[cfg(unix)]
+#[test]
+fn a_failed_output_write_keeps_the_old_file_whole() {
+    let f = fixture();
+    let dir = case_dir("short-write");
+    let out = dir.join("predictions.json");
+    ok(&predict_to(s(&out)), "predict");
+    let full = std::fs::read(&out).unwrap();
+    assert!(full.len() > 4096, "{} bytes", full.len());
+    std::fs::write(&out, b"the old predictions").unwrap();
+    let script = format!(
+        "trap '' XFSZ; ulimit -f 1; exec '{}' predict --checkpoint '{}' --format highd '{}' --out '{}'",
+        env!("CARGO_BIN_EXE_mmntp"),
+        s(&f.run.join("last.safetensors")),
+        s(&f.highd),
+        s(&out)
+    );
+    let failed = Command::new("sh").arg("-c").arg(&script).output().unwrap();
+    fails_naming(&failed, "predict onto a full disk", &["predictions.json"]);
+    assert_eq!(std::fs::read(&out).unwrap(), b"the old predictions");
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["predictions.json"], "no temporary file is left");
+}
+
 #[test]
 fn dataset_files_are_tied_to_their_dataset_and_split() {
     let f = fixture();
