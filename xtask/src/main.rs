@@ -22,7 +22,7 @@ fn main() -> ExitCode {
     };
     let result = match task.as_str() {
         "ci" => ci(),
-        "test" => test(),
+        "test" => test(rest),
         "python" => python::run_python(),
         "bench" => bench::run(rest),
         "train-and-evaluate" => experiment::run_experiment(rest),
@@ -49,7 +49,8 @@ usage: cargo xtask <task> [args]
 tasks:
   ci                      rustfmt check, clippy with -D warnings, the whole test suite, then
                           the Python package's tests
-  test                    the whole test suite only (what `ci` runs after clippy), with a
+  test [CARGO TEST ARGS]  the whole test suite only (what `ci` runs after clippy), or
+                          `cargo test ARGS` (e.g. `-p mmntp-data`), with a
                           fixed proptest seed (PROPTEST_RNG_SEED overrides it); ends with the
                           count and list of checks the tests skipped (data, numpy, torch absent)
   python                  build the Python wheel (python/) and run its pytest suite in
@@ -126,7 +127,7 @@ fn ci() -> Result<(), String> {
         "warnings",
     ]);
     run(clippy)?;
-    test()?;
+    test(&[])?;
     python::run_python()
 }
 
@@ -136,10 +137,16 @@ fn ci() -> Result<(), String> {
 /// which is committed and replayed first on every run.
 const PROPTEST_SEED: &str = "20261217";
 
-fn test() -> Result<(), String> {
+/// `cargo test --workspace`, or `cargo test ARGS` when given arguments (one crate or test).
+fn test(args: &[String]) -> Result<(), String> {
     let skips = skip_dir()?;
     let mut t = cargo();
-    t.args(["test", "--workspace"]);
+    t.arg("test");
+    if args.is_empty() {
+        t.arg("--workspace");
+    } else {
+        t.args(args);
+    }
     t.env(mmntp_io::SKIP_LOG_ENV, &skips);
     if env::var_os("PROPTEST_RNG_SEED").is_none() {
         t.env("PROPTEST_RNG_SEED", PROPTEST_SEED);

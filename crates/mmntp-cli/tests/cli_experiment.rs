@@ -743,6 +743,7 @@ fn evaluate_scores_the_linear_baseline_beside_cv() {
     for &w in &indices {
         let p = glue::linear_prediction(&baseline, &dataset.test, w).unwrap();
         let t = glue::ground_truth(&dataset.test, w).unwrap();
+        assert_eq!(p.modes[0].positions.len(), t.positions.len());
         sse += p.modes[0]
             .positions
             .iter()
@@ -855,6 +856,7 @@ fn ground_truth_positions_are_the_recorded_future_positions() {
     )
     .unwrap();
     let norm = glue::normalisation(stats);
+    assert_eq!(sample.targets.len(), dataset.train.target(0).len());
     for (k, (&n, &m)) in sample
         .targets
         .iter()

@@ -239,6 +239,7 @@ fn evaluate_on_other_data_equals_predicting_each_window_alone() {
     let (mixed, _) = one_by_one(&f.ckpt, test, &indices, |w| {
         inputs_by_hand(test, w, &theirs)
     });
+    assert_eq!(mixed.len(), want_rmse.len());
     let gap = mixed
         .iter()
         .zip(&want_rmse)
@@ -662,7 +663,9 @@ fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
         };
         // evaluate's path.
         let ours = &forecaster.predict_windows(test, &[w]).unwrap()[0];
+        assert_eq!(ours.modes.len(), want.len());
         for (m, want) in ours.modes.iter().zip(&want) {
+            assert_eq!(m.positions_m.len(), want.len());
             for (p, q) in m.positions_m.iter().zip(want) {
                 near(p[0] as f64, q[0], "evaluate lat");
                 near(p[1] as f64, q[1], "evaluate long");
@@ -682,6 +685,7 @@ fn a_linear_prior_adds_the_baseline_less_the_anchor_on_every_path() {
         // The trainer's targets.
         let sample = glue::training_sample(test, &stats, &ckpt.config, Some(&baseline), w).unwrap();
         let mut previous = Position::new(0.0, 0.0);
+        assert_eq!(test.target(w).len(), 2 * linear.len());
         for (t, (d, l)) in test.target(w).chunks_exact(2).zip(&linear).enumerate() {
             let residual = [
                 d[0] as f64 - (l.lat - previous.lat) + anchor[0] as f64,
@@ -739,6 +743,7 @@ fn a_linear_prior_model_whose_heads_output_zero_predicts_the_baseline() {
         .predict_windows(test, &indices)
         .unwrap();
     let mut furthest = 0.0f64;
+    assert_eq!(predictions.len(), indices.len());
     for (p, &w) in predictions.iter().zip(&indices) {
         let want = baseline
             .predict_positions(glue::linear_window(test, w))

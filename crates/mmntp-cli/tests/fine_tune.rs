@@ -149,6 +149,7 @@ fn init_keeps_weights_and_normalisation_and_freeze_keeps_the_encoder() {
     let after = load_checkpoint(&tuned.join("last.safetensors")).unwrap();
     assert_eq!(after.normalisation, base.normalisation);
     let (mut frozen, mut moved) = (0, 0);
+    assert_eq!(base.params.iter().count(), after.params.iter().count());
     for (a, b) in base.params.iter().zip(after.params.iter()) {
         if a.name.starts_with("encoder_embedding.") || a.name.starts_with("transformer_encoder.") {
             assert_eq!(a.data, b.data, "{} changed", a.name);

@@ -1061,6 +1061,10 @@ fn impossible_motion_is_refused_naming_file_track_and_frame_and_mended_with_repa
         ]
     };
     let (repaired, clean) = (stats(&dir.join("ds")), stats(&dir.join("clean")));
+    assert_eq!(
+        repaired.iter().flatten().count(),
+        clean.iter().flatten().count()
+    );
     for (r, c) in repaired.iter().flatten().zip(clean.iter().flatten()) {
         assert!(
             (r - c).abs() <= 0.05 * c.abs().max(1.0),

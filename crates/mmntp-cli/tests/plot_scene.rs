@@ -224,6 +224,10 @@ fn a_recording_scene_matches_predict_and_the_recorded_road() {
     let text = std::fs::read_to_string(&svg).unwrap();
     let legend = check_scene(&text, modes.len());
     // The legend holds predict's probability, manoeuvre names and change times per mode.
+    assert_eq!(
+        (legend.len(), probabilities.len()),
+        (modes.len(), modes.len())
+    );
     for ((row, m), p) in legend.iter().zip(modes).zip(&probabilities) {
         assert!(row.contains(&format!("p = {:.1}%", 100.0 * p)), "{row}");
         let names: Vec<&str> = m["manoeuvre_type_names"]

@@ -39,6 +39,7 @@ fn same_rows(r: &Results, x: &str, y: &str, rel: f64) {
             )
         );
         assert_eq!(p.n_samples, q.n_samples);
+        assert_eq!(p.value.len(), q.value.len());
         for (u, v) in p.value.iter().zip(&q.value) {
             let ok = (u.is_nan() && v.is_nan()) || (u - v).abs() <= rel * u.abs().max(1e-12);
             assert!(ok, "{} {:?}: {x} {u} vs {y} {v}", p.table, p.k);

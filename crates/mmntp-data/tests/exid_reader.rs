@@ -363,9 +363,11 @@ fn a_given_parallel_reference_gives_the_same_image() {
     let given = read_exid(fixtures(), "01", &options).unwrap();
     assert_eq!(given.reference, ExidReference::MapLanelets(vec![101]));
     let (a, g) = (&auto.recording, &given.recording);
+    assert_eq!(a.lower_lane_markings.len(), g.lower_lane_markings.len());
     for (x, y) in a.lower_lane_markings.iter().zip(&g.lower_lane_markings) {
         assert!(close(*x, *y, MM));
     }
+    assert_eq!(a.tracks.len(), g.tracks.len());
     for (ta, tg) in a.tracks.iter().zip(&g.tracks) {
         assert_eq!(
             (ta.id, &ta.lane_id, ta.direction),
@@ -397,6 +399,7 @@ fn frenet_coordinates_follow_a_bend() {
     );
     assert!(rec.upper_lane_markings.is_empty());
     let want = [0.0, 3.5, 7.0];
+    assert_eq!(rec.lower_lane_markings.len(), want.len());
     for (g, w) in rec.lower_lane_markings.iter().zip(want) {
         assert!(close(*g, w, 3.0 * MM), "{:?}", rec.lower_lane_markings);
     }

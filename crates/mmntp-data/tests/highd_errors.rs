@@ -642,6 +642,7 @@ fn missing_values_in_used_columns_are_dropped_and_interpolated_with_repair() {
         assert_frame_3_of_track_1_interpolated(&repaired.recording, column);
         // Every other track is untouched.
         let clean = read_highd(fixture_copy().path(), "01").unwrap();
+        assert_eq!(repaired.recording.tracks.len(), clean.tracks.len());
         for (a, b) in repaired.recording.tracks.iter().zip(&clean.tracks) {
             if a.id != 1 {
                 assert_eq!(a, b, "{column}");

@@ -266,6 +266,7 @@ fn arbitrary_values_round_trip_to_print_precision() {
             (&a.y_velocity, &b.y_velocity),
             (&a.x_acceleration, &b.x_acceleration),
         ] {
+            assert_eq!(x.len(), y.len());
             for (u, v) in x.iter().zip(y) {
                 assert!(
                     (u - v).abs() <= tolerance,

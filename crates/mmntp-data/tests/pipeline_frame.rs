@@ -338,6 +338,7 @@ fn features_of(rec: &mmntp_data::Recording) -> [f64; FEATURES] {
 fn the_18_features_of_a_hand_made_scene() {
     let rec = recording("f1", 5.0, &THREE_LANES, &[], feature_scene());
     let got = features_of(&rec);
+    assert_eq!(got.len(), SCENE_FEATURES.len());
     for (i, (g, e)) in got.iter().zip(SCENE_FEATURES.iter()).enumerate() {
         assert!((g - e).abs() < 1e-12, "feature {i}: {g} != {e}");
     }
@@ -450,6 +451,7 @@ fn lateral_slopes_worked_by_hand() {
     // s3: 3, 4, 4 -> (-1)(-2/3) + (1)(1/3) = 1, / 2 -> 0.5. s4: 4, 4 -> 0. s5: one point -> 0.
     let slopes = lateral_slopes(&[0.0, 1.0, 2.0, 3.0, 4.0, 4.0], 5);
     let expected = [1.0, 0.8, 0.7, 0.5, 0.0, 0.0];
+    assert_eq!(slopes.len(), expected.len());
     for (s, e) in slopes.iter().zip(expected) {
         assert!((s - e).abs() < 1e-12, "{slopes:?}");
     }

@@ -170,6 +170,7 @@ fn statistics_cover_the_whole_training_split_and_normalise_it_to_unit_range() {
     // Normalised targets go back to metres.
     let target = train.target(0);
     let back = stats.denormalise_targets(&stats.normalise_targets(target));
+    assert_eq!(back.len(), target.len());
     for (a, b) in back.iter().zip(target) {
         assert!((a - b).abs() < 1e-4);
     }

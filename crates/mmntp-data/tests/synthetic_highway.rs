@@ -448,6 +448,7 @@ fn noise_moves_positions_only() {
             (&a.x_velocity, &a.y_acceleration),
             (&b.x_velocity, &b.y_acceleration)
         );
+        assert_eq!((a.x.len(), a.y.len()), (b.x.len(), b.y.len()));
         for (u, v) in a.x.iter().zip(&b.x).chain(a.y.iter().zip(&b.y)) {
             squares += (u - v).powi(2);
             n += 1;

@@ -274,6 +274,7 @@ fn lambda_zero_is_ordinary_least_squares_by_qr() {
     let shrunk = fit(LAYOUT, &[0.5], &train, &val).unwrap();
     let a = b.predict_positions(fresh.window(0)).unwrap();
     let s = shrunk.predict_positions(fresh.window(0)).unwrap();
+    assert_eq!(a.len(), s.len());
     assert!(a
         .iter()
         .zip(&s)

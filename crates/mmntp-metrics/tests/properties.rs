@@ -55,12 +55,15 @@ proptest! {
         for convention in Convention::ALL {
             for k in 2..=e.n_modes {
                 let (fewer, more) = (e.min_rmse(convention, k - 1).unwrap(), e.min_rmse(convention, k).unwrap());
+                prop_assert_eq!(fewer.len(), more.len());
                 for (a, b) in fewer.iter().zip(more) {
                     prop_assert!(b <= a, "{convention:?} K={k}: {b} > {a}");
                 }
             }
         }
         for k in 2..=e.n_modes {
+            prop_assert_eq!(e.displacement.min_fde[k - 2].len(), e.displacement.min_fde[k - 1].len());
+            prop_assert_eq!(e.displacement.min_ade[k - 2].len(), e.displacement.min_ade[k - 1].len());
             for (a, b) in e.displacement.min_fde[k - 2].iter().zip(&e.displacement.min_fde[k - 1]) {
                 prop_assert!(b <= a);
             }
@@ -75,8 +78,10 @@ proptest! {
         let e = evaluate("m", &preds, &truths, &config()).unwrap();
         // Direct computation for the last horizon (all STEPS steps), cumulative.
         let mut sse = 0.0;
+        prop_assert_eq!(preds.len(), truths.len());
         for (p, t) in preds.iter().zip(&truths) {
             let best = &p.modes[p.modes_by_probability()[0]];
+            prop_assert_eq!((best.positions.len(), t.positions.len()), (STEPS, STEPS));
             sse += best.positions.iter().zip(&t.positions).map(|(a, b)| a.distance_sq(*b)).sum::<f64>();
         }
         let expected = (sse / (preds.len() * STEPS) as f64).sqrt();

@@ -156,6 +156,7 @@ fn table_cells_show_the_same_numbers_as_the_json() {
         .find(|r| r.labels == ["2", "MMnTP-N3"])
         .unwrap()
         .values;
+    assert_eq!(cells.len(), row.value.len());
     for (cell, v) in cells.iter().zip(&row.value) {
         assert_eq!(cell.unwrap(), *v);
     }

@@ -68,6 +68,7 @@ fn folded_and_plain_models_agree_in_training_with_dropout() {
         .map(|(n, _)| n)
         .collect();
     let mut differ = false;
+    assert_eq!((gp.len(), gf.len()), (names.len(), names.len()));
     for ((name, a), b) in names.iter().zip(&gp).zip(&gf) {
         let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
         for (x, y) in a.iter().zip(b) {

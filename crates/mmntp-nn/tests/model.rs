@@ -440,6 +440,7 @@ fn paper_form_position_spreads_are_running_sums() {
         .unwrap();
     let m = &p[0].modes[0];
     let (mut va, mut vb, mut cov) = (0.0f64, 0.0f64, 0.0f64);
+    assert_eq!(m.gaussians.len(), m.position_covariances_m.len());
     for (g, s) in m.gaussians.iter().zip(&m.position_covariances_m) {
         va += (g[2] as f64).powi(2);
         vb += (g[3] as f64).powi(2);
@@ -471,6 +472,7 @@ fn frozen_parameters_stay_bit_identical() {
     t.run_steps(&data, 3, &mut |_| {}).unwrap();
     let after = t.model.to_store();
     let (mut frozen, mut moved) = (0, 0);
+    assert_eq!(start.iter().count(), after.iter().count());
     for (a, b) in start.iter().zip(after.iter()) {
         if a.name.starts_with("encoder_embedding.") || a.name.starts_with("transformer_encoder.") {
             assert_eq!(a.data, b.data, "{} changed", a.name);

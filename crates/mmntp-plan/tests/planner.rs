@@ -66,6 +66,7 @@ fn identical_modes_give_the_one_branch_plan() {
                 );
             }
         }
+        assert_eq!(b.inputs.len(), one.branches[0].inputs.len());
         for (u, w) in b.inputs.iter().zip(&one.branches[0].inputs) {
             assert!((u[0] - w[0]).abs() < 1e-6 && (u[1] - w[1]).abs() < 1e-6);
         }
@@ -209,6 +210,7 @@ fn far_target_gives_the_riccati_lq_plan() {
         let p = plan(&scene, &params, kind).unwrap();
         assert!(!p.fallback);
         for b in &p.branches {
+            assert_eq!(b.states.len(), lq.len());
             for (k, (x, y)) in b.states.iter().zip(&lq).enumerate() {
                 for c in 0..6 {
                     assert!(

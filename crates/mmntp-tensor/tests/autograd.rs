@@ -96,6 +96,7 @@ fn grad_stores_from_two_threads_sum_to_the_full_batch() {
     let (mut a, b) = rayon::join(|| loss(0..4), || loss(4..8));
     a.accumulate(b);
     let (ga, gf) = (a.get(&w).unwrap().to_vec(), full.get(&w).unwrap().to_vec());
+    assert_eq!(ga.len(), gf.len());
     for (p, q) in ga.iter().zip(&gf) {
         assert_abs_diff_eq!(p, q, epsilon = 1e-5);
     }
@@ -163,6 +164,7 @@ fn fused_attention_equals_composed_primitives() {
     };
     let fused = Tensor::attention((&qkv, 0), (&qkv, d), (&qkv, 2 * d), &spec);
     assert_eq!(fused.shape(), composed.shape());
+    assert_eq!(fused.data().len(), composed.data().len());
     for (a, c) in fused.data().iter().zip(composed.data()) {
         assert!((a - c).abs() <= 1e-6, "forward {a} vs {c}");
     }
@@ -170,6 +172,7 @@ fn fused_attention_equals_composed_primitives() {
     let gf = fused.mul(&w).sum_all().backward();
     let gc = composed.mul(&w).sum_all().backward();
     let (gf, gc) = (gf.get(&qkv).unwrap(), gc.get(&qkv).unwrap());
+    assert_eq!(gf.data().len(), gc.data().len());
     for (a, c) in gf.data().iter().zip(gc.data()) {
         assert!((a - c).abs() <= 1e-5, "gradient {a} vs {c}");
     }
@@ -230,6 +233,7 @@ fn linear_equals_matmul_plus_bias() {
         let gc = composed.mul(&r).sum_all().backward();
         for p in [&x, &w, &c] {
             let (a, b) = (gf.get(p).unwrap().to_vec(), gc.get(p).unwrap().to_vec());
+            assert_eq!(a.len(), b.len());
             for (u, v) in a.iter().zip(&b) {
                 assert!((u - v).abs() <= 1e-6, "{u} vs {v}");
             }

@@ -376,11 +376,13 @@ fn large_elementwise_and_row_ops_match_per_element_math() {
             let xp = x.to_param();
             let dropped = xp.dropout(0.2, 77);
             let g = dropped.sum_all().backward();
+            assert_eq!(dropped.data().len(), g.get(&xp).unwrap().data().len());
             for (o, gv) in dropped.data().iter().zip(g.get(&xp).unwrap().data()) {
                 assert_eq!(*gv, if *o != 0.0 { 1.25 } else { 0.0 });
             }
             let ls = x.log_softmax();
             let sm = x.softmax();
+            assert_eq!(ls.data().len(), sm.data().len());
             for (a, b) in ls.data().iter().zip(sm.data()) {
                 assert_abs_diff_eq!(*a, b.ln(), epsilon = 1e-4);
             }

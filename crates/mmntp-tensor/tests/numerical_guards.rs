@@ -78,10 +78,12 @@ fn softmax_and_log_softmax_of_logits_near_1e4_are_exact() {
     let x = Tensor::new(vec![1e4, 1e4 + 1.0, 1e4 + 2.0], &[1, 3]);
     let p = x.softmax().to_vec();
     let expected = [0.090_030_57, 0.244_728_47, 0.665_240_96];
+    assert_eq!(p.len(), expected.len());
     for (a, b) in p.iter().zip(expected) {
         assert!((a - b).abs() < 1e-6, "{p:?}");
     }
     let lp = x.log_softmax().to_vec();
+    assert_eq!(lp.len(), 3);
     for (a, b) in lp.iter().zip([-2.407_606, -1.407_606, -0.407_606]) {
         assert!((a - b).abs() < 1e-5, "{lp:?}");
     }
@@ -107,6 +109,7 @@ fn cross_entropy_of_logits_near_1e4_has_finite_values_and_gradients() {
     let g = grads.get(&x).unwrap().to_vec();
     // The backward pass exponentiates `x - lse` with `lse` stored in f32, so near 1e4 it
     // carries half an ulp of the logits (5e-4) into the exponent: 1e-3 relative at most.
+    assert_eq!(g.len(), 3);
     for (a, b) in g.iter().zip([0.106_507 - 1.0, 0.786_986, 0.106_507]) {
         assert!((a - b).abs() < 1e-3, "{g:?}");
     }
