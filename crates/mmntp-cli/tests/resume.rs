@@ -168,7 +168,7 @@ fn a_run_killed_mid_epoch_resumes_to_the_same_weights() {
     }
     // The epochs before the kill come from the first process, the rest from the resumed one;
     // together they are the uninterrupted run's lines.
-    assert_eq!(metrics(&whole), metrics(&killed));
+    assert_eq!(metrics(whole), metrics(&killed));
 }
 
 /// The uninterrupted run, trained once for the tests that compare with it.

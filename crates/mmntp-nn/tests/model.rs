@@ -97,7 +97,39 @@ fn visitor_names_match_the_state_dict_specs() {
 /// kernel, its KV cache and the model's forward against each other.
 #[test]
 fn inference_kernel_matches_the_autograd_forward() {
-    let c = common::medium();
+    kernel_matches_the_autograd_forward(&common::medium());
+}
+
+/// The MTP branch of inference (SPEC 3, MTP): mode `n` is head `n` at every step, its
+/// manoeuvre types all `n` and its change times -1; its Gaussians are the autograd forward's.
+#[test]
+fn mtp_inference_uses_head_n_for_mode_n_and_matches_the_autograd_forward() {
+    let c = ModelConfig {
+        variant: Variant::Mtp,
+        ..common::medium()
+    };
+    assert_eq!(c.modes, 3);
+    let store = ParamStore::init(&c, 6);
+    let predictor = Predictor::from_parts(&c, &Normalisation::identity(18), &store, 1);
+    let samples = common::samples(&c, 2, 5);
+    let windows: Vec<f32> = samples.iter().flat_map(|s| s.inputs.clone()).collect();
+    let last: Vec<[f32; 2]> = samples.iter().map(|s| s.history_last).collect();
+    let preds = predictor.predict(&windows, &last).unwrap();
+    assert_eq!(preds.len(), 2);
+    for p in &preds {
+        assert_eq!(p.modes.len(), 3);
+        for m in &p.modes {
+            let n = m.mode as u8;
+            assert_eq!(m.step_manoeuvres, vec![n; c.pred_len]);
+            assert_eq!(m.manoeuvre.types, vec![n; c.change_periods + 1]);
+            assert_eq!(m.manoeuvre.change_times, vec![-1.0; c.change_periods]);
+        }
+    }
+    kernel_matches_the_autograd_forward(&c);
+}
+
+fn kernel_matches_the_autograd_forward(c: &ModelConfig) {
+    let c = c.clone();
     let store = ParamStore::init(&c, 4);
     let model = MmntpModel::new(&c, &store);
     let predictor = Predictor::from_parts(&c, &Normalisation::identity(18), &store, 1);
