@@ -16,10 +16,14 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     // A new commit or checkout changes HEAD or the ref it names (a missing path would make
     // cargo rerun this script on every build, so only existing files are named).
+    // In a linked worktree HEAD is in the worktree's git dir but the branch refs are in the
+    // common dir of the main checkout.
     if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
-        let mut watch = vec![format!("{dir}/HEAD"), format!("{dir}/packed-refs")];
+        let common = git(&["rev-parse", "--path-format=absolute", "--git-common-dir"])
+            .unwrap_or_else(|| dir.clone());
+        let mut watch = vec![format!("{dir}/HEAD"), format!("{common}/packed-refs")];
         if let Some(head) = git(&["symbolic-ref", "-q", "HEAD"]) {
-            watch.push(format!("{dir}/{head}"));
+            watch.push(format!("{common}/{head}"));
         }
         for path in watch.iter().filter(|p| Path::new(p).is_file()) {
             println!("cargo:rerun-if-changed={path}");
