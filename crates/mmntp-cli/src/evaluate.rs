@@ -16,7 +16,8 @@ use mmntp_cli::scoring::{
 };
 
 use crate::input::{read_inputs, InputFormat, ReadOptions};
-use crate::train::{run_name, write_atomic};
+use crate::output::write_atomic;
+use crate::train::run_name;
 
 #[derive(Args, Debug)]
 #[command(after_help = "\

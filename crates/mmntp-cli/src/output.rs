@@ -25,3 +25,9 @@ macro_rules! outln {
     }};
 }
 pub(crate) use outln;
+
+/// Writes a file through the project's one writer ([`mmntp_io::write_file`]: atomically,
+/// never over a link or an input); the error names the file.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
+    mmntp_io::write_file(path, bytes).map_err(|e| format!("{}: {e}", path.display()))
+}

@@ -608,5 +608,5 @@ pub fn plot(path: &Path, out: &Path, colours: &[&str]) -> Result<(), String> {
         "; modes dashed, plans solid"
     );
     svg.text(ml, 20.0, 13.0, "start", &title);
-    crate::train::write_atomic(out, svg.finish().as_bytes())
+    crate::output::write_atomic(out, svg.finish().as_bytes())
 }

@@ -8,13 +8,14 @@ use mmntp_data::{Dataset, RecordingIndex, WindowConfig, FEATURES};
 use mmntp_nn::load_checkpoint;
 
 use mmntp_cli::glue;
+use mmntp_cli::run_dir;
 use mmntp_cli::svg::{ticks, Svg};
 
 use crate::evaluate::{load_for, predict_windows};
 use crate::input::{read_one, InputFormat};
+use crate::output::write_atomic;
 use crate::predict::change_time;
 use crate::scene::{self, SceneMode};
-use crate::train::write_atomic;
 
 #[derive(Args, Debug)]
 pub struct PlotArgs {
@@ -206,9 +207,9 @@ fn panel(svg: &mut Svg, left: f64, top: f64, x: &[f64], y: &[f64], title: &str, 
 }
 
 fn training(args: &TrainingArgs) -> Result<(), String> {
-    let curve = read_curve(&args.run_dir.join("metrics.csv"))?;
+    let curve = read_curve(&args.run_dir.join(run_dir::METRICS))?;
     let mut svg = Svg::new(820.0, 320.0);
-    let name = crate::train::run_name(&args.run_dir.join("best.safetensors"))
+    let name = crate::train::run_name(&args.run_dir.join(run_dir::BEST_CHECKPOINT))
         .unwrap_or_else(|| args.run_dir.display().to_string());
     svg.text(410.0, 18.0, 14.0, "middle", &name);
     panel(
@@ -232,7 +233,7 @@ fn training(args: &TrainingArgs) -> Result<(), String> {
     let out = args
         .out
         .clone()
-        .unwrap_or_else(|| args.run_dir.join("training.svg"));
+        .unwrap_or_else(|| args.run_dir.join(run_dir::TRAINING_PLOT));
     write_figure(&out, &svg.finish(), args.png)
 }
 

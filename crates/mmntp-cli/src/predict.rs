@@ -280,7 +280,7 @@ fn predict_windows_file(
 
 pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), String> {
     let bytes = serde_json::to_vec(value).map_err(|e| e.to_string())?;
-    mmntp_nn::checkpoint::write_atomically(path, &bytes).map_err(|e| e.to_string())
+    crate::output::write_atomic(path, &bytes)
 }
 
 // Recording mode.

@@ -30,6 +30,13 @@ use crate::params::ParamStore;
 use crate::sample::{Normalisation, TrainingSample};
 use crate::NnError;
 
+/// The best checkpoint (by validation) the trainer keeps in [`TrainConfig::out_dir`].
+pub const BEST_CHECKPOINT: &str = "best.safetensors";
+/// The checkpoint of the last finished epoch.
+pub const LAST_CHECKPOINT: &str = "last.safetensors";
+/// The resume state (optimiser, schedule, counters) of the last finished epoch.
+pub const TRAIN_STATE: &str = "last.train.safetensors";
+
 /// Training hyper-parameters (SPEC section 3 defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -473,7 +480,7 @@ impl Trainer {
         let store = self.model.to_store();
         if improved {
             save_checkpoint_with_prior(
-                &dir.join("best.safetensors"),
+                &dir.join(BEST_CHECKPOINT),
                 &self.model.config,
                 &self.normalisation,
                 self.prior.as_deref(),
@@ -481,13 +488,13 @@ impl Trainer {
             )?;
         }
         save_checkpoint_with_prior(
-            &dir.join("last.safetensors"),
+            &dir.join(LAST_CHECKPOINT),
             &self.model.config,
             &self.normalisation,
             self.prior.as_deref(),
             &store,
         )?;
-        self.save_state(&dir.join("last.train.safetensors"))
+        self.save_state(&dir.join(TRAIN_STATE))
     }
 
     /// Validates the model as it is now, as the last finished epoch, when that epoch was not

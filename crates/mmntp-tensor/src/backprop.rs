@@ -1,7 +1,7 @@
 //! The closed set of differentiable ops and reverse-mode differentiation over them.
 //!
 //! Adding an op = one `Op` variant and its two input lists (`op.rs`), its forward (in
-//! `ops.rs` / `fused.rs`), its arm in [`backward_step`] and its gradient check in
+//! `ops/` / `fused.rs`), its arm in [`backward_step`] and its gradient check in
 //! `tests/gradcheck.rs`.
 //!
 //! Order: ids are handed out by a monotonic counter, so every op output has a larger id than

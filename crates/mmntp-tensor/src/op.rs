@@ -1,7 +1,7 @@
 //! The closed set of differentiable ops (as candle's `op.rs`): every `Op` variant with the
 //! inputs and saved values its backward pass needs, and the two lists of its inputs (the
 //! differentiable ones, for the backward walk; every held tensor, for the iterative drop).
-//! The forward of each op is in `ops.rs`, `fused.rs`, `attention.rs` or `embedded.rs`; its
+//! The forward of each op is in `ops/`, `fused.rs`, `attention.rs` or `embedded.rs`; its
 //! backward arm in `backprop.rs`.
 
 use std::sync::Arc;

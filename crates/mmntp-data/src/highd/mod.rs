@@ -25,8 +25,8 @@
 //! [`Recording`]: crate::Recording
 //! [`DataError`]: crate::DataError
 
-mod number;
 mod read;
+mod tracks_file;
 mod write;
 
 pub use read::{find_highd_recordings, read_highd, read_highd_with};

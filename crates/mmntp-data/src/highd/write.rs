@@ -13,8 +13,8 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use super::number::{push_fixed, push_i64, push_u64};
 use super::{HighdPaths, HighdRecordingMeta, HighdWriteOptions};
+use crate::cells::number::{push_fixed, push_i64, push_u64};
 use crate::error::{DataError, Result};
 use crate::recording::{DrivingDirection, Recording, Track, VehicleClass};
 

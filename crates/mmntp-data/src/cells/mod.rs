@@ -1,4 +1,10 @@
-//! Typed cell parsing with the file, row and column in every error.
+//! The readers' one CSV layer: typed cell parsing with the file, row and column in every
+//! error, the fast number parser ([`number`], also highD's printer), headed tables
+//! ([`table::Table`]: whole file, true editor lines; [`CsvTable`]: streamed) and the input
+//! bytes every reader starts from ([`read_bytes`]).
+
+pub(crate) mod number;
+pub(crate) mod table;
 
 use std::path::Path;
 
@@ -23,6 +29,11 @@ impl Cell<'_> {
     }
 
     pub fn real(&self, value: &[u8]) -> Result<f64> {
+        // The fast parser first; what it does not take (Unicode blanks around the number)
+        // goes through `str` as before.
+        if let Some(v) = number::parse_f64(value).filter(|v| v.is_finite()) {
+            return Ok(v);
+        }
         std::str::from_utf8(value)
             .ok()
             .and_then(|s| s.trim().parse::<f64>().ok())
