@@ -175,16 +175,33 @@ pub fn balance(windows: &WindowSet, seed: u64) -> Vec<usize> {
 
 /// [`balance`] over `count` windows whose future labels `future(i)` gives.
 pub fn balance_by<'a>(count: usize, future: impl Fn(usize) -> &'a [u8], seed: u64) -> Vec<usize> {
+    balance_counts(
+        count,
+        |w| {
+            let labels = future(w);
+            (labels.iter().filter(|&&m| m == LK).count(), labels.len())
+        },
+        seed,
+    )
+}
+
+/// The one balancing rule (SPEC 1.2 item 10), over `count` windows whose numbers of
+/// lane-keep and of all predicted steps `steps(w)` gives: [`balance_by`] for windows in
+/// memory, and streaming preparation's plan for its byte per window.
+pub(crate) fn balance_counts(
+    count: usize,
+    steps: impl Fn(usize) -> (usize, usize),
+    seed: u64,
+) -> Vec<usize> {
     let mut kept = Vec::new();
     let mut lane_keep = Vec::new();
     let (mut lk_steps, mut lc_steps) = (0usize, 0usize);
     for w in 0..count {
-        let labels = future(w);
-        let lk = labels.iter().filter(|&&m| m == LK).count();
-        if lk < labels.len() {
+        let (lk, len) = steps(w);
+        if lk < len {
             kept.push(w);
             lk_steps += lk;
-            lc_steps += labels.len() - lk;
+            lc_steps += len - lk;
         } else {
             lane_keep.push(w);
         }
@@ -195,7 +212,7 @@ pub fn balance_by<'a>(count: usize, future: impl Fn(usize) -> &'a [u8], seed: u6
         if lk_steps >= lc_steps {
             break;
         }
-        lk_steps += future(w).len();
+        lk_steps += steps(w).1;
         kept.push(w);
     }
     kept.sort_unstable();

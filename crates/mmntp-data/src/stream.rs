@@ -8,20 +8,20 @@
 //!
 //! 1. [`DatasetBuilder::survey`]: the per-step labels of every track, kept only as one byte
 //!    per window (its number of lane-keep future steps) — all that splitting and balancing
-//!    read. [`DatasetBuilder::plan`] then splits and balances exactly as [`crate::prepare`].
+//!    read. [`DatasetBuilder::plan`] then splits the tracks and balances train and val
+//!    (`split::balance_counts`, the one balancing rule).
 //! 2. [`DatasetWriter::add`]: the same recording again; the kept windows are built and
 //!    appended to the dataset files as one chunk per recording, while the training split's
 //!    statistics and the counts accumulate. [`DatasetWriter::finish`] writes `meta.json`.
 //!
-//! The files are byte for byte those [`crate::Dataset::save`] writes for
-//! [`crate::prepare`]'s result: the normalised inputs are not stored but recomputed on load
-//! from the final statistics, so nothing written needs them.
+//! [`crate::prepare`] is this pipeline over recordings in memory: the same survey and plan,
+//! then every recording's kept windows built into one [`crate::Dataset`]. The files written
+//! here are byte for byte those [`crate::Dataset::save`] writes for its result: the
+//! normalised inputs are not stored but recomputed on load from the final statistics, so
+//! nothing written needs them.
 
 use std::path::{Path, PathBuf};
 
-use rand::seq::SliceRandom;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::dataset::{
@@ -32,9 +32,9 @@ use crate::error::DataError;
 use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::LK;
 use crate::recording::Recording;
-use crate::split::{split_tracks, Split, Statistics};
+use crate::split::{balance_counts, split_tracks, Split, Statistics};
 use crate::store::{NormalisedInputs, StoredSplit, SvTracks};
-use crate::windows::{track_labels, track_samples, windows_from_samples, WindowSet};
+use crate::windows::{track_labels, track_samples, windows_from_samples, WindowConfig, WindowSet};
 
 /// A recording's identity between the two passes: name, track ids, lengths, first and last
 /// frames and positions. A file edited between the passes is caught by this (almost always),
@@ -240,53 +240,33 @@ impl DatasetBuilder {
         let predicted = self.config.windows.predicted;
         let mut kept: Vec<Vec<u32>> = vec![Vec::new(); vehicles.len()];
         for split in Split::ALL {
-            let members = || (0..vehicles.len()).filter(|&v| assignment[v] == split);
+            let members: Vec<usize> = (0..vehicles.len())
+                .filter(|&v| assignment[v] == split)
+                .collect();
             if !(self.config.split.balance && split != Split::Test) {
-                for v in members() {
+                for &v in &members {
                     kept[v] = (0..vehicles[v].future_lk.len() as u32).collect();
                 }
                 continue;
             }
-            // `split::balance_by` over the split's windows in vehicle then window order:
-            // every window with a lane change, then shuffled pure lane-keep windows until
-            // the LK steps reach the LC steps. The shuffle permutes positions only, so
-            // shuffling the lane-keep windows' ranks draws the same windows.
-            let (mut lk_steps, mut lc_steps, mut lane_keep) = (0usize, 0usize, 0usize);
-            for v in members() {
-                for &lk in &vehicles[v].future_lk {
-                    if usize::from(lk) < predicted {
-                        lk_steps += usize::from(lk);
-                        lc_steps += predicted - usize::from(lk);
-                    } else {
-                        lane_keep += 1;
-                    }
+            // The split's windows in vehicle then window order, as `prepare` sees them.
+            let future_lk: Vec<u8> = members
+                .iter()
+                .flat_map(|&v| vehicles[v].future_lk.iter().copied())
+                .collect();
+            let chosen = balance_counts(
+                future_lk.len(),
+                |w| (usize::from(future_lk[w]), predicted),
+                balance_seed(self.config.split.seed, split),
+            );
+            let mut chosen = chosen.into_iter().peekable();
+            let mut start = 0;
+            for &v in &members {
+                let n = vehicles[v].future_lk.len();
+                while let Some(w) = chosen.next_if(|&w| w < start + n) {
+                    kept[v].push((w - start) as u32);
                 }
-            }
-            let mut ranks: Vec<u32> = (0..lane_keep as u32).collect();
-            let mut rng = ChaCha8Rng::seed_from_u64(balance_seed(self.config.split.seed, split));
-            ranks.shuffle(&mut rng);
-            let mut chosen = vec![false; lane_keep];
-            for &rank in &ranks {
-                if lk_steps >= lc_steps {
-                    break;
-                }
-                lk_steps += predicted;
-                chosen[rank as usize] = true;
-            }
-            drop(ranks);
-            let mut rank = 0usize;
-            for v in members() {
-                for (k, &lk) in vehicles[v].future_lk.iter().enumerate() {
-                    let keep = if usize::from(lk) < predicted {
-                        true
-                    } else {
-                        rank += 1;
-                        chosen[rank - 1]
-                    };
-                    if keep {
-                        kept[v].push(k as u32);
-                    }
-                }
+                start += n;
             }
         }
         // Known now, so that nothing is written for a dataset that cannot be made.
@@ -339,6 +319,32 @@ struct PlannedRecording {
     vehicles: Vec<PlannedVehicle>,
 }
 
+/// The kept windows of planned recording number `r`, built from its index, by split.
+fn planned_windows(
+    planned: &PlannedRecording,
+    r: usize,
+    index: &RecordingIndex,
+    wc: &WindowConfig,
+) -> [WindowSet; 3] {
+    let parts: Vec<(Split, WindowSet)> = planned
+        .vehicles
+        .par_iter()
+        .map(|vehicle| {
+            let track = &index.recording.tracks[vehicle.track as usize];
+            let samples = track_samples(index, track, wc);
+            let windows: Vec<usize> = vehicle.windows.iter().map(|&k| k as usize).collect();
+            let mut set = WindowSet::with_capacity(wc, windows.len());
+            windows_from_samples(index, r as u32, track, wc, &samples, &windows, &mut set);
+            (vehicle.split, set)
+        })
+        .collect();
+    let mut by_split: [Vec<WindowSet>; 3] = Default::default();
+    for (split, set) in parts {
+        by_split[split as usize].push(set);
+    }
+    by_split.map(|parts| WindowSet::concat(wc, parts))
+}
+
 /// Which windows of which track go to which split: the outcome of the first pass.
 #[derive(Debug, Clone)]
 pub struct DatasetPlan {
@@ -371,6 +377,55 @@ impl DatasetPlan {
     /// See [`DatasetBuilder::longest_track_steps`].
     pub fn longest_track_steps(&self) -> usize {
         self.longest_track_steps
+    }
+
+    /// The planned dataset in memory, from the same recordings in the surveyed order (what
+    /// [`crate::prepare`] returns): the kept windows of every recording by split, inputs
+    /// normalised with the training split's statistics.
+    pub(crate) fn build(self, recordings: &[Recording]) -> Result<Dataset, DataError> {
+        let wc = &self.config.windows;
+        if recordings.len() != self.recordings.len() {
+            return Err(DataError::InvalidConfig {
+                reason: format!(
+                    "{} recordings to build, {} surveyed",
+                    recordings.len(),
+                    self.recordings.len()
+                ),
+            });
+        }
+        let indexes: Vec<RecordingIndex> = recordings
+            .par_iter()
+            .map(|recording| RecordingIndex::new(recording, wc.step_rate))
+            .collect::<Result<_, _>>()?;
+        let per_recording: Vec<[WindowSet; 3]> = self
+            .recordings
+            .par_iter()
+            .zip(indexes.par_iter())
+            .enumerate()
+            .map(|(r, (planned, index))| planned_windows(planned, r, index, wc))
+            .collect();
+        let mut by_split: [Vec<WindowSet>; 3] = Default::default();
+        for sets in per_recording {
+            for (s, set) in sets.into_iter().enumerate() {
+                by_split[s].push(set);
+            }
+        }
+        let mut sets = by_split.map(|parts| WindowSet::concat(wc, parts));
+        let statistics = Statistics::from_windows(&sets[0]).ok_or(DataError::NoTrainingWindows)?;
+        for set in &mut sets {
+            statistics.normalise_inputs(set);
+        }
+        let surroundings = SvTracks::of(&indexes);
+        let [train, val, test] = sets;
+        Ok(Dataset {
+            recordings: self.recordings.into_iter().map(|r| r.name).collect(),
+            config: self.config,
+            statistics,
+            train,
+            val,
+            test,
+            surroundings,
+        })
     }
 
     /// Starts writing the dataset directory `dir` as one unit ([`mmntp_io::OutputDir`]):
@@ -467,23 +522,7 @@ impl DatasetWriter {
         }
         let wc = &self.plan.config.windows;
         let index = RecordingIndex::new(recording, wc.step_rate)?;
-        let parts: Vec<(Split, WindowSet)> = planned
-            .vehicles
-            .par_iter()
-            .map(|vehicle| {
-                let track = &recording.tracks[vehicle.track as usize];
-                let samples = track_samples(&index, track, wc);
-                let windows: Vec<usize> = vehicle.windows.iter().map(|&k| k as usize).collect();
-                let mut set = WindowSet::with_capacity(wc, windows.len());
-                windows_from_samples(&index, r as u32, track, wc, &samples, &windows, &mut set);
-                (vehicle.split, set)
-            })
-            .collect();
-        let mut by_split: [Vec<WindowSet>; 3] = Default::default();
-        for (split, set) in parts {
-            by_split[split as usize].push(set);
-        }
-        let sets = by_split.map(|parts| WindowSet::concat(wc, parts));
+        let sets = planned_windows(planned, r, &index, wc);
         if let Some(part) = Statistics::from_windows(&sets[0]) {
             merge_statistics(&mut self.statistics, part);
         }

@@ -22,11 +22,9 @@ use crate::error::DataError;
 use crate::features::{RecordingIndex, FEATURE_NAMES};
 use crate::labels::{LK, MANOEUVRES};
 use crate::recording::Recording;
-use crate::split::{balance_by, split_tracks, Split, SplitConfig, Statistics};
+use crate::split::{Split, SplitConfig, Statistics};
 use crate::store::SvTracks;
-use crate::windows::{
-    track_labels, track_samples, track_windows, windows_from_samples, WindowConfig, WindowSet,
-};
+use crate::windows::{track_windows, WindowConfig, WindowSet};
 
 mod format;
 
@@ -209,121 +207,20 @@ pub fn windows_of(recordings: &[Recording], config: &WindowConfig) -> Result<Win
     Ok(WindowSet::concat(config, parts))
 }
 
-/// One target vehicle: where its track is and its per-step labels.
-struct TargetVehicle {
-    recording: usize,
-    track: usize,
-    windows: usize,
-    labels: Vec<u8>,
-}
-
 /// Prepares a dataset (SPEC section 1.2): windows of every track, split by track, train and
 /// val balanced, statistics over the whole (balanced) training split, inputs normalised.
 ///
-/// Two passes, both parallel over tracks: the first computes only the per-step labels (all
-/// that splitting and balancing look at), the second builds the features and arrays of the
-/// windows that are kept, so dropped lane-keep windows cost almost nothing.
+/// The streaming preparation over recordings in memory: [`crate::DatasetBuilder`] surveys
+/// every recording (the per-step labels, all that splitting and balancing look at) and
+/// plans the split and the balancing, so both are written once; then only the kept windows'
+/// features and arrays are built, so dropped lane-keep windows cost almost nothing. Both
+/// passes are parallel over tracks.
 pub fn prepare(recordings: &[Recording], config: &PrepareConfig) -> Result<Dataset, DataError> {
-    config.validate()?;
-    let mut names: Vec<&str> = recordings.iter().map(|r| r.name.as_str()).collect();
-    names.sort_unstable();
-    if let Some(pair) = names.windows(2).find(|p| p[0] == p[1]) {
-        return Err(DataError::InvalidConfig {
-            reason: format!("two recordings are named {:?}", pair[0]),
-        });
+    let mut builder = crate::DatasetBuilder::new(config)?;
+    for recording in recordings {
+        builder.survey(recording)?;
     }
-    let wc = &config.windows;
-    let indexes = indexes(recordings, wc)?;
-    let vehicles: Vec<TargetVehicle> = indexes
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(r, index)| (0..index.recording.tracks.len()).map(move |t| (r, index, t)))
-        .filter_map(|(r, index, t)| {
-            let labels = track_labels(index, &index.recording.tracks[t], wc);
-            let windows = wc.windows_in(labels.len());
-            (windows > 0).then_some(TargetVehicle {
-                recording: r,
-                track: t,
-                windows,
-                labels,
-            })
-        })
-        .collect();
-    let keys: Vec<(u32, u32)> = vehicles
-        .iter()
-        .map(|v| {
-            (
-                v.recording as u32,
-                recordings[v.recording].tracks[v.track].id,
-            )
-        })
-        .collect();
-    let largest: Vec<u32> = recordings
-        .iter()
-        .map(|r| r.tracks.iter().map(|t| t.id).max().unwrap_or(0))
-        .collect();
-    let assignment = split_tracks(&keys, |r| largest[r as usize], &config.split);
-    // Per vehicle, the window numbers kept (ascending).
-    let mut kept: Vec<Vec<usize>> = vec![Vec::new(); vehicles.len()];
-    for split in Split::ALL {
-        let members: Vec<(usize, usize)> = (0..vehicles.len())
-            .filter(|&v| assignment[v] == split)
-            .flat_map(|v| (0..vehicles[v].windows).map(move |k| (v, k)))
-            .collect();
-        let future = |m: usize| {
-            let (v, k) = members[m];
-            let start = k * wc.stride + wc.observed;
-            &vehicles[v].labels[start..start + wc.predicted]
-        };
-        let chosen: Vec<usize> = if config.split.balance && split != Split::Test {
-            balance_by(
-                members.len(),
-                future,
-                balance_seed(config.split.seed, split),
-            )
-        } else {
-            (0..members.len()).collect()
-        };
-        for m in chosen {
-            let (v, k) = members[m];
-            kept[v].push(k);
-        }
-    }
-    let parts: Vec<(Split, WindowSet)> = vehicles
-        .par_iter()
-        .zip(kept.par_iter())
-        .enumerate()
-        .filter(|(_, (_, windows))| !windows.is_empty())
-        .map(|(v, (vehicle, windows))| {
-            let index = &indexes[vehicle.recording];
-            let track = &index.recording.tracks[vehicle.track];
-            let samples = track_samples(index, track, wc);
-            let mut set = WindowSet::with_capacity(wc, windows.len());
-            let r = vehicle.recording as u32;
-            windows_from_samples(index, r, track, wc, &samples, windows, &mut set);
-            (assignment[v], set)
-        })
-        .collect();
-    let mut by_split: [Vec<WindowSet>; 3] = Default::default();
-    for (split, set) in parts {
-        by_split[split as usize].push(set);
-    }
-    let mut sets = by_split.map(|parts| WindowSet::concat(wc, parts));
-    let statistics = Statistics::from_windows(&sets[0]).ok_or(DataError::NoTrainingWindows)?;
-    for set in &mut sets {
-        statistics.normalise_inputs(set);
-    }
-    let surroundings = SvTracks::of(&indexes);
-    let [train, val, test] = sets;
-    Ok(Dataset {
-        config: config.clone(),
-        recordings: recordings.iter().map(|r| r.name.clone()).collect(),
-        statistics,
-        train,
-        val,
-        test,
-        surroundings,
-    })
+    builder.plan()?.build(recordings)
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
