@@ -161,14 +161,26 @@ pub fn read_exid_files(
             });
         }
         if w[0].track == w[1].track && w[1].frame != w[0].frame + 1 {
-            return Err(DataError::InvalidValue {
-                path: tracks.to_path_buf(),
-                row: w[1].line,
-                column: "frame".to_string(),
-                message: format!(
-                    "track {} jumps from frame {} to {}",
-                    w[0].track, w[0].frame, w[1].frame
-                ),
+            // The same variant as highD's for the same fault (an id beyond u32 cannot be
+            // named by it).
+            return Err(match u32::try_from(w[0].track) {
+                Ok(id) => DataError::FrameGap {
+                    path: tracks.to_path_buf(),
+                    row: w[1].line,
+                    column: "frame".to_string(),
+                    id,
+                    frame: w[1].frame,
+                    previous: w[0].frame,
+                },
+                Err(_) => DataError::InvalidValue {
+                    path: tracks.to_path_buf(),
+                    row: w[1].line,
+                    column: "frame".to_string(),
+                    message: format!(
+                        "track {} jumps from frame {} to {}",
+                        w[0].track, w[0].frame, w[1].frame
+                    ),
+                },
             });
         }
     }
