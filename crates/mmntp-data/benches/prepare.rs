@@ -2,7 +2,7 @@
 //! 20 minutes at 25 Hz) through `prepare` (windows, split, balance, statistics) and
 //! `Dataset::save`. The last line printed is one JSON object (`cargo xtask bench data`).
 
-#[path = "../tests/pipeline_fixture/mod.rs"]
+#[path = "../tests/data/pipeline_fixture/mod.rs"]
 mod pipeline_fixture;
 
 use std::time::Instant;

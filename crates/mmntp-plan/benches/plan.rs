@@ -3,7 +3,7 @@
 //! speed. Each case plans `MMNTP_BENCH_PLANS` (default 200) perturbed scenes.
 //! The last line printed is one JSON object (`cargo xtask bench plan --json`).
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/plan/common/mod.rs"]
 mod common;
 
 use mmntp_plan::{plan, Params, PlannerKind, Target};

@@ -1,5 +1,5 @@
 //! Plans the two-lane merge used by the tests and prints the tree: `cargo run --release -p mmntp-plan --example merge`.
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/plan/common/mod.rs"]
 mod common;
 
 use mmntp_plan::{plan, Params, PlannerKind};

@@ -2,7 +2,7 @@
 //!
 //! Adding an op = one `Op` variant and its two input lists (`op.rs`), its forward (in
 //! `ops/` / `fused.rs`), its arm in [`backward_step`] and its gradient check in
-//! `tests/gradcheck.rs`.
+//! `tests/tensor/gradcheck.rs`.
 //!
 //! Order: ids are handed out by a monotonic counter, so every op output has a larger id than
 //! its inputs and processing nodes by descending id is a reverse topological order. The

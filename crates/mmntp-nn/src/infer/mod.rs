@@ -1,6 +1,6 @@
 //! Fast inference (SPEC section 4): the trained weights run on plain slices in eval mode,
 //! with no graph, a key/value cache and all modes of all targets decoded as one batch. A test
-//! checks it against the autograd forward to 1e-5 (`tests/inference.rs`, 16 configurations).
+//! checks it against the autograd forward to 1e-5 (`tests/nn/inference.rs`, 16 configurations).
 //!
 //! One idea per module:
 //!
