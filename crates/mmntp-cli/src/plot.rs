@@ -8,13 +8,14 @@ use mmntp_data::{Dataset, RecordingIndex, WindowConfig, FEATURES};
 use mmntp_nn::load_checkpoint;
 
 use mmntp_cli::glue;
+use mmntp_cli::run_dir;
 use mmntp_cli::svg::{ticks, Svg};
 
 use crate::evaluate::{load_for, predict_windows};
 use crate::input::{read_one, InputFormat};
+use crate::output::write_atomic;
 use crate::predict::change_time;
 use crate::scene::{self, SceneMode};
-use crate::train::write_atomic;
 
 #[derive(Args, Debug)]
 pub struct PlotArgs {
@@ -242,17 +243,17 @@ fn training(args: &TrainingArgs) -> Result<(), String> {
     let out = args
         .out
         .clone()
-        .unwrap_or_else(|| args.run_dir.join("training.svg"));
+        .unwrap_or_else(|| args.run_dir.join(run_dir::TRAINING_PLOT));
     write_figure(&out, &svg, args.png)
 }
 
 /// The training figure of a run directory (its `metrics.csv`): the loss and the validation
 /// minRMSE-1 per epoch, the best epoch marked.
-pub(crate) fn training_svg(run_dir: &Path) -> Result<String, String> {
-    let curve = read_curve(&run_dir.join("metrics.csv"))?;
+pub(crate) fn training_svg(dir: &Path) -> Result<String, String> {
+    let curve = read_curve(&dir.join(run_dir::METRICS))?;
     let mut svg = Svg::new(820.0, 320.0);
-    let name = crate::train::run_name(&run_dir.join("best.safetensors"))
-        .unwrap_or_else(|| run_dir.display().to_string());
+    let name = crate::train::run_name(&dir.join(run_dir::BEST_CHECKPOINT))
+        .unwrap_or_else(|| dir.display().to_string());
     svg.text(410.0, 18.0, 14.0, "middle", &name);
     panel(
         &mut svg,

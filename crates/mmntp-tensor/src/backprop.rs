@@ -1,8 +1,8 @@
 //! The closed set of differentiable ops and reverse-mode differentiation over them.
 //!
 //! Adding an op = one `Op` variant and its two input lists (`op.rs`), its forward (in
-//! `ops.rs` / `fused.rs`), its arm in [`backward_step`] and its gradient check in
-//! `tests/gradcheck.rs`.
+//! `ops/` / `fused.rs`), its arm in [`backward_step`] and its gradient check in
+//! `tests/tensor/gradcheck.rs`.
 //!
 //! Order: ids are handed out by a monotonic counter, so every op output has a larger id than
 //! its inputs and processing nodes by descending id is a reverse topological order. The
