@@ -450,8 +450,11 @@ fn plots_are_svg_files() {
         &mmntp(&["plot", "training", s(&f.run), "--out", s(&curve)]),
         "plot training",
     );
-    // One epoch: one marker per panel (loss, validation), no line yet.
-    assert_eq!(parse_svg(&curve).matches("<circle").count(), 2);
+    // One epoch: one marker per panel (loss, validation), no line yet, and the ring of the
+    // best epoch (the only one) on the validation panel.
+    let text = parse_svg(&curve);
+    assert_eq!(text.matches("<circle").count(), 3);
+    assert!(text.contains("best: epoch 1,"), "{text}");
     let scenes = f.root.join("scenes");
     ok(
         &mmntp(&[
