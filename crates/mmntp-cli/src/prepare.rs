@@ -160,6 +160,17 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         "RLC steps",
         "LLC steps"
     );
+    for counts in &meta.counts {
+        if counts.windows == 0 {
+            // A training run needs train and val windows; evaluation needs test windows.
+            eprintln!(
+                "warning: the {} split has no windows (too few or too short tracks for the \
+                 {} split; more recordings or `--split tracks` may help)",
+                counts.split.name(),
+                config.split.method.name()
+            );
+        }
+    }
     for counts in meta.counts {
         let SplitCounts {
             split,

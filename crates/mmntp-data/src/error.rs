@@ -184,6 +184,11 @@ pub enum DataError {
     },
     #[error("{}: not an mmntp dataset file (wrong magic bytes)", path.display())]
     NotADataset { path: PathBuf },
+    #[error(
+        "{} is not a dataset directory: it has no meta.json (`mmntp prepare --out DIR` makes one)",
+        path.display()
+    )]
+    NotADatasetDirectory { path: PathBuf },
     #[error("{}: corrupt or truncated dataset file: {reason}", path.display())]
     CorruptDataset { path: PathBuf, reason: String },
     #[error("{}: {source}", path.display())]

@@ -17,7 +17,11 @@ pub enum NnError {
         source: std::io::Error,
     },
     /// The file is not a readable safetensors checkpoint (truncated, bad header, ...).
-    #[error("{}: corrupt or truncated checkpoint: {reason}", path.display())]
+    #[error(
+        "{}: not an mmntp checkpoint, or a corrupt or truncated one (a `.safetensors` file \
+         that `mmntp train` writes; the reader says: {reason})",
+        path.display()
+    )]
     CorruptCheckpoint {
         /// The file.
         path: PathBuf,

@@ -546,3 +546,80 @@ fn version_names_the_commit_and_completions_and_man_page_list_the_subcommands() 
     }
     assert!(!mmntp(&["completions", "no-such-shell"]).status.success());
 }
+
+#[test]
+fn an_empty_split_is_a_warning_and_plain_words_name_what_a_path_is_not() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Half a minute of light traffic: the CS-LSTM split leaves no vehicle id in val.
+    let highd = tmp.path().join("highd");
+    assert_ok(&mmntp(&[
+        "simulate",
+        "--out",
+        s(&highd),
+        "--recordings",
+        "1",
+        "--minutes",
+        "0.5",
+        "--profile",
+        "motorway",
+        "--lanes",
+        "2",
+        "--flow",
+        "250",
+        "--seed",
+        "3",
+    ]));
+    let data = tmp.path().join("data");
+    let output = mmntp(&[
+        "prepare",
+        "--format",
+        "highd",
+        s(&highd),
+        "--out",
+        s(&data),
+        "--no-balance",
+    ]);
+    assert_ok(&output);
+    let dataset = Dataset::load(&data).unwrap();
+    assert_eq!(
+        dataset.val.len(),
+        0,
+        "the fixture is meant to leave val empty"
+    );
+    assert!(!dataset.train.is_empty() && !dataset.test.is_empty());
+    let err = stderr(&output);
+    assert!(
+        err.contains("warning: the val split has no windows"),
+        "{err}"
+    );
+    assert!(!err.contains("the train split has no") && !err.contains("the test split has no"));
+
+    // A directory without meta.json is "not a dataset directory", not an os error.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let output = mmntp(&[
+        "train",
+        "--data",
+        s(&empty),
+        "--out",
+        s(&tmp.path().join("run")),
+    ]);
+    assert_eq!(output.status.code(), Some(1));
+    let err = stderr(&output);
+    assert!(
+        err.contains("is not a dataset directory") && err.contains("mmntp prepare"),
+        "{err}"
+    );
+    assert!(!err.contains("os error"), "{err}");
+
+    // A file that is not a checkpoint says so.
+    let not_checkpoint = tmp.path().join("notes.safetensors");
+    std::fs::write(&not_checkpoint, "hello").unwrap();
+    let output = mmntp(&["info", s(&not_checkpoint)]);
+    assert_eq!(output.status.code(), Some(1));
+    let err = stderr(&output);
+    assert!(
+        err.contains("notes.safetensors: not an mmntp checkpoint"),
+        "{err}"
+    );
+}

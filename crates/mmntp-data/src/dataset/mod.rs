@@ -366,6 +366,11 @@ impl Dataset {
     /// Reads `meta.json` of a dataset directory, checking its format version first.
     pub fn load_meta(dir: &Path) -> Result<DatasetMeta, DataError> {
         let path = dir.join(META_FILE);
+        if !path.exists() {
+            return Err(DataError::NotADatasetDirectory {
+                path: dir.to_path_buf(),
+            });
+        }
         let bytes = fs::read(&path).map_err(io_error(&path))?;
         let json_error = |source| DataError::Json {
             path: path.clone(),
