@@ -61,57 +61,6 @@ fn parse_format(name: &str) -> PyResult<Format> {
     }
 }
 
-/// The format of `path` when it can be told: XML is CommonRoad; a `*_tracks.csv` (or a
-/// directory of them) is exiD when its header has `xCenter`, else highD; another `.csv` or
-/// `.txt` file is NGSIM.
-fn detect_format(path: &Path) -> PyResult<Format> {
-    let unknown = || {
-        err(format!(
-            "{}: cannot tell the format; pass format= (highd, ngsim, commonroad, exid)",
-            path.display()
-        ))
-    };
-    let tracks_header = |file: &Path| -> PyResult<Format> {
-        let text = std::fs::read(file).map_err(|e| err(format!("{}: {e}", file.display())))?;
-        let line = text.split(|&b| b == b'\n').next().unwrap_or_default();
-        Ok(if String::from_utf8_lossy(line).contains("xCenter") {
-            Format::Exid
-        } else {
-            Format::Highd
-        })
-    };
-    if path.is_dir() {
-        let mut entries: Vec<PathBuf> = std::fs::read_dir(path)
-            .map_err(|e| err(format!("{}: {e}", path.display())))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .collect();
-        entries.sort();
-        if let Some(t) = entries
-            .iter()
-            .find(|p| p.to_string_lossy().ends_with("_tracks.csv"))
-        {
-            return tracks_header(t);
-        }
-        if entries
-            .iter()
-            .any(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("xml")))
-        {
-            return Ok(Format::CommonRoad);
-        }
-        return Err(unknown());
-    }
-    let name = path.to_string_lossy().to_ascii_lowercase();
-    if name.ends_with(".xml") {
-        Ok(Format::CommonRoad)
-    } else if name.ends_with("_tracks.csv") {
-        tracks_header(path)
-    } else if name.ends_with(".csv") || name.ends_with(".txt") {
-        Ok(Format::Ngsim)
-    } else {
-        Err(unknown())
-    }
-}
-
 fn paths_of(inputs: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
     if let Ok(p) = inputs.extract::<PathBuf>() {
         return Ok(vec![p]);
@@ -121,7 +70,7 @@ fn paths_of(inputs: &Bound<'_, PyAny>) -> PyResult<Vec<PathBuf>> {
         .map_err(|_| err("inputs: a path or a list of paths"))
 }
 
-/// Reads every input in `format` (detected from the first input when `None`), each
+/// Reads every input in `format` (told from the inputs' files when `None`), each
 /// recording's motion checked (or repaired) as the CLI does, with unique recording names;
 /// and the format read.
 fn read_sources(
@@ -130,27 +79,29 @@ fn read_sources(
     location: Option<String>,
     repair: bool,
 ) -> PyResult<(Format, Vec<SourceRecording>)> {
-    let first = paths.first().ok_or_else(|| err("no input paths"))?;
+    if paths.is_empty() {
+        return Err(err("no input paths"));
+    }
+    // Left out, the format is the one every input's files show (the CLI's rule).
     let format = match format {
         Some(f) => parse_format(f)?,
-        None => detect_format(first)?,
+        None => Format::detect(paths).map_err(err)?,
     };
     let options = ReadOptions { location, repair };
     let mut out = Vec::new();
     for unit in format.inputs(paths).map_err(err)? {
-        for mut input in format.read(&unit, &options).map_err(err)? {
-            let path = input.path.display().to_string();
-            if repair {
-                input.motion = Some(
-                    mmntp_data::repair_motion(&mut input.recording)
-                        .map_err(|e| err(format!("{path}: {e}")))?,
-                );
-            } else {
-                mmntp_data::check_motion(&input.recording)
-                    .map_err(|e| err(format!("{path}: {e} (repair=True mends short glitches)")))?;
+        // The data crate checks (or with repair mends) every recording's motion.
+        let read = format.read(&unit, &options).map_err(|e| match &e {
+            mmntp_data::DataError::ImpossibleMotion { .. } if !repair => err(format!(
+                "{}: {e} (repair=True mends short glitches)",
+                unit.label()
+            )),
+            mmntp_data::DataError::ImpossibleMotion { .. } => {
+                err(format!("{}: {e}", unit.label()))
             }
-            out.push(input);
-        }
+            _ => err(e),
+        })?;
+        out.extend(read);
     }
     if out.is_empty() {
         return Err(err(format!(

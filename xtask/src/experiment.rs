@@ -511,6 +511,21 @@ mod tests {
     }
 
     #[test]
+    fn the_ablations_n1_is_the_plain_encoder_decoder() {
+        // The paper's N = 1 (IV-F) is MTP with one mode, the LK head at every step (what
+        // `mtp_inference_uses_head_n_for_mode_n_and_matches_the_autograd_forward` checks for
+        // one mode), not MMnTP with one manoeuvre vector, which still switches heads.
+        let (name, args) = MODELS[0];
+        assert_eq!(name, "ED-N1");
+        let value = |flag: &str| {
+            let i = args.iter().position(|a| *a == flag).expect(flag);
+            args[i + 1]
+        };
+        assert_eq!((value("--modes"), value("--loss")), ("1", "mtp"));
+        assert!(MODELS[1..].iter().all(|(_, a)| !a.contains(&"1")));
+    }
+
+    #[test]
     fn labels_are_unique_and_file_safe() {
         let a = set_label("commonroad", "/data/real/us101/", &[]);
         assert_eq!(a, "commonroad:us101");

@@ -121,7 +121,7 @@ pub fn run_python() -> Result<(), String> {
     run(install)?;
     let mut pytest = Command::new(&python);
     pytest
-        .args(["-m", "pytest", "-q"])
+        .args(["-m", "pytest", "-q", "-rs"])
         .arg(root.join("python").join("tests"))
         .env("MMNTP_BIN", target.join("debug").join("mmntp"))
         .current_dir(&root);

@@ -1,5 +1,5 @@
 //! `mmntp evaluate`: score checkpoints and the constant-velocity baseline on the test split of
-//! a prepared dataset, or on every window of recordings (`--format F INPUT...`).
+//! a prepared dataset, or on every window of recordings (`[--format F] INPUT...`).
 
 use std::path::{Path, PathBuf};
 
@@ -15,7 +15,7 @@ use mmntp_cli::scoring::{
     ScoredSplit,
 };
 
-use crate::input::{read_inputs, InputFormat, ReadOptions};
+use crate::input::{check_location, read_inputs, resolve_format, InputFormat, ReadOptions};
 use crate::output::write_atomic;
 use crate::train::run_name;
 
@@ -31,8 +31,8 @@ tables.md and results.json (every row with \"split\": test, val or recordings). 
 (`mmntp train --name`), else from its configuration (MMnTP-N6, MMnTP-MTP-N3, ...).
 
 What is scored: --data DIR scores the dataset's test split, and its validation split for Table \
-III; --format F INPUT... scores every window of those recordings (every track with 8 s, no split, no balancing), read as `mmntp \
-prepare` reads them. Either way each model's inputs are the windows' raw features normalised \
+III; [--format F] INPUT... scores every window of those recordings (every track with 8 s, no split, no balancing), read as `mmntp \
+prepare` reads them (the format told from the files unless --format gives it). Either way each model's inputs are the windows' raw features normalised \
 with the statistics stored in its checkpoint (those of its own training split), never the \
 dataset's, so a model is scored on data from other recordings as it would predict them.
 
@@ -43,22 +43,21 @@ docs/PREDICTIONS.md) by the same code, on the same windows, beside the checkpoin
 --per-sample FILE.csv writes one row per model and scored window (ADE, FDE, NLL).")]
 pub struct EvaluateArgs {
     /// Prepared dataset directory; its test split is scored.
-    #[arg(long, required_unless_present = "format", conflicts_with = "format")]
+    #[arg(long, required_unless_present = "inputs", conflicts_with_all = ["format", "inputs"])]
     data: Option<PathBuf>,
-    /// Score every window of recordings in this format instead of a dataset's test split.
+    /// Format of INPUT (default: told from the files).
     #[arg(long, value_enum, requires = "inputs")]
     format: Option<InputFormat>,
-    /// Recordings for --format: a highD/exiD directory or `XX_tracks.csv`, NGSIM files,
-    /// CommonRoad XML files or directories of them.
-    #[arg(requires = "format")]
+    /// Recordings to score every window of, instead of a dataset's test split: a highD/exiD
+    /// directory or `XX_tracks.csv`, NGSIM files, CommonRoad XML files or directories of them.
     inputs: Vec<PathBuf>,
-    /// NGSIM location to read from a portal CSV holding several (with --format ngsim).
-    #[arg(long, requires = "format")]
+    /// NGSIM location to read from a portal CSV holding several (NGSIM inputs only).
+    #[arg(long, requires = "inputs")]
     location: Option<String>,
-    /// With --format: mend isolated motion glitches (and, for highD, rows with missing values,
+    /// With INPUT: mend isolated motion glitches (and, for highD, rows with missing values,
     /// unsorted or repeated rows, short gaps) instead of refusing the recording; what was
     /// repaired goes to stderr.
-    #[arg(long, requires = "format")]
+    #[arg(long, requires = "inputs")]
     repair: bool,
     /// Name of the scored set: heads the tables and is written as `"set"` in every row of
     /// results.json.
@@ -115,7 +114,19 @@ pub fn predict_windows(
     indices: &[usize],
     threads: usize,
 ) -> Result<Vec<mmntp_nn::Prediction>, String> {
-    glue::Forecaster::new(checkpoint, threads)?.predict_windows(windows, indices)
+    let forecaster = glue::Forecaster::new(checkpoint, threads)?;
+    // Chunks of the forecaster's own batch, so the bar moves as the batches finish.
+    let bar = crate::log::bar(
+        indices.len() as u64,
+        "{bar:30} {pos}/{len} windows predicted  ETA {eta}",
+    )?;
+    let mut predictions = Vec::with_capacity(indices.len());
+    for chunk in indices.chunks(glue::PREDICT_BATCH) {
+        predictions.extend(forecaster.predict_windows(windows, chunk)?);
+        bar.inc(chunk.len() as u64);
+    }
+    bar.finish_and_clear();
+    Ok(predictions)
 }
 
 /// Loads a checkpoint and checks that it can consume `windows` (their inputs are normalised
@@ -144,8 +155,8 @@ struct Scored {
 
 /// The windows to score.
 fn scored_windows(args: &EvaluateArgs) -> Result<Scored, String> {
-    match (&args.data, args.format) {
-        (Some(dir), None) => {
+    match (&args.data, args.inputs.is_empty()) {
+        (Some(dir), true) => {
             let dataset =
                 Dataset::load_splits(dir, &[Split::Test, Split::Val]).map_err(|e| e.to_string())?;
             if dataset.test.is_empty() {
@@ -164,7 +175,9 @@ fn scored_windows(args: &EvaluateArgs) -> Result<Scored, String> {
                 surroundings: Some(dataset.surroundings),
             })
         }
-        (None, Some(format)) => {
+        (None, false) => {
+            let format = resolve_format(args.format, &args.inputs)?;
+            check_location(format, args.location.as_deref())?;
             let options = ReadOptions {
                 location: args.location.clone(),
                 repair: args.repair,
@@ -201,7 +214,7 @@ fn scored_windows(args: &EvaluateArgs) -> Result<Scored, String> {
                 surroundings: None,
             })
         }
-        _ => Err("give either --data DIR or --format FORMAT INPUT...".into()),
+        _ => Err("give either --data DIR or recordings INPUT... [--format F]".into()),
     }
 }
 
@@ -365,7 +378,7 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         };
         let started = std::time::Instant::now();
         let preds = predict(&test_split)?;
-        eprintln!(
+        crate::log::note!(
             "{name}: {} test windows predicted in {:.1} s",
             test_split.indices.len(),
             started.elapsed().as_secs_f64()
@@ -437,7 +450,7 @@ pub fn run(args: &EvaluateArgs) -> Result<(), String> {
         write_atomic(&dir.join("tables.txt"), text.as_bytes())?;
         write_atomic(&dir.join("tables.md"), report.render_markdown().as_bytes())?;
         write_atomic(&dir.join("results.json"), json.as_bytes())?;
-        eprintln!(
+        crate::log::note!(
             "wrote {}, tables.md and results.json",
             dir.join("tables.txt").display()
         );

@@ -19,6 +19,9 @@ use mmntp_nn::{Anchor, Checkpoint, Distances, ModelConfig, Normalisation, Prior,
 /// Seconds per step after decimation to 5 Hz (SPEC 1.2).
 pub const STEP_S: f64 = 0.2;
 
+/// How many windows [`Forecaster::predict`] runs through the network at once.
+pub const PREDICT_BATCH: usize = 512;
+
 /// The checkpoint's normalisation from the training split's statistics.
 pub fn normalisation(stats: &Statistics) -> Normalisation {
     Normalisation {
@@ -252,14 +255,14 @@ impl Forecaster {
         let invalid =
             |index: usize, reason: String| mmntp_nn::NnError::InvalidSample { index, reason };
         let mut out = Vec::with_capacity(observations.len());
-        for (k, chunk) in observations.chunks(512).enumerate() {
+        for (k, chunk) in observations.chunks(PREDICT_BATCH).enumerate() {
             let mut flat = Vec::with_capacity(chunk.len() * per);
             let mut last = Vec::with_capacity(chunk.len());
             let mut anchors = Vec::with_capacity(chunk.len());
             for (i, o) in chunk.iter().enumerate() {
                 if o.features.len() != per {
                     return Err(invalid(
-                        k * 512 + i,
+                        k * PREDICT_BATCH + i,
                         format!(
                             "{} raw features, the model takes {} x {}",
                             o.features.len(),
@@ -276,13 +279,13 @@ impl Forecaster {
             }
             let mut predictions = self.predictor.predict(&flat, &last).map_err(|e| match e {
                 mmntp_nn::NnError::InvalidSample { index, reason } => {
-                    invalid(k * 512 + index, reason)
+                    invalid(k * PREDICT_BATCH + index, reason)
                 }
                 other => other,
             })?;
             if let Some(prior) = &self.prior {
                 for (i, (p, o)) in predictions.iter_mut().zip(chunk).enumerate() {
-                    let index = k * 512 + i;
+                    let index = k * PREDICT_BATCH + i;
                     let history = o.history.ok_or_else(|| {
                         invalid(
                             index,

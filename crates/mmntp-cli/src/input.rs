@@ -6,10 +6,10 @@
 use std::path::{Path, PathBuf};
 
 use clap::ValueEnum;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::ProgressBar;
+use mmntp_data::find_highd_recordings;
 pub use mmntp_data::source::unique_names;
 pub use mmntp_data::source::{Format, ReadOptions, SourceRecording, Unit};
-use mmntp_data::{check_motion, find_highd_recordings, repair_motion};
 
 /// The dataset formats the CLI reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -36,8 +36,46 @@ impl InputFormat {
         }
     }
 
+    /// The CLI's value of the data crate's format.
+    pub fn from_format(format: Format) -> Self {
+        match format {
+            Format::Highd => InputFormat::Highd,
+            Format::Ngsim => InputFormat::Ngsim,
+            Format::CommonRoad => InputFormat::Commonroad,
+            Format::Exid => InputFormat::Exid,
+        }
+    }
+
     fn name(self) -> &'static str {
         self.format().name()
+    }
+}
+
+/// The `--format` given, or else the one format the inputs' files show
+/// ([`Format::detect`]); an input nothing recognises, or inputs of two formats, ask for it.
+pub fn resolve_format(
+    format: Option<InputFormat>,
+    inputs: &[PathBuf],
+) -> Result<InputFormat, String> {
+    match format {
+        Some(format) => Ok(format),
+        None => {
+            let format = Format::detect(inputs).map_err(|e| e.to_string())?;
+            crate::log::detail!("format: {} (told from the inputs)", format.name());
+            Ok(InputFormat::from_format(format))
+        }
+    }
+}
+
+/// `--location` picks one location of an NGSIM portal CSV: with any other format it is an
+/// error, not ignored.
+pub fn check_location(format: InputFormat, location: Option<&str>) -> Result<(), String> {
+    match (format, location) {
+        (InputFormat::Ngsim, _) | (_, None) => Ok(()),
+        (other, Some(l)) => Err(format!(
+            "--location {l} applies to NGSIM portal CSVs only, not to {} inputs",
+            other.name()
+        )),
     }
 }
 
@@ -97,18 +135,6 @@ pub fn repair_report(recordings: &[SourceRecording]) -> String {
 pub const MOTION_REPAIR_HINT: &str = "with --repair, glitches of up to 5 consecutive frames \
      between plausible ones are interpolated (dropped at a track's start or end)";
 
-/// The one motion check (or, with `--repair`, repair) every format's recordings go through.
-fn check_or_repair_motion(input: &mut SourceRecording, repair: bool) -> Result<(), String> {
-    let path = input.path.display();
-    if repair {
-        let repairs = repair_motion(&mut input.recording).map_err(|e| format!("{path}: {e}"))?;
-        input.motion = Some(repairs);
-        Ok(())
-    } else {
-        check_motion(&input.recording).map_err(|e| format!("{path}: {e} ({MOTION_REPAIR_HINT})"))
-    }
-}
-
 /// The recordings (or files of recordings) the inputs stand for, in reading order.
 pub fn units(format: InputFormat, inputs: &[PathBuf]) -> Result<Vec<Unit>, String> {
     let units = format.format().inputs(inputs).map_err(|e| e.to_string())?;
@@ -120,16 +146,12 @@ pub fn units(format: InputFormat, inputs: &[PathBuf]) -> Result<Vec<Unit>, Strin
 
 /// A progress bar on stderr counting recordings (drawn only when stderr is a terminal).
 pub fn recording_bar(units: usize, what: &str) -> Result<ProgressBar, String> {
-    let progress = if units > 1 {
-        ProgressBar::with_draw_target(Some(units as u64), ProgressDrawTarget::stderr())
+    let template = format!("{{bar:30}} {{pos}}/{{len}} {what}  {{wide_msg}}");
+    if units > 1 {
+        crate::log::bar(units as u64, &template)
     } else {
-        ProgressBar::hidden()
-    };
-    progress.set_style(
-        ProgressStyle::with_template(&format!("{{bar:30}} {{pos}}/{{len}} {what}  {{wide_msg}}"))
-            .map_err(|e| e.to_string())?,
-    );
-    Ok(progress)
+        Ok(ProgressBar::hidden())
+    }
 }
 
 /// The error for inputs that hold no recording.
@@ -200,15 +222,33 @@ pub fn read_unit(
     unit: &Unit,
     options: &ReadOptions,
 ) -> Result<Vec<SourceRecording>, String> {
-    let mut read = format
-        .format()
-        .read(unit, options)
-        .map_err(|e| match format {
-            InputFormat::Highd => with_repair_hint(e, options.repair),
-            _ => e.to_string(),
-        })?;
-    for input in &mut read {
-        check_or_repair_motion(input, options.repair)?;
+    // The data crate checks (or with --repair mends) every recording's motion; its error
+    // names the recording, this adds the file and the hint.
+    let read =
+        format
+            .format()
+            .read(unit, options)
+            .map_err(|e| match (&e, format, options.repair) {
+                (mmntp_data::DataError::ImpossibleMotion { .. }, _, false) => {
+                    format!("{}: {e} ({MOTION_REPAIR_HINT})", unit.label())
+                }
+                (mmntp_data::DataError::ImpossibleMotion { .. }, _, true) => {
+                    format!("{}: {e}", unit.label())
+                }
+                (_, InputFormat::Highd, _) => with_repair_hint(e, options.repair),
+                _ => e.to_string(),
+            })?;
+    for input in &read {
+        let r = &input.recording;
+        crate::log::detail!(
+            "read {} ({}): {} vehicles, {} tracks, {} rows at {} Hz",
+            input.path.display(),
+            r.name,
+            input.vehicles(),
+            r.tracks.len(),
+            r.rows(),
+            r.frame_rate
+        );
     }
     Ok(read)
 }
@@ -226,6 +266,24 @@ pub fn read_one(
         repair,
         ..ReadOptions::default()
     };
+    // `--recording` picks a recording of a directory or a period of an NGSIM file: given
+    // where there is nothing to pick from, it is an error, not ignored.
+    match (format, recording) {
+        (InputFormat::Commonroad, Some(id)) => {
+            return Err(format!(
+                "--recording {id}: a CommonRoad scenario file is one recording; --recording \
+                 picks one in a highD or exiD directory or a period of an NGSIM file"
+            ))
+        }
+        (InputFormat::Highd | InputFormat::Exid, Some(id)) if !input.is_dir() => {
+            return Err(format!(
+                "--recording {id}: {} is one recording already; --recording picks one in a \
+                 directory of recordings",
+                input.display()
+            ))
+        }
+        _ => {}
+    }
     let input = match format {
         InputFormat::Highd | InputFormat::Exid if input.is_dir() => {
             let id = match recording {

@@ -7,16 +7,19 @@ use mmntp_data::features::to_common;
 use mmntp_data::{Carriageway, DrivingDirection, Recording};
 use serde::Serialize;
 
-use crate::input::{read_inputs, InputFormat, ReadOptions, SourceRecording};
+use crate::input::{
+    check_location, read_inputs, resolve_format, InputFormat, ReadOptions, SourceRecording,
+};
 use crate::output::{emit, outln};
 
 /// Prints vehicles, frames, frame rate and lanes per driving direction, and every lane
 /// change (vehicle, time, from lane, to lane, RLC/LLC as the driver sees it).
 #[derive(Args, Debug)]
 pub struct InspectArgs {
-    /// Format of the inputs.
+    /// Format of the inputs (default: told from the files: a tracks file's header, an NGSIM
+    /// header or row, an XML root, a directory's files).
     #[arg(long, value_enum)]
-    pub format: InputFormat,
+    pub format: Option<InputFormat>,
     /// highD/exiD: directories or XX_tracks.csv files; NGSIM: a file; CommonRoad: XML files
     /// or directories of them.
     #[arg(required = true, value_name = "INPUT")]
@@ -295,11 +298,13 @@ fn distinct_ids_per_file(inputs: &[SourceRecording]) -> usize {
 }
 
 pub fn run(args: &InspectArgs) -> Result<(), String> {
+    let format = resolve_format(args.format, &args.inputs)?;
+    check_location(format, args.location.as_deref())?;
     let options = ReadOptions {
         location: args.location.clone(),
         repair: args.repair,
     };
-    let inputs = read_inputs(args.format, &args.inputs, &options)?;
+    let inputs = read_inputs(format, &args.inputs, &options)?;
     eprint!("{}", crate::input::repair_report(&inputs));
     let recordings = inputs
         .iter()
@@ -310,7 +315,7 @@ pub fn run(args: &InspectArgs) -> Result<(), String> {
         .map(|r| r.frame_rate)
         .filter(|&rate| recordings.iter().all(|r| r.frame_rate == rate));
     let summary = InspectSummary {
-        format: format!("{:?}", args.format).to_lowercase(),
+        format: format!("{format:?}").to_lowercase(),
         vehicles: recordings.iter().map(|r| r.vehicles).sum(),
         distinct_vehicle_ids: distinct_ids_per_file(&inputs),
         tracks: recordings.iter().map(|r| r.tracks).sum(),

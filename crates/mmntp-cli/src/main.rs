@@ -8,6 +8,7 @@ mod evaluate;
 mod info;
 mod input;
 mod inspect;
+mod log;
 mod output;
 mod plan;
 mod plot;
@@ -27,6 +28,12 @@ mod train;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Say nothing on stderr but errors and warnings (no progress bars).
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+    /// Say more on stderr: the format told from the inputs, each recording read, ...
+    #[arg(short, long, global = true)]
+    verbose: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -79,6 +86,11 @@ fn inputs(command: &Command) -> Vec<std::path::PathBuf> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    log::set(match (cli.quiet, cli.verbose) {
+        (true, _) => log::Level::Quiet,
+        (false, true) => log::Level::Verbose,
+        (false, false) => log::Level::Normal,
+    });
     // Outputs never overwrite the command's inputs (`mmntp_io::protect`); recordings are
     // registered where they are expanded (`input::units`).
     for path in inputs(&cli.command) {

@@ -14,7 +14,7 @@ use mmntp_plan::{
 };
 use serde_json::{json, Value};
 
-use crate::input::{read_one, InputFormat};
+use crate::input::{read_one, resolve_format, InputFormat};
 use crate::predict::{predict_recording, write_json, PredictArgs};
 
 #[derive(Args, Debug)]
@@ -29,9 +29,9 @@ pub struct PlanArgs {
     /// Model checkpoint (`.safetensors`).
     #[arg(long)]
     checkpoint: PathBuf,
-    /// Recording format of INPUT.
+    /// Recording format of INPUT (default: told from the file).
     #[arg(long, value_enum)]
-    format: InputFormat,
+    format: Option<InputFormat>,
     /// Recording: a highD/exiD directory or `XX_tracks.csv`, an NGSIM file, a CommonRoad XML.
     input: PathBuf,
     /// Recording id in a highD/exiD directory (default: the first), or NGSIM period (1-based).
@@ -125,13 +125,18 @@ fn find<'a>(rec: &'a Recording, id: u32, input: &Path, what: &str) -> Result<&'a
 }
 
 /// Runs `predict_recording` for the target alone and returns its JSON record.
-fn predict_target(args: &PlanArgs, target: u32, tmp: &Path) -> Result<Value, String> {
+fn predict_target(
+    args: &PlanArgs,
+    format: InputFormat,
+    target: u32,
+    tmp: &Path,
+) -> Result<Value, String> {
     let mut argv: Vec<String> = vec![
         "predict".into(),
         "--checkpoint".into(),
         args.checkpoint.display().to_string(),
         "--format".into(),
-        args.format
+        format
             .to_possible_value()
             .map(|v| v.get_name().to_string())
             .unwrap_or_default(),
@@ -152,7 +157,7 @@ fn predict_target(args: &PlanArgs, target: u32, tmp: &Path) -> Result<Value, Str
     let matches = cmd.try_get_matches_from(argv).map_err(|e| e.to_string())?;
     let pargs = PredictArgs::from_arg_matches(&matches).map_err(|e| e.to_string())?;
     let checkpoint = load_checkpoint(&args.checkpoint).map_err(|e| e.to_string())?;
-    predict_recording(&pargs, &checkpoint, args.format, &args.input)?;
+    predict_recording(&pargs, &checkpoint, format, &args.input)?;
     let text = std::fs::read_to_string(tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", tmp.display()))?;
     v["vehicles"]
@@ -185,7 +190,8 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         Some(p) => Params::from_toml_file(p).map_err(|e| e.to_string())?,
         None => Params::default(),
     };
-    let read = read_one(args.format, &args.input, args.recording.as_deref(), false)?;
+    let format = resolve_format(args.format, std::slice::from_ref(&args.input))?;
+    let read = read_one(format, &args.input, args.recording.as_deref(), false)?;
     let rec = &read.recording;
     let ego_track = find(rec, args.ego, &args.input, "ego")?;
     let ego_row = ego_track.row_of(args.frame).ok_or_else(|| {
@@ -288,7 +294,7 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
         })?;
         let now = vehicle_at(tt, trow, &rf);
         let tmp = tempfile_path(&args.out);
-        let record = predict_target(args, tid, &tmp);
+        let record = predict_target(args, format, tid, &tmp);
         let _ = std::fs::remove_file(&tmp);
         let record = record?;
         let (tx, ty) = tt.centre(trow);
@@ -420,7 +426,7 @@ pub fn run(args: &PlanArgs) -> Result<(), String> {
     map.insert("vehicles".into(), json!(vehicles));
     map.insert("human_road".into(), json!(scene.human));
     write_json(&args.out, &doc)?;
-    eprintln!(
+    crate::log::note!(
         "{} plan for ego {} at frame {} of {}: {} branch(es), topology {}, fallback {}, executed input [{:.3}, {:.3}] m/s^3{}",
         kind.name(),
         args.ego,

@@ -12,7 +12,7 @@ use mmntp_cli::run_dir;
 use mmntp_cli::svg::{ticks, Svg};
 
 use crate::evaluate::{load_for, predict_windows};
-use crate::input::{read_one, InputFormat};
+use crate::input::{read_one, resolve_format, InputFormat};
 use crate::output::write_atomic;
 use crate::predict::change_time;
 use crate::scene::{self, SceneMode};
@@ -60,27 +60,28 @@ struct TrainingArgs {
 #[derive(Args, Debug)]
 #[command(after_help = "\
 Two sources of scenes: a prepared dataset's test split (--data DIR with --index or --count), \
-or a recording at a frame (--format FORMAT INPUT --frame N [--vehicle V]: every vehicle with \
+or a recording at a frame (INPUT --frame N [--format F] [--vehicle V]: every vehicle with \
 3 s of history at the frame, or only V), drawn on the recording's own lane markings. Every \
 prediction goes through the same path as `mmntp predict` and `evaluate`.")]
 struct SceneArgs {
     /// Prepared dataset directory; scenes come from its test split.
     #[arg(long, conflicts_with_all = ["format", "input", "frame", "vehicle", "recording"])]
     data: Option<PathBuf>,
-    /// Recording format of INPUT (draw a recording at --frame instead of a test window).
-    #[arg(long, value_enum, requires_all = ["input", "frame"])]
+    /// Recording format of INPUT (default: told from the file).
+    #[arg(long, value_enum, requires = "input")]
     format: Option<InputFormat>,
-    /// Recording: a highD/exiD directory or `XX_tracks.csv`, an NGSIM file, a CommonRoad XML.
-    #[arg(requires = "format")]
+    /// Recording to draw at --frame instead of a test window: a highD/exiD directory or
+    /// `XX_tracks.csv`, an NGSIM file, a CommonRoad XML.
+    #[arg(requires = "frame")]
     input: Option<PathBuf>,
     /// Recording id in a highD/exiD directory (default: the first), or NGSIM period (1-based).
-    #[arg(long, requires = "format")]
+    #[arg(long, requires = "input")]
     recording: Option<String>,
     /// Frame to predict from (recording's own numbering, a multiple of the 5 Hz step).
-    #[arg(long, requires = "format")]
+    #[arg(long, requires = "input")]
     frame: Option<i64>,
     /// Only this vehicle (track id).
-    #[arg(long, requires = "format")]
+    #[arg(long, requires = "input")]
     vehicle: Option<u32>,
     /// Model checkpoint.
     #[arg(long)]
@@ -338,12 +339,12 @@ fn scene_paths(out: &Path, names: &[String]) -> Result<Vec<PathBuf>, String> {
 /// Writes `svg` to `path` and, with `png`, its rendering beside it.
 fn write_figure(path: &Path, svg: &str, png: bool) -> Result<(), String> {
     write_atomic(path, svg.as_bytes())?;
-    eprintln!("wrote {}", path.display());
+    crate::log::note!("wrote {}", path.display());
     if png && !mmntp_io::is_stream(path) {
         let png_path = path.with_extension("png");
         let bytes = svg_to_png(svg).map_err(|e| format!("{}: {e}", png_path.display()))?;
         write_atomic(&png_path, &bytes)?;
-        eprintln!("wrote {}", png_path.display());
+        crate::log::note!("wrote {}", png_path.display());
     }
     Ok(())
 }
@@ -388,10 +389,13 @@ fn scenes(args: &SceneArgs) -> Result<(), String> {
             args.min_probability
         ));
     }
-    match (&args.data, &args.format, &args.input) {
-        (Some(data), None, None) => dataset_scenes(args, data),
-        (None, Some(format), Some(input)) => recording_scenes(args, *format, input),
-        _ => Err("give either --data DIR or --format FORMAT INPUT --frame N".into()),
+    match (&args.data, &args.input) {
+        (Some(data), None) => dataset_scenes(args, data),
+        (None, Some(input)) => {
+            let format = resolve_format(args.format, std::slice::from_ref(input))?;
+            recording_scenes(args, format, input)
+        }
+        _ => Err("give either --data DIR or a recording INPUT --frame N [--format F]".into()),
     }
 }
 

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use mmntp_cli::glue;
 
-use crate::input::{read_one, InputFormat};
+use crate::input::{read_one, resolve_format, InputFormat};
 
 #[derive(Args, Debug)]
 #[command(after_help = "\
@@ -39,10 +39,11 @@ pub struct PredictArgs {
     /// Model checkpoint (`.safetensors`).
     #[arg(long)]
     checkpoint: PathBuf,
-    /// Recording format of INPUT.
-    #[arg(long, value_enum, requires = "input", conflicts_with = "windows")]
+    /// Recording format of INPUT (default: told from the file).
+    #[arg(long, value_enum, requires = "input")]
     format: Option<InputFormat>,
     /// Recording: a highD/exiD directory or `XX_tracks.csv`, an NGSIM file, a CommonRoad XML.
+    #[arg(conflicts_with = "windows")]
     input: Option<PathBuf>,
     /// Recording id in a highD/exiD directory (default: the first), or NGSIM period (1-based).
     #[arg(long)]
@@ -63,7 +64,7 @@ pub struct PredictArgs {
     /// or for a checkpoint with `anchor = "velocity"` the recorded velocity times 0.2 s. A
     /// checkpoint with `prior = "linear"` also needs `"histories": [[[d_lat, d_long] x obs_len], ...]`,
     /// the displacement into every observed step.
-    #[arg(long, required_unless_present = "format")]
+    #[arg(long, required_unless_present = "input")]
     windows: Option<PathBuf>,
     /// Inputs are already normalised model inputs and outputs stay normalised; without it,
     /// inputs are in physical units and normalised with the checkpoint's statistics.
@@ -141,10 +142,13 @@ struct OutputFile {
 
 pub fn run(args: &PredictArgs) -> Result<(), String> {
     let checkpoint = load_checkpoint(&args.checkpoint).map_err(|e| e.to_string())?;
-    match (&args.format, &args.input, &args.windows) {
-        (Some(format), Some(input), None) => predict_recording(args, &checkpoint, *format, input),
-        (None, None, Some(windows)) => predict_windows_file(args, &checkpoint, windows),
-        _ => Err("give either --format FORMAT INPUT or --windows FILE".into()),
+    match (&args.input, &args.windows) {
+        (Some(input), None) => {
+            let format = resolve_format(args.format, std::slice::from_ref(input))?;
+            predict_recording(args, &checkpoint, format, input)
+        }
+        (None, Some(windows)) => predict_windows_file(args, &checkpoint, windows),
+        _ => Err("give either a recording INPUT [--format F] or --windows FILE".into()),
     }
 }
 
@@ -673,7 +677,7 @@ pub fn predict_recording(
         },
         vehicles,
     };
-    eprintln!(
+    crate::log::note!(
         "predicted {} vehicles at frame {frame} of {} ({choice}) in {:.1} ms (the model, {} thread(s))",
         out.vehicles.len(),
         recording.name,

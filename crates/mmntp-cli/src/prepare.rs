@@ -9,8 +9,8 @@ use mmntp_data::{
 };
 
 use crate::input::{
-    no_recordings, read_unit, recording_bar, repair_report, unique_names, units, InputFormat,
-    ReadOptions,
+    check_location, no_recordings, read_unit, recording_bar, repair_report, resolve_format,
+    unique_names, units, InputFormat, ReadOptions,
 };
 use crate::output::{emit, outln};
 
@@ -18,9 +18,10 @@ use crate::output::{emit, outln};
 /// tracks 70/10/20, balances train and val, normalises, and writes the dataset directory.
 #[derive(Args, Debug)]
 pub struct PrepareArgs {
-    /// Format of the inputs.
+    /// Format of the inputs (default: told from the files: a tracks file's header, an NGSIM
+    /// header or row, an XML root, a directory's files).
     #[arg(long, value_enum)]
-    pub format: InputFormat,
+    pub format: Option<InputFormat>,
     /// highD/exiD: directories or XX_tracks.csv files; NGSIM: a file; CommonRoad: XML files
     /// or directories of them.
     #[arg(required = true, value_name = "INPUT")]
@@ -81,6 +82,8 @@ fn explain(error: &DataError, longest: usize, config: &PrepareConfig) -> String 
 /// its kept windows to the dataset files, so memory is bounded by the largest recording
 /// instead of growing with their number. The price is reading every input twice.
 pub fn run(args: &PrepareArgs) -> Result<(), String> {
+    let format = resolve_format(args.format, &args.inputs)?;
+    check_location(format, args.location.as_deref())?;
     let options = ReadOptions {
         location: args.location.clone(),
         repair: args.repair,
@@ -89,18 +92,18 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
         split: SplitConfig {
             seed: args.seed,
             balance: !args.no_balance,
-            method: split_method(args.split, args.format.format()),
+            method: split_method(args.split, format.format()),
             ..SplitConfig::default()
         },
         ..PrepareConfig::default()
     };
-    let units = units(args.format, &args.inputs)?;
+    let units = units(format, &args.inputs)?;
     let mut builder = DatasetBuilder::new(&config).map_err(|e| e.to_string())?;
     let mut paths = Vec::new();
     let progress = recording_bar(units.len(), "recordings labelled")?;
     for unit in &units {
         progress.set_message(unit.label());
-        for input in read_unit(args.format, unit, &options)? {
+        for input in read_unit(format, unit, &options)? {
             let report = repair_report(std::slice::from_ref(&input));
             if !report.is_empty() {
                 progress.suspend(|| eprint!("{report}"));
@@ -114,7 +117,7 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
     }
     progress.finish_and_clear();
     if paths.is_empty() {
-        return Err(no_recordings(args.format));
+        return Err(no_recordings(format));
     }
     let names: Vec<String> = builder.names().map(str::to_owned).collect();
     let paths: Vec<&Path> = paths.iter().map(PathBuf::as_path).collect();
@@ -129,7 +132,7 @@ pub fn run(args: &PrepareArgs) -> Result<(), String> {
     let progress = recording_bar(units.len(), "recordings written")?;
     for unit in &units {
         progress.set_message(unit.label());
-        for input in read_unit(args.format, unit, &options)? {
+        for input in read_unit(format, unit, &options)? {
             writer
                 .add(&input.recording)
                 .map_err(|e| format!("{}: {e}", input.path.display()))?;

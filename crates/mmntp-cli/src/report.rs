@@ -53,7 +53,7 @@ pub fn run(args: &ReportArgs) -> Result<(), String> {
     let out = args.out.clone().unwrap_or_else(|| dir.join("report.html"));
     mmntp_io::write_file(&out, page.as_bytes()).map_err(|e| format!("{}: {e}", out.display()))?;
     if !mmntp_io::is_stream(&out) {
-        eprintln!("wrote {}", out.display());
+        crate::log::note!("wrote {}", out.display());
     }
     Ok(())
 }

@@ -679,6 +679,22 @@ mod tests {
         assert_eq!(names.len(), 1, "no temporary file is left");
     }
 
+    #[test]
+    fn a_write_into_a_missing_directory_fails_and_creates_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing").join("out.json");
+        let err = write_file(&missing, b"x").unwrap_err();
+        assert_eq!(err.kind(), io::ErrorKind::NotFound, "{err}");
+        assert!(!dir.path().join("missing").exists());
+        // A path through a regular file fails the same way, and the file is left whole.
+        let file = dir.path().join("file");
+        fs::write(&file, b"keep").unwrap();
+        assert!(write_file(&file.join("out.json"), b"x").is_err());
+        assert_eq!(fs::read(&file).unwrap(), b"keep");
+        let names: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(names.len(), 1, "no temporary file is left");
+    }
+
     #[cfg(unix)]
     #[test]
     fn a_symlink_is_never_replaced_and_a_device_is_written_through() {

@@ -30,4 +30,4 @@ pub use manoeuvre::{DecodedMode, ManoeuvreVector};
 pub use model::MmntpModel;
 pub use params::{ParamStore, Prefix};
 pub use sample::{Normalisation, TrainingSample};
-pub use train::{TrainConfig, TrainEvent, Trainer};
+pub use train::{LossPartSums, LossParts, TrainConfig, TrainEvent, Trainer};

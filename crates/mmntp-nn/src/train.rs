@@ -133,6 +133,8 @@ pub enum TrainEvent {
         epoch: usize,
         /// Mean training loss of the epoch.
         train_loss: f32,
+        /// The epoch's mean training loss in its two parts (they sum to `train_loss`).
+        train_parts: LossParts,
         /// Validation minRMSE-1 at 5 s in metres.
         val_min_rmse_5s: f32,
     },
@@ -155,6 +157,47 @@ pub struct TrainState {
     pub epoch_loss_sum: f64,
     /// Batches in `epoch_loss_sum`.
     pub epoch_batches: usize,
+    /// Sums of the current epoch's batch losses by part (absent in states written before the
+    /// parts were kept: the resumed epoch's parts then count its remaining batches only).
+    #[serde(default)]
+    pub epoch_parts_sum: LossPartSums,
+}
+
+/// A batch's mean training loss in its two parts: the trajectory NLL and the manoeuvre part
+/// (MMP: mode, type and change-time losses; MTP: the mode loss). They sum to the total.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LossParts {
+    /// Trajectory NLL.
+    pub trajectory: f32,
+    /// Manoeuvre part.
+    pub manoeuvre: f32,
+}
+
+/// Running sums of [`LossParts`] over an epoch's batches.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LossPartSums {
+    /// Sum of the batches' trajectory NLLs.
+    pub trajectory: f64,
+    /// Sum of the batches' manoeuvre parts.
+    pub manoeuvre: f64,
+    /// Batches in the sums.
+    pub batches: usize,
+}
+
+impl LossPartSums {
+    fn add(&mut self, parts: LossParts) {
+        self.trajectory += parts.trajectory as f64;
+        self.manoeuvre += parts.manoeuvre as f64;
+        self.batches += 1;
+    }
+
+    fn means(&self) -> LossParts {
+        let n = self.batches.max(1) as f64;
+        LossParts {
+            trajectory: (self.trajectory / n) as f32,
+            manoeuvre: (self.manoeuvre / n) as f32,
+        }
+    }
 }
 
 /// Outcome of [`Trainer::fit`].
@@ -270,27 +313,38 @@ impl Trainer {
         order
     }
 
-    fn half_loss(&self, samples: &[&TrainingSample], seed: u64) -> (f32, GradStore) {
+    fn half_loss(&self, samples: &[&TrainingSample], seed: u64) -> (f32, LossParts, GradStore) {
         let batch = Batch::new(&self.model.config, samples).with_normalisation(&self.normalisation);
         let ctx = ForwardCtx::train(self.model.config.dropout, seed);
         let l = loss(&self.model, &batch, &ctx);
-        let value = l.total.item();
-        (value, l.total.backward())
+        let parts = LossParts {
+            trajectory: l.trajectory,
+            manoeuvre: l.manoeuvre,
+        };
+        (l.total.item(), parts, l.total.backward())
     }
 
     /// One optimiser step on `samples`; returns the mean loss. A non-finite loss or gradient
     /// leaves the weights untouched and returns [`NnError::Diverged`].
     pub fn train_step(&mut self, samples: &[&TrainingSample]) -> Result<f32, NnError> {
+        self.train_step_parts(samples).map(|(loss, _)| loss)
+    }
+
+    /// [`Trainer::train_step`], also returning the batch's loss in its parts.
+    pub fn train_step_parts(
+        &mut self,
+        samples: &[&TrainingSample],
+    ) -> Result<(f32, LossParts), NnError> {
         let step = self.adam.step + 1;
         let seed = splitmix(self.train_config.seed ^ splitmix(step.wrapping_mul(0x9E37)));
         let n = samples.len();
         let params = self.model.params();
-        let (loss_value, grads, finite): (f32, Vec<Option<Tensor>>, Vec<bool>) =
+        let (loss_value, parts, grads, finite): (f32, LossParts, Vec<Option<Tensor>>, Vec<bool>) =
             if self.train_config.threads > 1 && n >= 2 {
                 let (a, b) = samples.split_at(n / 2);
                 // Each half keeps one core busy on its own: splitting its products and kernels
                 // across the pool as well would only add hand-offs and barrier waits.
-                let ((la, mut ga), (lb, mut gb)) = rayon::join(
+                let ((la, pa, mut ga), (lb, pb, mut gb)) = rayon::join(
                     || mmntp_tensor::sequential(|| self.half_loss(a, splitmix(seed ^ 1))),
                     || mmntp_tensor::sequential(|| self.half_loss(b, splitmix(seed ^ 2))),
                 );
@@ -301,15 +355,19 @@ impl Trainer {
                     .map(|(_, t)| (ga.remove(t), gb.remove(t)))
                     .collect();
                 let (grads, finite) = combine_halves(halves, wa, wb).into_iter().unzip();
-                (la * wa + lb * wb, grads, finite)
+                let parts = LossParts {
+                    trajectory: pa.trajectory * wa + pb.trajectory * wb,
+                    manoeuvre: pa.manoeuvre * wa + pb.manoeuvre * wb,
+                };
+                (la * wa + lb * wb, parts, grads, finite)
             } else {
-                let (l, mut g) = self.half_loss(samples, splitmix(seed ^ 1));
+                let (l, parts, mut g) = self.half_loss(samples, splitmix(seed ^ 1));
                 let grads: Vec<Option<Tensor>> = params.iter().map(|(_, t)| g.remove(t)).collect();
                 let finite = grads
                     .par_iter()
                     .map(|g| g.as_ref().is_none_or(|g| all_finite(g.data())))
                     .collect();
-                (l, grads, finite)
+                (l, parts, grads, finite)
             };
         let diverged = |what: String| NnError::Diverged {
             epoch: self.state.epoch,
@@ -334,7 +392,7 @@ impl Trainer {
             grads.iter().map(|g| g.as_ref().map(|g| g.data())).collect();
         self.adam
             .update_selected(self.model.params_mut(), &grad_data, &frozen, lr);
-        Ok(loss_value)
+        Ok((loss_value, parts))
     }
 
     fn check_samples(&self, samples: &[TrainingSample]) -> Result<(), NnError> {
@@ -359,10 +417,11 @@ impl Trainer {
             .iter()
             .map(|&i| &samples[i])
             .collect();
-        let loss = self.train_step(&chosen)?;
+        let (loss, parts) = self.train_step_parts(&chosen)?;
         self.state.batch_in_epoch += 1;
         self.state.epoch_loss_sum += loss as f64;
         self.state.epoch_batches += 1;
+        self.state.epoch_parts_sum.add(parts);
         Ok((epoch, loss, self.state.batch_in_epoch == batches))
     }
 
@@ -393,6 +452,7 @@ impl Trainer {
         self.state.batch_in_epoch = 0;
         self.state.epoch_loss_sum = 0.0;
         self.state.epoch_batches = 0;
+        self.state.epoch_parts_sum = LossPartSums::default();
     }
 
     /// Trains until `epochs` or the patience runs out, validating after every epoch. With an
@@ -439,6 +499,7 @@ impl Trainer {
             progress(TrainEvent::Epoch {
                 epoch,
                 train_loss,
+                train_parts: self.state.epoch_parts_sum.means(),
                 val_min_rmse_5s: val_rmse,
             });
             let improved = validated && self.record_validation(epoch, val_rmse);

@@ -68,7 +68,8 @@ Writes into RUN_DIR: best.safetensors (best validation minRMSE-1 at 5 s), last.s
 (after the last epoch), last.train.safetensors (weights + Adam state, for --resume), \
 linear.json (the linear baseline: a ridge regression fitted on the whole training split, lambda \
 chosen on the validation split, before training; `mmntp evaluate --baseline` scores it), \
-metrics.csv (epoch, step, train_loss, val_min_rmse_1_5s_m, lr, seconds) and run.json \
+metrics.csv (epoch, step, train_loss and its parts train_trajectory_nll and \
+train_manoeuvre_loss, val_min_rmse_1_5s_m, lr, seconds) and run.json \
 (name, model and training configuration).
 
 --config FILE.toml overrides the preset; keys (all optional):
@@ -356,6 +357,8 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         // A run killed after metrics.csv but before the resume state of the same epoch
         // repeats that epoch: keep only the lines of epochs the state has finished.
         let done = trainer.state.epoch;
+        let text = run_dir::current_metrics(&text)
+            .map_err(|e| format!("{}: {e}", metrics_path.display()))?;
         let text: String = text
             .lines()
             .enumerate()
@@ -434,7 +437,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     )?;
     let epochs = trainer.train_config.epochs;
     let batches = train.len().div_ceil(trainer.train_config.batch_size) as u64;
-    eprintln!(
+    crate::log::note!(
         "training {name}: {} parameters, {} training and {} validation windows, {batches} batches per epoch",
         trainer.model.config.parameter_count(),
         train.len(),
@@ -458,7 +461,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     while trainer.state.epoch < epochs {
         let epoch = trainer.state.epoch;
         if trainer.steps_exhausted() {
-            eprintln!(
+            crate::log::note!(
                 "stopping: max_steps {} reached after {epoch} epochs",
                 trainer.step()
             );
@@ -466,12 +469,16 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         }
         if let Some(m) = s.max_minutes {
             if started.elapsed().as_secs_f64() / 60.0 >= m {
-                eprintln!("stopping: --max-minutes {m} reached after {epoch} epochs");
+                crate::log::note!("stopping: --max-minutes {m} reached after {epoch} epochs");
                 break;
             }
         }
         trainer.train_config.epochs = epoch + 1;
-        let bar = ProgressBar::new(batches.saturating_sub(trainer.state.batch_in_epoch as u64));
+        let bar = if crate::log::shows(crate::log::Level::Normal) {
+            ProgressBar::new(batches.saturating_sub(trainer.state.batch_in_epoch as u64))
+        } else {
+            ProgressBar::hidden()
+        };
         bar.set_style(style.clone());
         bar.set_prefix(format!("epoch {}/{epochs}", epoch + 1));
         let mut last_step = 0;
@@ -492,6 +499,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
                 TrainEvent::Epoch {
                     epoch,
                     train_loss: loss,
+                    train_parts: parts,
                     val_min_rmse_5s: val_rmse,
                 } => {
                     let lr = schedule.lr(last_step);
@@ -502,14 +510,16 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
                         format!("val minRMSE-1 @5s {val_rmse:.3} m")
                     };
                     bar.suspend(|| {
-                        eprintln!(
+                        crate::log::note!(
                             "epoch {}/{epochs}: train loss {loss:.4}, {val_text}, lr {lr:.2e}, {seconds:.0} s",
                             epoch + 1
                         )
                     });
                     csv_text.push_str(&format!(
-                        "{},{last_step},{loss},{val_rmse},{lr},{seconds:.3}\n",
-                        epoch + 1
+                        "{},{last_step},{loss},{},{},{val_rmse},{lr},{seconds:.3}\n",
+                        epoch + 1,
+                        parts.trajectory,
+                        parts.manoeuvre
                     ));
                     if written.is_ok() {
                         written = write_atomic(&metrics_path, csv_text.as_bytes());
@@ -523,7 +533,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         let stopped = report.stopped_early;
         last_report = Some(report);
         if stopped {
-            eprintln!(
+            crate::log::note!(
                 "stopping early: no better validation for {} epochs",
                 trainer.train_config.patience
             );
@@ -534,7 +544,7 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
     // A run that stops (clock, step budget or epochs) before its first validated epoch is
     // scored once at its end, so that it has a best checkpoint.
     if let Some(v) = trainer.validate_now(&val).map_err(|e| e.to_string())? {
-        eprintln!(
+        crate::log::note!(
             "stopped inside the {skip_validation} epochs without validation: validated once at the end, minRMSE-1 @5s {v:.3} m"
         );
     }
@@ -554,16 +564,16 @@ pub fn run(args: &TrainArgs) -> Result<(), String> {
         .zip(trainer.state.best_epoch)
         .or(last_report.and_then(|r| r.best));
     match best {
-        Some((v, e)) => eprintln!(
+        Some((v, e)) => crate::log::note!(
             "done in {:.1} s: best val minRMSE-1 @5s {v:.3} m at epoch {}; checkpoints in {}",
             started.elapsed().as_secs_f64(),
             e + 1,
             args.out.display()
         ),
         None if val_windows == 0 => {
-            eprintln!("done: no validation windows, only last.safetensors is written")
+            crate::log::note!("done: no validation windows, only last.safetensors is written")
         }
-        None if epochs == 0 => eprintln!(
+        None if epochs == 0 => crate::log::note!(
             "done: no epoch (--epochs 0), last.safetensors is the starting model; {}",
             args.out.display()
         ),
@@ -652,7 +662,7 @@ fn fit_linear(
         .iter()
         .find(|s| s.lambda == baseline.lambda)
         .map_or(f64::NAN, |s| s.rmse_m);
-    eprintln!(
+    crate::log::note!(
         "linear baseline: lambda {:e}, validation RMSE {rmse:.3} m over all steps, fitted on {} windows in {:.1} s; {}",
         baseline.lambda,
         baseline.n_train,

@@ -97,13 +97,21 @@ fn train_writes_checkpoints_and_the_training_curve() {
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(
         lines[0],
-        "epoch,step,train_loss,val_min_rmse_1_5s_m,lr,seconds"
+        "epoch,step,train_loss,train_trajectory_nll,train_manoeuvre_loss,val_min_rmse_1_5s_m,lr,seconds"
     );
     assert_eq!(lines.len(), 2, "one epoch, one row: {csv}");
     let cells: Vec<f64> = lines[1].split(',').map(|c| c.parse().unwrap()).collect();
+    assert_eq!(cells.len(), 8, "{csv}");
     // 64 windows in batches of 16: 4 optimiser steps in epoch 1.
     assert_eq!((cells[0], cells[1]), (1.0, 4.0));
-    assert!(cells[2].is_finite() && cells[3] > 0.0 && cells[4] > 0.0);
+    assert!(cells[2].is_finite() && cells[5] > 0.0 && cells[6] > 0.0);
+    // The parts: a cross-entropy sum is positive, and the two add up to the loss.
+    let (total, trajectory, manoeuvre) = (cells[2], cells[3], cells[4]);
+    assert!(manoeuvre > 0.0 && trajectory.is_finite(), "{csv}");
+    assert!(
+        (trajectory + manoeuvre - total).abs() <= 1e-5 * total.abs().max(1.0),
+        "parts {trajectory} + {manoeuvre} against the loss {total}"
+    );
     let info: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(f.run.join("run.json")).unwrap()).unwrap();
     assert_eq!(info["name"], "Tiny-N3");

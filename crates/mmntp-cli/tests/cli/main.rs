@@ -8,6 +8,7 @@ mod cli_experiment;
 mod common;
 mod coordinates;
 mod cross_dataset;
+mod everyday;
 mod fine_tune;
 mod hostile;
 mod plan;

@@ -5,9 +5,11 @@
 //!
 //! A new reader is a module beside the others (`highd/`, `ngsim.rs`, `commonroad.rs`,
 //! `exid/`) converting into [`Recording`], one [`Format`] arm here (its name, how a path
-//! becomes units, how a unit is read) and, if its file coordinates differ from the image
-//! frame, one [`FileFrame`] arm in `source/frame.rs`.
+//! becomes units, how a unit is read), how its files are told apart from the others' in
+//! `source/detect.rs` and, if its file coordinates differ from the image frame, one
+//! [`FileFrame`] arm in `source/frame.rs`.
 
+mod detect;
 mod frame;
 
 use std::path::{Path, PathBuf};
@@ -124,6 +126,12 @@ impl Format {
         }
     }
 
+    /// The one format of every input, told from what the files hold (see `source/detect.rs`):
+    /// for a user who leaves the format out.
+    pub fn detect(inputs: &[PathBuf]) -> Result<Format, DataError> {
+        detect::detect(inputs)
+    }
+
     /// The units the input paths stand for, in reading order.
     pub fn inputs(self, inputs: &[PathBuf]) -> Result<Vec<Unit>, DataError> {
         let mut units = Vec::new();
@@ -226,8 +234,29 @@ impl Format {
         }
     }
 
-    /// Reads one unit: one recording, or several for an NGSIM file of several periods.
+    /// Reads one unit: one recording, or several for an NGSIM file of several periods. Every
+    /// recording's motion is checked ([`crate::check_motion`]) or, with `options.repair`,
+    /// mended ([`crate::repair_motion`], what changed in [`SourceRecording::motion`]): a
+    /// motion error is [`DataError::ImpossibleMotion`], which names the recording but not the
+    /// file, so a caller adds [`Unit::label`] and its own hint.
     pub fn read(
+        self,
+        unit: &Unit,
+        options: &ReadOptions,
+    ) -> Result<Vec<SourceRecording>, DataError> {
+        let mut read = self.read_file(unit, options)?;
+        for input in &mut read {
+            if options.repair {
+                input.motion = Some(crate::repair_motion(&mut input.recording)?);
+            } else {
+                crate::check_motion(&input.recording)?;
+            }
+        }
+        Ok(read)
+    }
+
+    /// [`Format::read`] without the motion check.
+    fn read_file(
         self,
         unit: &Unit,
         options: &ReadOptions,

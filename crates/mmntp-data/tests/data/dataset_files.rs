@@ -472,3 +472,36 @@ fn one_split_loads_without_reading_the_others() {
     assert!(encode_split(&val, Split::Val).unwrap() == encode_split(&data, Split::Val).unwrap());
     assert_eq!(val.statistics, data.statistics);
 }
+
+/// `load_splits` itself (not only the CLI) refuses a directory whose files do not belong
+/// together: a split from another dataset, two splits swapped.
+#[test]
+fn load_splits_refuses_files_from_another_dataset_or_another_split() {
+    let data = dataset();
+    let other = prepare(
+        &[highway("07", 21, 80, 140.0, 25.0)],
+        &PrepareConfig::default(),
+    )
+    .unwrap();
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    data.save(a.path()).unwrap();
+    other.save(b.path()).unwrap();
+    let val = Dataset::split_path(a.path(), Split::Val);
+    let shown = |e: DataError| e.to_string();
+    // The same bytes load; the other dataset's val.bin does not.
+    assert!(Dataset::load_splits(a.path(), &[Split::Val]).is_ok());
+    fs::copy(Dataset::split_path(b.path(), Split::Val), &val).unwrap();
+    let error = shown(Dataset::load_splits(a.path(), &[Split::Val]).unwrap_err());
+    assert!(error.contains("val.bin"), "{error}");
+    // Train and val swapped: each is a whole, valid split file, but not the one listed.
+    data.save(a.path()).unwrap();
+    let train = Dataset::split_path(a.path(), Split::Train);
+    let (train_bytes, val_bytes) = (fs::read(&train).unwrap(), fs::read(&val).unwrap());
+    assert_ne!(train_bytes, val_bytes);
+    fs::write(&train, &val_bytes).unwrap();
+    fs::write(&val, &train_bytes).unwrap();
+    for split in [Split::Train, Split::Val] {
+        let error = shown(Dataset::load_splits(a.path(), &[split]).unwrap_err());
+        assert!(error.contains(&format!("{}.bin", split.name())), "{error}");
+    }
+}

@@ -102,13 +102,21 @@ fn inference_kernel_matches_the_autograd_forward() {
 
 /// The MTP branch of inference (SPEC 3, MTP): mode `n` is head `n` at every step, its
 /// manoeuvre types all `n` and its change times -1; its Gaussians are the autograd forward's.
+/// With one mode it is the paper's N = 1, the plain encoder-decoder of the ablation (`ED-N1`):
+/// the LK head at every step, whatever the manoeuvre generator says.
 #[test]
 fn mtp_inference_uses_head_n_for_mode_n_and_matches_the_autograd_forward() {
+    for modes in [3, 1] {
+        mtp_inference_uses_head_n(modes);
+    }
+}
+
+fn mtp_inference_uses_head_n(modes: usize) {
     let c = ModelConfig {
         variant: Variant::Mtp,
+        modes,
         ..common::medium()
     };
-    assert_eq!(c.modes, 3);
     let store = ParamStore::init(&c, 6);
     let predictor = Predictor::from_parts(&c, &Normalisation::identity(18), &store, 1);
     let samples = common::samples(&c, 2, 5);
@@ -117,7 +125,7 @@ fn mtp_inference_uses_head_n_for_mode_n_and_matches_the_autograd_forward() {
     let preds = predictor.predict(&windows, &last).unwrap();
     assert_eq!(preds.len(), 2);
     for p in &preds {
-        assert_eq!(p.modes.len(), 3);
+        assert_eq!(p.modes.len(), modes);
         for m in &p.modes {
             let n = m.mode as u8;
             assert_eq!(m.step_manoeuvres, vec![n; c.pred_len]);
