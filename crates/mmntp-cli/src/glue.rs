@@ -16,8 +16,8 @@ use mmntp_metrics::{
 };
 use mmntp_nn::{Anchor, Checkpoint, Distances, ModelConfig, Normalisation, Prior, TrainingSample};
 
-/// Seconds per step after decimation to 5 Hz (SPEC 1.2).
-pub const STEP_S: f64 = 0.2;
+/// Seconds per step after decimation to 5 Hz (SPEC 1.2), the shared vocabulary's.
+pub use mmntp_vocab::STEP_S;
 
 /// The checkpoint's normalisation from the training split's statistics.
 pub fn normalisation(stats: &Statistics) -> Normalisation {

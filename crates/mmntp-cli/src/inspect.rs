@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 use mmntp_data::features::to_common;
 use mmntp_data::{Carriageway, DrivingDirection, Recording};
+use mmntp_vocab::Manoeuvre;
 use serde::Serialize;
 
 use crate::input::{read_inputs, InputFormat, ReadOptions, SourceRecording};
@@ -47,7 +48,7 @@ pub struct LaneChange {
     pub from_lane: i32,
     pub to_lane: i32,
     /// `LLC` towards the driver's left, `RLC` towards the right.
-    pub kind: &'static str,
+    pub kind: Manoeuvre,
     pub direction: u8,
 }
 
@@ -137,7 +138,11 @@ pub fn lane_changes(recording: &Recording, source_ids: &[i64]) -> Vec<LaneChange
                 time_s: track.frame[i] as f64 / recording.frame_rate,
                 from_lane: track.lane_id[i - 1],
                 to_lane: track.lane_id[i],
-                kind: if after > before { "LLC" } else { "RLC" },
+                kind: if after > before {
+                    Manoeuvre::LeftLaneChange
+                } else {
+                    Manoeuvre::RightLaneChange
+                },
                 direction: track.direction.code(),
             });
         }
@@ -173,7 +178,7 @@ pub fn summarise(input: &SourceRecording) -> Result<RecordingSummary, String> {
         ids.sort_unstable();
         ids.dedup();
         let code = direction.code();
-        let count = |kind: &str| {
+        let count = |kind: Manoeuvre| {
             lane_changes
                 .iter()
                 .filter(|c| c.direction == code && c.kind == kind)
@@ -183,8 +188,8 @@ pub fn summarise(input: &SourceRecording) -> Result<RecordingSummary, String> {
             direction: code,
             vehicles: ids.len(),
             lanes: recording.markings(direction).len().saturating_sub(1),
-            lane_changes_rlc: count("RLC"),
-            lane_changes_llc: count("LLC"),
+            lane_changes_rlc: count(Manoeuvre::RightLaneChange),
+            lane_changes_llc: count(Manoeuvre::LeftLaneChange),
         });
     }
     Ok(RecordingSummary {
@@ -251,8 +256,12 @@ fn text_report(summary: &InspectSummary) -> String {
                     c.frame,
                     c.from_lane,
                     c.to_lane,
-                    c.kind,
-                    if c.kind == "LLC" { "left" } else { "right" }
+                    c.kind.short_name(),
+                    if c.kind == Manoeuvre::LeftLaneChange {
+                        "left"
+                    } else {
+                        "right"
+                    }
                 );
             }
         }
@@ -261,7 +270,7 @@ fn text_report(summary: &InspectSummary) -> String {
         let llc = summary
             .lane_changes
             .iter()
-            .filter(|c| c.kind == "LLC")
+            .filter(|c| c.kind == Manoeuvre::LeftLaneChange)
             .count();
         outln!(
             out,

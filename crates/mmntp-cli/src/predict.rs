@@ -288,13 +288,10 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), String> {
 /// The `schema_version` of both JSON forms `predict` writes (`docs/predict.schema.json`).
 pub const SCHEMA_VERSION: u32 = 2;
 
-/// The short names of the manoeuvre codes 0, 1, 2.
-const MANOEUVRE_NAMES: [&str; 3] = ["LK", "RLC", "LLC"];
-
 fn names(codes: &[u8]) -> Vec<&'static str> {
     codes
         .iter()
-        .map(|&c| MANOEUVRE_NAMES.get(c as usize).copied().unwrap_or("?"))
+        .map(|&c| mmntp_vocab::Manoeuvre::short_name_of(c))
         .collect()
 }
 
@@ -340,7 +337,7 @@ pub(crate) fn change_time(
     i: usize,
 ) -> (f32, f64) {
     if v.types[i] == v.types[i + 1] {
-        return (-1.0, -1.0);
+        return (mmntp_vocab::NO_CHANGE, -1.0);
     }
     let (start, len) = config.change_period(i);
     let k = mmntp_nn::ManoeuvreVector::steps_before_change(v.change_times[i], len);

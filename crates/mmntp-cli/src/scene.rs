@@ -13,9 +13,6 @@ pub(crate) const MODE_COLOURS: [&str; 6] = [
     "#d62728", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2",
 ];
 
-/// Manoeuvre names by code (0 lane keeping, 1 right, 2 left lane change).
-const MANOEUVRE_NAMES: [&str; 3] = ["LK", "RLC", "LLC"];
-
 /// One predicted mode in the target's road frame.
 #[derive(Debug, Clone)]
 pub struct SceneMode {
@@ -65,7 +62,7 @@ pub struct SceneView {
 pub fn manoeuvre_vector(types: &[u8]) -> String {
     types
         .iter()
-        .map(|&t| MANOEUVRE_NAMES.get(t as usize).copied().unwrap_or("?"))
+        .map(|&t| mmntp_vocab::Manoeuvre::short_name_of(t))
         .collect::<Vec<_>>()
         .join(" > ")
 }
@@ -618,7 +615,7 @@ mod tests {
             vehicles: vec![],
             road: (-6.0, 6.0),
             markings: vec![-2.0, 2.0],
-            step_s: 0.2,
+            step_s: mmntp_cli::glue::STEP_S,
             modes,
         }
     }

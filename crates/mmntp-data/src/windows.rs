@@ -38,7 +38,7 @@ pub struct WindowConfig {
 impl Default for WindowConfig {
     fn default() -> Self {
         WindowConfig {
-            step_rate: 5.0,
+            step_rate: mmntp_vocab::STEP_HZ,
             observed: 15,
             predicted: 25,
             lookahead: 5,
@@ -254,7 +254,7 @@ impl WindowSet {
         let c = self.change_periods;
         ManoeuvreVector {
             types: self.man_types[w * (c + 1)..(w + 1) * (c + 1)].to_vec(),
-            times: self.man_times[w * c..(w + 1) * c].to_vec(),
+            change_times: self.man_times[w * c..(w + 1) * c].to_vec(),
         }
     }
 
@@ -570,7 +570,7 @@ pub fn windows_from_samples(
         out.labels.extend_from_slice(&samples.labels[a..a + o + p]);
         let manoeuvre = ManoeuvreVector::from_labels(&samples.labels[a + o..a + o + p], c);
         out.man_types.extend_from_slice(&manoeuvre.types);
-        out.man_times.extend_from_slice(&manoeuvre.times);
+        out.man_times.extend_from_slice(&manoeuvre.change_times);
         let svs = samples.svs[last];
         out.sv_ids.extend_from_slice(&svs);
         let sv_tracks = svs.map(|id| index.track(id));

@@ -152,3 +152,9 @@ pub enum MetricsError {
 }
 
 pub type Result<T, E = MetricsError> = std::result::Result<T, E>;
+
+impl From<mmntp_vocab::UnknownManoeuvre> for MetricsError {
+    fn from(e: mmntp_vocab::UnknownManoeuvre) -> Self {
+        MetricsError::InvalidManoeuvreLabel { label: e.label }
+    }
+}

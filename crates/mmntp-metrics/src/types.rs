@@ -55,60 +55,8 @@ impl Velocity {
     }
 }
 
-/// The three manoeuvre classes of highway driving, with the project's labels
-/// `LK = 0, RLC = 1, LLC = 2`.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, Default,
-)]
-pub enum Manoeuvre {
-    #[default]
-    #[serde(rename = "LK")]
-    LaneKeep = 0,
-    #[serde(rename = "RLC")]
-    RightLaneChange = 1,
-    #[serde(rename = "LLC")]
-    LeftLaneChange = 2,
-}
-
-impl Manoeuvre {
-    /// In label order, so `Manoeuvre::ALL[m.label() as usize] == m`.
-    pub const ALL: [Manoeuvre; 3] = [
-        Manoeuvre::LaneKeep,
-        Manoeuvre::RightLaneChange,
-        Manoeuvre::LeftLaneChange,
-    ];
-
-    pub fn from_label(label: i64) -> Result<Self> {
-        match label {
-            0 => Ok(Manoeuvre::LaneKeep),
-            1 => Ok(Manoeuvre::RightLaneChange),
-            2 => Ok(Manoeuvre::LeftLaneChange),
-            _ => Err(MetricsError::InvalidManoeuvreLabel { label }),
-        }
-    }
-
-    pub fn label(self) -> u8 {
-        self as u8
-    }
-
-    pub fn short_name(self) -> &'static str {
-        match self {
-            Manoeuvre::LaneKeep => "LK",
-            Manoeuvre::RightLaneChange => "RLC",
-            Manoeuvre::LeftLaneChange => "LLC",
-        }
-    }
-
-    /// The class of a whole sample from its per-step labels: the first lane change in the
-    /// future (the first step not labelled LK decides RLC or LLC), otherwise LK.
-    pub fn class_of(labels: &[Manoeuvre]) -> Manoeuvre {
-        labels
-            .iter()
-            .copied()
-            .find(|&m| m != Manoeuvre::LaneKeep)
-            .unwrap_or(Manoeuvre::LaneKeep)
-    }
-}
+/// The three manoeuvre classes, one definition for every crate (`mmntp-vocab`).
+pub use mmntp_vocab::Manoeuvre;
 
 /// The spread of one bivariate Gaussian: standard deviations in metres and the correlation
 /// coefficient between `lat` and `long`.
@@ -396,7 +344,7 @@ impl Default for TimeGrid {
     /// The paper's grid: 5 Hz, 25 steps = 5 s.
     fn default() -> Self {
         Self {
-            step_s: 0.2,
+            step_s: mmntp_vocab::STEP_S,
             steps: 25,
         }
     }

@@ -4,8 +4,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::NnError;
 
-/// Number of manoeuvre classes (`LK = 0, RLC = 1, LLC = 2`).
-pub const MANOEUVRE_CLASSES: usize = 3;
+/// Number of manoeuvre classes (`LK = 0, RLC = 1, LLC = 2`), the shared vocabulary's.
+pub use mmntp_vocab::MANOEUVRE_CLASSES;
 /// Outputs of one manoeuvre-specific trajectory head (`r0..r4`).
 pub const HEAD_OUTPUTS: usize = 5;
 
@@ -448,28 +448,18 @@ impl ModelConfig {
 
     /// Length `floor(T_pred / C)` of every change period but the last, which absorbs the rest.
     pub fn change_period_len(&self) -> usize {
-        self.pred_len / self.change_periods
+        // The first period is never shorter than the rest: with C = 1 it is the whole horizon.
+        self.change_period(0).1
     }
 
-    /// `(start, len)` of change period `i`.
+    /// `(start, len)` of change period `i` ([`mmntp_vocab::change_period`]).
     pub fn change_period(&self, i: usize) -> (usize, usize) {
-        let base = self.change_period_len();
-        let start = i * base;
-        let len = if i + 1 == self.change_periods {
-            self.pred_len - start
-        } else {
-            base
-        };
-        (start, len)
+        mmntp_vocab::change_period(self.pred_len, self.change_periods, i)
     }
 
     /// Step index of type position `c` of `U`: the start of each period, then the last step.
     pub fn type_position_step(&self, c: usize) -> usize {
-        if c < self.change_periods {
-            self.change_period(c).0
-        } else {
-            self.pred_len - 1
-        }
+        mmntp_vocab::type_position_step(self.pred_len, self.change_periods, c)
     }
 
     /// Total number of trainable scalars (sum over [`crate::params::param_specs`]).

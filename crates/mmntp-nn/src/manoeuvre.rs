@@ -1,7 +1,5 @@
 //! Decoding of the manoeuvre generator's output (SPEC section 2 layout, 1.2 item 8 vectors).
 
-use serde::{Deserialize, Serialize};
-
 use crate::config::{ChangeTimeDecoding, ModelConfig, MANOEUVRE_CLASSES};
 
 /// Offsets of the three blocks of one sample's manoeuvre output
@@ -69,44 +67,10 @@ pub fn decoded_change_time(r: f32, rule: ChangeTimeDecoding) -> f32 {
     }
 }
 
-/// A manoeuvre vector: `C + 1` types and `C` normalised change times.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ManoeuvreVector {
-    /// `U`: the type at the start of each period and at the last step.
-    pub types: Vec<u8>,
-    /// `V`: normalised change time per period; `-1` means no change in that period.
-    pub change_times: Vec<f32>,
-}
-
-impl ManoeuvreVector {
-    /// Number of steps of period `len` spent on the period's first type: `round(tau * len)`
-    /// clamped to the period; the whole period for `-1`.
-    pub fn steps_before_change(tau: f32, len: usize) -> usize {
-        if tau < 0.0 {
-            return len;
-        }
-        // floor(x + 0.5): rounds halves up, the same rule the PyTorch parity script uses.
-        ((tau * len as f32 + 0.5).floor().max(0.0) as usize).min(len)
-    }
-
-    /// The per-step manoeuvre: in period `i`, the first `round(V_i * len_i)` steps are `U_i`
-    /// and the rest `U_{i+1}`.
-    pub fn per_step(&self, config: &ModelConfig) -> Vec<u8> {
-        let mut steps = vec![0u8; config.pred_len];
-        self.fill_per_step(config, &mut steps);
-        steps
-    }
-
-    /// [`Self::per_step`] into a caller's buffer of `pred_len` labels.
-    pub fn fill_per_step(&self, config: &ModelConfig, steps: &mut [u8]) {
-        for i in 0..config.change_periods {
-            let (start, len) = config.change_period(i);
-            let k = Self::steps_before_change(self.change_times[i], len);
-            steps[start..start + k].fill(self.types[i]);
-            steps[start + k..start + len].fill(self.types[i + 1]);
-        }
-    }
-}
+/// The decoded manoeuvre vector is the shared vocabulary's: the same type the data crate
+/// builds from labels, going back to per-step manoeuvres by the same rule
+/// ([`ManoeuvreVector::to_labels`], [`ManoeuvreVector::steps_before_change`]).
+pub use mmntp_vocab::ManoeuvreVector;
 
 /// One mode as decoded from the manoeuvre output.
 #[derive(Clone, Debug, PartialEq)]
@@ -169,28 +133,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn reconstruction_follows_the_spec() {
-        let c = ModelConfig::paper();
-        // RLC from the start, back to LK at step 3 of period 0 (tau 0.25 * 12 = 3), no change
-        // in period 1 (-1): steps 0..3 RLC, 3..12 LK, 12..25 LK.
-        let v = ManoeuvreVector {
-            types: vec![1, 0, 0],
-            change_times: vec![0.25, -1.0],
-        };
-        let m = v.per_step(&c);
-        assert_eq!(&m[..3], &[1, 1, 1]);
-        assert!(m[3..].iter().all(|&x| x == 0));
-        // Period 1 has 13 steps: tau 0.5 -> round(6.5) = 7 steps of LK, then LLC from step 19.
-        let v = ManoeuvreVector {
-            types: vec![0, 0, 2],
-            change_times: vec![0.9, 0.5],
-        };
-        let m = v.per_step(&c);
-        assert!(m[..19].iter().all(|&x| x == 0));
-        assert!(m[19..].iter().all(|&x| x == 2));
-    }
-
-    #[test]
     fn a_negative_change_time_follows_the_decoding_rule() {
         // Mode 0 of N = 1, types U = (LK, RLC, RLC), raw change time of period 0 -1.4:
         // tau = -1.4 / 2 + 0.5 = -0.2.
@@ -209,7 +151,10 @@ mod tests {
         let decode = |rule| {
             let c = config(rule);
             let mode = decode_modes(&c, &raw).remove(0);
-            (mode.vector.change_times[0], mode.vector.per_step(&c))
+            (
+                mode.vector.change_times[0],
+                mode.vector.to_labels(c.pred_len),
+            )
         };
         // The reference clamps t = round(tau * 12) to [0, 12]: t = 0, so all 12 steps of
         // period 0 are U_1 = RLC (and period 1 stays RLC).

@@ -89,7 +89,7 @@ pub struct FallbackParams {
 impl Default for Params {
     fn default() -> Self {
         Params {
-            step_s: 0.2,
+            step_s: mmntp_vocab::STEP_S,
             horizon: 25,
             shared_prefix: 1,
             min_mode_probability: 0.02,

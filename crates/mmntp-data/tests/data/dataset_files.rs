@@ -388,7 +388,7 @@ print("ok")
         frame = train.last_observed_frame[w],
         recording = train.recording[w],
         labels = train.labels(w),
-        times = train.manoeuvre(w).times,
+        times = train.manoeuvre(w).change_times,
         max3 = data.statistics.input_max[3],
     );
     let out = Command::new("python3")

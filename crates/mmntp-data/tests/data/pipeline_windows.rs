@@ -134,17 +134,17 @@ fn manoeuvre_vector_worked_by_hand() {
     m[5..20].fill(2);
     let v = ManoeuvreVector::from_labels(&m, 2);
     assert_eq!(v.types, vec![0, 2, 0]);
-    assert_eq!(v.times, vec![5.0 / 12.0, 8.0 / 13.0]);
+    assert_eq!(v.change_times, vec![5.0 / 12.0, 8.0 / 13.0]);
     assert_eq!(v.to_labels(25), m);
     // No change at all: V = -1 in both periods.
     let v = ManoeuvreVector::from_labels(&[1u8; 25], 2);
-    assert_eq!((v.types, v.times), (vec![1, 1, 1], vec![-1.0, -1.0]));
+    assert_eq!((v.types, v.change_times), (vec![1, 1, 1], vec![-1.0, -1.0]));
     // Two changes inside one period cannot be represented: the vector keeps the first.
     let mut m = vec![0u8; 25];
     m[2..4].fill(1);
     let v = ManoeuvreVector::from_labels(&m, 2);
     assert_eq!(
-        (v.types.clone(), v.times.clone()),
+        (v.types.clone(), v.change_times.clone()),
         (vec![0, 0, 0], vec![2.0 / 12.0, -1.0])
     );
     assert_ne!(v.to_labels(25), m);
@@ -221,7 +221,7 @@ proptest! {
         m in one_change_per_period(2)
     ) {
         let v = ManoeuvreVector::from_labels(&m, 2);
-        prop_assert!(v.times.iter().all(|&t| t == -1.0 || (t > 0.0 && t < 1.0)));
+        prop_assert!(v.change_times.iter().all(|&t| t == -1.0 || (t > 0.0 && t < 1.0)));
         prop_assert_eq!(v.to_labels(25), m);
     }
 

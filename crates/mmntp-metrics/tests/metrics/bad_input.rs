@@ -268,7 +268,7 @@ fn empty_and_unpaired_sets() {
 #[test]
 fn manoeuvre_labels_outside_0_to_2() {
     assert!(matches!(
-        Manoeuvre::from_label(3),
+        Manoeuvre::from_label(3).map_err(MetricsError::from),
         Err(MetricsError::InvalidManoeuvreLabel { label: 3 })
     ));
     assert_eq!(Manoeuvre::from_label(2).unwrap(), Manoeuvre::LeftLaneChange);

@@ -193,14 +193,12 @@ impl Predictor {
                     // MTP: mode n is the trajectory of head n; there is no manoeuvre vector.
                     mode.vector = ManoeuvreVector {
                         types: vec![m as u8; c.type_positions()],
-                        change_times: vec![-1.0; c.change_periods],
+                        change_times: vec![mmntp_vocab::NO_CHANGE; c.change_periods],
                     };
                 }
                 let r = t * n + m;
-                mode.vector.fill_per_step(
-                    c,
-                    &mut step_manoeuvres[r * c.pred_len..(r + 1) * c.pred_len],
-                );
+                mode.vector
+                    .fill_labels(&mut step_manoeuvres[r * c.pred_len..(r + 1) * c.pred_len]);
                 rows_modes.push(mode);
             }
         }
