@@ -7,6 +7,7 @@
 //! user can repeat any of them by hand.
 
 use crate::{cargo, copy_atomic, project_root, run, write_atomic};
+use mmntp_vocab::run_dir::{BEST_CHECKPOINT, LINEAR, TRAINING_PLOT};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -308,15 +309,15 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
             "training",
             &run_dir,
             "--out",
-            &format!("{run_dir}/training.svg"),
+            &format!("{run_dir}/{TRAINING_PLOT}"),
         ])?;
-        checkpoints.push(format!("{run_dir}/best.safetensors"));
+        checkpoints.push(format!("{run_dir}/{BEST_CHECKPOINT}"));
     }
 
     // Every run fits the same linear baseline on the same data (deterministic); the main
     // job's folder keeps the first one's.
-    let linear = out("linear.json");
-    let fitted = o.out.join("runs").join(MODELS[0].0).join("linear.json");
+    let linear = out(LINEAR);
+    let fitted = o.out.join("runs").join(MODELS[0].0).join(LINEAR);
     copy_atomic(&fitted, Path::new(&linear))?;
     let mut eval = vec![
         "evaluate",
@@ -479,10 +480,10 @@ fn report(out: &Path, seconds: f64) {
         "tables.txt",
         "tables.md",
         "results.json",
-        "linear.json",
+        LINEAR,
         "scenes/",
-        "runs/<model>/training.svg",
-        "runs/<model>/best.safetensors",
+        &format!("runs/<model>/{TRAINING_PLOT}"),
+        &format!("runs/<model>/{BEST_CHECKPOINT}"),
     ] {
         println!("  {}", out.join(f).display());
     }

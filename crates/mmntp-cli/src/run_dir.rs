@@ -1,13 +1,13 @@
-//! The layout of a run directory (`mmntp train --out`): every file name in one place.
-//! `train` writes them (the three checkpoint files through the nn trainer, which owns how
-//! they are written), `evaluate`, `info` and `plot training` read them.
+//! The layout of a run directory (`mmntp train --out`): the file names are
+//! [`mmntp_vocab::run_dir`]'s (the one place, which the nn trainer and xtask use too); this
+//! adds the columns of `metrics.csv`. `train` writes them, `evaluate`, `info` and `plot
+//! training` read them.
 
-pub use mmntp_nn::train::{BEST_CHECKPOINT, LAST_CHECKPOINT, TRAIN_STATE};
+pub use mmntp_vocab::run_dir::{
+    BEST_CHECKPOINT, LAST_CHECKPOINT, LINEAR, LOCK, METRICS, RUN_FILES, RUN_INFO, TRAINING_PLOT,
+    TRAIN_STATE,
+};
 
-/// What the run is (`train::RunInfo`): its name, model, training settings and data.
-pub const RUN_INFO: &str = "run.json";
-/// One row per validated epoch: [`METRICS_HEADER`].
-pub const METRICS: &str = "metrics.csv";
 /// The columns of [`METRICS`].
 pub const METRICS_HEADER: &str = "epoch,step,train_loss,train_trajectory_nll,train_manoeuvre_loss,\
 val_min_rmse_1_5s_m,lr,seconds\n";
@@ -47,16 +47,6 @@ pub fn current_metrics(text: &str) -> Result<String, String> {
         )),
     }
 }
-/// The linear baseline fitted before training (the prior of `prior = "linear"` models).
-pub const LINEAR: &str = "linear.json";
-/// The lock file `train` holds while it runs.
-pub const LOCK: &str = "train.lock";
-/// `mmntp plot training`'s default output.
-pub const TRAINING_PLOT: &str = "training.svg";
-
-/// Files whose presence means a run directory already holds a run.
-pub const RUN_FILES: [&str; 4] = [RUN_INFO, LAST_CHECKPOINT, BEST_CHECKPOINT, TRAIN_STATE];
-
 #[cfg(test)]
 mod tests {
     use super::*;

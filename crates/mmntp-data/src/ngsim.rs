@@ -169,20 +169,7 @@ mod text_col {
 /// Splits `bytes` into pieces ending at line ends (about `CHUNK_BYTES` each) and gives each
 /// the 1-based number of its first line, so pieces can be parsed in parallel.
 fn line_chunks(bytes: &[u8], first_line: usize) -> Vec<(&[u8], usize)> {
-    let mut pieces = Vec::new();
-    let mut rest = bytes;
-    while !rest.is_empty() {
-        let cut = if rest.len() <= CHUNK_BYTES {
-            rest.len()
-        } else {
-            rest[CHUNK_BYTES..]
-                .iter()
-                .position(|&b| b == b'\n')
-                .map_or(rest.len(), |p| CHUNK_BYTES + p + 1)
-        };
-        pieces.push(&rest[..cut]);
-        rest = &rest[cut..];
-    }
+    let pieces = crate::cells::line_pieces(bytes, CHUNK_BYTES);
     let newlines: Vec<usize> = pieces
         .par_iter()
         .map(|p| p.iter().filter(|&&b| b == b'\n').count())

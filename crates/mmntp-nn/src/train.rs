@@ -30,12 +30,9 @@ use crate::params::ParamStore;
 use crate::sample::{Normalisation, TrainingSample};
 use crate::NnError;
 
-/// The best checkpoint (by validation) the trainer keeps in [`TrainConfig::out_dir`].
-pub const BEST_CHECKPOINT: &str = "best.safetensors";
-/// The checkpoint of the last finished epoch.
-pub const LAST_CHECKPOINT: &str = "last.safetensors";
-/// The resume state (optimiser, schedule, counters) of the last finished epoch.
-pub const TRAIN_STATE: &str = "last.train.safetensors";
+/// The files the trainer keeps in [`TrainConfig::out_dir`]: the best checkpoint (by
+/// validation), the last finished epoch's, and its resume state.
+pub use mmntp_vocab::run_dir::{BEST_CHECKPOINT, LAST_CHECKPOINT, TRAIN_STATE};
 
 /// Training hyper-parameters (SPEC section 3 defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

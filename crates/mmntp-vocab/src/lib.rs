@@ -1,12 +1,14 @@
 //! The vocabulary every mmntp crate shares, with one definition each (SPEC section 1.2):
 //! the three manoeuvre classes ([`Manoeuvre`] and its `u8` labels), the manoeuvre vector
 //! ([`ManoeuvreVector`]: its change periods, how a change time maps to a step and back, `-1`
-//! for no change) and the prediction step ([`STEP_S`]).
+//! for no change), the prediction step ([`STEP_S`]) and the file names of a run directory
+//! ([`run_dir`]).
 //!
 //! Plain numbers and serde only: no tensors, no vehicles, no files, so the data, metrics and
 //! planning crates use it without depending on the model.
 
 mod manoeuvre;
+pub mod run_dir;
 mod vector;
 
 pub use manoeuvre::{Manoeuvre, UnknownManoeuvre, LK, LLC, MANOEUVRE_CLASSES, RLC};

@@ -4,7 +4,6 @@
 //! or `**`tests`**`). A new file without a line in the codemap fails here.
 
 use std::collections::BTreeSet;
-use std::path::Path;
 
 use crate::{root, sources};
 

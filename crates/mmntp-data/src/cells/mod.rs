@@ -10,6 +10,28 @@ use std::path::Path;
 
 use crate::error::{DataError, Result};
 
+/// `data` cut into pieces of about `piece_bytes` each, every cut just after a line end, so
+/// the pieces can be parsed in parallel: the one chunker of the line readers (highD's tracks
+/// file, NGSIM's text and CSV). No piece is empty; an empty `data` gives none.
+pub(crate) fn line_pieces(data: &[u8], piece_bytes: usize) -> Vec<&[u8]> {
+    let piece_bytes = piece_bytes.max(1);
+    let mut pieces = Vec::new();
+    let mut rest = data;
+    while !rest.is_empty() {
+        let cut = if rest.len() <= piece_bytes {
+            rest.len()
+        } else {
+            rest[piece_bytes..]
+                .iter()
+                .position(|&b| b == b'\n')
+                .map_or(rest.len(), |p| piece_bytes + p + 1)
+        };
+        pieces.push(&rest[..cut]);
+        rest = &rest[cut..];
+    }
+    pieces
+}
+
 /// Where a cell came from, for error messages.
 pub(crate) struct Cell<'a> {
     pub path: &'a Path,
@@ -224,5 +246,34 @@ pub(crate) fn csv_error(path: &Path, e: csv::Error) -> DataError {
         path: path.to_path_buf(),
         row: e.position().map_or(0, |p| p.line() as usize),
         message: e.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_pieces_cut_after_line_ends_and_cover_the_data() {
+        let data = b"aa\nbbbb\nc\n\ndd";
+        for piece_bytes in 0..=data.len() + 1 {
+            let pieces = line_pieces(data, piece_bytes);
+            assert_eq!(pieces.concat(), data, "{piece_bytes}");
+            let (last, rest) = pieces.split_last().unwrap();
+            assert!(!last.is_empty());
+            for p in rest {
+                assert!(
+                    p.ends_with(b"\n") && p.len() >= piece_bytes,
+                    "{piece_bytes}: {p:?}"
+                );
+            }
+        }
+        // One piece where the data is no longer than a piece; none for no data.
+        assert_eq!(line_pieces(data, data.len()), vec![&data[..]]);
+        assert!(line_pieces(b"", 4).is_empty());
+        assert_eq!(
+            line_pieces(b"ab\ncd\n", 1),
+            vec![&b"ab\n"[..], &b"cd\n"[..]]
+        );
     }
 }

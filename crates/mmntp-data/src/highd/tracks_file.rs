@@ -321,18 +321,7 @@ pub(super) fn parse_tracks_file(
     } else {
         rayon::current_num_threads().clamp(1, 64)
     };
-    let mut bounds = vec![0usize];
-    for k in 1..n_chunks {
-        let target = (data.len() * k / n_chunks).max(*bounds.last().unwrap_or(&0));
-        let cut = data[target..]
-            .iter()
-            .position(|&b| b == b'\n')
-            .map_or(data.len(), |i| target + i + 1);
-        bounds.push(cut);
-    }
-    bounds.push(data.len());
-    bounds.dedup();
-    let chunks: Vec<&[u8]> = bounds.windows(2).map(|w| &data[w[0]..w[1]]).collect();
+    let chunks = crate::cells::line_pieces(data, data.len().div_ceil(n_chunks));
     let parsed: Vec<Option<(ChunkRows, usize)>> = chunks
         .par_iter()
         .map(|&chunk| {
