@@ -12,7 +12,7 @@ use crate::config::{
     MANOEUVRE_CLASSES,
 };
 use crate::layers::ForwardCtx;
-use crate::manoeuvre::ManoeuvreLayout;
+use crate::manoeuvre::{ManoeuvreLayout, TAU_OFFSET, TAU_SCALE};
 use crate::model::{gaussian_params, MmntpModel};
 use crate::sample::{Normalisation, TrainingSample};
 
@@ -287,8 +287,8 @@ pub fn mmp_loss(model: &MmntpModel, batch: &Batch, ctx: &ForwardCtx) -> Loss {
         .narrow(1, lay.change_time(0, 0), n * c.change_periods)
         .reshape(&[b, n, c.change_periods]);
     let tau = tau
-        .mul_scalar(0.5)
-        .add_scalar(0.5)
+        .mul_scalar(TAU_SCALE)
+        .add_scalar(TAU_OFFSET)
         .gather(1, &winners)
         .reshape(&[b, c.change_periods]);
     let l_v = time_loss(c, &tau, &batch.man_times, &batch.time_mask);

@@ -50,9 +50,16 @@ impl ManoeuvreLayout {
     }
 }
 
+/// `tau = TAU_SCALE * r + TAU_OFFSET`: the one map from the network's raw change-time output
+/// `r` to a normalised change time, which the loss ([`crate::loss::mmp_loss`], on tensors) and
+/// the decoding ([`change_time_from_raw`]) both use.
+pub const TAU_SCALE: f32 = 0.5;
+/// See [`TAU_SCALE`].
+pub const TAU_OFFSET: f32 = 0.5;
+
 /// Normalised change time `tau = r / 2 + 0.5` from the raw output `r`.
 pub fn change_time_from_raw(r: f32) -> f32 {
-    r / 2.0 + 0.5
+    TAU_SCALE * r + TAU_OFFSET
 }
 
 /// The predicted change time `tau` of raw output `r` under `rule`: with
