@@ -9,7 +9,7 @@ use mmntp_nn::load_checkpoint;
 
 use mmntp_cli::glue;
 use mmntp_cli::run_dir;
-use mmntp_cli::svg::{ticks, Svg};
+use mmntp_cli::svg::{tick_label, ticks, Svg};
 
 use crate::evaluate::{load_for, predict_windows};
 use crate::input::{read_one, resolve_format, InputFormat};
@@ -203,12 +203,24 @@ fn panel(
     let py = |v: f64| top + h - (v - y0) / (y1 - y0) * h;
     svg.rect(left, top, w, h, "fill:none;stroke:#444;stroke-width:1");
     svg.text(left + w / 2.0, top - 8.0, 13.0, "middle", title);
-    for t in ticks(y0, y1, 5) {
+    let y_ticks = ticks(y0, y1, 5);
+    for &t in &y_ticks {
         svg.line(left, py(t), left + w, py(t), "stroke:#ddd;stroke-width:0.5");
-        svg.text(left - 4.0, py(t) + 4.0, 10.0, "end", &format!("{t}"));
+        svg.text(
+            left - 4.0,
+            py(t) + 4.0,
+            10.0,
+            "end",
+            &tick_label(t, &y_ticks),
+        );
     }
-    for t in ticks(x0, x1, 6) {
-        svg.text(px(t), top + h + 14.0, 10.0, "middle", &format!("{t}"));
+    // Epochs are whole numbers: a short run gets ticks 1, 2, not 1.2, 1.4, ...
+    let x_ticks: Vec<f64> = ticks(x0, x1, 6)
+        .into_iter()
+        .filter(|t| t.fract() == 0.0)
+        .collect();
+    for &t in &x_ticks {
+        svg.text(px(t), top + h + 14.0, 10.0, "middle", &format!("{t:.0}"));
     }
     svg.text(left + w / 2.0, top + h + 30.0, 11.0, "middle", "epoch");
     let pts: Vec<(f64, f64)> = x.iter().zip(y).map(|(&a, &b)| (px(a), py(b))).collect();

@@ -6,7 +6,7 @@
 
 use mmntp_data::{Recording, Track, WindowSet};
 
-use mmntp_cli::svg::{sigma_ellipse, ticks, Svg};
+use mmntp_cli::svg::{sigma_ellipse, tick_label, ticks, Svg};
 
 /// Colours of the modes, most probable first.
 pub(crate) const MODE_COLOURS: [&str; 6] = [
@@ -333,7 +333,8 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
         );
     }
     // Axes: longitudinal metres under the road, lateral metres left of it.
-    for t in ticks(lo, hi, 8) {
+    let long_ticks = ticks(lo, hi, 8);
+    for &t in &long_ticks {
         svg.line(
             x(t),
             y(right),
@@ -341,7 +342,13 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
             y(right) + 4.0,
             "stroke:#333;stroke-width:1",
         );
-        svg.text(x(t), y(right) + 16.0, 10.0, "middle", &format!("{t}"));
+        svg.text(
+            x(t),
+            y(right) + 16.0,
+            10.0,
+            "middle",
+            &tick_label(t, &long_ticks),
+        );
     }
     svg.text(x(hi), y(right) + 30.0, 10.0, "end", "longitudinal (m)");
     svg.line(
@@ -351,7 +358,8 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
         y(right),
         "stroke:#333;stroke-width:1",
     );
-    for t in ticks(right, left, 4) {
+    let lat_ticks = ticks(right, left, 4);
+    for &t in &lat_ticks {
         svg.line(
             x(lo) - 10.0,
             y(t),
@@ -359,7 +367,13 @@ pub fn render(scene: &SceneView, min_probability: f64) -> String {
             y(t),
             "stroke:#333;stroke-width:1",
         );
-        svg.text(x(lo) - 12.0, y(t) + 3.5, 10.0, "end", &format!("{t}"));
+        svg.text(
+            x(lo) - 12.0,
+            y(t) + 3.5,
+            10.0,
+            "end",
+            &tick_label(t, &lat_ticks),
+        );
     }
     svg.text(
         12.0,

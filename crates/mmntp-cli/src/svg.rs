@@ -157,13 +157,38 @@ pub fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
         .map(|m| m * mag)
         .find(|s| *s >= raw)
         .unwrap_or(10.0 * mag);
-    let mut t = (lo / step).ceil() * step;
-    let mut out = Vec::new();
-    while t <= hi + step * 1e-9 {
-        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
-        t += step;
+    // Multiples of the step, each rounded to the step's decimals, so no tick drifts to
+    // 1.5999999999999999 by repeated addition.
+    let decimals = step_decimals(step) as i32;
+    let round = |v: f64| (v * 10f64.powi(decimals)).round() / 10f64.powi(decimals);
+    let first = (lo / step - 1e-9).ceil() as i64;
+    let last = (hi / step + 1e-9).floor() as i64;
+    (first..=last)
+        .map(|k| {
+            let t = round(k as f64 * step);
+            if t == 0.0 {
+                0.0
+            } else {
+                t
+            }
+        })
+        .collect()
+}
+
+/// Decimals that show a multiple of `step` exactly (0 for 1, 2, 5, 10; 1 for 0.2; ...).
+fn step_decimals(step: f64) -> usize {
+    (-(step.log10() - 1e-9).floor()).max(0.0) as usize
+}
+
+/// The label of tick `t` among `ticks`: as many decimals as their spacing needs.
+pub fn tick_label(t: f64, ticks: &[f64]) -> String {
+    match ticks {
+        [a, b, ..] => {
+            let decimals = step_decimals((b - a).abs());
+            format!("{t:.decimals$}")
+        }
+        _ => format!("{t}"),
     }
-    out
 }
 
 /// 1-sigma ellipse of a 2-D Gaussian with standard deviations `sx`, `sy` and correlation
@@ -200,6 +225,17 @@ mod tests {
     fn ticks_are_round_numbers() {
         assert_eq!(ticks(0.0, 10.0, 5), vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
         assert_eq!(ticks(-3.0, 3.0, 3), vec![-2.0, 0.0, 2.0]);
+        // Steps of 0.2 from 1: no 1.5999999999999999 (what repeated addition gave).
+        let t = ticks(1.0, 2.0, 6);
+        assert_eq!(t, vec![1.0, 1.2, 1.4, 1.6, 1.8, 2.0]);
+        let labels: Vec<String> = t.iter().map(|&v| tick_label(v, &t)).collect();
+        assert_eq!(labels, ["1.0", "1.2", "1.4", "1.6", "1.8", "2.0"]);
+        let t = ticks(0.0, 100.0, 4);
+        assert_eq!(
+            t.iter().map(|&v| tick_label(v, &t)).collect::<Vec<_>>(),
+            ["0", "50", "100"]
+        );
+        assert_eq!(tick_label(3.0, &[3.0]), "3");
     }
 
     #[test]
