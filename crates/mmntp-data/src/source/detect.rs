@@ -45,6 +45,14 @@ fn unknown(path: &Path, what: &str) -> DataError {
     )
 }
 
+/// A path's file name in lower case, as the rules below compare it ("" without one).
+fn lower_name(path: &Path) -> String {
+    path.file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or_default()
+        .to_ascii_lowercase()
+}
+
 /// The format of one input path.
 fn detect_one(input: &Path) -> Result<Format, DataError> {
     if !input.exists() {
@@ -53,11 +61,7 @@ fn detect_one(input: &Path) -> Result<Format, DataError> {
     if input.is_dir() {
         return detect_dir(input);
     }
-    let name = input
-        .file_name()
-        .and_then(|n| n.to_str())
-        .unwrap_or_default()
-        .to_ascii_lowercase();
+    let name = lower_name(input);
     if name.ends_with(".xml") {
         return if xml_root(input)?.as_deref() == Some("commonRoad") {
             Ok(Format::CommonRoad)
@@ -91,11 +95,7 @@ fn detect_dir(dir: &Path) -> Result<Format, DataError> {
     let mut xml = false;
     for entry in std::fs::read_dir(dir).map_err(io)? {
         let path = entry.map_err(io)?.path();
-        let name = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or_default()
-            .to_ascii_lowercase();
+        let name = lower_name(&path);
         if name.ends_with("_tracks.csv") {
             tracks.push(path);
         } else if name.ends_with(".xml") {
