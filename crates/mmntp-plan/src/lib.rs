@@ -15,14 +15,15 @@ pub mod params;
 pub mod planner;
 pub mod problem;
 pub mod scene;
+pub mod tree_qp;
 
-pub use params::Params;
+pub use params::{Params, QpSolver};
 pub use planner::{
-    branch_cost, export_first_qp, fallback_trajectory, plan, plan_with, Branch, Candidate, Plan,
-    PlanOptions, PlannerKind,
+    branch_cost, export_first_qp, fallback_trajectory, first_qp, plan, plan_with, Branch,
+    Candidate, Plan, PlanOptions, PlannerKind,
 };
-pub use problem::QpData;
 pub use scene::{Ego, Mode, Road, Scene, Target, Vehicle};
+pub use tree_qp::{QpData, TreeQp};
 
 /// Everything that can go wrong in a plan call.
 #[derive(Debug, thiserror::Error)]

@@ -77,6 +77,18 @@ pub struct ScpParams {
     pub max_iterations: usize,
     pub tolerance: f64,
     pub slack_tolerance: f64,
+    /// The QP solver of each iteration.
+    pub solver: QpSolver,
+}
+
+/// Which solver runs each QP of the SCP loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QpSolver {
+    /// The plan tree's own interior-point method: Riccati recursions over the tree.
+    Riccati,
+    /// Clarabel on the general sparse form (the reference the tests check the other against).
+    Clarabel,
 }
 
 /// The always-feasible fallback.
@@ -152,6 +164,7 @@ impl Default for ScpParams {
             max_iterations: 5,
             tolerance: 0.05,
             slack_tolerance: 1.0e-3,
+            solver: QpSolver::Riccati,
         }
     }
 }

@@ -6,8 +6,10 @@ use std::time::Instant;
 
 use crate::collision::ellipse_axes;
 use crate::model::{ix, rollout, step, Input, State};
+use crate::params::QpSolver;
 use crate::problem::{self, BranchSpec, ProblemData, Track};
 use crate::scene::{Scene, Vehicle};
+use crate::tree_qp::TreeQp;
 use crate::{Params, PlanError};
 
 /// Which planner: what the target's future is taken to be, and how many branches.
@@ -343,8 +345,8 @@ impl Run {
         let until = until.min(prm.scp.max_iterations);
         while !self.done && self.it < until {
             self.it += 1;
-            let (lay, qp) = problem::build(data, &self.p_bar, self.side);
-            let sol = problem::solve(&qp);
+            let qp = problem::build(data, &self.p_bar, self.side);
+            let sol = problem::solve(&qp, prm.scp.solver);
             self.solver_its += sol.iterations;
             self.status = sol.status.clone();
             if !sol.ok {
@@ -354,9 +356,10 @@ impl Run {
             }
             // States re-derived from the inputs by the exact dynamics: shared inputs give
             // bit-identical shared states, and no solver residual reaches the output.
-            let parts: Vec<_> = problem::extract(&lay, &sol.z)
+            let parts: Vec<_> = sol
+                .branches
                 .into_iter()
-                .map(|(inputs, _, slack)| {
+                .map(|(inputs, slack)| {
                     let states = rollout(&data.x0, &inputs, prm.step_s);
                     (inputs, states, slack)
                 })
@@ -577,17 +580,7 @@ pub fn plan_with(
     let t0 = Instant::now();
     let x0 = sanitised_x0(scene, params);
     let specs = branches(scene, params, kind)?;
-    let half_w = scene.ego.width / 2.0;
-    let d0 = x0[ix::D];
-    let data = ProblemData {
-        params,
-        x0,
-        branches: &specs,
-        v_ref: scene.v_ref.clamp(0.0, params.bounds.speed_max),
-        d_ref: scene.d_ref,
-        d_lo: (scene.road.d_min + half_w).min(d0 - 0.25),
-        d_hi: (scene.road.d_max - half_w).max(d0 + 0.25),
-    };
+    let data = problem_data(scene, params, x0, &specs);
     let nb = specs.len();
     let mut starts: Vec<Start> = vec![
         (
@@ -689,12 +682,8 @@ pub fn plan_with(
     })
 }
 
-/// The first QP of the planner's "ahead" start, as exported for an outside solver (the OSQP peer).
-pub fn export_first_qp(
-    scene: &Scene,
-    params: &Params,
-    kind: PlannerKind,
-) -> Result<(problem::QpData, f64), PlanError> {
+/// The first QP of the planner's "ahead" start as a tree (for solver comparisons).
+pub fn first_qp(scene: &Scene, params: &Params, kind: PlannerKind) -> Result<TreeQp, PlanError> {
     params.validate().map_err(PlanError::Params)?;
     scene.validate(params)?;
     if kind == PlannerKind::Human {
@@ -702,24 +691,47 @@ pub fn export_first_qp(
     }
     let x0 = sanitised_x0(scene, params);
     let specs = branches(scene, params, kind)?;
+    let data = problem_data(scene, params, x0, &specs);
+    let guess = vec![initial_guess(&x0, params, 1.0, data.d_ref); specs.len()];
+    Ok(problem::build(&data, &guess, 1.0).tree)
+}
+
+/// [`first_qp`] in the general form, as exported for an outside solver (the OSQP peer), with
+/// the objective of the configured solver.
+pub fn export_first_qp(
+    scene: &Scene,
+    params: &Params,
+    kind: PlannerKind,
+) -> Result<(crate::QpData, f64), PlanError> {
+    let tree = first_qp(scene, params, kind)?;
+    let sol = match params.scp.solver {
+        QpSolver::Riccati => crate::tree_qp::solve(&tree, &Default::default()),
+        QpSolver::Clarabel => problem::solve_clarabel(&tree),
+    };
+    if !sol.ok {
+        return Err(PlanError::Solver(sol.status));
+    }
+    Ok((tree.to_sparse(), sol.objective))
+}
+
+/// What every QP of one plan call shares.
+fn problem_data<'a>(
+    scene: &Scene,
+    params: &'a Params,
+    x0: State,
+    specs: &'a [BranchSpec],
+) -> ProblemData<'a> {
     let half_w = scene.ego.width / 2.0;
     let d0 = x0[ix::D];
-    let data = ProblemData {
+    ProblemData {
         params,
         x0,
-        branches: &specs,
+        branches: specs,
         v_ref: scene.v_ref.clamp(0.0, params.bounds.speed_max),
         d_ref: scene.d_ref,
         d_lo: (scene.road.d_min + half_w).min(d0 - 0.25),
         d_hi: (scene.road.d_max - half_w).max(d0 + 0.25),
-    };
-    let guess = vec![initial_guess(&x0, params, 1.0, data.d_ref); specs.len()];
-    let (_, qp) = problem::build(&data, &guess, 1.0);
-    let sol = problem::solve(&qp);
-    if !sol.ok {
-        return Err(PlanError::Solver(sol.status));
     }
-    Ok((qp, sol.objective))
 }
 
 /// Open-loop rollout helper for callers: states from `x0` under `inputs`.

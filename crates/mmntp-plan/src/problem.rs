@@ -1,16 +1,18 @@
-//! One convex QP of the SCP loop: the plan tree's variables, cost and linear constraints,
-//! assembled as sparse matrices for Clarabel (`min 1/2 z'Pz + q'z  s.t.  Az + s = b`,
-//! `s` in the zero cone for the dynamics and the non-negative cone for the rest).
+//! One convex QP of the SCP loop: the plan tree's stages, their cost and rows as a
+//! [`TreeQp`], solved by the tree's interior-point method ([`crate::tree_qp::solve`]) or, as
+//! the reference, by Clarabel on its general sparse form (`min 1/2 z'Pz + q'z  s.t.
+//! Az + s = b`, `s` in the zero cone for the dynamics and the non-negative cone for the rest).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
     ZeroConeT,
 };
-use serde::Serialize;
 
 use crate::collision::half_plane;
-use crate::model::{axis_a, axis_b, ix, Input, State};
+use crate::model::{ix, Input, State};
+use crate::params::QpSolver;
+use crate::tree_qp::{self, IpmSettings, Node, QpData, Row, TreeQp, TreeSolution};
 use crate::Params;
 
 /// A predicted obstacle in one branch: per-step means and covariances and the keep-out ellipse.
@@ -42,255 +44,146 @@ pub(crate) struct ProblemData<'a> {
     pub d_hi: f64,
 }
 
-/// Variable layout of the tree.
-#[derive(Debug, Clone)]
-pub(crate) struct Layout {
-    pub h: usize,
-    pub kb: usize,
-    pub offsets: Vec<usize>,
-    /// Per branch, per `t * H + (k - 1)`: the slack column of a collision row that is kept.
-    pub slacks: Vec<Vec<Option<usize>>>,
-    pub n: usize,
-}
-
-impl Layout {
-    fn new(h: usize, kb: usize, active: &[Vec<bool>]) -> Layout {
-        let mut offsets = Vec::with_capacity(active.len());
-        let mut slacks = Vec::with_capacity(active.len());
-        let mut n = 2 * kb;
-        for act in active {
-            offsets.push(n);
-            n += 2 * (h - kb) + 6 * h;
-            slacks.push(
-                act.iter()
-                    .map(|&a| {
-                        a.then(|| {
-                            n += 1;
-                            n - 1
-                        })
-                    })
-                    .collect(),
-            );
-        }
-        Layout {
-            h,
-            kb,
-            offsets,
-            slacks,
-            n,
-        }
-    }
-    /// Column of input component `j` at step `k` (0-based) of branch `i`.
-    pub fn input(&self, i: usize, k: usize, j: usize) -> usize {
-        if k < self.kb {
-            2 * k + j
-        } else {
-            self.offsets[i] + 2 * (k - self.kb) + j
-        }
-    }
-    /// Column of state component `c` of `x_k`, `k` in 1..=H.
-    pub fn state(&self, i: usize, k: usize, c: usize) -> usize {
-        self.offsets[i] + 2 * (self.h - self.kb) + 6 * (k - 1) + c
-    }
-    /// Column of the slack of track `t` at step `k` in 1..=H, if that row is kept.
-    pub fn slack(&self, i: usize, t: usize, k: usize) -> Option<usize> {
-        self.slacks[i][t * self.h + (k - 1)]
-    }
-}
-
 /// Collision rows whose linearisation point lies this many ellipse radii (in the ellipse's
 /// own scaling) from the obstacle are left out: one SCP step cannot get there. The final
 /// answer is checked against the left-out rows by the SCP loop's next iteration.
 pub(crate) const SCREEN_RADII: f64 = 3.0;
 
-/// The assembled QP, also the form exported for the OSQP peer.
-#[derive(Debug, Clone, Serialize)]
-pub struct QpData {
-    pub n: usize,
-    /// Rows `0..n_eq` are equalities `A z = b`, the rest `A z <= b`.
-    pub n_eq: usize,
-    pub n_ineq: usize,
-    /// Upper triangle of `P` as (row, col, value) triplets.
-    pub p_triplets: Vec<(usize, usize, f64)>,
-    pub q: Vec<f64>,
-    pub a_triplets: Vec<(usize, usize, f64)>,
-    pub b: Vec<f64>,
-    /// The constant that makes `1/2 z'Pz + q'z + constant` the plan's cost.
-    pub constant: f64,
+/// The plan tree's QP and where each branch lives in it.
+#[derive(Debug, Clone)]
+pub(crate) struct PlanQp {
+    pub tree: TreeQp,
+    /// Per branch: its node at each step `1..=H` (the shared prefix's nodes are everyone's).
+    pub paths: Vec<Vec<usize>>,
+    /// Per node, per slack: the branch whose collision row it softens.
+    pub slack_branch: Vec<Vec<usize>>,
 }
 
-struct Rows {
-    trip: Vec<(usize, usize, f64)>,
-    b: Vec<f64>,
+/// `1/2 q x^2 + l x + c` for the cost term `weight * (x - target)^2`.
+fn add_quadratic(q: &mut f64, l: &mut f64, constant: &mut f64, weight: f64, target: f64) {
+    *q += 2.0 * weight;
+    *l += -2.0 * weight * target;
+    *constant += weight * target * target;
 }
 
-impl Rows {
-    fn row(&mut self, entries: &[(usize, f64)], rhs: f64) {
-        let r = self.b.len();
-        for &(c, v) in entries {
-            if v != 0.0 {
-                self.trip.push((r, c, v));
-            }
-        }
-        self.b.push(rhs);
-    }
-}
-
-pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (Layout, QpData) {
+/// The QP of one SCP iteration, linearised at `p_bar` (per branch, per step `[s, d]`), the
+/// collision half-planes on the `side` of the topology start.
+pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> PlanQp {
     let prm = data.params;
     let h = prm.horizon;
     let kb = prm.shared_prefix;
-    let step = prm.step_s;
-    let active: Vec<Vec<bool>> = data
-        .branches
-        .iter()
-        .enumerate()
-        .map(|(i, br)| {
-            br.tracks
-                .iter()
-                .flat_map(|tr| {
-                    (1..=h).map(move |k| {
-                        crate::collision::ellipse_value(p_bar[i][k - 1], tr.means[k - 1], tr.alpha)
-                            <= SCREEN_RADII * SCREEN_RADII
-                    })
-                })
-                .collect()
-        })
-        .collect();
-    let lay = Layout::new(h, kb, &active);
+    let nb = data.branches.len();
     let w = &prm.weights;
     let bd = &prm.bounds;
-    let a1 = axis_a(step);
-    let b1 = axis_b(step);
-
-    // Cost: diagonal P, linear q, constant so the objective equals the plan cost.
-    let mut pd = vec![0.0; lay.n];
-    let mut q = vec![0.0; lay.n];
+    let col = &prm.collision;
+    let tan = bd.heading_max.tan();
     let mut constant = 0.0;
-    let mut quad = |pd: &mut Vec<f64>, q: &mut Vec<f64>, col: usize, weight: f64, target: f64| {
-        pd[col] += 2.0 * weight;
-        q[col] += -2.0 * weight * target;
-        constant += weight * target * target;
-    };
-    for (i, br) in data.branches.iter().enumerate() {
-        let p = br.weight;
-        for k in 1..=h {
-            let tf = if k == h { 1.0 + w.terminal_factor } else { 1.0 };
-            quad(
-                &mut pd,
-                &mut q,
-                lay.state(i, k, ix::V),
+    let mut nodes: Vec<Node> = Vec::with_capacity(kb + nb * (h - kb));
+    let mut slack_branch: Vec<Vec<usize>> = Vec::with_capacity(nodes.capacity());
+    let mut paths: Vec<Vec<usize>> = vec![Vec::with_capacity(h); nb];
+    // The node of step k for the branches `owners`, child of `parent`.
+    let mut add_node = |k: usize, parent: Option<usize>, owners: &[usize]| -> usize {
+        let mut node = Node {
+            parent,
+            qx: [0.0; 6],
+            lx: [0.0; 6],
+            ru: [0.0; 2],
+            lu: [0.0; 2],
+            slack_cost: Vec::new(),
+            rows: Vec::new(),
+        };
+        let mut owner_of_slack = Vec::new();
+        let tf = if k == h { 1.0 + w.terminal_factor } else { 1.0 };
+        for &i in owners {
+            let p = data.branches[i].weight;
+            let (qx, lx) = (&mut node.qx, &mut node.lx);
+            add_quadratic(
+                &mut qx[ix::V],
+                &mut lx[ix::V],
+                &mut constant,
                 p * w.speed * tf,
                 data.v_ref,
             );
-            quad(
-                &mut pd,
-                &mut q,
-                lay.state(i, k, ix::D),
+            add_quadratic(
+                &mut qx[ix::D],
+                &mut lx[ix::D],
+                &mut constant,
                 p * w.lateral * tf,
                 data.d_ref,
             );
-            quad(
-                &mut pd,
-                &mut q,
-                lay.state(i, k, ix::VD),
+            add_quadratic(
+                &mut qx[ix::VD],
+                &mut lx[ix::VD],
+                &mut constant,
                 p * w.lateral_speed * tf,
                 0.0,
             );
-            quad(&mut pd, &mut q, lay.state(i, k, ix::A), p * w.accel, 0.0);
-            quad(
-                &mut pd,
-                &mut q,
-                lay.state(i, k, ix::AD),
+            add_quadratic(
+                &mut qx[ix::A],
+                &mut lx[ix::A],
+                &mut constant,
+                p * w.accel,
+                0.0,
+            );
+            add_quadratic(
+                &mut qx[ix::AD],
+                &mut lx[ix::AD],
+                &mut constant,
                 p * w.lateral_accel,
                 0.0,
             );
-            let ks = k - 1;
-            quad(&mut pd, &mut q, lay.input(i, ks, 0), p * w.jerk_lon, 0.0);
-            quad(&mut pd, &mut q, lay.input(i, ks, 1), p * w.jerk_lat, 0.0);
-            for t in 0..br.tracks.len() {
-                if let Some(c) = lay.slack(i, t, k) {
-                    q[c] += p * w.slack;
-                }
-            }
+            add_quadratic(
+                &mut node.ru[0],
+                &mut node.lu[0],
+                &mut constant,
+                p * w.jerk_lon,
+                0.0,
+            );
+            add_quadratic(
+                &mut node.ru[1],
+                &mut node.lu[1],
+                &mut constant,
+                p * w.jerk_lat,
+                0.0,
+            );
         }
-    }
-    let p_triplets: Vec<(usize, usize, f64)> = pd
-        .iter()
-        .enumerate()
-        .filter(|(_, v)| **v != 0.0)
-        .map(|(c, v)| (c, c, *v))
-        .collect();
-
-    // Dynamics: x_{k+1} - A x_k - B u_k = 0, with x_0 moved to the right-hand side.
-    let mut eq = Rows {
-        trip: Vec::new(),
-        b: Vec::new(),
-    };
-    for i in 0..data.branches.len() {
-        for k in 0..h {
-            for axis in 0..2 {
-                let o = 3 * axis;
-                for r in 0..3 {
-                    let mut entries = vec![
-                        (lay.state(i, k + 1, o + r), 1.0),
-                        (lay.input(i, k, axis), -b1[r]),
-                    ];
-                    let mut rhs = 0.0;
-                    for (c, &arc) in a1[r].iter().enumerate() {
-                        if arc == 0.0 {
-                            continue;
-                        }
-                        if k == 0 {
-                            rhs += arc * data.x0[o + c];
-                        } else {
-                            entries.push((lay.state(i, k, o + c), -arc));
-                        }
-                    }
-                    eq.row(&entries, rhs);
-                }
-            }
+        let rows = &mut node.rows;
+        rows.push(Row::input([1.0, 0.0], bd.jerk_lon_max));
+        rows.push(Row::input([-1.0, 0.0], bd.jerk_lon_max));
+        rows.push(Row::input([0.0, 1.0], bd.jerk_lat_max));
+        rows.push(Row::input([0.0, -1.0], bd.jerk_lat_max));
+        let unit = |c: usize, v: f64| {
+            let mut x = [0.0; 6];
+            x[c] = v;
+            x
+        };
+        for (c, hi, lo) in [
+            (ix::V, bd.speed_max, 0.0),
+            (ix::A, bd.accel_max, bd.accel_min),
+            (ix::AD, bd.lateral_accel_max, -bd.lateral_accel_max),
+            (ix::D, data.d_hi, data.d_lo),
+        ] {
+            rows.push(Row::state(unit(c, 1.0), None, hi));
+            rows.push(Row::state(unit(c, -1.0), None, -lo));
         }
-    }
-
-    // Bounds and collision rows, all `row . z <= rhs`.
-    let mut le = Rows {
-        trip: Vec::new(),
-        b: Vec::new(),
-    };
-    let tan = bd.heading_max.tan();
-    let input_rows = |le: &mut Rows, col_s: usize, col_d: usize| {
-        le.row(&[(col_s, 1.0)], bd.jerk_lon_max);
-        le.row(&[(col_s, -1.0)], bd.jerk_lon_max);
-        le.row(&[(col_d, 1.0)], bd.jerk_lat_max);
-        le.row(&[(col_d, -1.0)], bd.jerk_lat_max);
-    };
-    for k in 0..kb {
-        input_rows(&mut le, lay.input(0, k, 0), lay.input(0, k, 1));
-    }
-    let col = prm.collision.clone();
-    for (i, br) in data.branches.iter().enumerate() {
-        for k in kb..h {
-            input_rows(&mut le, lay.input(i, k, 0), lay.input(i, k, 1));
+        // |vd| <= tan(heading_max) v.
+        for sign in [1.0, -1.0] {
+            let mut x = [0.0; 6];
+            x[ix::VD] = sign;
+            x[ix::V] = -tan;
+            rows.push(Row::state(x, None, 0.0));
         }
-        for k in 1..=h {
-            let c = |j| lay.state(i, k, j);
-            le.row(&[(c(ix::V), 1.0)], bd.speed_max);
-            le.row(&[(c(ix::V), -1.0)], 0.0);
-            le.row(&[(c(ix::A), 1.0)], bd.accel_max);
-            le.row(&[(c(ix::A), -1.0)], -bd.accel_min);
-            le.row(&[(c(ix::AD), 1.0)], bd.lateral_accel_max);
-            le.row(&[(c(ix::AD), -1.0)], bd.lateral_accel_max);
-            le.row(&[(c(ix::D), 1.0)], data.d_hi);
-            le.row(&[(c(ix::D), -1.0)], -data.d_lo);
-            le.row(&[(c(ix::VD), 1.0), (c(ix::V), -tan)], 0.0);
-            le.row(&[(c(ix::VD), -1.0), (c(ix::V), -tan)], 0.0);
-            for (t, tr) in br.tracks.iter().enumerate() {
-                let Some(sl) = lay.slack(i, t, k) else {
+        for &i in owners {
+            let br = &data.branches[i];
+            for tr in &br.tracks {
+                let pb = p_bar[i][k - 1];
+                if crate::collision::ellipse_value(pb, tr.means[k - 1], tr.alpha)
+                    > SCREEN_RADII * SCREEN_RADII
+                {
                     continue;
-                };
+                }
                 let hp = half_plane(
-                    p_bar[i][k - 1],
+                    pb,
                     tr.means[k - 1],
                     &tr.covs[k - 1],
                     tr.alpha,
@@ -298,51 +191,119 @@ pub(crate) fn build(data: &ProblemData, p_bar: &[Vec<[f64; 2]>], side: f64) -> (
                     col.tightening_cap,
                     side,
                 );
-                le.row(&[(sl, -1.0)], 0.0);
-                le.row(
-                    &[
-                        (c(ix::S), -hp.normal[0]),
-                        (c(ix::D), -hp.normal[1]),
-                        (sl, -1.0),
-                    ],
-                    -hp.offset,
-                );
+                let sl = node.slack_cost.len();
+                node.slack_cost.push(br.weight * w.slack);
+                owner_of_slack.push(i);
+                node.rows.push(Row::state([0.0; 6], Some((sl, -1.0)), 0.0));
+                let mut x = [0.0; 6];
+                x[ix::S] = -hp.normal[0];
+                x[ix::D] = -hp.normal[1];
+                node.rows.push(Row::state(x, Some((sl, -1.0)), -hp.offset));
             }
         }
+        nodes.push(node);
+        slack_branch.push(owner_of_slack);
+        nodes.len() - 1
+    };
+    let everyone: Vec<usize> = (0..nb).collect();
+    let mut parent = None;
+    for k in 1..=kb {
+        let j = add_node(k, parent, &everyone);
+        for path in paths.iter_mut() {
+            path.push(j);
+        }
+        parent = Some(j);
     }
-    let n_eq = eq.b.len();
-    let n_ineq = le.b.len();
-    let mut a_triplets = eq.trip;
-    a_triplets.extend(le.trip.into_iter().map(|(r, c, v)| (r + n_eq, c, v)));
-    let mut b = eq.b;
-    b.extend(le.b);
-    let n = lay.n;
-    (
-        lay,
-        QpData {
-            n,
-            n_eq,
-            n_ineq,
-            p_triplets,
-            q,
-            a_triplets,
-            b,
+    for (i, path) in paths.iter_mut().enumerate() {
+        let mut parent_i = parent;
+        for k in kb + 1..=h {
+            let j = add_node(k, parent_i, &[i]);
+            path.push(j);
+            parent_i = Some(j);
+        }
+    }
+    PlanQp {
+        tree: TreeQp {
+            step_s: prm.step_s,
+            x0: data.x0,
+            nodes,
             constant,
         },
-    )
+        paths,
+        slack_branch,
+    }
 }
 
-/// A solved QP.
+/// A solved QP, per branch.
 #[derive(Debug, Clone)]
 pub(crate) struct QpSolution {
-    pub z: Vec<f64>,
+    /// Per branch: inputs `u_0..u_{H-1}` and the sum of its (non-negative) slacks.
+    pub branches: Vec<(Vec<Input>, f64)>,
     pub objective: f64,
     pub iterations: u32,
     pub ok: bool,
     pub status: String,
 }
 
-pub(crate) fn solve(qp: &QpData) -> QpSolution {
+/// Solves with the configured solver.
+pub(crate) fn solve(qp: &PlanQp, solver: QpSolver) -> QpSolution {
+    let sol = match solver {
+        QpSolver::Riccati => tree_qp::solve(&qp.tree, &IpmSettings::default()),
+        QpSolver::Clarabel => solve_clarabel(&qp.tree),
+    };
+    let branches = qp
+        .paths
+        .iter()
+        .enumerate()
+        .map(|(i, path)| {
+            let inputs: Vec<Input> = path.iter().map(|&j| sol.u[j]).collect();
+            let slack = path
+                .iter()
+                .flat_map(|&j| {
+                    qp.slack_branch[j]
+                        .iter()
+                        .zip(&sol.slack[j])
+                        .filter(move |(b, _)| **b == i)
+                        .map(|(_, s)| s.max(0.0))
+                })
+                .sum();
+            (inputs, slack)
+        })
+        .collect();
+    QpSolution {
+        branches,
+        objective: sol.objective,
+        iterations: sol.iterations,
+        ok: sol.ok,
+        status: sol.status,
+    }
+}
+
+/// The tree QP solved by Clarabel on its general form (the reference solver), with Clarabel's
+/// default tolerances (1e-8).
+pub fn solve_clarabel(tree: &TreeQp) -> TreeSolution {
+    solve_clarabel_to(tree, 1e-8)
+}
+
+/// [`solve_clarabel`] with the gap and feasibility tolerances `tol`.
+pub fn solve_clarabel_to(tree: &TreeQp, tol: f64) -> TreeSolution {
+    let qp = tree.to_sparse();
+    let (z, objective, iterations, ok, status) = solve_sparse(&qp, tol);
+    let (u, x, slack) = tree.from_sparse_solution(&z);
+    TreeSolution {
+        u,
+        x,
+        slack,
+        objective,
+        iterations,
+        ok,
+        status,
+    }
+}
+
+/// Clarabel on a general QP to tolerance `tol`: solution, objective (the constant included),
+/// iterations, status.
+pub fn solve_sparse(qp: &QpData, tol: f64) -> (Vec<f64>, f64, u32, bool, String) {
     let m = qp.n_eq + qp.n_ineq;
     let (pi, pj, pv) = split(&qp.p_triplets);
     let (ai, aj, av) = split(&qp.a_triplets);
@@ -355,30 +316,25 @@ pub(crate) fn solve(qp: &QpData) -> QpSolution {
         presolve_enable: false,
         // One thread: the planner runs inside a loop that owns the other core.
         max_threads: 1,
+        tol_gap_abs: tol,
+        tol_gap_rel: tol,
+        tol_feas: tol,
         ..Default::default()
     };
     let mut solver = match DefaultSolver::new(&p, &qp.q, &a, &qp.b, &cones, settings) {
         Ok(s) => s,
-        Err(e) => {
-            return QpSolution {
-                z: vec![0.0; qp.n],
-                objective: f64::NAN,
-                iterations: 0,
-                ok: false,
-                status: format!("{e}"),
-            }
-        }
+        Err(e) => return (vec![0.0; qp.n], f64::NAN, 0, false, format!("{e}")),
     };
     solver.solve();
     let s = &solver.solution;
     let ok = matches!(s.status, SolverStatus::Solved | SolverStatus::AlmostSolved);
-    QpSolution {
-        z: s.x.clone(),
-        objective: s.obj_val + qp.constant,
-        iterations: s.iterations,
+    (
+        s.x.clone(),
+        s.obj_val + qp.constant,
+        s.iterations,
         ok,
-        status: format!("{:?}", s.status),
-    }
+        format!("{:?}", s.status),
+    )
 }
 
 fn split(t: &[(usize, usize, f64)]) -> (Vec<usize>, Vec<usize>, Vec<f64>) {
@@ -387,26 +343,4 @@ fn split(t: &[(usize, usize, f64)]) -> (Vec<usize>, Vec<usize>, Vec<f64>) {
         t.iter().map(|x| x.1).collect(),
         t.iter().map(|x| x.2).collect(),
     )
-}
-
-/// Per branch: inputs `u_0..u_{H-1}`, states `x_1..x_H` and the slacks.
-pub(crate) fn extract(lay: &Layout, z: &[f64]) -> Vec<(Vec<Input>, Vec<State>, f64)> {
-    (0..lay.offsets.len())
-        .map(|i| {
-            let inputs: Vec<Input> = (0..lay.h)
-                .map(|k| [z[lay.input(i, k, 0)], z[lay.input(i, k, 1)]])
-                .collect();
-            let states: Vec<State> = (1..=lay.h)
-                .map(|k| {
-                    let mut x = [0.0; 6];
-                    for (c, v) in x.iter_mut().enumerate() {
-                        *v = z[lay.state(i, k, c)];
-                    }
-                    x
-                })
-                .collect();
-            let slack = lay.slacks[i].iter().flatten().map(|&c| z[c].max(0.0)).sum();
-            (inputs, states, slack)
-        })
-        .collect()
 }

@@ -4,3 +4,4 @@
 mod common;
 mod osqp_peer;
 mod planner;
+mod tree_qp;
