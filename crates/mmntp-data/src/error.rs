@@ -130,6 +130,18 @@ pub enum DataError {
         message: String,
     },
 
+    /// A live simulation asked to drive a vehicle that is not on its road.
+    #[error(
+        "frame {frame}: track {track} is not on the simulated road (it has not entered the \
+         recorded section yet, or it has left the road)"
+    )]
+    VehicleNotOnRoad { track: u32, frame: i64 },
+
+    /// A live simulation's external vehicle given a state it cannot take, or driven before a
+    /// vehicle was taken over.
+    #[error("frame {frame}: external vehicle: {reason}")]
+    ExternalVehicle { frame: i64, reason: String },
+
     // Readers of NGSIM, CommonRoad and exiD.
     /// The same vehicle appears twice in one frame.
     #[error("{}, row {row}, column `{column}`: vehicle {vehicle} appears twice in frame {frame} (first at row {first_row})", path.display())]

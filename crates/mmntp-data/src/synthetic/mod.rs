@@ -15,6 +15,10 @@
 //! The model and its parameters are described in the crate
 //! README.
 //!
+//! [`LiveSimulation`] runs the same simulation frame by frame, with one vehicle a caller may
+//! drive while the others react to it (closed-loop planning); [`simulate`] is that stepping
+//! taken to the end.
+//!
 //! ```
 //! use mmntp_data::synthetic::{lane_changes_per_direction, overlapping_boxes};
 //! use mmntp_data::{simulate, SimulationConfig};
@@ -32,6 +36,7 @@ mod profiles;
 mod traffic;
 
 pub use profiles::{BottleneckSpec, Profile, ProfileSpec, SideLaneSpec, PROFILES};
+pub use traffic::{ExternalState, LiveSimulation, LiveVehicle, DEFAULT_HISTORY_SECONDS};
 
 use std::path::Path;
 
@@ -286,6 +291,17 @@ impl SimulationConfig {
             .map(|i| lower_start + i as f64 * self.lane_width)
             .collect();
         (upper, lower)
+    }
+
+    /// This config with the measurement noise off (position, acceleration and box-size
+    /// noise): the same traffic, recorded exactly, as [`LiveSimulation`] records it.
+    pub fn without_measurement_noise(&self) -> SimulationConfig {
+        SimulationConfig {
+            noise_std: 0.0,
+            acceleration_noise_std: 0.0,
+            box_noise_std: 0.0,
+            ..self.clone()
+        }
     }
 
     fn validate(&self) -> Result<()> {

@@ -19,4 +19,5 @@ mod scene_boxes;
 mod scene_dataset;
 mod streaming_prepare;
 mod synthetic_highway;
+mod synthetic_live;
 mod synthetic_profiles;

@@ -9,7 +9,7 @@ use crate::synthetic::SideLaneEnd;
 /// A driver who must change lanes (a lane that ends, an exit ahead) looks again this often, s.
 const MANDATORY_DECISION_INTERVAL: f64 = 0.2;
 
-impl Simulation<'_> {
+impl Simulation {
     /// MOBIL incentive (minus the threshold) for vehicle `c` to move to `target`, or `None`
     /// when the change is unsafe: a gap shorter than the jam distance on either side, or
     /// the changer or its new follower braking harder than the safe deceleration.
@@ -91,7 +91,8 @@ impl Simulation<'_> {
     pub(super) fn decide_lane_changes(&mut self, t: f64) {
         for c in 0..self.vehicles.len() {
             let me = &self.vehicles[c];
-            if me.change.is_some() || me.next_decision > t {
+            // The external vehicle changes lanes when its caller moves it.
+            if me.change.is_some() || me.next_decision > t || me.driven.is_some() {
                 continue;
             }
             let lane = me.lane;

@@ -3,7 +3,9 @@
 //! Longitudinal positions are `s`, the front bumper along the direction of travel, with the
 //! recorded section at `0..section_length`; lanes are counted from the right (`0` = the
 //! rightmost, slow lane) because MOBIL's keep-right rule is stated that way. Both are mapped
-//! to image coordinates only when a frame is recorded.
+//! to image coordinates only when a frame is recorded. One vehicle may be driven from outside
+//! ([`LiveSimulation`]): it is skipped by IDM, MOBIL and the safety net, and occupies the
+//! lanes its box overlaps.
 
 use std::collections::VecDeque;
 
@@ -11,12 +13,16 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Exp1, StandardNormal};
 
-use super::labels::lane_id;
 use super::{DriverPopulation, SideLane, SideLaneEnd, SimulationConfig, SimulationStats};
-use crate::neighbours::fill_neighbours;
-use crate::recording::{DrivingDirection, Recording, SourceFormat, Track, VehicleClass};
+use crate::recording::{DrivingDirection, Recording, VehicleClass};
+use noise::add_measurement_noise;
 
+mod live;
 mod mobil;
+mod noise;
+mod record;
+
+pub use live::{ExternalState, LiveSimulation, LiveVehicle, DEFAULT_HISTORY_SECONDS};
 
 /// Largest lateral offset of a driver's line from the lane centre, m.
 pub(super) const MAX_LANE_OFFSET: f64 = 0.2;
@@ -117,10 +123,13 @@ struct Vehicle {
     lane: usize,
     change: Option<LaneChange>,
     next_decision: f64,
-    /// Index of the vehicle's output track once it has entered the recorded section.
-    track: Option<usize>,
+    /// The vehicle's track id once it has entered the recorded section.
+    track: Option<u32>,
     /// The driver noise's current value, m/s^2 (see [`SimulationConfig::driver_noise`]).
     noise: f64,
+    /// Lateral motion of the one vehicle driven from outside ([`LiveSimulation::take_over`]);
+    /// `None` for every simulated driver.
+    driven: Option<live::Driven>,
 }
 
 impl Vehicle {
@@ -149,8 +158,9 @@ struct Arrival {
     lanes: Vec<usize>,
 }
 
-struct Simulation<'c> {
-    config: &'c SimulationConfig,
+#[derive(Debug, Clone)]
+struct Simulation {
+    config: SimulationConfig,
     rng: ChaCha8Rng,
     /// Draws the driver noise only.
     driver_rng: ChaCha8Rng,
@@ -168,7 +178,11 @@ struct Simulation<'c> {
     all_markings: Vec<f64>,
     upper_markings: Vec<f64>,
     lower_markings: Vec<f64>,
-    tracks: Vec<Track>,
+    /// `lane_edges[direction]`: the lateral positions (common frame, positive to the left,
+    /// see [`crate::features::to_common`]) of the lane boundaries, ascending, so lane `r`
+    /// (from the right) lies between entries `r` and `r + 1`.
+    lane_edges: [Vec<f64>; 2],
+    recorder: record::Recorder,
 }
 
 fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
@@ -179,142 +193,77 @@ fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
     }
 }
 
+/// The whole simulation in one batch: [`LiveSimulation`] stepped to the configured end with
+/// no external vehicle, then the neighbours and the measurement noise.
 pub(super) fn run(config: &SimulationConfig, name: &str) -> (Recording, SimulationStats) {
-    let (upper, lower) = config.lane_markings();
-    let frame_dt = 1.0 / config.frame_rate;
-    let substeps = (frame_dt / MAX_DT - 1e-9).ceil().max(1.0) as i64;
-    let mut sim = Simulation {
-        config,
-        rng: ChaCha8Rng::seed_from_u64(config.seed),
-        driver_rng: {
-            // Its own stream, so the arrivals and lane changes draw the same numbers with and
-            // without driver noise.
-            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-            rng.set_stream(5);
-            rng
-        },
-        vehicles: Vec::new(),
-        occupancy: [
-            vec![Vec::new(); config.total_lanes()],
-            vec![Vec::new(); config.total_lanes()],
-        ],
-        pending: [VecDeque::new(), VecDeque::new()],
-        next_arrival: [0.0; 2],
-        pending_ramp: [VecDeque::new(), VecDeque::new()],
-        next_ramp_arrival: [f64::INFINITY; 2],
-        dt: frame_dt / substeps as f64,
-        stats: SimulationStats::default(),
-        all_markings: upper.iter().chain(&lower).copied().collect(),
-        upper_markings: upper,
-        lower_markings: lower,
-        tracks: Vec::new(),
-    };
-    for d in 0..2 {
-        sim.next_arrival[d] = sim.arrival_interval();
+    let mut live = LiveSimulation::start(config, None);
+    while live.frame() < live.final_frame() {
+        live.step_frame();
     }
-    if let Some(rate) = sim.ramp_rate() {
+    let (mut recording, stats) = live.into_recording(name);
+    add_measurement_noise(config, &mut recording.tracks);
+    (recording, stats)
+}
+
+impl Simulation {
+    /// The empty road at time 0 with the first arrivals drawn; `keep` is the recorder's
+    /// history in frames (`None`: everything).
+    fn new(config: &SimulationConfig, keep: Option<usize>) -> Simulation {
+        let (upper, lower) = config.lane_markings();
+        let frame_dt = 1.0 / config.frame_rate;
+        let substeps = substeps_per_frame(config);
+        let n = config.total_lanes();
+        let lane_edges = [
+            // Upper carriageway: lateral = image y, the rightmost lane at the top.
+            upper.clone(),
+            // Lower: lateral = -y, the rightmost lane at the bottom.
+            lower.iter().rev().map(|y| -y).collect(),
+        ];
+        debug_assert!(lane_edges.iter().all(|e| e.len() == n + 1));
+        let mut sim = Simulation {
+            config: config.clone(),
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            driver_rng: {
+                // Its own stream, so the arrivals and lane changes draw the same numbers with
+                // and without driver noise.
+                let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+                rng.set_stream(5);
+                rng
+            },
+            vehicles: Vec::new(),
+            occupancy: [vec![Vec::new(); n], vec![Vec::new(); n]],
+            pending: [VecDeque::new(), VecDeque::new()],
+            next_arrival: [0.0; 2],
+            pending_ramp: [VecDeque::new(), VecDeque::new()],
+            next_ramp_arrival: [f64::INFINITY; 2],
+            dt: frame_dt / substeps as f64,
+            stats: SimulationStats::default(),
+            all_markings: upper.iter().chain(&lower).copied().collect(),
+            upper_markings: upper,
+            lower_markings: lower,
+            lane_edges,
+            recorder: record::Recorder::new(keep),
+        };
         for d in 0..2 {
-            sim.next_ramp_arrival[d] = sim.rng.sample::<f64, _>(Exp1) / rate;
+            sim.next_arrival[d] = sim.arrival_interval();
         }
-    }
-    let warm_up_frames = (config.warm_up_seconds * config.frame_rate).round() as i64;
-    let recorded_frames = (config.minutes * 60.0 * config.frame_rate).round() as i64;
-    let dt = sim.dt;
-    for step in 0..(warm_up_frames + recorded_frames) * substeps {
-        let t = step as f64 * dt;
-        sim.step(t);
-        if (step + 1) % substeps == 0 {
-            let frame = (step + 1) / substeps - warm_up_frames;
-            if frame >= 1 {
-                sim.record(frame, t + dt);
+        if let Some(rate) = sim.ramp_rate() {
+            for d in 0..2 {
+                sim.next_ramp_arrival[d] = sim.rng.sample::<f64, _>(Exp1) / rate;
             }
         }
-    }
-    // Neighbours from the noise-free boxes, as highD's come from its smoothed tracks, with the
-    // one neighbour finder the other readers use.
-    fill_neighbours(&mut sim.tracks);
-    add_measurement_noise(config, &mut sim.tracks);
-    let recording = Recording {
-        name: name.to_string(),
-        source: SourceFormat::Synthetic,
-        frame_rate: config.frame_rate,
-        upper_lane_markings: sim.upper_markings,
-        lower_lane_markings: sim.lower_markings,
-        lower_road_edges: None,
-        tracks: sim.tracks,
-    };
-    (recording, sim.stats)
-}
-
-/// Position jitter (white or first-order autoregressive) on the box centres and a per-track
-/// error of the box size, each from its own random stream, so the traffic is the same with
-/// and without noise. The box centre keeps its (jittered) place when the box size changes.
-fn add_measurement_noise(config: &SimulationConfig, tracks: &mut [Track]) {
-    let rho = if config.noise_correlation_time > 0.0 {
-        (-1.0 / (config.frame_rate * config.noise_correlation_time)).exp()
-    } else {
-        0.0
-    };
-    // One stationary AR(1) process of unit variance per track and axis, scaled by `std`.
-    let add_ar1 = |stream: u64,
-                   std: f64,
-                   tracks: &mut [Track],
-                   pick: fn(&mut Track) -> (&mut [f64], &mut [f64])| {
-        let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
-        noise.set_stream(stream);
-        let innovation = (1.0 - rho * rho).sqrt();
-        for track in tracks.iter_mut() {
-            let (xs, ys) = pick(track);
-            let (mut ex, mut ey) = (0.0, 0.0);
-            for i in 0..xs.len() {
-                let (zx, zy): (f64, f64) =
-                    (noise.sample(StandardNormal), noise.sample(StandardNormal));
-                if i == 0 {
-                    (ex, ey) = (zx, zy);
-                } else {
-                    ex = rho * ex + innovation * zx;
-                    ey = rho * ey + innovation * zy;
-                }
-                xs[i] += std * ex;
-                ys[i] += std * ey;
-            }
-        }
-    };
-    if config.noise_std > 0.0 {
-        add_ar1(1, config.noise_std, tracks, |t| {
-            (t.x.as_mut_slice(), t.y.as_mut_slice())
-        });
-    }
-    if config.acceleration_noise_std > 0.0 {
-        add_ar1(4, config.acceleration_noise_std, tracks, |t| {
-            (
-                t.x_acceleration.as_mut_slice(),
-                t.y_acceleration.as_mut_slice(),
-            )
-        });
-    }
-    if config.box_noise_std > 0.0 {
-        let mut noise = ChaCha8Rng::seed_from_u64(config.seed);
-        noise.set_stream(3);
-        for track in tracks.iter_mut() {
-            let scale = |noise: &mut ChaCha8Rng| {
-                let z: f64 = noise.sample(StandardNormal);
-                (1.0 + config.box_noise_std * z.clamp(-3.0, 3.0)).max(0.5)
-            };
-            let length = track.length * scale(&mut noise);
-            let width = track.width * scale(&mut noise);
-            let (dx, dy) = ((track.length - length) / 2.0, (track.width - width) / 2.0);
-            for i in 0..track.len() {
-                track.x[i] += dx;
-                track.y[i] += dy;
-            }
-            track.length = length;
-            track.width = width;
-        }
+        sim
     }
 }
 
-impl Simulation<'_> {
+/// Integration sub-steps per output frame: as many equal ones as keep each at most
+/// [`MAX_DT`].
+fn substeps_per_frame(config: &SimulationConfig) -> i64 {
+    let frame_dt = 1.0 / config.frame_rate;
+    (frame_dt / MAX_DT - 1e-9).ceil().max(1.0) as i64
+}
+
+impl Simulation {
     /// Lanes per carriageway, the side lane included.
     fn lanes(&self) -> usize {
         self.config.total_lanes()
@@ -485,8 +434,14 @@ impl Simulation<'_> {
             }
         }
         for (i, v) in self.vehicles.iter().enumerate() {
-            for lane in 0..self.config.total_lanes() {
-                if v.occupies(lane) {
+            let lanes = match &v.driven {
+                None => 0..self.config.total_lanes(),
+                Some(driven) => {
+                    live::overlapped_lanes(&self.lane_edges[v.direction], driven.lateral, v.width)
+                }
+            };
+            for lane in lanes {
+                if v.driven.is_some() || v.occupies(lane) {
                     self.occupancy[v.direction][lane].push(i);
                 }
             }
@@ -599,6 +554,7 @@ impl Simulation<'_> {
                 next_decision: t + decision_delay,
                 track: None,
                 noise: 0.0,
+                driven: None,
             });
             let i = self.vehicles.len() - 1;
             self.add_to_lane(d, lane, i);
@@ -616,6 +572,14 @@ impl Simulation<'_> {
         let innovation = noise_std * (1.0 - rho * rho).sqrt();
         for c in 0..self.vehicles.len() {
             let me = &self.vehicles[c];
+            if me.driven.is_some() {
+                // Its acceleration is the caller's. Its noise is drawn all the same, so the
+                // other drivers' noise does not depend on which vehicle is driven.
+                if noise_std > 0.0 {
+                    let _: f64 = self.driver_rng.sample(StandardNormal);
+                }
+                continue;
+            }
             let lanes = match me.change {
                 Some(change) => [change.from, change.to],
                 None => [me.lane, me.lane],
@@ -652,13 +616,23 @@ impl Simulation<'_> {
                 v.s += v.v * dt + 0.5 * v.a * dt * dt;
                 v.v = speed;
             }
+            if let Some(driven) = &mut v.driven {
+                driven.advance(dt);
+            }
         }
-        // The safety net: with IDM and MOBIL's safety criterion it should never act.
+        // The safety net: with IDM and MOBIL's safety criterion it should never act. It
+        // ignores the external vehicle (whose contacts are the caller's to see) and compares
+        // the simulated vehicles around it with each other.
         for d in 0..2 {
             for lane in 0..self.lanes() {
-                let list = &self.occupancy[d][lane];
-                for k in 1..list.len() {
-                    let (f, l) = (list[k - 1], list[k]);
+                let mut follower_index: Option<usize> = None;
+                for &l in &self.occupancy[d][lane] {
+                    if self.vehicles[l].driven.is_some() {
+                        continue;
+                    }
+                    let Some(f) = follower_index.replace(l) else {
+                        continue;
+                    };
                     let limit = self.vehicles[l].s - self.vehicles[l].length - MIN_GAP;
                     if self.vehicles[f].s > limit {
                         let leader_speed = self.vehicles[l].v;
@@ -672,6 +646,9 @@ impl Simulation<'_> {
         }
         // The same at the end of a lane that ends.
         for c in 0..self.vehicles.len() {
+            if self.vehicles[c].driven.is_some() {
+                continue;
+            }
             if let Some(end) = self.lane_end_for(c, 0, t) {
                 let v = &mut self.vehicles[c];
                 if v.occupies(0) && v.s > end {
@@ -697,85 +674,15 @@ impl Simulation<'_> {
             .and_then(|s| (s.end_kind == SideLaneEnd::Diverge).then_some(s.end));
         let mut exited = 0;
         self.vehicles.retain(|v| {
+            // The external vehicle stays until the caller is done with it.
+            if v.driven.is_some() {
+                return true;
+            }
             let left_by_ramp =
                 diverge.is_some_and(|e| v.lane == 0 && v.change.is_none() && v.s >= e);
             exited += usize::from(left_by_ramp);
             v.s - v.length <= end && !left_by_ramp
         });
         self.stats.vehicles_exited += exited;
-    }
-
-    /// Image y of the centre of lane `lane` (counted from the right) of direction `d`.
-    fn lane_centre_y(&self, d: usize, lane: usize) -> f64 {
-        let n = self.lanes();
-        let (markings, from_top) = match DIRECTIONS[d] {
-            // Moving -x, the driver's right is the top of the image.
-            DrivingDirection::Upper => (&self.upper_markings, lane),
-            DrivingDirection::Lower => (&self.lower_markings, n - 1 - lane),
-        };
-        0.5 * (markings[from_top] + markings[from_top + 1])
-    }
-
-    /// Box centre y, y velocity and y acceleration (image axes) at time `t`.
-    fn lateral(&self, v: &Vehicle, t: f64) -> (f64, f64, f64) {
-        // Leftwards is -y on the lower carriageway (moving +x), +y on the upper.
-        let left = match DIRECTIONS[v.direction] {
-            DrivingDirection::Upper => 1.0,
-            DrivingDirection::Lower => -1.0,
-        };
-        let offset = left * v.driver.lane_offset;
-        match v.change {
-            None => (self.lane_centre_y(v.direction, v.lane) + offset, 0.0, 0.0),
-            Some(c) => {
-                let from = self.lane_centre_y(v.direction, c.from);
-                let delta = self.lane_centre_y(v.direction, c.to) - from;
-                let tau = ((t - c.start) / c.duration).clamp(0.0, 1.0);
-                // Minimum-jerk profile: zero lateral speed and acceleration at both ends.
-                let q = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
-                let dq = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / c.duration;
-                let ddq = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (c.duration * c.duration);
-                (from + delta * q + offset, delta * dq, delta * ddq)
-            }
-        }
-    }
-
-    fn record(&mut self, frame: i64, t: f64) {
-        let length = self.config.section_length;
-        for i in 0..self.vehicles.len() {
-            let v = &self.vehicles[i];
-            let centre = v.s - v.length / 2.0;
-            if !(0.0..=length).contains(&centre) {
-                continue;
-            }
-            let (centre_y, y_velocity, y_acceleration) = self.lateral(v, t);
-            let direction = DIRECTIONS[v.direction];
-            let (x, sign) = match direction {
-                DrivingDirection::Upper => (length - v.s, -1.0),
-                DrivingDirection::Lower => (v.s - v.length, 1.0),
-            };
-            let t_index = match v.track {
-                Some(t) => t,
-                None => {
-                    let id = self.tracks.len() as u32 + 1;
-                    self.tracks
-                        .push(Track::new(id, v.length, v.width, v.class, direction));
-                    self.vehicles[i].track = Some(self.tracks.len() - 1);
-                    self.tracks.len() - 1
-                }
-            };
-            let v = &self.vehicles[i];
-            let track = &mut self.tracks[t_index];
-            track.frame.push(frame);
-            track.x.push(x);
-            track.y.push(centre_y - v.width / 2.0);
-            track.x_velocity.push(sign * v.v);
-            track.y_velocity.push(y_velocity);
-            track.x_acceleration.push(sign * v.a);
-            track.y_acceleration.push(y_acceleration);
-            let lane = lane_id(&self.all_markings, centre_y);
-            track.lane_id.push(lane);
-            // Filled for the whole recording once it is complete.
-            track.neighbours.push([0; 8]);
-        }
     }
 }
