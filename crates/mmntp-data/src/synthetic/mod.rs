@@ -17,7 +17,8 @@
 //!
 //! [`LiveSimulation`] runs the same simulation frame by frame, with one vehicle a caller may
 //! drive while the others react to it (closed-loop planning); [`simulate`] is that stepping
-//! taken to the end.
+//! taken to the end. [`find_lane_change_episodes`] picks the planning episodes out of a
+//! recording.
 //!
 //! ```
 //! use mmntp_data::synthetic::{lane_changes_per_direction, overlapping_boxes};
@@ -31,10 +32,12 @@
 //! assert!(upper + lower > 0);
 //! ```
 
+mod episodes;
 mod labels;
 mod profiles;
 mod traffic;
 
+pub use episodes::{find_lane_change_episodes, Episode, EpisodeConfig, EpisodeKind};
 pub use profiles::{BottleneckSpec, Profile, ProfileSpec, SideLaneSpec, PROFILES};
 pub use traffic::{ExternalState, LiveSimulation, LiveVehicle, DEFAULT_HISTORY_SECONDS};
 
@@ -294,7 +297,8 @@ impl SimulationConfig {
     }
 
     /// This config with the measurement noise off (position, acceleration and box-size
-    /// noise): the same traffic, recorded exactly, as [`LiveSimulation`] records it.
+    /// noise): the same traffic, recorded exactly, as [`LiveSimulation`] records it and as
+    /// [`find_lane_change_episodes`] needs it.
     pub fn without_measurement_noise(&self) -> SimulationConfig {
         SimulationConfig {
             noise_std: 0.0,

@@ -18,6 +18,7 @@ mod pipeline_windows;
 mod scene_boxes;
 mod scene_dataset;
 mod streaming_prepare;
+mod synthetic_episodes;
 mod synthetic_highway;
 mod synthetic_live;
 mod synthetic_profiles;
