@@ -11,6 +11,7 @@ mod inspect;
 mod log;
 mod output;
 mod plan;
+mod plan_eval;
 mod plot;
 mod predict;
 mod prepare;
@@ -52,6 +53,9 @@ enum Command {
     Predict(predict::PredictArgs),
     /// Predict one target and plan the ego's contingency tree against its modes.
     Plan(plan::PlanArgs),
+    /// Evaluate the planners on many episodes: closed loop on the synthetic highway, open
+    /// loop on recordings (collisions, success, progress, comfort, solve time).
+    PlanEval(plan_eval::PlanEvalArgs),
     /// Plot training curves or scenes as SVG.
     Plot(plot::PlotArgs),
     /// Show a checkpoint's configuration, parameter count and normalisation.
@@ -78,6 +82,7 @@ fn inputs(command: &Command) -> Vec<std::path::PathBuf> {
         Command::Evaluate(args) => args.inputs(),
         Command::Predict(args) => args.inputs(),
         Command::Plan(args) => args.inputs(),
+        Command::PlanEval(args) => args.inputs(),
         Command::Plot(args) => args.inputs(),
         Command::Info(args) => args.inputs(),
         Command::Report(args) => args.inputs(),
@@ -104,6 +109,7 @@ fn main() -> ExitCode {
         Command::Evaluate(args) => evaluate::run(&args),
         Command::Predict(args) => predict::run(&args),
         Command::Plan(args) => plan::run(&args),
+        Command::PlanEval(args) => plan_eval::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Info(args) => info::run(&args),
         Command::Report(args) => report::run(&args),

@@ -12,6 +12,7 @@ mod everyday;
 mod fine_tune;
 mod hostile;
 mod plan;
+mod plan_eval;
 mod plot_scene;
 mod predict;
 mod predictions_file;
