@@ -23,6 +23,8 @@ struct Options {
     force: bool,
     /// Extra evaluation sets (`--eval FORMAT:PATH`), in the order given.
     evals: Vec<(String, String)>,
+    /// Closed-loop planning episodes per predictor (`--plan-episodes`; 0 = no planning table).
+    plan_episodes: String,
 }
 
 fn parse(args: &[String]) -> Result<Options, String> {
@@ -36,6 +38,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
         seed: "1".into(),
         force: false,
         evals: Vec::new(),
+        plan_episodes: "100".into(),
     };
     let mut it = args.iter();
     while let Some(a) = it.next() {
@@ -65,6 +68,7 @@ fn parse(args: &[String]) -> Result<Options, String> {
             "--preset" => o.preset = value()?,
             "--epochs" => o.epochs = Some(value()?),
             "--seed" => o.seed = value()?,
+            "--plan-episodes" => o.plan_episodes = value()?,
             "--force" => o.force = true,
             "-h" | "--help" => {
                 println!("{HELP}");
@@ -80,7 +84,7 @@ const HELP: &str = "\
 usage: cargo xtask train-and-evaluate [--out DIR] [--data FORMAT:PATH | --dataset DIR]
                                       [--preset small|paper|paper-exid] [--epochs E] [--minutes M]
                                       [--seed S]
-                                      [--eval FORMAT:PATH]... [--force]
+                                      [--eval FORMAT:PATH]... [--plan-episodes N] [--force]
 
 --force replaces the recordings and runs of an earlier run in the same --out (without it,
 `mmntp simulate` and `mmntp train` refuse to overwrite finished work).
@@ -98,6 +102,11 @@ evaluate --format FORMAT PATH`, no split): their tables are appended to tables.t
 tables.md under `set FORMAT:NAME` (NAME = PATH's last component), their results.json rows
 get `\"set\": \"FORMAT:NAME\"` (the main test split's rows have no `set`), and each set's own
 files are in eval-sets/FORMAT-NAME/.
+Planning (issue 15, paper section V): `mmntp plan-eval` runs the planners cv, ml, robust and
+contingency closed loop on --plan-episodes N (default 100) synthetic lane-change and on-ramp
+merge episodes, once with MMnTP-N3 and once with MMnTP-MTP-N3 as the predictor (the same number
+of modes, trained with and without MMP), and appends both tables to tables.txt and tables.md
+(their rows to results.json; each run's own files are in planning/MODEL/). 0 skips them.
 The models, as every table names them: ED-N1 is the paper's single-modal variant (section
 IV-F, \"N = 1 ... transformer encoder decoder only\"): `--modes 1 --loss mtp`, the LK head at
 every step and no manoeuvre conditioning. MMnTP-N3 and MMnTP-N6 are MMnTP with N modes;
@@ -356,6 +365,28 @@ pub fn run_experiment(args: &[String]) -> Result<(), String> {
         append_set(&o.out, Path::new(&dir))?;
         labels.push(label);
     }
+    if o.plan_episodes != "0" {
+        // The MMP-trained and the MTP-trained predictor with the same number of modes.
+        for k in [1, 3] {
+            let dir = out(&format!("planning/{}", MODELS[k].0));
+            let mut args = vec![
+                "plan-eval",
+                "--checkpoint",
+                &checkpoints[k],
+                "--episodes",
+                &o.plan_episodes,
+                "--seed",
+                &o.seed,
+                "--out",
+                &dir,
+            ];
+            if o.force {
+                args.push("--force");
+            }
+            mmntp(&args)?;
+            append_planning(&o.out, Path::new(&dir))?;
+        }
+    }
     mmntp(&[
         "plot",
         "scenes",
@@ -464,6 +495,35 @@ fn append_set(out: &Path, set_dir: &Path) -> Result<(), String> {
             "{} or {}: not a {{\"rows\": [...]}} file",
             out.join("results.json").display(),
             set_dir.join("results.json").display()
+        )
+    })?;
+    write_atomic(&out.join("results.json"), &merged)
+}
+
+/// Appends one planning evaluation's table (tables.txt; in tables.md as a preformatted block)
+/// and results.json rows to the main job's files in `out`.
+fn append_planning(out: &Path, dir: &Path) -> Result<(), String> {
+    let table = read(&dir.join("tables.txt"))?;
+    let main = read(&out.join("tables.txt"))?;
+    write_atomic(
+        &out.join("tables.txt"),
+        &format!("{}\n\n{table}", main.trim_end()),
+    )?;
+    let md = read(&out.join("tables.md"))?;
+    let heading = table.lines().next().unwrap_or("Planning");
+    let body: String = table.lines().skip(1).map(|l| format!("{l}\n")).collect();
+    write_atomic(
+        &out.join("tables.md"),
+        &format!("{}\n\n## {heading}\n\n```\n{body}```\n", md.trim_end()),
+    )?;
+    let merged = merge_rows(
+        &read(&out.join("results.json"))?,
+        &read(&dir.join("results.json"))?,
+    )
+    .ok_or_else(|| {
+        format!(
+            "{}: not a {{\"rows\": [...]}} file",
+            dir.join("results.json").display()
         )
     })?;
     write_atomic(&out.join("results.json"), &merged)

@@ -245,10 +245,21 @@ pub(crate) struct QpSolution {
     pub status: String,
 }
 
+/// The interior-point method's tolerances inside the SCP loop: 1e-6 relative on the gap
+/// (the plan's cost to a millionth; its positions move by far less than the loop's 0.05 m
+/// convergence test), 1e-4 on the stationarity residual.
+fn plan_settings() -> IpmSettings {
+    IpmSettings {
+        tolerance: 1e-6,
+        dual_tolerance: 1e-4,
+        ..IpmSettings::default()
+    }
+}
+
 /// Solves with the configured solver.
 pub(crate) fn solve(qp: &PlanQp, solver: QpSolver) -> QpSolution {
     let sol = match solver {
-        QpSolver::Riccati => tree_qp::solve(&qp.tree, &IpmSettings::default()),
+        QpSolver::Riccati => tree_qp::solve(&qp.tree, &plan_settings()),
         QpSolver::Clarabel => solve_clarabel(&qp.tree),
     };
     let branches = qp

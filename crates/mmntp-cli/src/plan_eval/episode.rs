@@ -102,6 +102,8 @@ pub struct EpisodeOutcome {
     /// Mean change of the executed input between consecutive plans, m/s^3.
     pub input_change: f64,
     pub solve_ms: Vec<f64>,
+    /// Per plan: the target's prediction and the plan together, ms (the 5 Hz loop's work).
+    pub loop_ms: Vec<f64>,
     pub fallbacks: usize,
     pub plans: usize,
     pub seconds: f64,
@@ -201,6 +203,7 @@ pub fn run(
     let mut input_changes = Vec::new();
     let mut t = 0.0;
     'episode: for k in 0..steps {
+        let started = std::time::Instant::now();
         let vehicles = sim.vehicles();
         let ego = *vehicles
             .iter()
@@ -267,6 +270,7 @@ pub fn run(
         };
         let plan = plan_with(&scene, params, kind, &opts)
             .map_err(|e| format!("episode of vehicle {}, step {k}: {e}", episode.ego))?;
+        out.loop_ms.push(started.elapsed().as_secs_f64() * 1e3);
         out.plans += 1;
         out.fallbacks += usize::from(plan.fallback);
         out.solve_ms.push(plan.solve_time_ms.unwrap_or(f64::NAN));

@@ -34,7 +34,8 @@ pub use episode::EpisodeOutcome;
 #[derive(Args, Debug)]
 #[command(after_help = "\
 Writes DIR/tables.txt and DIR/results.json (rows with \"table\": \"Planning\", the planner, \
-the metric, its value, its bootstrap 95 % interval `ci95` and unit; \"Planning (paired)\" rows \
+the metric, its value, its bootstrap 95 % interval `ci95`, unit, set, predictor, checkpoint and \
+protocol; \"Planning (paired)\" rows \
 hold contingency minus each other planner over the same episodes). A finished DIR is not \
 overwritten without --force.")]
 pub struct PlanEvalArgs {
@@ -175,14 +176,17 @@ pub fn run(args: &PlanEvalArgs) -> Result<(), String> {
     mmntp_io::create_dir(&args.out)
         .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
     write_atomic(&args.out.join("tables.txt"), text.as_bytes())?;
-    let doc: Value = json!({
-        "checkpoint": args.checkpoint.display().to_string(),
-        "predictor": name,
-        "set": set,
-        "protocol": protocol,
-        "episodes": labelled.first().map_or(0, |p| p.1.len()),
-        "rows": rows,
-    });
+    // One `{"rows": [...]}` document like `mmntp evaluate`'s, each row saying where it is from.
+    let checkpoint = args.checkpoint.display().to_string();
+    let rows: Vec<Value> = rows
+        .into_iter()
+        .map(|mut r| {
+            r["checkpoint"] = json!(checkpoint);
+            r["protocol"] = json!(protocol);
+            r
+        })
+        .collect();
+    let doc: Value = json!({ "rows": rows });
     let json = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
     write_atomic(&results, json.as_bytes())?;
     crate::log::note!(

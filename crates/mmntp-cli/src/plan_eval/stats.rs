@@ -198,6 +198,10 @@ pub fn report(
             percentile(&times, 0.95).unwrap_or(f64::NAN),
             percentile(&times, 1.0).unwrap_or(f64::NAN),
         );
+        let loops: Vec<f64> = outcomes
+            .iter()
+            .flat_map(|o| o.loop_ms.iter().copied())
+            .collect();
         let plans: usize = outcomes.iter().map(|o| o.plans).sum();
         let fallbacks: usize = outcomes.iter().map(|o| o.fallbacks).sum();
         let fallback_rate = 100.0 * fallbacks as f64 / plans.max(1) as f64;
@@ -205,6 +209,16 @@ pub fn report(
             ("solve_time_median", p50, "ms"),
             ("solve_time_p95", p95, "ms"),
             ("solve_time_max", max, "ms"),
+            (
+                "predict_and_plan_median",
+                median(&loops).unwrap_or(f64::NAN),
+                "ms",
+            ),
+            (
+                "predict_and_plan_p95",
+                percentile(&loops, 0.95).unwrap_or(f64::NAN),
+                "ms",
+            ),
             ("fallback_rate", fallback_rate, "%"),
         ] {
             rows.push(json!({
@@ -213,6 +227,7 @@ pub fn report(
             }));
         }
         line.push(format!("{p50:.1}/{p95:.1}/{max:.1}"));
+        line.push(format!("{:.1}", median(&loops).unwrap_or(f64::NAN)));
         line.push(format!("{fallback_rate:.1}"));
         table.push(line);
     }

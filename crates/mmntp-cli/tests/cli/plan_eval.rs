@@ -49,7 +49,10 @@ fn rows(dir: &Path) -> Vec<Value> {
 /// The rows without the wall-clock ones.
 fn timeless(rows: &[Value]) -> Vec<Value> {
     rows.iter()
-        .filter(|r| !r["metric"].as_str().unwrap().starts_with("solve_time"))
+        .filter(|r| {
+            let m = r["metric"].as_str().unwrap();
+            !m.starts_with("solve_time") && !m.starts_with("predict_and_plan")
+        })
         .cloned()
         .collect()
 }

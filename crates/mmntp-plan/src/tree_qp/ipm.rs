@@ -419,7 +419,7 @@ impl<'a> Solver<'a> {
 
     /// The Newton direction into `d` for the residuals `rp` and the complementarity target
     /// `rc`, with the current factorisation.
-    fn direction(&mut self, it: &Point, rp: &[f64], rc: &[f64], d: &mut Point) {
+    fn direction(&mut self, it: &Point, inv_s: &[f64], rp: &[f64], rc: &[f64], d: &mut Point) {
         let n = self.nodes.len();
         let ax = self.ax;
         self.lacc.fill([0.0; 6]);
@@ -436,7 +436,7 @@ impl<'a> Solver<'a> {
             }
             for i in self.node_rows(j) {
                 let r = &self.rows[i];
-                let coef = it.lam[i] + (it.lam[i] * rp[i] - rc[i]) / it.s[i];
+                let coef = it.lam[i] + (it.lam[i] * rp[i] - rc[i]) * inv_s[i];
                 if r.on_input {
                     hu[0] += coef * r.u[0];
                     hu[1] += coef * r.u[1];
@@ -489,7 +489,7 @@ impl<'a> Solver<'a> {
             for i in self.node_rows(j) {
                 let g = self.rows[i].value(&d.u[j], &d.x[j], &d.sig);
                 d.s[i] = -rp[i] - g;
-                d.lam[i] = (-rc[i] - it.lam[i] * d.s[i]) / it.s[i];
+                d.lam[i] = (-rc[i] - it.lam[i] * d.s[i]) * inv_s[i];
             }
         }
     }
@@ -518,15 +518,14 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
         lam: vec![1.0; m],
     };
     sv.rollout(&mut it);
-    // Slacks large enough that their rows hold at the start, and multipliers on their rows
-    // that balance their cost (it is linear and large: starting those at 1 makes the first
-    // Newton steps huge and the steps to the boundary tiny).
-    let mut uses = vec![0.0f64; ns];
+    // Slacks large enough that their rows hold at the start, and on each slack's own row
+    // `-sigma <= 0` a multiplier that balances its cost (linear and large: starting it at 1
+    // makes the first Newton steps huge and the steps to the boundary tiny); the rows that
+    // also act on the state start at 1, so the states' stationarity starts small too.
     for j in 0..n {
         for i in sv.node_rows(j) {
             let r = &sv.rows[i];
             if let Some((a, c)) = r.slack {
-                uses[a] += c.abs();
                 if c < 0.0 {
                     let mut rest = *r;
                     rest.slack = None;
@@ -540,8 +539,9 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
         *v += 1.0;
     }
     for i in 0..m {
-        if let Some((a, _)) = sv.rows[i].slack {
-            it.lam[i] = (sv.slack_cost[a].abs() / uses[a].max(1e-12)).max(1.0);
+        let r = &sv.rows[i];
+        if let (Some((a, c)), 0) = (r.slack, r.nx) {
+            it.lam[i] = (sv.slack_cost[a].abs() / c.abs().max(1e-12)).max(1.0);
         }
     }
     let rhs: Vec<f64> = sv.rows.iter().map(|r| r.rhs).collect();
@@ -556,6 +556,7 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
     let mut rp = vec![0.0; m];
     let mut rc = vec![0.0; m];
     let mut w = vec![0.0; m];
+    let mut inv_s = vec![0.0; m];
     let mut scratch = vec![[0.0; 6]; n];
     let mut status = "MaxIterations".to_string();
     let mut ok = false;
@@ -599,7 +600,8 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
         }
         iterations += 1;
         for i in 0..m {
-            w[i] = it.lam[i] / it.s[i];
+            inv_s[i] = 1.0 / it.s[i];
+            w[i] = it.lam[i] * inv_s[i];
         }
         sv.factor(&w);
         let mu = gap / m.max(1) as f64;
@@ -607,7 +609,7 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
         for i in 0..m {
             rc[i] = it.s[i] * it.lam[i];
         }
-        sv.direction(&it, &rp, &rc, &mut aff);
+        sv.direction(&it, &inv_s, &rp, &rc, &mut aff);
         let alpha_aff = max_step(&it.s, &aff.s).min(max_step(&it.lam, &aff.lam));
         let mu_aff: f64 = (0..m)
             .map(|i| (it.s[i] + alpha_aff * aff.s[i]) * (it.lam[i] + alpha_aff * aff.lam[i]))
@@ -622,7 +624,7 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
         for i in 0..m {
             rc[i] = it.s[i] * it.lam[i] + aff.s[i] * aff.lam[i] - centring * mu;
         }
-        sv.direction(&it, &rp, &rc, &mut d);
+        sv.direction(&it, &inv_s, &rp, &rc, &mut d);
         let alpha = (0.99 * max_step(&it.s, &d.s).min(max_step(&it.lam, &d.lam))).min(1.0);
         for j in 0..n {
             for c in 0..2 {
