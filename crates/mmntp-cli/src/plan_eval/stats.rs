@@ -161,6 +161,7 @@ pub fn report(
         "comfort %",
         "du0",
         "solve ms p50/p95/max",
+        "loop ms p50",
         "fallback %",
     ];
     let mut table: Vec<Vec<String>> = vec![header.iter().map(|s| s.to_string()).collect()];
