@@ -461,7 +461,7 @@ fn pairs_of(v: &Value) -> Vec<(f64, f64)> {
 }
 
 /// `mmntp plot plan`: the plan tree in the ego's road frame, s to the right, d (left) up.
-pub fn plot(path: &Path, out: &Path, colours: &[&str]) -> Result<(), String> {
+pub fn plot(path: &Path, colours: &[&str]) -> Result<String, String> {
     use mmntp_cli::svg::{ticks, Svg};
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -614,5 +614,5 @@ pub fn plot(path: &Path, out: &Path, colours: &[&str]) -> Result<(), String> {
         "; modes dashed, plans solid"
     );
     svg.text(ml, 20.0, 13.0, "start", &title);
-    crate::output::write_atomic(out, svg.finish().as_bytes())
+    Ok(svg.finish())
 }

@@ -43,6 +43,9 @@ struct PlanPlotArgs {
     /// Output SVG.
     #[arg(long)]
     out: PathBuf,
+    /// Also write a PNG beside the SVG (same name, `.png`), rendered with resvg.
+    #[arg(long)]
+    png: bool,
 }
 
 #[derive(Args, Debug)]
@@ -112,7 +115,10 @@ pub fn run(args: &PlotArgs) -> Result<(), String> {
     match &args.figure {
         Figure::Training(a) => training(a),
         Figure::Scene(a) => scenes(a),
-        Figure::Plan(a) => crate::plan::plot(&a.plan, &a.out, &MODE_COLOURS),
+        Figure::Plan(a) => {
+            let svg = crate::plan::plot(&a.plan, &MODE_COLOURS)?;
+            write_figure(&a.out, &svg, a.png)
+        }
     }
 }
 
