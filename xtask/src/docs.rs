@@ -218,9 +218,18 @@ fn render_benchmarks(dir: &Path) -> Result<String, String> {
         out.push('\n');
         let result = v.get("result").unwrap_or(&Value::Null);
         out.push_str(&scalar_table(result));
-        if let Some(Value::Array(rows)) = result.get("per_round") {
-            out.push_str("\nPer round:\n\n");
-            out.push_str(&rows_table(rows));
+        // Every list of objects (`per_round` of the model benchmark, the plan benchmark's
+        // `cases` and `clarabel_cases`) as its own table.
+        if let Value::Object(map) = result {
+            for (key, val) in map {
+                if let Value::Array(rows) = val {
+                    if !rows.is_empty() && rows.iter().all(Value::is_object) {
+                        let title = if key == "per_round" { "Per round" } else { key };
+                        out.push_str(&format!("\n{title}:\n\n"));
+                        out.push_str(&rows_table(rows));
+                    }
+                }
+            }
         }
     }
     Ok(out)
