@@ -606,16 +606,7 @@ pub fn predict_recording(
                     step_manoeuvres: m.step_manoeuvres.clone(),
                     step_manoeuvre_names: names(&m.step_manoeuvres),
                     positions_road_m: g.positions.iter().map(|q| [q.lat, q.long]).collect(),
-                    covariances_road: covs
-                        .iter()
-                        .map(|c| {
-                            let cov = c.rho * c.sigma_lat * c.sigma_long;
-                            [
-                                [c.sigma_lat * c.sigma_lat, cov],
-                                [cov, c.sigma_long * c.sigma_long],
-                            ]
-                        })
-                        .collect(),
+                    covariances_road: covs.iter().map(|c| c.matrix()).collect(),
                     positions: image.iter().map(|&(x, y)| to_file(x, y)).collect(),
                     // Image frame first: Jacobian diag(-s, s) on (long, lat) gives
                     // var_x = s_long^2, var_y = s_lat^2, cov_xy = -s^2 rho s_lat s_long;

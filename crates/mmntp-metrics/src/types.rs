@@ -76,6 +76,15 @@ impl Covariance {
         }
     }
 
+    /// The covariance matrix `[[lat lat, lat long], [long lat, long long]]`, m^2.
+    pub fn matrix(&self) -> [[f64; 2]; 2] {
+        let c = self.rho * self.sigma_lat * self.sigma_long;
+        [
+            [self.sigma_lat * self.sigma_lat, c],
+            [c, self.sigma_long * self.sigma_long],
+        ]
+    }
+
     /// The squared Mahalanobis distance of `x` from `mean`: `z / (1 - rho^2)` with `z` as in
     /// [`Covariance::log_density`]. For a calibrated Gaussian it is chi-squared with 2
     /// degrees of freedom, so `P(d^2 <= r^2) = 1 - exp(-r^2 / 2)`.

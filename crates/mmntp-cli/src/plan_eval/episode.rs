@@ -55,14 +55,12 @@ impl Predictor<'_> {
                         .iter()
                         .map(|q| [now.s + q.long, now.d + q.lat])
                         .collect(),
+                    // `[[lat lat, lat long], ..]` to the planner's `[s, d]` order.
                     covariances: covs
                         .iter()
                         .map(|c| {
-                            let cov = c.rho * c.sigma_lat * c.sigma_long;
-                            [
-                                [c.sigma_long * c.sigma_long, cov],
-                                [cov, c.sigma_lat * c.sigma_lat],
-                            ]
+                            let m = c.matrix();
+                            [[m[1][1], m[1][0]], [m[0][1], m[0][0]]]
                         })
                         .collect(),
                 }

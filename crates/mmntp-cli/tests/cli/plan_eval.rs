@@ -4,16 +4,13 @@
 //! finished evaluation is kept without --force, and impossible requests are clear errors.
 
 use std::path::Path;
-use std::process::Command;
 
 use mmntp_nn::{save_checkpoint, ModelConfig, Normalisation, ParamStore};
 use serde_json::Value;
 
+/// Runs the binary: whether it succeeded, and its stderr.
 fn mmntp(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mmntp"))
-        .args(args)
-        .output()
-        .expect("binary runs");
+    let out = crate::common::mmntp(args);
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
