@@ -411,6 +411,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_covariance_matrix_inverts_to_the_mahalanobis_distance() {
+        let c = Covariance::new(0.7, 2.5, -0.4);
+        let m = c.matrix();
+        assert_eq!(m[0][1], m[1][0]);
+        let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+        // x' M^-1 x by the 2x2 inverse, against the closed form.
+        let (dx, dy) = (0.3, -1.9);
+        let d2 = (m[1][1] * dx * dx - 2.0 * m[0][1] * dx * dy + m[0][0] * dy * dy) / det;
+        let direct = c.mahalanobis_sq(Position::new(0.0, 0.0), Position::new(dx, dy));
+        assert!((d2 - direct).abs() < 1e-12, "{d2} vs {direct}");
+    }
+
+    #[test]
     fn horizons_map_to_step_counts() {
         let grid = TimeGrid::default();
         // 0.2 s steps: 1 s = 5 steps (last index 4), 5 s = 25 steps; 0.2 * 5 is not exactly
