@@ -203,10 +203,6 @@ pub fn run(
     'episode: for k in 0..steps {
         let started = std::time::Instant::now();
         let vehicles = sim.vehicles();
-        let ego = *vehicles
-            .iter()
-            .find(|v| v.external)
-            .ok_or("the ego left the road")?;
         let x = planner_state(&sim.external_state().ok_or("no external state")?, length);
         let origin = x[0];
         let same_way = |v: &&LiveVehicle| v.direction == episode.direction && !v.external;
@@ -326,7 +322,6 @@ pub fn run(
                 }
             }
         }
-        let _ = ego;
         out.max_abs_accel = out.max_abs_accel.max(x[2].abs());
         out.max_abs_lat_accel = out.max_abs_lat_accel.max(x[5].abs());
         out.max_abs_jerk = out.max_abs_jerk.max(u[0].abs().max(u[1].abs()));

@@ -152,26 +152,22 @@ pub fn run(args: &PlanEvalArgs) -> Result<(), String> {
     }
     let name = glue::model_name(&checkpoint.config);
     let (set, outcomes) = if open {
-        let (set, o) = open_loop::evaluate(args, &kinds, &predictor, &params)?;
-        (set, o)
+        open_loop::evaluate(args, &kinds, &predictor, &params)?
     } else {
-        (
-            "synthetic".to_string(),
-            synthetic(args, &kinds, &predictor, &params)?,
-        )
+        let outcomes = synthetic(args, &kinds, &predictor, &params)?;
+        ("synthetic".to_string(), outcomes)
     };
     let labelled: Vec<(String, Vec<EpisodeOutcome>)> = kinds
         .iter()
         .map(|k| k.name().to_string())
         .zip(outcomes)
         .collect();
-    let (rows, text) = stats::report(&set, &name, &labelled);
     let protocol = if open {
         "open loop"
     } else {
         "closed loop at 5 Hz"
     };
-    let text = text.replace("closed loop at 5 Hz", protocol);
+    let (rows, text) = stats::report(&set, protocol, &name, &labelled);
     crate::output::emit(&text)?;
     mmntp_io::create_dir(&args.out)
         .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;

@@ -51,11 +51,7 @@ fn episode(
     };
     let sign = direction_sign(ego_t.direction);
     let origin = -sign * ego_t.centre(er).0;
-    let ego_now = at(ego_t, er, 0.0);
-    let ego_now = Vehicle {
-        s: ego_now.s - origin,
-        ..ego_now
-    };
+    let ego_now = at(ego_t, er, origin);
     let future = |t: &Track| -> Option<Vec<[f64; 2]>> {
         (1..=h as i64)
             .map(|k| {

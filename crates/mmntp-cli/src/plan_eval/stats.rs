@@ -140,6 +140,7 @@ pub fn paired(
 /// Rows of `results.json` and lines of `tables.txt` for one set.
 pub fn report(
     set: &str,
+    protocol: &str,
     predictor: &str,
     planners: &[(String, Vec<EpisodeOutcome>)],
 ) -> (Vec<Value>, String) {
@@ -147,7 +148,7 @@ pub fn report(
     let mut text = String::new();
     let n = planners.first().map_or(0, |p| p.1.len());
     text.push_str(&format!(
-        "Planning on {set}, predictor {predictor}: {n} episodes, closed loop at 5 Hz; mean [bootstrap 95 % interval]\n"
+        "Planning on {set}, predictor {predictor}: {n} episodes, {protocol}; mean [bootstrap 95 % interval]\n"
     ));
     let header = [
         "planner",

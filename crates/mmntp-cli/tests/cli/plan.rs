@@ -5,8 +5,6 @@
 use std::path::Path;
 use std::process::Command;
 
-use mmntp_nn::{save_checkpoint, ModelConfig, Normalisation, ParamStore};
-
 fn mmntp(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_mmntp"))
         .args(args)
@@ -29,22 +27,7 @@ fn plan_on_a_real_scene_and_plot_it() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let config = ModelConfig {
-        d_model: 16,
-        heads: 2,
-        ff: 8,
-        man_hidden: 8,
-        modes: 3,
-        ..ModelConfig::small()
-    };
-    let ckpt = dir.path().join("m.safetensors");
-    save_checkpoint(
-        &ckpt,
-        &config,
-        &Normalisation::identity(18),
-        &ParamStore::init(&config, 1),
-    )
-    .unwrap();
+    let ckpt = crate::common::tiny_checkpoint(dir.path());
     let ck = ckpt.to_str().unwrap();
     let out = dir.path().join("plan.json");
     let run = |out: &Path, ego: &str, extra: &[&str]| {

@@ -5,7 +5,6 @@
 
 use std::path::Path;
 
-use mmntp_nn::{save_checkpoint, ModelConfig, Normalisation, ParamStore};
 use serde_json::Value;
 
 /// Runs the binary: whether it succeeded, and its stderr.
@@ -18,23 +17,10 @@ fn mmntp(args: &[&str]) -> (bool, String) {
 }
 
 fn tiny_checkpoint(dir: &Path) -> String {
-    let config = ModelConfig {
-        d_model: 16,
-        heads: 2,
-        ff: 8,
-        man_hidden: 8,
-        modes: 3,
-        ..ModelConfig::small()
-    };
-    let ckpt = dir.join("m.safetensors");
-    save_checkpoint(
-        &ckpt,
-        &config,
-        &Normalisation::identity(18),
-        &ParamStore::init(&config, 1),
-    )
-    .unwrap();
-    ckpt.to_str().unwrap().to_string()
+    crate::common::tiny_checkpoint(dir)
+        .to_str()
+        .unwrap()
+        .to_string()
 }
 
 fn rows(dir: &Path) -> Vec<Value> {

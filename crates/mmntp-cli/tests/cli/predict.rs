@@ -3,8 +3,6 @@
 
 use std::process::Command;
 
-use mmntp_nn::{save_checkpoint, ModelConfig, Normalisation, ParamStore};
-
 fn mmntp(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_mmntp"))
         .args(args)
@@ -20,22 +18,7 @@ fn mmntp(args: &[&str]) -> (bool, String, String) {
 #[test]
 fn predict_raw_writes_one_record_per_window_and_fails_cleanly() {
     let dir = tempfile::tempdir().unwrap();
-    let config = ModelConfig {
-        d_model: 16,
-        heads: 2,
-        ff: 8,
-        man_hidden: 8,
-        modes: 3,
-        ..ModelConfig::small()
-    };
-    let ckpt = dir.path().join("m.safetensors");
-    save_checkpoint(
-        &ckpt,
-        &config,
-        &Normalisation::identity(18),
-        &ParamStore::init(&config, 1),
-    )
-    .unwrap();
+    let ckpt = crate::common::tiny_checkpoint(dir.path());
     let window: Vec<Vec<f32>> = (0..15)
         .map(|t| (0..18).map(|f| ((t * 18 + f) % 10) as f32 / 10.0).collect())
         .collect();

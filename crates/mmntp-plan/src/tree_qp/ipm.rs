@@ -252,10 +252,10 @@ impl<'a> Solver<'a> {
 
     /// The largest stationarity residual (of the inputs and slacks; the states' equations
     /// define the dynamics' multipliers, computed backwards) and its scale.
-    fn dual_residual(&self, p: &Point, scratch: &mut [[f64; 6]]) -> (f64, f64) {
+    fn dual_residual(&self, p: &Point, scratch: &mut [[f64; 6]], gs: &mut [f64]) -> (f64, f64) {
         let n = self.nodes.len();
         scratch[..n].fill([0.0; 6]);
-        let mut gs: Vec<f64> = self.slack_cost.clone();
+        gs.copy_from_slice(&self.slack_cost);
         let (mut res, mut scale) = (0.0f64, 1.0f64);
         for j in (0..n).rev() {
             let node = &self.nodes[j];
@@ -558,6 +558,7 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
     let mut w = vec![0.0; m];
     let mut inv_s = vec![0.0; m];
     let mut scratch = vec![[0.0; 6]; n];
+    let mut slack_gradient = vec![0.0; ns];
     let mut status = "MaxIterations".to_string();
     let mut ok = false;
     let mut iterations = 0;
@@ -571,7 +572,7 @@ pub fn solve(qp: &TreeQp, settings: &IpmSettings) -> TreeSolution {
             rp_max = rp_max.max(rp[i].abs());
             gy_scale = gy_scale.max(gy[i].abs());
         }
-        let (rd_max, rd_scale) = sv.dual_residual(&it, &mut scratch);
+        let (rd_max, rd_scale) = sv.dual_residual(&it, &mut scratch, &mut slack_gradient);
         let gap: f64 = it.s.iter().zip(&it.lam).map(|(s, l)| s * l).sum();
         let f = sv.cost(&it) + qp.constant;
         let tol = settings.tolerance;

@@ -30,6 +30,29 @@ pub fn mmntp(args: &[&str]) -> Output {
         .expect("the mmntp binary runs")
 }
 
+/// An untrained d 16 checkpoint with three modes and identity normalisation, written to
+/// `dir/m.safetensors`: what the predict and plan tests feed the binary.
+pub fn tiny_checkpoint(dir: &Path) -> std::path::PathBuf {
+    use mmntp_nn::{save_checkpoint, ModelConfig, Normalisation, ParamStore};
+    let config = ModelConfig {
+        d_model: 16,
+        heads: 2,
+        ff: 8,
+        man_hidden: 8,
+        modes: 3,
+        ..ModelConfig::small()
+    };
+    let path = dir.join("m.safetensors");
+    save_checkpoint(
+        &path,
+        &config,
+        &Normalisation::identity(18),
+        &ParamStore::init(&config, 1),
+    )
+    .expect("a checkpoint in a temporary directory");
+    path
+}
+
 /// A temporary path as a command-line argument.
 pub fn s(p: &Path) -> &str {
     p.to_str().expect("temp paths are UTF-8")
